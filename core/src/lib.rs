@@ -1,0 +1,36 @@
+//! The KIS-GMM learning engine: Gaussian-mixture skills with GMR, SAC refinement, the keypoint detector, the environment contract and the demo datasets, depending on no other kisgmm crate.
+//!
+//! The surface is curated: modules are private and what callers use is re-exported here.
+
+mod camera;
+mod dataset;
+mod error;
+mod fsio;
+mod gmm;
+mod gmr;
+mod linalg;
+mod npy;
+mod skill;
+mod stats;
+mod synth;
+mod torch;
+
+pub use camera::CameraIntrinsics;
+pub use dataset::{
+    ARRAYS, ArraySpec, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetWriter, Demo, DemoDataset, MANIFEST_FILE,
+    MIN_DEMO_STEPS, WristFrames,
+};
+pub use error::{Error, Result};
+pub use fsio::{write_atomic, write_bytes_atomic};
+pub use gmm::{Components, EmConfig, Gmm, GmmFit, fit_gmm, fit_gmm_with_progress};
+pub use gmr::{Conditional, Gmr};
+pub use npy::{Dtype, NpyArray, NpyData, read_npy, read_npy_matrix_f64, write_npy, write_npy_matrix_f64};
+pub use skill::{
+    ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,
+};
+pub use synth::{LinearDemoConfig, linear_system_demos};
+pub use torch::{compute_device, torch_summary};
+
+/// Re-exported so callers use the same tch and nalgebra as the engine.
+pub use nalgebra;
+pub use tch;

@@ -1,0 +1,52 @@
+//! Where the neural networks run: CUDA when a GPU is present, the CPU otherwise.
+use tch::Device;
+
+/// The device for networks: the first CUDA device if libtorch sees one, else the CPU.
+/// `KISGMM_DEVICE=cpu` forces the CPU.
+pub fn compute_device() -> Device {
+    match std::env::var("KISGMM_DEVICE").as_deref() {
+        Ok("cpu") => Device::Cpu,
+        _ => Device::cuda_if_available(),
+    }
+}
+
+/// One line about the libtorch in use, for `kisgmm info` and run manifests.
+pub fn torch_summary() -> String {
+    let device = compute_device();
+    format!(
+        "libtorch {} ({} CUDA devices), networks on {:?}, {} CPU threads",
+        tch_version(),
+        tch::Cuda::device_count(),
+        device,
+        tch::get_num_threads()
+    )
+}
+
+fn tch_version() -> &'static str {
+    // tch =0.24.0 only links PyTorch 2.11 (its build checks the version).
+    "2.11"
+}
+
+#[cfg(test)]
+mod tests {
+    use tch::{Kind, Tensor};
+
+    use super::*;
+
+    #[test]
+    fn tensor_matmul_runs_on_libtorch() {
+        let device = compute_device();
+        let a = Tensor::from_slice(&[1.0f64, 2.0, 3.0, 4.0])
+            .reshape([2, 2])
+            .to_device(device);
+        let b = Tensor::from_slice(&[5.0f64, 6.0, 7.0, 8.0])
+            .reshape([2, 2])
+            .to_device(device);
+        let c = a.matmul(&b).to_device(Device::Cpu);
+        let got: Vec<f64> = Vec::<f64>::try_from(c.flatten(0, -1)).unwrap();
+        assert_eq!(got, vec![19.0, 22.0, 43.0, 50.0]);
+        let s = Tensor::randn([1000], (Kind::Float, device)).square().mean(Kind::Float);
+        let s = s.double_value(&[]);
+        assert!((s - 1.0).abs() < 0.2, "mean of squared standard normals: {s}");
+    }
+}
