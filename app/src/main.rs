@@ -1,1 +1,70 @@
-fn main() {}
+//! The kisgmm binary: command-line verbs, the desktop GUI and the SSH terminal UI over the engine.
+mod bench;
+mod demos;
+mod plot;
+mod quickstart;
+mod run_info;
+mod skill;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "kisgmm",
+    version,
+    about = "Robot skill learning with KIS-GMM: demos -> skill -> refinement -> transfer"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Learn a skill from synthetic demos, check it, roll it out and re-anchor it (the main job).
+    Quickstart(quickstart::Args),
+    /// Fit and inspect skills.
+    #[command(subcommand)]
+    Skill(skill::Command),
+    /// Make and inspect demo datasets.
+    #[command(subcommand)]
+    Demos(demos::Command),
+    /// Benchmarks, one JSON line each with --json.
+    #[command(subcommand)]
+    Bench(bench::Command),
+    /// What this build links and where networks run.
+    Info,
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Quickstart(a) => quickstart::run(a),
+        Command::Skill(c) => skill::run(c),
+        Command::Demos(c) => demos::run(c),
+        Command::Bench(c) => bench::run(c),
+        Command::Info => info(),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("kisgmm: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn info() -> Result<()> {
+    println!("kisgmm {}", env!("CARGO_PKG_VERSION"));
+    println!("{}", kisgmm_core::torch_summary());
+    Ok(())
+}
+
+/// Creates the folder for a file about to be written.
+fn ensure_parent(path: &std::path::Path) -> Result<()> {
+    if let Some(p) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(p).map_err(|e| anyhow::anyhow!("cannot create {}: {e}", p.display()))?;
+    }
+    Ok(())
+}

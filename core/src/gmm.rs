@@ -78,7 +78,12 @@ impl Gmm {
                 ));
             }
         }
-        let weights = weights.iter().map(|w| w / total).collect();
+        // Renormalise only what rounding cannot explain, so saved mixtures load bit-identical.
+        let weights = if (total - 1.0).abs() > 1e-12 {
+            weights.iter().map(|w| w / total).collect()
+        } else {
+            weights
+        };
         Ok(Gmm {
             dim,
             weights,
@@ -248,9 +253,9 @@ impl Precomputed {
         true
     }
 
-    /// Writes log(w_k N(x | k)) for every k into `out` and returns their log-sum-exp.
+    /// Writes log(w_k N(x | k)) for every k into `out` and returns their maximum.
     #[inline(always)]
-    fn log_pdf_row<D: Dim>(&self, d: D, means: &[f64], x: &[f64], out: &mut [f64]) -> f64 {
+    fn log_terms_row<D: Dim>(&self, d: D, means: &[f64], x: &[f64], out: &mut [f64]) -> f64 {
         let n = d.n();
         let mut delta = [0.0f64; 16];
         let mut heap;
@@ -270,6 +275,12 @@ impl Precomputed {
             *o = self.log_norm[c] - 0.5 * q;
             max = max.max(*o);
         }
+        max
+    }
+
+    /// log p(x) = log-sum-exp of the per-component terms; `out` is scratch of length k.
+    fn log_pdf_row<D: Dim>(&self, d: D, means: &[f64], x: &[f64], out: &mut [f64]) -> f64 {
+        let max = self.log_terms_row(d, means, x, out);
         if max == f64::NEG_INFINITY {
             return max;
         }
@@ -360,8 +371,11 @@ impl<'de> Deserialize<'de> for Components {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EmConfig {
-    /// Independent k-means++ starts; the best final log-likelihood wins.
+    /// Independent k-means++ starts; the best log-likelihood wins.
     pub restarts: usize,
+    /// EM iterations each start runs before only the best one continues (short-run EM);
+    /// 0 runs every start to convergence.
+    pub short_run_iters: usize,
     pub max_iter: usize,
     /// Stop when the mean (per-sample) penalised log-likelihood changes by less than this.
     pub tol: f64,
@@ -376,6 +390,7 @@ impl Default for EmConfig {
     fn default() -> Self {
         EmConfig {
             restarts: 3,
+            short_run_iters: 10,
             max_iter: 200,
             tol: 1e-4,
             cov_floor: 1e-6,
@@ -447,169 +462,456 @@ pub fn fit_gmm_with_progress(
 }
 
 fn fit_k(data: &[f64], n: usize, dim: usize, k: usize, cfg: &EmConfig) -> Result<GmmFit> {
-    let mut best: Option<GmmFit> = None;
-    for restart in 0..cfg.restarts {
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        rng.set_stream(restart as u64 + 1);
-        let fit = with_dim!(dim, d => em_once(d, data, n, k, cfg, &mut rng));
-        let Some(mut fit) = fit else { continue };
-        fit.restart = restart;
-        if best.as_ref().is_none_or(|b| fit.log_likelihood > b.log_likelihood) {
-            best = Some(fit);
-        }
-    }
-    best.ok_or_else(|| Error::Numerical(format!("EM with {k} components failed in every restart")))
+    with_dim!(dim, d => fit_k_best_isa(d, data, n, k, cfg))
+        .ok_or_else(|| Error::Numerical(format!("EM with {k} components failed in every restart")))
 }
 
-/// One EM run from a k-means++ start. None if it broke down numerically.
-fn em_once<D: Dim>(d: D, data: &[f64], n: usize, k: usize, cfg: &EmConfig, rng: &mut ChaCha8Rng) -> Option<GmmFit> {
-    let dim = d.n();
-    let lambda = cfg.cov_floor * n as f64 / k as f64;
-    let labels = kmeans(data, n, dim, k, cfg.kmeans_iters, rng);
-    let mut resp = vec![0.0; n * k];
-    for (i, &c) in labels.iter().enumerate() {
-        resp[i * k + c] = 1.0;
+/// [`fit_k_impl`] compiled for AVX2 where the CPU has it (the same operations in the same
+/// order, so bit-identical results, on wider vectors), else for the baseline instructions.
+fn fit_k_best_isa<D: Dim>(d: D, data: &[f64], n: usize, k: usize, cfg: &EmConfig) -> Option<GmmFit> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { fit_k_avx2(d, data, n, k, cfg) };
+        }
     }
-    let mut gmm = Gmm {
-        dim,
-        weights: vec![1.0 / k as f64; k],
-        means: vec![0.0; k * dim],
-        covariances: vec![0.0; k * dim * dim],
-    };
-    m_step(d, data, n, k, &resp, lambda, &mut gmm);
-    let mut pre = Precomputed::new(&gmm)?;
-    let mut history = Vec::new();
-    let mut prev = f64::NEG_INFINITY;
-    let mut converged = false;
-    let mut log_likelihood;
-    let mut iterations = 0;
-    loop {
-        // E-step: log-likelihood of the current parameters and the responsibilities.
-        log_likelihood = 0.0;
-        for (x, row) in data.chunks_exact(dim).zip(resp.chunks_exact_mut(k)) {
-            let lse = pre.log_pdf_row(d, &gmm.means, x, row);
-            log_likelihood += lse;
-            for r in row.iter_mut() {
-                *r = (*r - lse).exp();
+    fit_k_impl(d, data, n, k, cfg)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fit_k_avx2<D: Dim>(d: D, data: &[f64], n: usize, k: usize, cfg: &EmConfig) -> Option<GmmFit> {
+    fit_k_impl(d, data, n, k, cfg)
+}
+
+/// Restarts from independent k-means++ starts. With `short_run_iters > 0` each start runs
+/// that many EM iterations and only the best one continues to convergence (short-run EM);
+/// otherwise every start runs to convergence. The best log-likelihood wins either way.
+#[inline(always)]
+fn fit_k_impl<D: Dim>(d: D, data: &[f64], n: usize, k: usize, cfg: &EmConfig) -> Option<GmmFit> {
+    let mut runs: Vec<(usize, EmRun)> = (0..cfg.restarts)
+        .filter_map(|restart| {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+            rng.set_stream(restart as u64 + 1);
+            EmRun::start(d, data, n, k, cfg, &mut rng).map(|r| (restart, r))
+        })
+        .collect();
+    let short = cfg.restarts > 1 && cfg.short_run_iters > 0;
+    let budget = if short { cfg.short_run_iters } else { cfg.max_iter };
+    for (_, run) in runs.iter_mut() {
+        run.advance(d, budget, cfg);
+    }
+    let best = runs
+        .into_iter()
+        .filter(|(_, r)| !r.failed)
+        .max_by(|a, b| a.1.log_likelihood.total_cmp(&b.1.log_likelihood));
+    let (restart, mut run) = best?;
+    run.advance(d, cfg.max_iter, cfg);
+    if run.failed {
+        return None;
+    }
+    Some(run.finish(n, restart))
+}
+
+/// The state of one EM run, resumable so that short runs can be continued.
+struct EmRun {
+    gmm: Gmm,
+    pre: Precomputed,
+    ws: Workspace,
+    lambda: f64,
+    history: Vec<f64>,
+    log_likelihood: f64,
+    /// M-steps done.
+    iterations: usize,
+    /// The last E-step's moments wait for their M-step.
+    pending_m_step: bool,
+    done: bool,
+    converged: bool,
+    failed: bool,
+}
+
+impl EmRun {
+    #[inline(always)]
+    fn start<D: Dim>(d: D, data: &[f64], n: usize, k: usize, cfg: &EmConfig, rng: &mut ChaCha8Rng) -> Option<Self> {
+        let dim = d.n();
+        let lambda = cfg.cov_floor * n as f64 / k as f64;
+        let labels = kmeans(data, n, dim, k, cfg.kmeans_iters, rng);
+        let gmm = init_from_labels(data, n, dim, k, &labels, lambda);
+        let pre = Precomputed::new(&gmm)?;
+        Some(EmRun {
+            gmm,
+            pre,
+            ws: Workspace::new(data, n, dim, k),
+            lambda,
+            history: Vec::new(),
+            log_likelihood: f64::NEG_INFINITY,
+            iterations: 0,
+            pending_m_step: false,
+            done: false,
+            converged: false,
+            failed: false,
+        })
+    }
+
+    /// Runs EM until it converges, fails, reaches `max_iter` or has done `until` M-steps.
+    /// It always stops right after an E-step, so `gmm` and `log_likelihood` agree.
+    #[inline(always)]
+    fn advance<D: Dim>(&mut self, d: D, until: usize, cfg: &EmConfig) {
+        let n = self.ws.n as f64;
+        while !self.done {
+            if self.pending_m_step {
+                if self.iterations >= until {
+                    return;
+                }
+                self.ws.m_step(self.lambda, &mut self.gmm);
+                self.pending_m_step = false;
+                self.iterations += 1;
+                if !self.pre.update(&self.gmm) {
+                    self.failed = true;
+                    self.done = true;
+                    return;
+                }
+            }
+            let ll = self.ws.e_step(d, &self.pre, &self.gmm.means);
+            if !ll.is_finite() {
+                self.failed = true;
+                self.done = true;
+                return;
+            }
+            self.log_likelihood = ll;
+            let penalty: f64 = self.pre.trace_precision.iter().sum::<f64>() * 0.5 * self.lambda;
+            let objective = (ll - penalty) / n;
+            let prev = self.history.last().copied().unwrap_or(f64::NEG_INFINITY);
+            self.history.push(objective);
+            if (objective - prev).abs() < cfg.tol {
+                self.converged = true;
+                self.done = true;
+            } else if self.iterations >= cfg.max_iter {
+                self.done = true;
+            } else {
+                self.pending_m_step = true;
             }
         }
-        if !log_likelihood.is_finite() {
-            return None;
-        }
-        let penalty: f64 = pre.trace_precision.iter().sum::<f64>() * 0.5 * lambda;
-        let objective = (log_likelihood - penalty) / n as f64;
-        history.push(objective);
-        if (objective - prev).abs() < cfg.tol {
-            converged = true;
-            break;
-        }
-        if iterations == cfg.max_iter {
-            break;
-        }
-        prev = objective;
-        m_step(d, data, n, k, &resp, lambda, &mut gmm);
-        if !pre.update(&gmm) {
-            return None;
-        }
-        iterations += 1;
     }
-    // Components that lost all their data are dropped.
-    let keep: Vec<usize> = (0..k).filter(|&c| gmm.weights[c] > 1e-12).collect();
-    if keep.len() < k {
-        gmm = Gmm {
+
+    fn finish(self, n: usize, restart: usize) -> GmmFit {
+        let EmRun {
+            mut gmm,
+            log_likelihood,
+            history,
+            iterations,
+            converged,
+            ..
+        } = self;
+        let dim = gmm.dim;
+        let k = gmm.n_components();
+        // Components that lost all their data are dropped.
+        let keep: Vec<usize> = (0..k).filter(|&c| gmm.weights[c] > 1e-12).collect();
+        if keep.len() < k {
+            gmm = Gmm {
+                dim,
+                weights: keep.iter().map(|&c| gmm.weights[c]).collect(),
+                means: keep.iter().flat_map(|&c| gmm.mean(c).to_vec()).collect(),
+                covariances: keep.iter().flat_map(|&c| gmm.covariance(c).to_vec()).collect(),
+            };
+            let total: f64 = gmm.weights.iter().sum();
+            gmm.weights.iter_mut().for_each(|w| *w /= total);
+        }
+        let bic = bic(log_likelihood, gmm.n_free_parameters(), n);
+        GmmFit {
+            gmm,
+            log_likelihood,
+            mean_log_likelihood: log_likelihood / n as f64,
+            bic,
+            history,
+            iterations,
+            converged,
+            restart,
+            bic_by_k: Vec::new(),
+        }
+    }
+}
+
+/// exp(x) for x <= 0 without branches, so loops over it vectorise: Cody-Waite reduction to
+/// |r| <= ln2/2 and a degree-12 Taylor polynomial (relative error below 1e-15). Inputs below
+/// -708 give about 3e-308 (a responsibility of zero for every purpose).
+#[inline(always)]
+fn exp_nonpositive(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // Adding 1.5 * 2^52 rounds to an integer held in the low mantissa bits.
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    let x = x.clamp(-708.0, 0.0);
+    let t = x * LOG2E + ROUND;
+    let k = t - ROUND;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let mut p = 1.0 / 479_001_600.0;
+    for c in [
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + c;
+    }
+    let ki = t.to_bits().wrapping_sub(ROUND.to_bits()) as i64;
+    p * f64::from_bits(((ki + 1023) as u64) << 52)
+}
+
+/// Lanes of the reductions below: independent accumulators keep the adders busy (and let the
+/// loops vectorise); the summation order differs from a plain fold.
+const LANES: usize = 8;
+
+#[inline(always)]
+fn sum_lanes(a: &[f64]) -> f64 {
+    let mut acc = [0.0f64; LANES];
+    let chunks = a.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] += c[l];
+        }
+    }
+    acc.iter().sum::<f64>() + rest.iter().sum::<f64>()
+}
+
+/// Dot product with [`LANES`] accumulators.
+#[inline(always)]
+fn dot_lanes(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let rest: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..LANES {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f64>() + rest
+}
+
+/// Rows per block of the fused EM pass: a block's columns, differences and
+/// responsibilities stay in the L1 cache.
+const BLOCK: usize = 256;
+
+/// Buffers of one EM run. The data is stored column-major (one column per dimension) so the
+/// loops over rows vectorise, and each iteration is one pass over blocks of rows that does
+/// the E-step and accumulates the M-step's moments at once.
+struct Workspace {
+    n: usize,
+    k: usize,
+    dim: usize,
+    /// The data, one column per dimension (dim x n).
+    cols: Vec<f64>,
+    /// x - mu_c for every component and dimension of the block (k x dim x BLOCK).
+    delta: Vec<f64>,
+    z: Vec<f64>,
+    q: Vec<f64>,
+    /// Log-terms, then responsibilities, of the block (k x BLOCK).
+    resp: Vec<f64>,
+    weighted: Vec<f64>,
+    max: Vec<f64>,
+    sum: Vec<f64>,
+    /// Moments around each component's current mean: sum r, sum r d, sum r d d'.
+    nk: Vec<f64>,
+    first: Vec<f64>,
+    second: Vec<f64>,
+}
+
+impl Workspace {
+    fn new(data: &[f64], n: usize, dim: usize, k: usize) -> Self {
+        let mut cols = vec![0.0; dim * n];
+        for (i, x) in data.chunks_exact(dim).enumerate() {
+            for j in 0..dim {
+                cols[j * n + i] = x[j];
+            }
+        }
+        Workspace {
+            n,
+            k,
             dim,
-            weights: keep.iter().map(|&c| gmm.weights[c]).collect(),
-            means: keep.iter().flat_map(|&c| gmm.mean(c).to_vec()).collect(),
-            covariances: keep.iter().flat_map(|&c| gmm.covariance(c).to_vec()).collect(),
-        };
-        let total: f64 = gmm.weights.iter().sum();
-        gmm.weights.iter_mut().for_each(|w| *w /= total);
+            cols,
+            delta: vec![0.0; k * dim * BLOCK],
+            z: vec![0.0; BLOCK],
+            q: vec![0.0; BLOCK],
+            resp: vec![0.0; k * BLOCK],
+            weighted: vec![0.0; BLOCK],
+            max: vec![0.0; BLOCK],
+            sum: vec![0.0; BLOCK],
+            nk: vec![0.0; k],
+            first: vec![0.0; k * dim],
+            second: vec![0.0; k * dim * dim],
+        }
     }
-    let bic = bic(log_likelihood, gmm.n_free_parameters(), n);
-    Some(GmmFit {
-        gmm,
-        log_likelihood,
-        mean_log_likelihood: log_likelihood / n as f64,
-        bic,
-        history,
-        iterations,
-        converged,
-        restart: 0,
-        bic_by_k: Vec::new(),
-    })
-}
 
-/// M-step from responsibilities `resp` (n x k).
-fn m_step<D: Dim>(d: D, data: &[f64], n: usize, k: usize, resp: &[f64], lambda: f64, g: &mut Gmm) {
-    let dim = d.n();
-    let mut nk = vec![0.0; k];
-    let mut sums = vec![0.0; k * dim];
-    for (x, row) in data.chunks_exact(dim).zip(resp.chunks_exact(k)) {
-        for c in 0..k {
-            let r = row[c];
-            nk[c] += r;
-            let s = &mut sums[c * dim..(c + 1) * dim];
-            for j in 0..dim {
-                s[j] += r * x[j];
+    /// One pass over the data under the current parameters: returns the total
+    /// log-likelihood (log-sum-exp per row) and leaves the responsibility-weighted moments
+    /// for [`Workspace::m_step`].
+    #[inline(always)]
+    fn e_step<D: Dim>(&mut self, d: D, pre: &Precomputed, means: &[f64]) -> f64 {
+        let (n, k, dim) = (self.n, self.k, d.n());
+        self.nk.fill(0.0);
+        self.first.fill(0.0);
+        self.second.fill(0.0);
+        let mut total = 0.0;
+        let mut start = 0;
+        while start < n {
+            let b = BLOCK.min(n - start);
+            for c in 0..k {
+                let mu = &means[c * dim..(c + 1) * dim];
+                for j in 0..dim {
+                    let col = &self.cols[j * n + start..j * n + start + b];
+                    let out = &mut self.delta[(c * dim + j) * BLOCK..(c * dim + j) * BLOCK + b];
+                    let m = mu[j];
+                    out.iter_mut().zip(col).for_each(|(o, x)| *o = x - m);
+                }
+                let linv = &pre.linv[c * dim * dim..(c + 1) * dim * dim];
+                let q = &mut self.q[..b];
+                q.fill(0.0);
+                for i in 0..dim {
+                    let z = &mut self.z[..b];
+                    z.fill(0.0);
+                    for kk in 0..=i {
+                        let l = linv[i * dim + kk];
+                        let col = &self.delta[(c * dim + kk) * BLOCK..(c * dim + kk) * BLOCK + b];
+                        z.iter_mut().zip(col).for_each(|(z, x)| *z += l * x);
+                    }
+                    q.iter_mut().zip(z.iter()).for_each(|(q, z)| *q += z * z);
+                }
+                let ln = pre.log_norm[c];
+                let out = &mut self.resp[c * BLOCK..c * BLOCK + b];
+                out.iter_mut().zip(q.iter()).for_each(|(o, q)| *o = ln - 0.5 * q);
             }
-        }
-    }
-    let mut scatter = vec![0.0; k * dim * dim];
-    let mut delta = vec![0.0; dim];
-    let alive: Vec<bool> = nk.iter().map(|&v| v > 1e-10).collect();
-    for c in 0..k {
-        if alive[c] {
-            for j in 0..dim {
-                g.means[c * dim + j] = sums[c * dim + j] / nk[c];
+            let max = &mut self.max[..b];
+            max.copy_from_slice(&self.resp[..b]);
+            for c in 1..k {
+                let col = &self.resp[c * BLOCK..c * BLOCK + b];
+                max.iter_mut().zip(col).for_each(|(m, v)| *m = m.max(*v));
             }
+            let sum = &mut self.sum[..b];
+            sum.fill(0.0);
+            for c in 0..k {
+                let col = &mut self.resp[c * BLOCK..c * BLOCK + b];
+                for ((v, m), s) in col.iter_mut().zip(max.iter()).zip(sum.iter_mut()) {
+                    *v = exp_nonpositive(*v - m);
+                    *s += *v;
+                }
+            }
+            for c in 0..k {
+                let col = &mut self.resp[c * BLOCK..c * BLOCK + b];
+                col.iter_mut().zip(sum.iter()).for_each(|(v, s)| *v /= s);
+            }
+            // Each sum lies in [1, k]; their product over a block cannot overflow for k < 2^16.
+            total += max.iter().sum::<f64>() + sum.iter().product::<f64>().ln();
+            // Moments for the M-step, around each component's current mean.
+            for c in 0..k {
+                let r = &self.resp[c * BLOCK..c * BLOCK + b];
+                self.nk[c] += sum_lanes(r);
+                for i in 0..dim {
+                    let di = &self.delta[(c * dim + i) * BLOCK..(c * dim + i) * BLOCK + b];
+                    let w = &mut self.weighted[..b];
+                    w.iter_mut().zip(r).zip(di).for_each(|((w, r), x)| *w = r * x);
+                    self.first[c * dim + i] += sum_lanes(w);
+                    for j in 0..=i {
+                        let dj = &self.delta[(c * dim + j) * BLOCK..(c * dim + j) * BLOCK + b];
+                        self.second[(c * dim + i) * dim + j] += dot_lanes(w, dj);
+                    }
+                }
+            }
+            start += b;
         }
+        total
     }
-    for (x, row) in data.chunks_exact(dim).zip(resp.chunks_exact(k)) {
+
+    /// M-step from the moments of the last pass: the new mean is the old one plus the mean
+    /// difference m, the scatter around it is the shifted second moment minus N m m'.
+    fn m_step(&self, lambda: f64, g: &mut Gmm) {
+        let (n, k, dim) = (self.n, self.k, self.dim);
+        let dd = dim * dim;
         for c in 0..k {
-            if !alive[c] {
+            let nk = self.nk[c];
+            g.weights[c] = nk / n as f64;
+            if nk <= 1e-10 {
+                // A dead component keeps its last shape; its weight (about 0) retires it.
                 continue;
             }
-            let r = row[c];
-            let mu = &g.means[c * dim..(c + 1) * dim];
-            for j in 0..dim {
-                delta[j] = x[j] - mu[j];
-            }
-            let s = &mut scatter[c * dim * dim..(c + 1) * dim * dim];
+            let m: Vec<f64> = self.first[c * dim..(c + 1) * dim].iter().map(|v| v / nk).collect();
+            let s = &self.second[c * dd..(c + 1) * dd];
+            let cov = &mut g.covariances[c * dd..(c + 1) * dd];
             for i in 0..dim {
-                let ri = r * delta[i];
                 for j in 0..=i {
-                    s[i * dim + j] += ri * delta[j];
+                    let mut v = s[i * dim + j] - nk * m[i] * m[j];
+                    if i == j {
+                        v += lambda;
+                    }
+                    v /= nk;
+                    cov[i * dim + j] = v;
+                    cov[j * dim + i] = v;
                 }
             }
-        }
-    }
-    for c in 0..k {
-        g.weights[c] = nk[c] / n as f64;
-        if !alive[c] {
-            // A dead component keeps its last shape; its weight (about 0) retires it.
-            continue;
-        }
-        let s = &scatter[c * dim * dim..(c + 1) * dim * dim];
-        let cov = &mut g.covariances[c * dim * dim..(c + 1) * dim * dim];
-        for i in 0..dim {
-            for j in 0..=i {
-                let mut v = s[i * dim + j];
-                if i == j {
-                    v += lambda;
-                }
-                v /= nk[c];
-                cov[i * dim + j] = v;
-                cov[j * dim + i] = v;
+            for j in 0..dim {
+                g.means[c * dim + j] += m[j];
             }
         }
     }
 }
 
+/// Parameters from a hard assignment of rows to components (the k-means start).
+fn init_from_labels(data: &[f64], n: usize, dim: usize, k: usize, labels: &[usize], lambda: f64) -> Gmm {
+    let mut counts = vec![0.0; k];
+    let mut means = vec![0.0; k * dim];
+    for (x, &c) in data.chunks_exact(dim).zip(labels) {
+        counts[c] += 1.0;
+        for j in 0..dim {
+            means[c * dim + j] += x[j];
+        }
+    }
+    for c in 0..k {
+        for j in 0..dim {
+            means[c * dim + j] /= f64::max(counts[c], 1.0);
+        }
+    }
+    let mut covariances = vec![0.0; k * dim * dim];
+    for (x, &c) in data.chunks_exact(dim).zip(labels) {
+        let mu = &means[c * dim..(c + 1) * dim];
+        let cov = &mut covariances[c * dim * dim..(c + 1) * dim * dim];
+        for i in 0..dim {
+            for j in 0..dim {
+                cov[i * dim + j] += (x[i] - mu[i]) * (x[j] - mu[j]);
+            }
+        }
+    }
+    for c in 0..k {
+        let cov = &mut covariances[c * dim * dim..(c + 1) * dim * dim];
+        for i in 0..dim {
+            cov[i * dim + i] += lambda;
+        }
+        cov.iter_mut().for_each(|v| *v /= f64::max(counts[c], 1.0));
+    }
+    Gmm {
+        dim,
+        weights: counts.iter().map(|c| c / n as f64).collect(),
+        means,
+        covariances,
+    }
+}
+
+#[inline(always)]
 fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
 /// k-means++ seeding and Lloyd refinement; returns a label per row, every cluster non-empty.
+#[inline(always)]
 fn kmeans(data: &[f64], n: usize, dim: usize, k: usize, iters: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
     let row = |i: usize| &data[i * dim..(i + 1) * dim];
     let mut centers = Vec::with_capacity(k * dim);
@@ -812,6 +1114,19 @@ mod tests {
         assert!(err.to_string().contains("row 0 column 1"), "{err}");
         assert!(fit_gmm(&[0.0; 5], 2, Components::Fixed(1), &EmConfig::default()).is_err());
         assert!(fit_gmm(&[0.0; 4], 2, Components::Fixed(3), &EmConfig::default()).is_err());
+    }
+
+    #[test]
+    fn fast_exp_matches_std_exp() {
+        let mut worst: f64 = 0.0;
+        for i in 0..=200_000 {
+            let x = -(i as f64) * 0.0035;
+            let (a, b) = (exp_nonpositive(x), x.exp());
+            worst = worst.max(((a - b) / b).abs());
+        }
+        assert!(worst < 2e-15, "worst relative error {worst}");
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        assert!(exp_nonpositive(-1e6) < 1e-300 && exp_nonpositive(-1e6) >= 0.0);
     }
 
     #[test]

@@ -24,7 +24,10 @@ pub use error::{Error, Result};
 pub use fsio::{write_atomic, write_bytes_atomic};
 pub use gmm::{Components, EmConfig, Gmm, GmmFit, fit_gmm, fit_gmm_with_progress};
 pub use gmr::{Conditional, Gmr};
-pub use npy::{Dtype, NpyArray, NpyData, read_npy, read_npy_matrix_f64, write_npy, write_npy_matrix_f64};
+pub use npy::{
+    Dtype, NpyArray, NpyData, read_npy, read_npy_matrix_f64, read_npz_file, write_npy, write_npy_matrix_f64,
+    write_npz_file,
+};
 pub use skill::{
     ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,
 };

@@ -282,6 +282,28 @@ pub(crate) fn write_npz(w: &mut dyn Write, arrays: &[(&str, &NpyArray)]) -> std:
     w.write_all(cursor.get_ref())
 }
 
+/// Writes named arrays to an `.npz` file, atomically.
+pub fn write_npz_file(path: &Path, arrays: &[(&str, &NpyArray)]) -> Result<()> {
+    crate::fsio::write_atomic(path, |w| write_npz(w, arrays))
+}
+
+/// Every array of an `.npz` file, in archive order, named without the `.npy` suffix.
+pub fn read_npz_file(path: &Path) -> Result<Vec<(String, NpyArray)>> {
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut zip = zip::ZipArchive::new(file)
+        .map_err(|e| Error::invalid(path, "file", format!("not a readable .npz archive: {e}")))?;
+    let mut out = Vec::with_capacity(zip.len());
+    for i in 0..zip.len() {
+        let mut entry = zip
+            .by_index(i)
+            .map_err(|e| Error::invalid(path, "file", e.to_string()))?;
+        let name = entry.name().trim_end_matches(".npy").to_string();
+        let array = read_npy(&mut entry).map_err(|p| Error::invalid(path, name.clone(), p))?;
+        out.push((name, array));
+    }
+    Ok(out)
+}
+
 /// An opened `.npz` archive.
 pub(crate) struct NpzReader<R: Read + Seek> {
     zip: zip::ZipArchive<R>,

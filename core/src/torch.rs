@@ -14,17 +14,11 @@ pub fn compute_device() -> Device {
 pub fn torch_summary() -> String {
     let device = compute_device();
     format!(
-        "libtorch {} ({} CUDA devices), networks on {:?}, {} CPU threads",
-        tch_version(),
+        "libtorch from PyTorch 2.11 (tch 0.24 builds against no other), {} CUDA devices, networks on {:?}, {} CPU threads",
         tch::Cuda::device_count(),
         device,
         tch::get_num_threads()
     )
-}
-
-fn tch_version() -> &'static str {
-    // tch =0.24.0 only links PyTorch 2.11 (its build checks the version).
-    "2.11"
 }
 
 #[cfg(test)]

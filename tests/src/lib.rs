@@ -1,1 +1,74 @@
 //! Cross-crate integration tests for kisgmm.
+//!
+//! Shared fixtures for the tests in `tests/tests/`.
+use std::path::PathBuf;
+use std::process::Command;
+
+use kisgmm_core::{CameraIntrinsics, DatasetInfo, Demo, LinearDemoConfig, WristFrames, linear_system_demos};
+
+/// Synthetic demos with synthetic wrist RGB-D frames and camera poses, `h` x `w` pixels.
+pub fn demos_with_images(count: usize, h: usize, w: usize, seed: u64) -> (DatasetInfo, Vec<Demo>) {
+    let cfg = LinearDemoConfig {
+        count,
+        steps: 20,
+        seed,
+        ..LinearDemoConfig::default()
+    };
+    let mut info = cfg.dataset_info();
+    info.camera = Some(CameraIntrinsics::from_fov(w as u32, h as u32, 75.0));
+    let demos = linear_system_demos(&cfg)
+        .into_iter()
+        .enumerate()
+        .map(|(i, mut d)| {
+            let n = d.len();
+            let rgb = (0..n * h * w * 3).map(|k| ((k * 7 + i * 13) % 256) as u8).collect();
+            let depth_m = (0..n * h * w).map(|k| 0.2 + (k % 97) as f32 * 0.01).collect();
+            let world_from_camera = d
+                .ee_pos_in_world
+                .iter()
+                .map(|p| {
+                    // Looking straight down: camera z = world -z, x = world x, y = world -y.
+                    [
+                        1.0, 0.0, 0.0, p[0], 0.0, -1.0, 0.0, p[1], 0.0, 0.0, -1.0, p[2], 0.0, 0.0, 0.0, 1.0,
+                    ]
+                })
+                .collect();
+            d.wrist = Some(WristFrames {
+                height: h,
+                width: w,
+                rgb,
+                depth_m,
+                world_from_camera,
+            });
+            d.n_joints = 7;
+            d.joint_pos_rad = (0..n * 7).map(|k| (k as f64 * 0.01).sin()).collect();
+            d
+        })
+        .collect();
+    (info, demos)
+}
+
+/// A Python interpreter that can import numpy, with the PYTHONPATH it needs. `./dev test`
+/// installs numpy into the kisgmm cache and points KISGMM_PYTHONPATH at it.
+pub fn python_with_numpy() -> (PathBuf, Option<String>) {
+    let python = PathBuf::from(std::env::var("PYTHON").unwrap_or_else(|_| "python3".into()));
+    let cache = std::env::var("KISGMM_CACHE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/kisgmm"));
+    let candidates = [
+        std::env::var("KISGMM_PYTHONPATH").ok(),
+        Some(cache.join("py-tools").display().to_string()),
+        None,
+    ];
+    for path in candidates {
+        let mut cmd = Command::new(&python);
+        cmd.args(["-c", "import numpy"]);
+        if let Some(p) = &path {
+            cmd.env("PYTHONPATH", p);
+        }
+        if cmd.output().is_ok_and(|o| o.status.success()) {
+            return (python, path);
+        }
+    }
+    panic!("no python3 with numpy found: run the tests with ./dev test, which installs it");
+}

@@ -1,0 +1,126 @@
+//! `kisgmm bench ...`: speed figures as JSON lines. Medians over repeats, one thread.
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use clap::Subcommand;
+use kisgmm_core::{
+    Components, EmConfig, Gmr, LinearDemoConfig, fit_gmm, linear_system_demos, read_npy_matrix_f64, skill_samples,
+    write_npy_matrix_f64,
+};
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// GMR query time, EM fit time and fit quality (K=3, 6-D [x, xdot] data).
+    Gmr {
+        /// An [n,6] float64 .npy array of [x, xdot] rows; without it, 10 demos x 64 steps of a
+        /// noisy stable linear system.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Also write the data used to this .npy file (to run other tools on the same data).
+        #[arg(long)]
+        save_data: Option<PathBuf>,
+        /// EM fits to time.
+        #[arg(long, default_value_t = 31)]
+        fits: usize,
+        /// Print one JSON line.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(cmd: Command) -> Result<()> {
+    match cmd {
+        Command::Gmr {
+            data,
+            save_data,
+            fits,
+            json,
+        } => bench_gmr(data, save_data, fits.max(1), json),
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn bench_gmr(data: Option<PathBuf>, save: Option<PathBuf>, fits: usize, json: bool) -> Result<()> {
+    let (rows, n) = match &data {
+        Some(p) => {
+            let (v, r, c) = read_npy_matrix_f64(p)?;
+            if c != 6 {
+                bail!("{}: expected [n, 6] rows of [x, xdot], got {c} columns", p.display());
+            }
+            (v, r)
+        }
+        None => {
+            let cfg = LinearDemoConfig::default();
+            let demos = linear_system_demos(&cfg);
+            let rows = skill_samples(&demos, 1.0 / cfg.control_hz);
+            let n = rows.len() / 6;
+            (rows, n)
+        }
+    };
+    if let Some(p) = &save {
+        crate::ensure_parent(p)?;
+        write_npy_matrix_f64(p, &rows, n, 6)?;
+    }
+    let cfg = EmConfig::default();
+    let k = Components::Fixed(3);
+    let mut fit = fit_gmm(&rows, 6, k, &cfg)?;
+    let mut times_ms = Vec::with_capacity(fits);
+    for _ in 0..fits {
+        let t = Instant::now();
+        fit = fit_gmm(&rows, 6, k, &cfg)?;
+        times_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let gmr = Gmr::new(&fit.gmm, 3)?;
+    // Queries at the data's positions; each batch of 1000 is timed, the median batch reported.
+    let queries: Vec<[f64; 3]> = rows.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
+    let mut out = [0.0; 3];
+    let mut sink = 0.0;
+    let mut per_query_ns = Vec::new();
+    for batch in 0..300 {
+        let t = Instant::now();
+        for i in 0..1000 {
+            let q = &queries[(batch * 1000 + i) % queries.len()];
+            gmr.mean_into(std::hint::black_box(q), &mut out);
+            sink += out[0];
+        }
+        per_query_ns.push(t.elapsed().as_secs_f64() * 1e9 / 1000.0);
+    }
+    std::hint::black_box(sink);
+    let (gmr_ns, em_ms) = (median(per_query_ns), median(times_ms));
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "bench": "gmr",
+                "gmr_query_ns": gmr_ns,
+                "em_fit_ms": em_ms,
+                "em_mean_loglik": fit.mean_log_likelihood,
+                "n": n,
+                "dim": 6,
+                "k": 3,
+                "restarts": cfg.restarts,
+                "em_iterations": fit.iterations,
+                "fits_timed": fits,
+                "data": data.as_ref().map(|p| p.display().to_string()),
+            })
+        );
+    } else {
+        println!("GMR single query (K=3, 3-D position): median {gmr_ns:.1} ns");
+        println!(
+            "EM fit of {n} x 6 points, K=3, {} restarts: median {em_ms:.3} ms over {fits} fits ({} iterations)",
+            cfg.restarts, fit.iterations
+        );
+        println!("mean log-likelihood per sample: {:.5}", fit.mean_log_likelihood);
+    }
+    Ok(())
+}

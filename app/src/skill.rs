@@ -1,0 +1,161 @@
+//! `kisgmm skill fit|show`.
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use indicatif::{ProgressBar, ProgressStyle};
+use kisgmm_core::{Components, ConvergenceConfig, ConvergenceReport, DemoDataset, EmConfig, Skill, SkillFitConfig};
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Fit a skill (GMM over [x - x*, xdot]) to a demo dataset.
+    Fit {
+        /// The dataset folder.
+        #[arg(long)]
+        demos: PathBuf,
+        /// Number of components, `auto` (BIC over 1-8) or `auto:MIN-MAX`.
+        #[arg(long, default_value = "3")]
+        components: Components,
+        /// EM restarts per number of components.
+        #[arg(long, default_value_t = EmConfig::default().restarts)]
+        restarts: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The skill file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Show a skill: components, log-likelihood, BIC and a convergence check.
+    Show {
+        file: PathBuf,
+        /// One JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(cmd: Command) -> Result<()> {
+    match cmd {
+        Command::Fit {
+            demos,
+            components,
+            restarts,
+            seed,
+            out,
+        } => {
+            let cfg = SkillFitConfig {
+                components,
+                em: EmConfig {
+                    restarts,
+                    seed,
+                    ..EmConfig::default()
+                },
+            };
+            let skill = fit_from_dataset(&demos, &cfg)?;
+            crate::ensure_parent(&out)?;
+            skill.save(&out)?;
+            print_skill(&skill, &skill.check_convergence(&ConvergenceConfig::default()));
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+        Command::Show { file, json } => {
+            let skill = Skill::load(&file)?;
+            let report = skill.check_convergence(&ConvergenceConfig::default());
+            if json {
+                let v = serde_json::json!({
+                    "name": skill.name(),
+                    "components": skill.gmm().n_components(),
+                    "weights": skill.gmm().weights(),
+                    "ref_point_in_world": skill.ref_point_in_world().as_slice(),
+                    "stats": skill.stats(),
+                    "convergence": report,
+                });
+                println!("{v}");
+            } else {
+                print_skill(&skill, &report);
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Loads a dataset and fits a skill to it, with a progress line per number of components.
+pub fn fit_from_dataset(dir: &std::path::Path, cfg: &SkillFitConfig) -> Result<Skill> {
+    let data = DemoDataset::load(dir).with_context(|| format!("loading demos from {}", dir.display()))?;
+    let bar = ProgressBar::new_spinner().with_style(
+        ProgressStyle::with_template("{spinner} {msg} [{elapsed}]")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    bar.set_message(format!(
+        "fitting {} components to {} demos of `{}`",
+        cfg.components,
+        data.demos.len(),
+        data.info.skill
+    ));
+    bar.enable_steady_tick(std::time::Duration::from_millis(120));
+    let (skill, _) = Skill::fit_with_progress(
+        &data.info.skill,
+        &data.demos,
+        data.info.control_hz,
+        cfg,
+        &mut |k, bic| {
+            bar.set_message(format!("K={k}: BIC {bic:.1}"));
+        },
+    )?;
+    bar.finish_and_clear();
+    Ok(skill)
+}
+
+pub fn print_skill(skill: &Skill, report: &ConvergenceReport) {
+    let s = skill.stats();
+    let g = skill.gmm();
+    let r = skill.ref_point_in_world();
+    println!(
+        "skill `{}`: {} components over [x - x*, xdot]",
+        skill.name(),
+        g.n_components()
+    );
+    println!(
+        "  reference point x* (world): ({:.4}, {:.4}, {:.4}) m",
+        r[0], r[1], r[2]
+    );
+    println!(
+        "  fitted on {} demos, {} samples at {:.1} Hz; EM {} iterations ({})",
+        s.n_demos,
+        s.n_samples,
+        1.0 / skill.dt_secs(),
+        s.em_iterations,
+        if s.em_converged { "converged" } else { "iteration cap" }
+    );
+    println!(
+        "  log-likelihood {:.2} (mean {:.4} per sample), BIC {:.2}",
+        s.log_likelihood, s.mean_log_likelihood, s.bic
+    );
+    if s.bic_by_k.len() > 1 {
+        let scores: Vec<String> = s.bic_by_k.iter().map(|(k, b)| format!("K={k}: {b:.1}")).collect();
+        println!("  BIC by K: {}", scores.join(", "));
+    }
+    for k in 0..g.n_components() {
+        let m = g.mean(k);
+        println!(
+            "  component {k}: weight {:.3}, mean x {:+.3} {:+.3} {:+.3} m, xdot {:+.3} {:+.3} {:+.3} m/s",
+            g.weights()[k],
+            m[0],
+            m[1],
+            m[2],
+            m[3],
+            m[4],
+            m[5]
+        );
+    }
+    println!(
+        "  convergence: {}/{} rollouts ({} steps, starts perturbed by {} m) end within {:.3} m of the target; median {:.4} m, worst {:.4} m",
+        report.reached,
+        report.starts(),
+        report.steps,
+        ConvergenceConfig::default().start_noise_m,
+        report.tolerance_m,
+        report.median_final_dist_m(),
+        report.max_final_dist_m()
+    );
+}
