@@ -19,6 +19,8 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Record scripted-expert demos in a simulated scene (wrist RGB-D included).
+    Record(crate::sim::RecordArgs),
     /// Validate a dataset and summarise it.
     Show { dir: PathBuf },
 }
@@ -41,6 +43,7 @@ pub fn run(cmd: Command) -> Result<()> {
             println!("{} now holds {n} demos", out.display());
             Ok(())
         }
+        Command::Record(a) => crate::sim::record(a),
         Command::Show { dir } => {
             let d = DemoDataset::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
             let steps: Vec<usize> = d.demos.iter().map(|x| x.len()).collect();

@@ -4,6 +4,7 @@ mod demos;
 mod plot;
 mod quickstart;
 mod run_info;
+mod sim;
 mod skill;
 
 use anyhow::Result;
@@ -33,6 +34,10 @@ enum Command {
     /// Benchmarks, one JSON line each with --json.
     #[command(subcommand)]
     Bench(bench::Command),
+    /// Success rate of a policy in a simulated scene.
+    Eval(sim::EvalArgs),
+    /// Render a camera of a simulated scene to PNG.
+    Render(sim::RenderArgs),
     /// What this build links and where networks run.
     Info,
 }
@@ -44,6 +49,8 @@ fn main() -> std::process::ExitCode {
         Command::Skill(c) => skill::run(c),
         Command::Demos(c) => demos::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Render(a) => sim::render(a),
+        Command::Eval(a) => sim::eval(a),
         Command::Info => info(),
     };
     match result {

@@ -4,12 +4,14 @@
 
 mod camera;
 mod dataset;
+mod env;
 mod error;
 mod fsio;
 mod gmm;
 mod gmr;
 mod linalg;
 mod npy;
+mod policy;
 mod skill;
 mod stats;
 mod synth;
@@ -20,6 +22,7 @@ pub use dataset::{
     ARRAYS, ArraySpec, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetWriter, Demo, DemoDataset, MANIFEST_FILE,
     MIN_DEMO_STEPS, WristFrames,
 };
+pub use env::{Action, CameraFrame, Displacement, Env, GripperCommand, Observation, ResetOptions, StepResult};
 pub use error::{Error, Result};
 pub use fsio::{write_atomic, write_bytes_atomic};
 pub use gmm::{Components, EmConfig, Gmm, GmmFit, fit_gmm, fit_gmm_with_progress};
@@ -28,6 +31,7 @@ pub use npy::{
     Dtype, NpyArray, NpyData, read_npy, read_npy_matrix_f64, read_npz_file, write_npy, write_npy_matrix_f64,
     write_npz_file,
 };
+pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
 pub use skill::{
     ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,
 };

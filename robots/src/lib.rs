@@ -1,4 +1,16 @@
 //! Robot models for kisgmm: the URDF Panda, its kinematics and Cartesian controller, and the real robot behind the same contract.
 //!
-//! The Panda model lands with the simulation issue; this crate exists now so the dependency
-//! rule (robots depends on core only) holds from the start.
+//! The real robot (over the FCI) arrives with the real-robot work; the simulation uses the
+//! same model and controller.
+mod controller;
+mod error;
+mod panda;
+
+pub use controller::{CartesianVelocityController, ControllerConfig};
+pub use error::{Error, Result};
+pub use panda::{
+    ARM_DOF, Jacobian, JointVector, MAX_ANGULAR_SPEED_RAD_S, MAX_LINEAR_SPEED_M_S, PANDA_URDF, PandaModel,
+    READY_POSE_RAD, TCP_FROM_FLANGE_M, dls_solve, pose_error,
+};
+/// The URDF parser the model and the simulation use.
+pub use rapier3d_urdf::urdf_rs;

@@ -1,4 +1,16 @@
 //! Rapier3d simulations of CALVIN-like scenes A-D that implement the kisgmm environment contract.
-//!
-//! The scenes land with the simulation issue; this crate exists now so the dependency rule
-//! (sims depends on core and robots) holds from the start.
+mod convert;
+mod env;
+mod error;
+mod expert;
+mod layout;
+mod record;
+mod render;
+mod scene;
+
+pub use env::{DOOR_SUCCESS_RAD, DRAWER_SUCCESS_M, SimConfig, SimEnv, skill_gripper};
+pub use error::{Error, Result};
+pub use expert::ScriptedExpert;
+pub use layout::{Layout, SkillKind, TEXTURES, layouts_dir};
+pub use record::{dataset_info, record_demo};
+pub use render::{CameraModel, depth_to_rgb, write_png};

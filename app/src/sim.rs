@@ -1,0 +1,193 @@
+//! `kisgmm render`: pictures of the simulated scenes.
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use kisgmm_core::{Displacement, Env, ResetOptions};
+use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, depth_to_rgb, write_png};
+
+#[derive(Parser)]
+pub struct RenderArgs {
+    /// Scene name (A-D, from layouts/) or a layout file.
+    #[arg(long, default_value = "A")]
+    scene: String,
+    /// wrist or static.
+    #[arg(long, default_value = "static")]
+    camera: String,
+    /// none, easy, medium or hard.
+    #[arg(long, default_value = "none")]
+    displacement: String,
+    /// Which skill's start pose the arm takes.
+    #[arg(long, default_value = "drawer")]
+    skill: SkillKind,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Also write the depth image here.
+    #[arg(long)]
+    depth_out: Option<PathBuf>,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn render(a: RenderArgs) -> Result<()> {
+    let layout = Layout::load_scene(&a.scene)?;
+    let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
+    let opts = ResetOptions {
+        displacement: Displacement::from_level(&a.displacement)?,
+        ..ResetOptions::default()
+    };
+    env.reset(a.seed, &opts)?;
+    let cam = match a.camera.as_str() {
+        "wrist" => env.wrist_camera()?,
+        "static" => env.static_camera(),
+        other => anyhow::bail!("--camera {other}: expected wrist or static"),
+    };
+    let t = std::time::Instant::now();
+    let frame = env.render_camera(&cam)?;
+    let ms = t.elapsed().as_secs_f64() * 1e3;
+    crate::ensure_parent(&a.out)?;
+    let k = frame.intrinsics;
+    write_png(&a.out, k.width, k.height, &frame.rgb).with_context(|| format!("writing {}", a.out.display()))?;
+    if let Some(p) = &a.depth_out {
+        write_png(p, k.width, k.height, &depth_to_rgb(&frame.depth_m, cam.far_m as f32))?;
+    }
+    println!(
+        "wrote {} ({}x{} {} camera of scene {}, rendered in {ms:.1} ms)",
+        a.out.display(),
+        k.width,
+        k.height,
+        a.camera,
+        a.scene
+    );
+    Ok(())
+}
+
+#[derive(Parser)]
+pub struct RecordArgs {
+    #[arg(long, default_value = "A")]
+    scene: String,
+    #[arg(long)]
+    skill: SkillKind,
+    #[arg(long, default_value_t = 10)]
+    count: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Leave out the wrist RGB-D frames.
+    #[arg(long)]
+    no_images: bool,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `kisgmm demos record`: scripted expert demos, appended to a dataset.
+pub fn record(a: RecordArgs) -> Result<()> {
+    let layout = Layout::load_scene(&a.scene)?;
+    let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
+    let opts = ResetOptions {
+        render: !a.no_images,
+        ..ResetOptions::default()
+    };
+    let mut writer = kisgmm_core::DatasetWriter::open_or_create(&a.out, kisgmm_sims::dataset_info(&env, !a.no_images))?;
+    let bar = indicatif::ProgressBar::new(a.count as u64);
+    let (mut seed, mut failed) = (a.seed, 0usize);
+    let mut written = 0;
+    while written < a.count {
+        if failed > 10 * a.count.max(1) {
+            anyhow::bail!("the scripted expert failed {failed} times; is the layout reachable?");
+        }
+        match kisgmm_sims::record_demo(&mut env, seed, &opts)? {
+            Some(demo) => {
+                writer.append(&demo)?;
+                written += 1;
+                bar.inc(1);
+            }
+            None => failed += 1,
+        }
+        seed += 1;
+    }
+    bar.finish_and_clear();
+    println!(
+        "{}: {} {} demos of scene {} ({} expert failures skipped), {} in the dataset",
+        a.out.display(),
+        written,
+        a.skill,
+        a.scene,
+        failed,
+        writer.len()
+    );
+    Ok(())
+}
+
+#[derive(Parser)]
+pub struct EvalArgs {
+    #[arg(long, default_value = "A")]
+    scene: String,
+    #[arg(long)]
+    skill: SkillKind,
+    /// gmm (sac-gmm and kis-gmm arrive with refinement).
+    #[arg(long, default_value = "gmm")]
+    policy: String,
+    #[arg(long)]
+    skill_file: PathBuf,
+    #[arg(long, default_value_t = 50)]
+    trials: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// ground-truth or demo.
+    #[arg(long, default_value = "ground-truth")]
+    ref_point: kisgmm_core::RefPointSource,
+    /// none, easy, medium or hard.
+    #[arg(long, default_value = "none")]
+    displacement: String,
+    #[arg(long)]
+    json: bool,
+}
+
+/// `kisgmm eval`: success rate of a policy over seeded trials.
+pub fn eval(a: EvalArgs) -> Result<()> {
+    if a.policy != "gmm" {
+        anyhow::bail!(
+            "--policy {}: only gmm is available until SAC refinement lands",
+            a.policy
+        );
+    }
+    let skill = kisgmm_core::Skill::load(&a.skill_file)?;
+    let layout = Layout::load_scene(&a.scene)?;
+    let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
+    let mut policy = kisgmm_core::SkillPolicy::new(skill, a.ref_point, kisgmm_sims::skill_gripper(a.skill));
+    let opts = ResetOptions {
+        displacement: Displacement::from_level(&a.displacement)?,
+        ..ResetOptions::default()
+    };
+    let bar = indicatif::ProgressBar::new(a.trials as u64);
+    let mut ok = 0;
+    let report = kisgmm_core::evaluate(&mut env, &mut policy, a.trials, a.seed, &opts, &mut |r| {
+        ok += r.success as usize;
+        bar.inc(1);
+        bar.set_message(format!("{ok} successes"));
+    })?;
+    bar.finish_and_clear();
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "scene": a.scene, "skill": a.skill.name(), "policy": a.policy, "ref_point": a.ref_point,
+                "displacement": a.displacement, "seed": a.seed,
+                "success_rate": report.success_rate, "ci95": report.ci95, "trials": report.trials,
+            })
+        );
+    } else {
+        println!(
+            "{} {} in scene {} ({:?} reference point): {:.0}% of {} trials succeeded (95% CI {:.0}-{:.0}%)",
+            a.policy,
+            a.skill,
+            a.scene,
+            a.ref_point,
+            report.success_rate * 100.0,
+            a.trials,
+            report.ci95[0] * 100.0,
+            report.ci95[1] * 100.0
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,351 @@
+//! The simulated environment: a scene from a layout, the Panda under the shared Cartesian
+//! controller, 30 Hz control over 240 Hz physics, sparse success.
+use kisgmm_core::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use kisgmm_core::{Action, CameraFrame, CameraIntrinsics, Env, GripperCommand, Observation, ResetOptions, StepResult};
+use kisgmm_robots::{CartesianVelocityController, ControllerConfig, JointVector, PandaModel, READY_POSE_RAD};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use crate::error::{Error, Result};
+use crate::layout::{Layout, SkillKind};
+use crate::render::{CameraModel, RenderState, render};
+use crate::scene::{PHYSICS_HZ, Placement, Scene};
+
+/// Success thresholds.
+pub const DRAWER_SUCCESS_M: f64 = 0.12;
+pub const DOOR_SUCCESS_RAD: f64 = 0.5;
+
+/// Settings of a simulated environment.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    pub layout: Layout,
+    pub skill: SkillKind,
+    pub control_hz: f64,
+    pub substeps: usize,
+    pub max_steps: usize,
+    pub controller: ControllerConfig,
+}
+
+impl SimConfig {
+    /// 30 Hz control over 240 Hz physics (8 substeps), 64-step episodes.
+    pub fn new(layout: Layout, skill: SkillKind) -> Self {
+        SimConfig {
+            layout,
+            skill,
+            control_hz: PHYSICS_HZ / 8.0,
+            substeps: 8,
+            max_steps: 64,
+            controller: ControllerConfig::default(),
+        }
+    }
+}
+
+/// The gripper command each skill uses: every skill pushes or pulls with the fingers closed
+/// into one pad, so the handles can be short and a reference point a few centimetres off
+/// misses them.
+pub fn skill_gripper(_skill: SkillKind) -> GripperCommand {
+    GripperCommand::Close
+}
+
+/// A simulated scene behind the `Env` contract.
+pub struct SimEnv {
+    cfg: SimConfig,
+    model: PandaModel,
+    controller: CartesianVelocityController,
+    scene: Option<Scene>,
+    /// The orientation the TCP holds: pointing down, fingers opening along world x.
+    tcp_rot_in_world: UnitQuaternion<f64>,
+    render: bool,
+    steps: usize,
+    led_on: bool,
+    prev_button_depth: f64,
+    success: bool,
+    ref_point: Vector3<f64>,
+    gripper: GripperCommand,
+    /// Per-reset placement, for the static camera and tests.
+    placement: Placement,
+}
+
+impl SimEnv {
+    pub fn new(cfg: SimConfig) -> Result<Self> {
+        let model = PandaModel::new()?;
+        let controller = CartesianVelocityController::new(model.clone(), cfg.controller.clone());
+        // Pointing down like the ready pose, turned a quarter about z so the fingers open
+        // along world x (parallel to the handles) and the narrow side of the hand faces the desk.
+        let ready = model.base_from_tcp(&JointVector::from(READY_POSE_RAD));
+        let quarter = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
+        Ok(SimEnv {
+            cfg,
+            model,
+            controller,
+            scene: None,
+            tcp_rot_in_world: quarter * ready.rotation,
+            render: false,
+            steps: 0,
+            led_on: false,
+            prev_button_depth: 0.0,
+            success: false,
+            ref_point: Vector3::zeros(),
+            gripper: GripperCommand::Open,
+            placement: Placement::default(),
+        })
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+
+    fn scene(&self) -> Result<&Scene> {
+        self.scene
+            .as_ref()
+            .ok_or_else(|| Error::Scene("step before reset".into()))
+    }
+
+    /// The skill's reference point now (ground truth), with the object as placed at reset.
+    pub fn ground_truth_ref_point(&self) -> Vector3<f64> {
+        self.ref_point
+    }
+
+    /// Drawer opening (m), door angle (rad), button depth (m), LED state.
+    pub fn object_state(&self) -> Option<(f64, f64, f64, bool)> {
+        self.scene.as_ref().map(|s| {
+            (
+                s.drawer_opening_m(),
+                s.door_angle_rad(),
+                s.button_depth_m(),
+                self.led_on,
+            )
+        })
+    }
+
+    fn world_from_base(&self) -> Isometry3<f64> {
+        self.scene
+            .as_ref()
+            .map_or_else(Isometry3::identity, |s| s.robot.world_from_base)
+    }
+
+    /// The TCP pose in the world.
+    pub fn tcp_in_world(&self) -> Result<Isometry3<f64>> {
+        let s = self.scene()?;
+        let (q, _, _) = s.joint_state();
+        Ok(s.robot.world_from_base * self.model.base_from_tcp(&q))
+    }
+
+    /// The wrist camera model for the current arm pose.
+    pub fn wrist_camera(&self) -> Result<CameraModel> {
+        let tcp = self.tcp_in_world()?;
+        let w = &self.cfg.layout.cameras.wrist;
+        // The hand frame: the TCP frame moved back up to the flange.
+        let hand = tcp * Translation3::new(0.0, 0.0, -kisgmm_robots::TCP_FROM_FLANGE_M);
+        let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), w.tilt_deg.to_radians());
+        let world_from_camera = hand * Translation3::new(w.pos_in_hand[0], w.pos_in_hand[1], w.pos_in_hand[2]) * tilt;
+        Ok(CameraModel {
+            intrinsics: CameraIntrinsics::from_fov(w.width, w.height, w.fov_deg),
+            world_from_camera,
+            near_m: w.near_m,
+            far_m: w.far_m,
+        })
+    }
+
+    /// The static scene camera.
+    pub fn static_camera(&self) -> CameraModel {
+        let s = &self.cfg.layout.cameras.static_cam;
+        let off = self.placement.desk_offset;
+        let _ = off;
+        CameraModel::look_at(
+            CameraIntrinsics::from_fov(s.width, s.height, s.fov_deg),
+            Vector3::from(s.pos_in_world),
+            Vector3::from(s.look_at_in_world),
+            s.far_m,
+        )
+    }
+
+    /// Renders a camera.
+    pub fn render_camera(&self, cam: &CameraModel) -> Result<CameraFrame> {
+        Ok(render(
+            self.scene()?,
+            cam,
+            &RenderState {
+                led_on: self.led_on,
+                shadows: self.cfg.layout.lighting.shadows,
+            },
+        ))
+    }
+
+    fn observe(&self) -> Result<Observation> {
+        let s = self.scene()?;
+        let (q, qd, width) = s.joint_state();
+        let tcp = s.robot.world_from_base * self.model.base_from_tcp(&q);
+        let quat = tcp.rotation.quaternion();
+        let wrist = if self.render {
+            Some(self.render_camera(&self.wrist_camera()?)?)
+        } else {
+            None
+        };
+        Ok(Observation {
+            ee_pos_in_world: [tcp.translation.x, tcp.translation.y, tcp.translation.z],
+            ee_quat_in_world: [quat.i, quat.j, quat.k, quat.w],
+            joint_pos_rad: q.iter().copied().collect(),
+            joint_vel_rad_s: qd.iter().copied().collect(),
+            gripper_width_m: width,
+            wrist,
+            ref_point_in_world: Some([self.ref_point.x, self.ref_point.y, self.ref_point.z]),
+        })
+    }
+
+    fn finger_target(&self, g: GripperCommand) -> f64 {
+        match g {
+            GripperCommand::Open => self.model.finger_max_m,
+            GripperCommand::Close => 0.0,
+        }
+    }
+
+    fn anchor(parts: &crate::scene::Parts, skill: SkillKind) -> Vector3<f64> {
+        match skill {
+            SkillKind::Drawer => parts.drawer_handle,
+            SkillKind::Button => parts.button_top,
+            SkillKind::Door => parts.door_handle,
+        }
+    }
+
+    /// Joint positions for a start pose and the TCP orientation they reach: IK from the ready
+    /// pose turned like the target, from a few other seeds, and for the target turned half a
+    /// turn about the tool axis (the hand is symmetric) if that fails.
+    fn start_joints(&self, target: &Isometry3<f64>) -> Result<(JointVector, UnitQuaternion<f64>)> {
+        let mut last = None;
+        for half_turn in [false, true] {
+            let mut t = *target;
+            let mut seed = JointVector::from(READY_POSE_RAD);
+            seed[6] += std::f64::consts::FRAC_PI_2;
+            if half_turn {
+                t.rotation *= UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI);
+                seed[6] -= std::f64::consts::PI;
+            }
+            for (j1, j4) in [(0.0, 0.0), (0.6, 0.0), (-0.6, 0.0), (0.0, 0.5), (0.0, -0.5)] {
+                let mut s = seed;
+                s[0] += j1;
+                s[3] += j4;
+                match self.model.inverse_kinematics(&t, &s, 1e-3, 0.01) {
+                    Ok(q) => return Ok((q, t.rotation)),
+                    Err(e) => last = Some(e),
+                }
+            }
+        }
+        Err(last.map_or_else(|| Error::Scene("no start pose".into()), Error::from))
+    }
+
+    fn reset_impl(&mut self, seed: u64, options: &ResetOptions) -> Result<Observation> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let desk_offset = match options.displacement {
+            Some(d) => {
+                let dist = rng.gen_range(d.min_m..=d.max_m);
+                let angle = rng.gen_range(0.0..std::f64::consts::TAU);
+                Vector3::new(dist * angle.cos(), dist * angle.sin(), 0.0)
+            }
+            None => Vector3::zeros(),
+        };
+        let n = options.ref_point_noise_m;
+        let object_offset = if n > 0.0 {
+            Vector3::new(rng.gen_range(-n..=n), rng.gen_range(-n..=n), 0.0)
+        } else {
+            Vector3::zeros()
+        };
+        let placement = Placement {
+            desk_offset,
+            object_offset,
+            object: Some(self.cfg.skill),
+        };
+        // Where the skill's reference point will be, from a scene built with the arm at rest.
+        let ready = JointVector::from(READY_POSE_RAD);
+        let probe = Scene::build(&self.cfg.layout, &placement, &ready, self.model.finger_max_m * 2.0)?;
+        let sk = self.cfg.layout.skill(self.cfg.skill);
+        let ref_point = Self::anchor(&probe.parts, self.cfg.skill) + Vector3::from(sk.ref_point_offset_m);
+        // A start the arm cannot reach (rare, at the noise's tails) is drawn again.
+        let mut attempt = 0;
+        let (q0, start_rot_in_base) = loop {
+            let noise = Vector3::from_fn(|_, _| rng.sample::<f64, _>(StandardNormal) * options.start_noise_m);
+            let start = ref_point + Vector3::from(sk.start_offset_m) + noise;
+            let target = probe.robot.world_from_base.inverse()
+                * Isometry3::from_parts(Translation3::from(start), self.tcp_rot_in_world);
+            match self.start_joints(&target) {
+                Ok(found) => break found,
+                Err(e) if attempt >= 20 => return Err(e),
+                Err(_) => attempt += 1,
+            }
+        };
+        self.gripper = skill_gripper(self.cfg.skill);
+        let width = self.finger_target(self.gripper) * 2.0;
+        let mut scene = Scene::build(&self.cfg.layout, &placement, &q0, width)?;
+        // One settling step so the query pipeline sees every collider.
+        scene.drive(&self.model, &JointVector::zeros(), width / 2.0);
+        scene.world.step();
+        self.scene = Some(scene);
+        self.controller.reset_with_orientation(&q0, start_rot_in_base);
+        self.placement = placement;
+        self.render = options.render;
+        self.steps = 0;
+        self.led_on = false;
+        self.prev_button_depth = 0.0;
+        self.success = false;
+        self.ref_point = ref_point;
+        self.observe()
+    }
+
+    fn step_impl(&mut self, action: &Action) -> Result<StepResult> {
+        action.validate()?;
+        if self.scene.is_none() {
+            return Err(Error::Scene("step before reset".into()));
+        }
+        let base_from_world = self.world_from_base().inverse();
+        let v_base = base_from_world.rotation * Vector3::from(action.ee_vel_in_world);
+        let dt = 1.0 / (self.cfg.control_hz * self.cfg.substeps as f64);
+        let finger = self.finger_target(action.gripper);
+        for _ in 0..self.cfg.substeps {
+            let scene = self.scene.as_mut().ok_or_else(|| Error::Scene("no scene".into()))?;
+            let (q, _, _) = scene.joint_state();
+            let qd = self.controller.command(&q, &v_base, dt)?;
+            scene.drive(&self.model, &qd, finger);
+            scene.world.step();
+            let depth = scene.button_depth_m();
+            let switch = self.cfg.layout.button.switch_depth_m;
+            if self.prev_button_depth < switch && depth >= switch {
+                self.led_on = true;
+            }
+            self.prev_button_depth = depth;
+        }
+        self.steps += 1;
+        let scene = self.scene()?;
+        let success = match self.cfg.skill {
+            SkillKind::Drawer => scene.drawer_opening_m() > DRAWER_SUCCESS_M,
+            SkillKind::Door => scene.door_angle_rad() > DOOR_SUCCESS_RAD,
+            SkillKind::Button => self.led_on,
+        };
+        self.success |= success;
+        let observation = self.observe()?;
+        Ok(StepResult {
+            observation,
+            reward: if success { 1.0 } else { 0.0 },
+            success,
+            done: success || self.steps >= self.cfg.max_steps,
+        })
+    }
+}
+
+impl Env for SimEnv {
+    fn reset(&mut self, seed: u64, options: &ResetOptions) -> kisgmm_core::Result<Observation> {
+        Ok(self.reset_impl(seed, options)?)
+    }
+
+    fn step(&mut self, action: &Action) -> kisgmm_core::Result<StepResult> {
+        Ok(self.step_impl(action)?)
+    }
+
+    fn control_hz(&self) -> f64 {
+        self.cfg.control_hz
+    }
+
+    fn max_steps(&self) -> usize {
+        self.cfg.max_steps
+    }
+}

@@ -1,0 +1,117 @@
+//! Scripted experts: one per skill, driven by the ground-truth reference point, that work in
+//! every scene. They produce the demonstrations the GMM skills are fitted to.
+use kisgmm_core::nalgebra::{Rotation3, Vector3};
+use kisgmm_core::{Action, GripperCommand};
+
+use crate::env::skill_gripper;
+use crate::layout::{Layout, SkillKind};
+
+/// Follows waypoints placed relative to the reference point at a capped speed.
+#[derive(Clone, Debug)]
+pub struct ScriptedExpert {
+    waypoints: Vec<Vector3<f64>>,
+    /// Distance at which each waypoint counts as reached.
+    tolerances: Vec<f64>,
+    /// Whether the expert slows into each waypoint.
+    precise: Vec<bool>,
+    next: usize,
+    gripper: GripperCommand,
+    pub max_speed_m_s: f64,
+    pub gain_per_s: f64,
+}
+
+impl ScriptedExpert {
+    /// The expert for `skill` in `layout`, for a reference point at `ref_point_in_world`.
+    pub fn new(skill: SkillKind, layout: &Layout, ref_point_in_world: Vector3<f64>) -> Self {
+        let sk = layout.skill(skill);
+        // The object anchor (handle centre or button top) the waypoints are defined from.
+        let anchor = ref_point_in_world - Vector3::from(sk.ref_point_offset_m);
+        let (waypoints, tolerances) = match skill {
+            SkillKind::Drawer => {
+                // Fingertips down into the gap between the handle bar and the drawer front, then pull.
+                let gap = anchor + Vector3::new(0.0, layout.drawer.handle_standoff_m / 2.0, -0.02);
+                (
+                    vec![
+                        gap + Vector3::new(0.0, 0.0, 0.07),
+                        gap,
+                        gap + Vector3::new(0.0, -0.18, 0.0),
+                    ],
+                    vec![0.006, 0.005, 0.01],
+                )
+            }
+            SkillKind::Button => (
+                vec![
+                    anchor + Vector3::new(0.0, 0.0, 0.04),
+                    anchor + Vector3::new(0.0, 0.0, -0.03),
+                ],
+                vec![0.01, 0.004],
+            ),
+            SkillKind::Door => {
+                let d = &layout.door;
+                let handle_from_hinge =
+                    Vector3::new(d.handle_from_hinge_m, -d.thickness_m / 2.0 - d.handle_standoff_m, 0.0);
+                let hinge = anchor - handle_from_hinge;
+                let gap_local = Vector3::new(
+                    d.handle_from_hinge_m,
+                    -d.thickness_m / 2.0 - d.handle_standoff_m / 2.0,
+                    -0.02,
+                );
+                let mut w = vec![hinge + gap_local + Vector3::new(0.0, 0.0, 0.07), hinge + gap_local];
+                let mut tol = vec![0.006, 0.005];
+                for i in 1..=8 {
+                    let theta = 0.1 * i as f64;
+                    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), -theta);
+                    let mut p = r * Vector3::new(gap_local.x, gap_local.y, 0.0);
+                    p.z = gap_local.z;
+                    w.push(hinge + p);
+                    tol.push(0.02);
+                }
+                (w, tol)
+            }
+        };
+        let n = waypoints.len();
+        let precise = (0..n)
+            .map(|i| skill != SkillKind::Door || i < 2 || i + 1 == n)
+            .collect();
+        ScriptedExpert {
+            waypoints,
+            tolerances,
+            precise,
+            next: 0,
+            gripper: skill_gripper(skill),
+            max_speed_m_s: 0.4,
+            gain_per_s: 8.0,
+        }
+    }
+
+    pub fn waypoints(&self) -> &[Vector3<f64>] {
+        &self.waypoints
+    }
+
+    /// The command for the TCP at `ee_pos_in_world`.
+    pub fn act(&mut self, ee_pos_in_world: &Vector3<f64>) -> Action {
+        while self.next + 1 < self.waypoints.len()
+            && (self.waypoints[self.next] - ee_pos_in_world).norm() < self.tolerances[self.next]
+        {
+            self.next += 1;
+        }
+        let err = self.waypoints[self.next] - ee_pos_in_world;
+        // Proportional, capped: it slows into the precise waypoints (where the fingers must
+        // arrive where aimed); through the others (the door's arc) it keeps full speed.
+        let v = if self.precise[self.next] || err.norm() < 1e-9 {
+            err * self.gain_per_s
+        } else {
+            err.normalize() * self.max_speed_m_s
+        };
+        let n = v.norm();
+        let v = if n > self.max_speed_m_s {
+            v * (self.max_speed_m_s / n)
+        } else {
+            v
+        };
+        Action {
+            ee_vel_in_world: [v.x, v.y, v.z],
+            gripper: self.gripper,
+        }
+    }
+}

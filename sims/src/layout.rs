@@ -1,0 +1,464 @@
+//! Scene layouts: a complete description of a scene as data (`layouts/*.toml`). The format
+//! is documented in `layouts/README.md`; every file is validated on load.
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Procedural surface patterns the renderer knows.
+pub const TEXTURES: &[&str] = &["plain", "wood", "dark-wood", "light-wood", "marble", "checker"];
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Surface {
+    /// Linear RGB in [0, 1].
+    pub color: [f64; 3],
+    #[serde(default = "plain")]
+    pub texture: String,
+}
+
+fn plain() -> String {
+    "plain".into()
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotLayout {
+    pub base_pos_in_world: [f64; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeskLayout {
+    /// Centre of the desk's top face.
+    pub top_center_in_world: [f64; 3],
+    /// Width (x), depth (y), height (z) of the desk body.
+    pub size_m: [f64; 3],
+    pub surface: Surface,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DrawerLayout {
+    /// Centre of the closed drawer's front face.
+    pub front_center_in_world: [f64; 3],
+    /// Width (x), depth (y), height (z).
+    pub size_m: [f64; 3],
+    /// Opening range along -y.
+    pub travel_m: [f64; 2],
+    /// Force that resists motion (velocity control toward 0 with this force).
+    pub friction_n: f64,
+    /// Handle bar (length along x, radius) and how far it stands off the front.
+    pub handle_length_m: f64,
+    pub handle_radius_m: f64,
+    pub handle_standoff_m: f64,
+    pub surface: Surface,
+    pub handle_surface: Surface,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ButtonLayout {
+    /// Centre of the button's top face when released.
+    pub top_center_in_world: [f64; 3],
+    pub radius_m: f64,
+    pub travel_m: f64,
+    /// Spring stiffness pushing the button back up.
+    pub spring_n_per_m: f64,
+    /// The LED switches on when the button passes this depth on the way down.
+    pub switch_depth_m: f64,
+    pub led_center_in_world: [f64; 3],
+    pub led_radius_m: f64,
+    pub surface: Surface,
+    pub led_off_color: [f64; 3],
+    pub led_on_color: [f64; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DoorLayout {
+    /// The cabinet box on the desk: centre of its bottom face and size (x, y, z).
+    pub cabinet_bottom_center_in_world: [f64; 3],
+    pub cabinet_size_m: [f64; 3],
+    /// Opening range about the vertical hinge at the door's left edge (+z up; opens toward -y).
+    pub range_rad: [f64; 2],
+    /// Torque that resists motion.
+    pub friction_nm: f64,
+    pub thickness_m: f64,
+    pub handle_length_m: f64,
+    pub handle_radius_m: f64,
+    pub handle_standoff_m: f64,
+    /// Handle position from the hinge along the door's width.
+    pub handle_from_hinge_m: f64,
+    pub cabinet_surface: Surface,
+    pub surface: Surface,
+    pub handle_surface: Surface,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LightLayout {
+    /// Direction the light travels (from the light toward the scene).
+    pub direction: [f64; 3],
+    pub intensity: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LightingLayout {
+    pub ambient: f64,
+    pub shadows: bool,
+    pub lights: Vec<LightLayout>,
+    pub background: [f64; 3],
+    pub floor: Surface,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WristCameraLayout {
+    pub width: u32,
+    pub height: u32,
+    pub fov_deg: f64,
+    pub near_m: f64,
+    pub far_m: f64,
+    /// Camera position in the hand frame (hand z points along the fingers).
+    pub pos_in_hand: [f64; 3],
+    /// Tilt toward the fingers, about the hand's x axis.
+    pub tilt_deg: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StaticCameraLayout {
+    pub width: u32,
+    pub height: u32,
+    pub fov_deg: f64,
+    pub pos_in_world: [f64; 3],
+    pub look_at_in_world: [f64; 3],
+    pub far_m: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CamerasLayout {
+    pub wrist: WristCameraLayout,
+    #[serde(rename = "static")]
+    pub static_cam: StaticCameraLayout,
+}
+
+/// Where a skill's reference point lies on its object, and where its episodes start.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SkillLayout {
+    /// Offset of the reference point from the object's anchor (drawer: the handle centre;
+    /// button: the top centre; door: the handle centre), in the world frame.
+    pub ref_point_offset_m: [f64; 3],
+    /// Mean start of the TCP relative to the reference point.
+    pub start_offset_m: [f64; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SkillsLayout {
+    pub drawer: SkillLayout,
+    pub button: SkillLayout,
+    pub door: SkillLayout,
+}
+
+/// A complete scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Layout {
+    pub name: String,
+    pub description: String,
+    pub robot: RobotLayout,
+    pub desk: DeskLayout,
+    pub drawer: DrawerLayout,
+    pub button: ButtonLayout,
+    pub door: DoorLayout,
+    pub lighting: LightingLayout,
+    pub cameras: CamerasLayout,
+    pub skills: SkillsLayout,
+}
+
+/// Where scene files live: `KISGMM_LAYOUTS`, else `layouts/` in the working directory or
+/// one above it, else the checkout this binary was built from.
+pub fn layouts_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("KISGMM_LAYOUTS") {
+        return PathBuf::from(d);
+    }
+    for candidate in ["layouts", "../layouts"] {
+        let p = PathBuf::from(candidate);
+        if p.join("A.toml").exists() {
+            return p;
+        }
+    }
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../layouts"))
+}
+
+/// The skills a scene offers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SkillKind {
+    Drawer,
+    Button,
+    Door,
+}
+
+impl SkillKind {
+    pub const ALL: [SkillKind; 3] = [SkillKind::Drawer, SkillKind::Button, SkillKind::Door];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SkillKind::Drawer => "drawer",
+            SkillKind::Button => "button",
+            SkillKind::Door => "door",
+        }
+    }
+}
+
+impl std::str::FromStr for SkillKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        SkillKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| Error::Scene(format!("unknown skill `{s}` (drawer, button or door)")))
+    }
+}
+
+impl std::fmt::Display for SkillKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl Layout {
+    /// Reads and validates a layout file.
+    pub fn load(path: &Path) -> Result<Layout> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates layout text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Layout> {
+        let layout: Layout = toml::from_str(text).map_err(|e| Error::Layout {
+            path: path.to_path_buf(),
+            key: key_of_toml_error(text, &e),
+            problem: e.message().to_string(),
+        })?;
+        layout.validate(path)?;
+        Ok(layout)
+    }
+
+    /// The layout of a scene by name (`A` loads `A.toml` from [`layouts_dir`]) or by path.
+    pub fn load_scene(scene: &str) -> Result<Layout> {
+        let p = Path::new(scene);
+        if p.extension().is_some_and(|e| e == "toml") || p.components().count() > 1 {
+            return Self::load(p);
+        }
+        Self::load(&layouts_dir().join(format!("{scene}.toml")))
+    }
+
+    /// The skill's placement.
+    pub fn skill(&self, kind: SkillKind) -> &SkillLayout {
+        match kind {
+            SkillKind::Drawer => &self.skills.drawer,
+            SkillKind::Button => &self.skills.button,
+            SkillKind::Door => &self.skills.door,
+        }
+    }
+
+    fn validate(&self, path: &Path) -> Result<()> {
+        let bad = |key: &str, problem: String| Error::Layout {
+            path: PathBuf::from(path),
+            key: key.into(),
+            problem,
+        };
+        let positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("{v} must be a positive number")))
+            }
+        };
+        let finite = |key: &str, v: &[f64]| {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(bad(key, format!("{v:?} must be finite")))
+            }
+        };
+        let surface = |key: &str, s: &Surface| {
+            if s.color.iter().any(|c| !(0.0..=1.0).contains(c)) {
+                return Err(bad(
+                    &format!("{key}.color"),
+                    format!("{:?}: components must lie in [0, 1]", s.color),
+                ));
+            }
+            if !TEXTURES.contains(&s.texture.as_str()) {
+                return Err(bad(
+                    &format!("{key}.texture"),
+                    format!("`{}` is not one of {TEXTURES:?}", s.texture),
+                ));
+            }
+            Ok(())
+        };
+        let range = |key: &str, r: [f64; 2]| {
+            if r[0].is_finite() && r[1].is_finite() && r[0] < r[1] {
+                Ok(())
+            } else {
+                Err(bad(key, format!("{r:?} must be [low, high] with low < high")))
+            }
+        };
+        finite("robot.base_pos_in_world", &self.robot.base_pos_in_world)?;
+        finite("desk.top_center_in_world", &self.desk.top_center_in_world)?;
+        for (i, v) in self.desk.size_m.iter().enumerate() {
+            positive(&format!("desk.size_m[{i}]"), *v)?;
+        }
+        surface("desk.surface", &self.desk.surface)?;
+        let d = &self.drawer;
+        finite("drawer.front_center_in_world", &d.front_center_in_world)?;
+        for (i, v) in d.size_m.iter().enumerate() {
+            positive(&format!("drawer.size_m[{i}]"), *v)?;
+        }
+        range("drawer.travel_m", d.travel_m)?;
+        positive("drawer.friction_n", d.friction_n)?;
+        positive("drawer.handle_length_m", d.handle_length_m)?;
+        positive("drawer.handle_radius_m", d.handle_radius_m)?;
+        positive("drawer.handle_standoff_m", d.handle_standoff_m)?;
+        surface("drawer.surface", &d.surface)?;
+        surface("drawer.handle_surface", &d.handle_surface)?;
+        let b = &self.button;
+        finite("button.top_center_in_world", &b.top_center_in_world)?;
+        positive("button.radius_m", b.radius_m)?;
+        positive("button.travel_m", b.travel_m)?;
+        positive("button.spring_n_per_m", b.spring_n_per_m)?;
+        positive("button.switch_depth_m", b.switch_depth_m)?;
+        if b.switch_depth_m >= b.travel_m {
+            return Err(bad(
+                "button.switch_depth_m",
+                format!("{} must be less than travel_m {}", b.switch_depth_m, b.travel_m),
+            ));
+        }
+        positive("button.led_radius_m", b.led_radius_m)?;
+        surface("button.surface", &b.surface)?;
+        let door = &self.door;
+        finite(
+            "door.cabinet_bottom_center_in_world",
+            &door.cabinet_bottom_center_in_world,
+        )?;
+        for (i, v) in door.cabinet_size_m.iter().enumerate() {
+            positive(&format!("door.cabinet_size_m[{i}]"), *v)?;
+        }
+        range("door.range_rad", door.range_rad)?;
+        positive("door.friction_nm", door.friction_nm)?;
+        positive("door.thickness_m", door.thickness_m)?;
+        positive("door.handle_length_m", door.handle_length_m)?;
+        positive("door.handle_radius_m", door.handle_radius_m)?;
+        positive("door.handle_standoff_m", door.handle_standoff_m)?;
+        if !(door.handle_from_hinge_m > 0.0 && door.handle_from_hinge_m < door.cabinet_size_m[0]) {
+            return Err(bad(
+                "door.handle_from_hinge_m",
+                "must lie within the door's width".into(),
+            ));
+        }
+        surface("door.cabinet_surface", &door.cabinet_surface)?;
+        surface("door.surface", &door.surface)?;
+        surface("door.handle_surface", &door.handle_surface)?;
+        if !(0.0..=1.0).contains(&self.lighting.ambient) {
+            return Err(bad(
+                "lighting.ambient",
+                format!("{} must lie in [0, 1]", self.lighting.ambient),
+            ));
+        }
+        for (i, l) in self.lighting.lights.iter().enumerate() {
+            finite(&format!("lighting.lights[{i}].direction"), &l.direction)?;
+            if l.direction.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
+                return Err(bad(
+                    &format!("lighting.lights[{i}].direction"),
+                    "must not be zero".into(),
+                ));
+            }
+        }
+        surface("lighting.floor", &self.lighting.floor)?;
+        let w = &self.cameras.wrist;
+        if w.width == 0 || w.height == 0 {
+            return Err(bad("cameras.wrist.width", "image size must be positive".into()));
+        }
+        if !(w.fov_deg > 1.0 && w.fov_deg < 179.0) {
+            return Err(bad(
+                "cameras.wrist.fov_deg",
+                format!("{} is not a field of view", w.fov_deg),
+            ));
+        }
+        if !(w.near_m > 0.0 && w.far_m > w.near_m) {
+            return Err(bad("cameras.wrist.far_m", "need 0 < near_m < far_m".into()));
+        }
+        let s = &self.cameras.static_cam;
+        if s.width == 0 || s.height == 0 || !(s.fov_deg > 1.0 && s.fov_deg < 179.0) {
+            return Err(bad(
+                "cameras.static",
+                "image size and field of view must be positive".into(),
+            ));
+        }
+        for kind in SkillKind::ALL {
+            let sk = self.skill(kind);
+            finite(&format!("skills.{kind}.ref_point_offset_m"), &sk.ref_point_offset_m)?;
+            finite(&format!("skills.{kind}.start_offset_m"), &sk.start_offset_m)?;
+        }
+        Ok(())
+    }
+}
+
+/// The dotted key a TOML error points at, from its span.
+fn key_of_toml_error(text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message();
+    // serde's messages name the offending field: "missing field `x`", "unknown field `x`".
+    for marker in ["missing field `", "unknown field `", "duplicate field `"] {
+        if let Some(rest) = msg.split(marker).nth(1) {
+            if let Some(name) = rest.split('`').next() {
+                return with_table(text, e, name);
+            }
+        }
+    }
+    match e
+        .span()
+        .and_then(|s| text.get(s.start..))
+        .and_then(|t| t.lines().next())
+    {
+        Some(line) => {
+            let key = line
+                .split('=')
+                .next()
+                .unwrap_or(line)
+                .trim()
+                .trim_matches(|c| c == '[' || c == ']');
+            with_table(text, e, key)
+        }
+        None => "layout".into(),
+    }
+}
+
+/// Prefixes `key` with the [table] the error's span lies in (or starts with: a missing
+/// field's span is its whole table).
+fn with_table(text: &str, e: &toml::de::Error, key: &str) -> String {
+    let Some(span) = e.span() else { return key.to_string() };
+    let header = |l: &str| {
+        let l = l.trim();
+        (l.starts_with('[') && l.ends_with(']')).then(|| l.trim_matches(|c| c == '[' || c == ']').to_string())
+    };
+    let inside = text
+        .get(span.start..span.end)
+        .and_then(|t| t.lines().next())
+        .and_then(header);
+    let table = inside.or_else(|| text.get(..span.start).unwrap_or("").lines().rev().find_map(header));
+    match table {
+        Some(t) if t != key && !key.starts_with(&format!("{t}.")) => format!("{t}.{key}"),
+        _ => key.to_string(),
+    }
+}

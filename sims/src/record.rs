@@ -1,0 +1,73 @@
+//! Recording scripted demonstrations into the dataset format.
+use kisgmm_core::nalgebra::Vector3;
+use kisgmm_core::{CameraIntrinsics, DatasetInfo, Demo, Env, Observation, ResetOptions, WristFrames};
+
+use crate::env::SimEnv;
+use crate::error::Result;
+use crate::expert::ScriptedExpert;
+
+/// The dataset header for demos recorded in `env`'s scene; `images` adds the wrist camera.
+pub fn dataset_info(env: &SimEnv, images: bool) -> DatasetInfo {
+    let cfg = env.config();
+    let w = &cfg.layout.cameras.wrist;
+    DatasetInfo {
+        skill: cfg.skill.name().into(),
+        scene: cfg.layout.name.clone(),
+        control_hz: cfg.control_hz,
+        robot: "panda".into(),
+        camera: images.then(|| CameraIntrinsics::from_fov(w.width, w.height, w.fov_deg)),
+    }
+}
+
+/// Runs the scripted expert for one episode and returns the demo if it succeeded. With
+/// `options.render` the wrist RGB-D frames are recorded too.
+pub fn record_demo(env: &mut SimEnv, seed: u64, options: &ResetOptions) -> Result<Option<Demo>> {
+    let first = env.reset(seed, options)?;
+    let mut expert = ScriptedExpert::new(env.config().skill, &env.config().layout, env.ground_truth_ref_point());
+    let dt = 1.0 / env.control_hz();
+    let mut observations: Vec<Observation> = vec![first];
+    let mut success = false;
+    for _ in 0..env.max_steps() {
+        let p = Vector3::from(observations[observations.len() - 1].ee_pos_in_world);
+        let r = env.step(&expert.act(&p))?;
+        observations.push(r.observation);
+        if r.success {
+            success = true;
+            break;
+        }
+        if r.done {
+            break;
+        }
+    }
+    if !success {
+        return Ok(None);
+    }
+    let n = observations.len();
+    let ref_point = env.ground_truth_ref_point();
+    let wrist = if options.render {
+        let frames: Vec<_> = observations.iter().filter_map(|o| o.wrist.as_ref()).collect();
+        let k = frames.first().map(|f| f.intrinsics);
+        k.map(|k| WristFrames {
+            height: k.height as usize,
+            width: k.width as usize,
+            rgb: frames.iter().flat_map(|f| f.rgb.iter().copied()).collect(),
+            depth_m: frames.iter().flat_map(|f| f.depth_m.iter().copied()).collect(),
+            world_from_camera: frames.iter().map(|f| f.world_from_camera).collect(),
+        })
+    } else {
+        None
+    };
+    Ok(Some(Demo {
+        t_secs: (0..n).map(|i| i as f64 * dt).collect(),
+        ee_pos_in_world: observations.iter().map(|o| o.ee_pos_in_world).collect(),
+        ee_quat_in_world: observations.iter().map(|o| o.ee_quat_in_world).collect(),
+        gripper_width_m: observations.iter().map(|o| o.gripper_width_m).collect(),
+        n_joints: 7,
+        joint_pos_rad: observations
+            .iter()
+            .flat_map(|o| o.joint_pos_rad.iter().copied())
+            .collect(),
+        ref_point_in_world: [ref_point.x, ref_point.y, ref_point.z],
+        wrist,
+    }))
+}

@@ -1,0 +1,475 @@
+//! Builds a layout into a rapier3d world: the desk, the drawer on a prismatic joint, the
+//! spring-loaded button with its LED, the hinged cabinet door, the floor, and the URDF Panda
+//! as a multibody driven by joint motors.
+use std::path::Path;
+
+use kisgmm_core::nalgebra::{Isometry3, Vector3};
+#[cfg(test)]
+use kisgmm_robots::TCP_FROM_FLANGE_M;
+use kisgmm_robots::{ARM_DOF, JointVector, PANDA_URDF, PandaModel};
+use rapier3d::prelude::*;
+use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
+
+#[cfg(test)]
+use crate::convert::vec_from_rapier;
+use crate::convert::{pose_to_rapier, vec_to_rapier};
+use crate::error::{Error, Result};
+use crate::layout::{Layout, SkillKind, Surface};
+
+pub(crate) const PHYSICS_HZ: f64 = 240.0;
+
+const G_ROBOT: Group = Group::GROUP_1;
+const G_STATIC: Group = Group::GROUP_2;
+const G_OBJECT: Group = Group::GROUP_3;
+
+/// What a collider looks like to the renderer (its `user_data` indexes these).
+#[derive(Clone, Debug)]
+pub(crate) enum Material {
+    Surface(Surface),
+    Led,
+}
+
+/// Where the movable parts are and how to read them.
+#[derive(Clone, Debug)]
+pub(crate) struct Parts {
+    pub drawer: RigidBodyHandle,
+    pub drawer_closed_y: f64,
+    pub button: RigidBodyHandle,
+    pub button_top_z: f64,
+    pub door: RigidBodyHandle,
+    /// The door's hinge axis position (x, y) in the world.
+    pub door_hinge: Vector3<f64>,
+    /// Anchor points of each skill's object (handle centres, button top), at reset.
+    pub drawer_handle: Vector3<f64>,
+    pub button_top: Vector3<f64>,
+    pub door_handle: Vector3<f64>,
+}
+
+/// The robot inside the world.
+#[derive(Clone, Debug)]
+pub(crate) struct RobotParts {
+    pub arm: [MultibodyJointHandle; ARM_DOF],
+    pub fingers: [MultibodyJointHandle; 2],
+    pub world_from_base: Isometry3<f64>,
+}
+
+/// A built scene.
+pub(crate) struct Scene {
+    pub world: PhysicsWorld,
+    pub materials: Vec<Material>,
+    pub parts: Parts,
+    pub robot: RobotParts,
+    pub layout: Layout,
+}
+
+/// Per-episode placement of the scene.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Placement {
+    /// The desk and everything on it move by this (the displacement study).
+    pub desk_offset: Vector3<f64>,
+    /// The skill's object moves by this in addition (noise on the reference point).
+    pub object_offset: Vector3<f64>,
+    pub object: Option<SkillKind>,
+}
+
+fn groups(member: Group, filter: Group) -> InteractionGroups {
+    InteractionGroups::new(member, filter, InteractionTestMode::And)
+}
+
+fn v3(a: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+impl Scene {
+    pub fn build(layout: &Layout, placement: &Placement, q0: &JointVector, finger_open_m: f64) -> Result<Scene> {
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, 0.0, -9.8);
+        world.integration_parameters.dt = (1.0 / PHYSICS_HZ) as f32;
+        let mut materials: Vec<Material> = Vec::new();
+        let mut material = |m: Material| -> u128 {
+            materials.push(m);
+            (materials.len() - 1) as u128
+        };
+        let off = placement.desk_offset;
+        let obj = |k: SkillKind| {
+            if placement.object == Some(k) {
+                placement.object_offset
+            } else {
+                Vector3::zeros()
+            }
+        };
+
+        // Floor and desk (static).
+        let ground = world.insert_body(RigidBodyBuilder::fixed());
+        let floor_mat = material(Material::Surface(layout.lighting.floor.clone()));
+        world.insert_collider(
+            ColliderBuilder::cuboid(3.0, 3.0, 0.01)
+                .translation(Vector::new(0.0, 0.0, -0.01))
+                .collision_groups(groups(G_STATIC, G_ROBOT))
+                .user_data(floor_mat),
+            Some(ground),
+        );
+        let d = &layout.desk;
+        let top = v3(d.top_center_in_world) + off;
+        let desk_mat = material(Material::Surface(d.surface.clone()));
+        world.insert_collider(
+            ColliderBuilder::cuboid(
+                (d.size_m[0] / 2.0) as f32,
+                (d.size_m[1] / 2.0) as f32,
+                (d.size_m[2] / 2.0) as f32,
+            )
+            .translation(vec_to_rapier(&(top - Vector3::new(0.0, 0.0, d.size_m[2] / 2.0))))
+            .collision_groups(groups(G_STATIC, G_ROBOT))
+            .user_data(desk_mat),
+            Some(ground),
+        );
+
+        // Drawer: a box sliding out of the desk front along -y, handle bar along x.
+        let dr = &layout.drawer;
+        let front = v3(dr.front_center_in_world) + off + obj(SkillKind::Drawer);
+        let center = front + Vector3::new(0.0, dr.size_m[1] / 2.0 + 0.002, 0.0);
+        let drawer = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(vec_to_rapier(&center))
+                .can_sleep(false)
+                .enabled_rotations(false, false, false),
+        );
+        let drawer_mat = material(Material::Surface(dr.surface.clone()));
+        let handle_mat = material(Material::Surface(dr.handle_surface.clone()));
+        world.insert_collider(
+            ColliderBuilder::cuboid(
+                (dr.size_m[0] / 2.0) as f32,
+                (dr.size_m[1] / 2.0) as f32,
+                (dr.size_m[2] / 2.0) as f32,
+            )
+            .density(200.0)
+            .collision_groups(groups(G_OBJECT, G_ROBOT))
+            .user_data(drawer_mat),
+            Some(drawer),
+        );
+        let handle_local = Vector3::new(0.0, -dr.size_m[1] / 2.0 - 0.002 - dr.handle_standoff_m, 0.0);
+        world.insert_collider(
+            ColliderBuilder::capsule_x((dr.handle_length_m / 2.0) as f32, dr.handle_radius_m as f32)
+                .translation(vec_to_rapier(&handle_local))
+                .density(200.0)
+                .friction(0.3)
+                .collision_groups(groups(G_OBJECT, G_ROBOT))
+                .user_data(handle_mat),
+            Some(drawer),
+        );
+        for sx in [-1.0, 1.0] {
+            // The handle's two posts.
+            let post =
+                handle_local + Vector3::new(sx * dr.handle_length_m * 0.42, dr.handle_standoff_m / 2.0 + 0.001, 0.0);
+            world.insert_collider(
+                ColliderBuilder::cuboid(0.006, (dr.handle_standoff_m / 2.0) as f32, 0.006)
+                    .translation(vec_to_rapier(&post))
+                    .collision_groups(groups(G_OBJECT, G_ROBOT))
+                    .user_data(handle_mat),
+                Some(drawer),
+            );
+        }
+        let drawer_joint = PrismaticJointBuilder::new(Vector::new(0.0, -1.0, 0.0))
+            .local_anchor1(vec_to_rapier(&center))
+            .local_anchor2(Vector::ZERO)
+            .limits([dr.travel_m[0] as f32, dr.travel_m[1] as f32])
+            .motor_velocity(0.0, 1.0)
+            .motor_max_force(dr.friction_n as f32)
+            .motor_model(MotorModel::ForceBased);
+        world.insert_impulse_joint(ground, drawer, drawer_joint);
+
+        // Button: a cylinder on a vertical prismatic joint, pushed back up by a spring.
+        let b = &layout.button;
+        let btop = v3(b.top_center_in_world) + off + obj(SkillKind::Button);
+        let half_h = 0.0125;
+        let bcenter = btop - Vector3::new(0.0, 0.0, half_h);
+        let button = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(vec_to_rapier(&bcenter))
+                .can_sleep(false)
+                .enabled_rotations(false, false, false),
+        );
+        let button_mat = material(Material::Surface(b.surface.clone()));
+        world.insert_collider(
+            ColliderBuilder::cylinder(half_h as f32, b.radius_m as f32)
+                .rotation(Vector::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
+                .density(500.0)
+                .collision_groups(groups(G_OBJECT, G_ROBOT))
+                .user_data(button_mat),
+            Some(button),
+        );
+        let button_joint = PrismaticJointBuilder::new(Vector::new(0.0, 0.0, -1.0))
+            .local_anchor1(vec_to_rapier(&bcenter))
+            .local_anchor2(Vector::ZERO)
+            .limits([0.0, b.travel_m as f32])
+            .motor_position(0.0, b.spring_n_per_m as f32, 5.0)
+            .motor_model(MotorModel::ForceBased);
+        world.insert_impulse_joint(ground, button, button_joint);
+        let led_mat = material(Material::Led);
+        world.insert_collider(
+            ColliderBuilder::ball(b.led_radius_m as f32)
+                .translation(vec_to_rapier(
+                    &(v3(b.led_center_in_world) + off + obj(SkillKind::Button)),
+                ))
+                .collision_groups(groups(G_STATIC, G_ROBOT))
+                .user_data(led_mat),
+            Some(ground),
+        );
+
+        // Cabinet with a door hinged at its left edge; the handle bar runs along x.
+        let c = &layout.door;
+        let cab_bottom = v3(c.cabinet_bottom_center_in_world) + off + obj(SkillKind::Door);
+        let cs = c.cabinet_size_m;
+        let cab_mat = material(Material::Surface(c.cabinet_surface.clone()));
+        world.insert_collider(
+            ColliderBuilder::cuboid((cs[0] / 2.0) as f32, (cs[1] / 2.0) as f32, (cs[2] / 2.0) as f32)
+                .translation(vec_to_rapier(&(cab_bottom + Vector3::new(0.0, 0.0, cs[2] / 2.0))))
+                .collision_groups(groups(G_STATIC, G_ROBOT))
+                .user_data(cab_mat),
+            Some(ground),
+        );
+        let hinge = cab_bottom + Vector3::new(-cs[0] / 2.0, -cs[1] / 2.0 - c.thickness_m / 2.0 - 0.002, cs[2] / 2.0);
+        let door = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(vec_to_rapier(&hinge))
+                .can_sleep(false),
+        );
+        let door_mat = material(Material::Surface(c.surface.clone()));
+        let dhandle_mat = material(Material::Surface(c.handle_surface.clone()));
+        world.insert_collider(
+            ColliderBuilder::cuboid(
+                (cs[0] / 2.0 - 0.004) as f32,
+                (c.thickness_m / 2.0) as f32,
+                (cs[2] / 2.0 - 0.004) as f32,
+            )
+            .translation(Vector::new((cs[0] / 2.0) as f32, 0.0, 0.0))
+            .density(300.0)
+            .collision_groups(groups(G_OBJECT, G_ROBOT))
+            .user_data(door_mat),
+            Some(door),
+        );
+        let dhandle_local = Vector3::new(c.handle_from_hinge_m, -c.thickness_m / 2.0 - c.handle_standoff_m, 0.0);
+        world.insert_collider(
+            ColliderBuilder::capsule_x((c.handle_length_m / 2.0) as f32, c.handle_radius_m as f32)
+                .translation(vec_to_rapier(&dhandle_local))
+                .friction(0.3)
+                .collision_groups(groups(G_OBJECT, G_ROBOT))
+                .user_data(dhandle_mat),
+            Some(door),
+        );
+        for sx in [-1.0, 1.0] {
+            let post = dhandle_local + Vector3::new(sx * c.handle_length_m * 0.42, c.handle_standoff_m / 2.0, 0.0);
+            world.insert_collider(
+                ColliderBuilder::cuboid(0.006, (c.handle_standoff_m / 2.0) as f32, 0.006)
+                    .translation(vec_to_rapier(&post))
+                    .collision_groups(groups(G_OBJECT, G_ROBOT))
+                    .user_data(dhandle_mat),
+                Some(door),
+            );
+        }
+        // Hinge about +z; positive angles swing the free edge toward -y.
+        let door_joint = RevoluteJointBuilder::new(Vector::new(0.0, 0.0, -1.0))
+            .local_anchor1(vec_to_rapier(&hinge))
+            .local_anchor2(Vector::ZERO)
+            .limits([c.range_rad[0] as f32, c.range_rad[1] as f32])
+            .motor_velocity(0.0, 1.0)
+            .motor_max_force(c.friction_nm as f32)
+            .motor_model(MotorModel::ForceBased);
+        world.insert_impulse_joint(ground, door, door_joint);
+
+        let parts = Parts {
+            drawer,
+            drawer_closed_y: center.y,
+            button,
+            button_top_z: btop.z,
+            door,
+            door_hinge: hinge,
+            drawer_handle: center + handle_local,
+            button_top: btop,
+            door_handle: hinge + dhandle_local,
+        };
+        let robot_mat = material(Material::Surface(Surface {
+            color: [0.92, 0.92, 0.92],
+            texture: "plain".into(),
+        }));
+        let robot = insert_panda(&mut world, layout, q0, finger_open_m, robot_mat)?;
+        Ok(Scene {
+            world,
+            materials,
+            parts,
+            robot,
+            layout: layout.clone(),
+        })
+    }
+
+    /// Arm joint positions and velocities, and the finger opening (both fingers).
+    pub fn joint_state(&self) -> (JointVector, JointVector, f64) {
+        let mut q = JointVector::zeros();
+        let mut qd = JointVector::zeros();
+        for (i, h) in self.robot.arm.iter().enumerate() {
+            if let Some((mb, link)) = self.world.multibody_joints.get(*h) {
+                if let Some(l) = mb.link(link) {
+                    q[i] = l.joint().coords()[3] as f64;
+                    qd[i] = mb.joint_velocity(l)[0] as f64;
+                }
+            }
+        }
+        let mut width = 0.0;
+        for h in &self.robot.fingers {
+            if let Some((mb, link)) = self.world.multibody_joints.get(*h) {
+                if let Some(l) = mb.link(link) {
+                    width += l.joint().coords()[0] as f64;
+                }
+            }
+        }
+        (q, qd, width)
+    }
+
+    /// Sets the arm's motor velocity targets and the fingers' position targets.
+    pub fn drive(&mut self, model: &PandaModel, qd: &JointVector, finger_target_m: f64) {
+        for (i, h) in self.robot.arm.iter().enumerate() {
+            if let Some((mb, link)) = self.world.multibody_joints.get_mut(*h) {
+                if let Some(l) = mb.link_mut(link) {
+                    l.joint.data.set_motor_velocity(JointAxis::AngX, qd[i] as f32, 20000.0);
+                    l.joint
+                        .data
+                        .set_motor_max_force(JointAxis::AngX, model.max_torque_nm[i] as f32);
+                }
+            }
+        }
+        for h in &self.robot.fingers {
+            if let Some((mb, link)) = self.world.multibody_joints.get_mut(*h) {
+                if let Some(l) = mb.link_mut(link) {
+                    l.joint
+                        .data
+                        .set_motor_position(JointAxis::LinX, finger_target_m as f32, 2000.0, 100.0);
+                    l.joint.data.set_motor_max_force(JointAxis::LinX, 70.0);
+                }
+            }
+        }
+    }
+
+    /// How far the drawer is open (m).
+    pub fn drawer_opening_m(&self) -> f64 {
+        self.world
+            .bodies
+            .get(self.parts.drawer)
+            .map_or(0.0, |b| self.parts.drawer_closed_y - b.translation().y as f64)
+    }
+
+    /// How deep the button is pressed (m).
+    pub fn button_depth_m(&self) -> f64 {
+        self.world
+            .bodies
+            .get(self.parts.button)
+            .map_or(0.0, |b| self.parts.button_top_z - (b.translation().z as f64 + 0.0125))
+    }
+
+    /// How far the door is open (rad).
+    pub fn door_angle_rad(&self) -> f64 {
+        self.world.bodies.get(self.parts.door).map_or(0.0, |b| {
+            let x = b.rotation() * Vector::X;
+            -(x.y as f64).atan2(x.x as f64)
+        })
+    }
+
+    /// TCP pose in the world from the rapier hand body (for checks against the model).
+    #[cfg(test)]
+    pub fn tcp_from_bodies(&self) -> Option<Vector3<f64>> {
+        let hand = self
+            .world
+            .multibody_joints
+            .get(self.robot.fingers[0])
+            .and_then(|(mb, link)| mb.link(link).and_then(|l| l.parent_id()).and_then(|p| mb.link(p)))?
+            .rigid_body_handle();
+        let body = self.world.bodies.get(hand)?;
+        let p = body
+            .position()
+            .transform_point(Vector::new(0.0, 0.0, TCP_FROM_FLANGE_M as f32));
+        Some(vec_from_rapier(p))
+    }
+}
+
+fn insert_panda(
+    world: &mut PhysicsWorld,
+    layout: &Layout,
+    q0: &JointVector,
+    finger_m: f64,
+    mat: u128,
+) -> Result<RobotParts> {
+    let base = Isometry3::translation(
+        layout.robot.base_pos_in_world[0],
+        layout.robot.base_pos_in_world[1],
+        layout.robot.base_pos_in_world[2],
+    );
+    let mut opts = UrdfLoaderOptions {
+        create_colliders_from_collision_shapes: true,
+        create_colliders_from_visual_shapes: false,
+        apply_imported_mass_props: true,
+        make_roots_fixed: true,
+        enable_joint_collisions: false,
+        shift: pose_to_rapier(&base),
+        ..UrdfLoaderOptions::default()
+    };
+    opts.collider_blueprint = opts
+        .collider_blueprint
+        .collision_groups(groups(G_ROBOT, G_STATIC | G_OBJECT))
+        .friction(0.8)
+        .user_data(mat);
+    opts.rigid_body_blueprint = opts.rigid_body_blueprint.gravity_scale(0.0).can_sleep(false);
+    let (robot, urdf) = UrdfRobot::from_str(PANDA_URDF, opts, Path::new("."))
+        .map_err(|e| Error::Scene(format!("cannot load the Panda URDF: {e}")))?;
+    let joint_names: Vec<String> = robot
+        .joints
+        .iter()
+        .map(|j| urdf.joints[j.urdf_joint_index].name.clone())
+        .collect();
+    let handles = robot.insert_using_multibody_joints(
+        &mut world.bodies,
+        &mut world.colliders,
+        &mut world.multibody_joints,
+        UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
+    );
+    let find = |name: &str| -> Result<MultibodyJointHandle> {
+        joint_names
+            .iter()
+            .position(|n| n == name)
+            .and_then(|i| handles.joints[i].joint)
+            .ok_or_else(|| Error::Scene(format!("the Panda has no multibody joint `{name}`")))
+    };
+    let mut arm = Vec::with_capacity(ARM_DOF);
+    for i in 0..ARM_DOF {
+        arm.push(find(&format!("panda_joint{}", i + 1))?);
+    }
+    let arm: [MultibodyJointHandle; ARM_DOF] = arm.try_into().map_err(|_| Error::Scene("arm joints".into()))?;
+    let fingers = [find("panda_finger_joint1")?, find("panda_finger_joint2")?];
+    // Joints start at 0: move them to the start pose.
+    let dof_of = |h: &MultibodyJointHandle| {
+        world
+            .multibody_joints
+            .get(*h)
+            .and_then(|(m, link)| m.link(link))
+            .map(|l| l.assembly_id())
+    };
+    let arm_dofs: Vec<Option<usize>> = arm.iter().map(dof_of).collect();
+    let finger_dofs: Vec<Option<usize>> = fingers.iter().map(dof_of).collect();
+    if let Some((mb, _)) = world.multibody_joints.get_mut(arm[0]) {
+        let mut disp = vec![0.0f32; mb.ndofs()];
+        for (i, dof) in arm_dofs.iter().enumerate() {
+            if let Some(d) = dof {
+                disp[*d] = q0[i] as f32;
+            }
+        }
+        for d in finger_dofs.iter().flatten() {
+            disp[*d] = (finger_m / 2.0) as f32;
+        }
+        mb.apply_displacements(&disp);
+        mb.forward_kinematics(&world.bodies, true);
+        mb.update_rigid_bodies(&mut world.bodies, false);
+    }
+    Ok(RobotParts {
+        arm,
+        fingers,
+        world_from_base: base,
+    })
+}

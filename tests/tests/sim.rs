@@ -1,0 +1,217 @@
+//! The simulated scenes: physics behaviour, control, layouts, determinism, and GMM skills
+//! fitted on scripted demos in A, evaluated in A-D.
+use kisgmm_core::nalgebra::Vector3;
+use kisgmm_core::{
+    Action, Components, DatasetWriter, DemoDataset, Env, GripperCommand, RefPointSource, ResetOptions, Skill,
+    SkillFitConfig, SkillPolicy, evaluate,
+};
+use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, skill_gripper};
+
+fn env(scene: &str, skill: SkillKind) -> SimEnv {
+    SimEnv::new(SimConfig::new(Layout::load_scene(scene).unwrap(), skill)).unwrap()
+}
+
+fn hold() -> Action {
+    Action {
+        ee_vel_in_world: [0.0, 0.0, 0.0],
+        gripper: GripperCommand::Close,
+    }
+}
+
+#[test]
+fn the_arm_tracks_a_commanded_velocity_within_5_mm_over_1_s() {
+    for (skill, v) in [
+        (SkillKind::Drawer, [0.05, -0.04, 0.03]),
+        (SkillKind::Button, [-0.06, 0.02, -0.04]),
+    ] {
+        let mut e = env("A", skill);
+        let start = Vector3::from(e.reset(3, &ResetOptions::default()).unwrap().ee_pos_in_world);
+        let mut last = start;
+        for _ in 0..30 {
+            last = Vector3::from(e.step(&Action::velocity(v)).unwrap().observation.ee_pos_in_world);
+        }
+        let err = ((last - start) - Vector3::from(v)).norm();
+        assert!(err < 0.005, "{skill}: {err} m off after 1 s");
+    }
+}
+
+#[test]
+fn a_drawer_or_door_left_alone_stays_shut() {
+    for skill in [SkillKind::Drawer, SkillKind::Door] {
+        let mut e = env("A", skill);
+        e.reset(0, &ResetOptions::default()).unwrap();
+        for _ in 0..60 {
+            let r = e.step(&hold()).unwrap();
+            assert!(!r.success);
+        }
+        let (opening, angle, _, _) = e.object_state().unwrap();
+        assert!(
+            opening.abs() < 1e-3 && angle.abs() < 1e-2,
+            "{skill}: drawer {opening} m, door {angle} rad"
+        );
+    }
+}
+
+#[test]
+fn the_button_springs_back_and_switches_the_led_on_the_way_down() {
+    let mut e = env("A", SkillKind::Button);
+    let obs = e.reset(0, &ResetOptions::default()).unwrap();
+    let mut expert =
+        kisgmm_sims::ScriptedExpert::new(SkillKind::Button, &e.config().layout, e.ground_truth_ref_point());
+    let mut p = Vector3::from(obs.ee_pos_in_world);
+    let mut pressed = false;
+    for _ in 0..64 {
+        let r = e.step(&expert.act(&p)).unwrap();
+        p = Vector3::from(r.observation.ee_pos_in_world);
+        if r.success {
+            pressed = true;
+            break;
+        }
+    }
+    assert!(pressed, "the expert presses the button");
+    let (_, _, depth, led) = e.object_state().unwrap();
+    assert!(led && depth > 0.01, "pressed {depth} m, LED {led}");
+    // Lift away: the spring pushes the button back up.
+    for _ in 0..30 {
+        e.step(&Action {
+            ee_vel_in_world: [0.0, 0.0, 0.15],
+            gripper: GripperCommand::Close,
+        })
+        .unwrap();
+    }
+    let (_, _, depth, led) = e.object_state().unwrap();
+    assert!(depth < 0.002, "button still down {depth} m");
+    assert!(led, "the LED stays on once switched");
+}
+
+#[test]
+fn the_same_seed_gives_a_bit_identical_trajectory() {
+    let run = |seed: u64| {
+        let mut e = env("B", SkillKind::Drawer);
+        let opts = ResetOptions {
+            displacement: Some(kisgmm_core::Displacement::EASY),
+            ref_point_noise_m: 0.02,
+            ..ResetOptions::default()
+        };
+        let obs = e.reset(seed, &opts).unwrap();
+        let mut x = kisgmm_sims::ScriptedExpert::new(SkillKind::Drawer, &e.config().layout, e.ground_truth_ref_point());
+        let mut traj = vec![obs.clone()];
+        let mut p = Vector3::from(obs.ee_pos_in_world);
+        for _ in 0..40 {
+            let r = e.step(&x.act(&p)).unwrap();
+            p = Vector3::from(r.observation.ee_pos_in_world);
+            traj.push(r.observation);
+        }
+        traj
+    };
+    let (a, b, c) = (run(7), run(7), run(8));
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+}
+
+#[test]
+fn a_nan_action_is_an_error_not_a_panic() {
+    let mut e = env("A", SkillKind::Drawer);
+    e.reset(0, &ResetOptions::default()).unwrap();
+    assert!(e.step(&Action::velocity([f64::NAN, 0.0, 0.0])).is_err());
+    assert!(e.step(&hold()).is_ok(), "the env keeps working after refusing it");
+}
+
+#[test]
+fn a_malformed_layout_names_the_file_and_the_key() {
+    let text = std::fs::read_to_string(kisgmm_sims::layouts_dir().join("A.toml")).unwrap();
+    let cases = [
+        (
+            text.replace("travel_m = [0.0, 0.22]", "travel_m = [0.22, 0.0]"),
+            "drawer.travel_m",
+        ),
+        (
+            text.replace("friction_n = 4.0", "friction_n = -4.0"),
+            "drawer.friction_n",
+        ),
+        (
+            text.replacen("texture = \"dark-wood\"", "texture = \"velvet\"", 1),
+            "desk.surface.texture",
+        ),
+        (text.replace("fov_deg = 75.0", "fov_deg = 0.0"), "cameras.wrist.fov_deg"),
+        (text.replace("radius_m = 0.025\n", ""), "button.radius_m"),
+        (text.replace("[desk]\n", "[desk]\ncolour = 3\n"), "desk.colour"),
+    ];
+    for (bad, key) in cases {
+        let err = Layout::parse(&bad, std::path::Path::new("layouts/X.toml")).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("layouts/X.toml") && msg.contains(key),
+            "expected `{key}` in: {msg}"
+        );
+    }
+    for scene in ["A", "B", "C", "D"] {
+        Layout::load_scene(scene).unwrap();
+    }
+}
+
+/// Records 10 scripted demos in A, fits a skill, and returns it with its success rates.
+fn fitted_skill(skill: SkillKind, k: usize) -> Skill {
+    let dir = tempfile::tempdir().unwrap();
+    let mut e = env("A", skill);
+    let mut w = DatasetWriter::open_or_create(dir.path(), dataset_info(&e, false)).unwrap();
+    let mut seed = 0;
+    while w.len() < 10 {
+        if let Some(d) = record_demo(&mut e, seed, &ResetOptions::default()).unwrap() {
+            w.append(&d).unwrap();
+        }
+        seed += 1;
+        assert!(seed < 30, "the scripted {skill} expert fails too often");
+    }
+    let data = DemoDataset::load(dir.path()).unwrap();
+    let cfg = SkillFitConfig {
+        components: Components::Fixed(k),
+        ..SkillFitConfig::default()
+    };
+    Skill::fit(skill.name(), &data.demos, data.info.control_hz, &cfg)
+        .unwrap()
+        .0
+}
+
+fn success_rate(scene: &str, skill: SkillKind, s: &Skill, ref_point: RefPointSource, trials: usize) -> f64 {
+    let mut e = env(scene, skill);
+    let mut p = SkillPolicy::new(s.clone(), ref_point, skill_gripper(skill));
+    evaluate(&mut e, &mut p, trials, 0, &ResetOptions::default(), &mut |_| {})
+        .unwrap()
+        .success_rate
+}
+
+/// A in 50 trials at least `min_a`; B-D with their ground truth within 15 points of A; B-D
+/// with A's reference point mostly failing.
+fn check_skill(skill: SkillKind, k: usize, min_a: f64) {
+    let s = fitted_skill(skill, k);
+    let a = success_rate("A", skill, &s, RefPointSource::GroundTruth, 50);
+    assert!(a >= min_a, "{skill} in A: {a}");
+    for scene in ["B", "C", "D"] {
+        let gt = success_rate(scene, skill, &s, RefPointSource::GroundTruth, 30);
+        assert!(
+            gt >= a - 0.15,
+            "{skill} in {scene} with its ground truth: {gt} vs {a} in A"
+        );
+        let stale = success_rate(scene, skill, &s, RefPointSource::Demo, 30);
+        assert!(
+            stale <= 0.35,
+            "{skill} in {scene} anchored at A's reference point: {stale}"
+        );
+    }
+}
+
+#[test]
+fn gmm_drawer_skill_from_scripted_demos_transfers_with_its_reference_point() {
+    check_skill(SkillKind::Drawer, 6, 0.70);
+}
+
+#[test]
+fn gmm_button_skill_from_scripted_demos_transfers_with_its_reference_point() {
+    check_skill(SkillKind::Button, 3, 0.80);
+}
+
+#[test]
+fn gmm_door_skill_from_scripted_demos_transfers_with_its_reference_point() {
+    check_skill(SkillKind::Door, 7, 0.70);
+}
