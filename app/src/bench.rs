@@ -27,6 +27,17 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Simulation speed on one thread: env steps per second with and without the 84x84 wrist
+    /// RGB-D render, one physics substep, one wrist render (scripted drawer episodes in A).
+    Sim {
+        /// Env steps to time in each mode.
+        #[arg(long, default_value_t = 3000)]
+        steps: usize,
+        #[arg(long, default_value = "A")]
+        scene: String,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 pub fn run(cmd: Command) -> Result<()> {
@@ -37,6 +48,7 @@ pub fn run(cmd: Command) -> Result<()> {
             fits,
             json,
         } => bench_gmr(data, save_data, fits.max(1), json),
+        Command::Sim { steps, scene, json } => bench_sim(&scene, steps.max(64), json),
     }
 }
 
@@ -121,6 +133,62 @@ fn bench_gmr(data: Option<PathBuf>, save: Option<PathBuf>, fits: usize, json: bo
             cfg.restarts, fit.iterations
         );
         println!("mean log-likelihood per sample: {:.5}", fit.mean_log_likelihood);
+    }
+    Ok(())
+}
+
+/// Runs scripted drawer episodes until `steps` env steps are done; returns steps per second
+/// and the env's timing counters.
+fn run_steps(scene: &str, steps: usize, render: bool) -> Result<(f64, kisgmm_sims::StepTiming)> {
+    use kisgmm_core::nalgebra::Vector3;
+    use kisgmm_core::{Env, ResetOptions};
+    let layout = kisgmm_sims::Layout::load_scene(scene)?;
+    let skill = kisgmm_sims::SkillKind::Drawer;
+    let mut env = kisgmm_sims::SimEnv::new(kisgmm_sims::SimConfig::new(layout, skill))?;
+    let opts = ResetOptions {
+        render,
+        ..ResetOptions::default()
+    };
+    let (mut done, mut seed, mut busy) = (0, 0, std::time::Duration::ZERO);
+    while done < steps {
+        let obs = env.reset(seed, &opts)?;
+        seed += 1;
+        let mut expert = kisgmm_sims::ScriptedExpert::new(skill, &env.config().layout, env.ground_truth_ref_point());
+        let mut p = Vector3::from(obs.ee_pos_in_world);
+        let t = Instant::now();
+        for _ in 0..env.max_steps() {
+            let r = env.step(&expert.act(&p))?;
+            done += 1;
+            p = Vector3::from(r.observation.ee_pos_in_world);
+            if r.done || done >= steps {
+                break;
+            }
+        }
+        busy += t.elapsed();
+    }
+    Ok((done as f64 / busy.as_secs_f64(), env.timing()))
+}
+
+fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
+    let (with_render, t_render) = run_steps(scene, steps, true)?;
+    let (without, t_plain) = run_steps(scene, steps, false)?;
+    let substep_us = t_plain.physics_secs / t_plain.physics_substeps.max(1) as f64 * 1e6;
+    let render_us = t_render.render_secs / t_render.renders.max(1) as f64 * 1e6;
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "bench": "sim", "scene": scene, "steps": steps, "threads": 1,
+                "env_steps_per_s_render": with_render,
+                "env_steps_per_s_norender": without,
+                "physics_substep_us": substep_us,
+                "render_wrist_us": render_us,
+            })
+        );
+    } else {
+        println!("env steps/s with the 84x84 wrist RGB-D render: {with_render:.0}");
+        println!("env steps/s without rendering: {without:.0}");
+        println!("one physics substep (240 Hz): {substep_us:.1} us; one wrist render: {render_us:.0} us");
     }
     Ok(())
 }

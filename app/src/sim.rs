@@ -37,19 +37,21 @@ pub fn render(a: RenderArgs) -> Result<()> {
         ..ResetOptions::default()
     };
     env.reset(a.seed, &opts)?;
-    let cam = match a.camera.as_str() {
-        "wrist" => env.wrist_camera()?,
-        "static" => env.static_camera(),
+    let t = std::time::Instant::now();
+    let (frame, far_m) = match a.camera.as_str() {
+        "wrist" => (env.render_wrist()?, env.wrist_camera()?.far_m),
+        "static" => {
+            let cam = env.static_camera();
+            (env.render_camera(&cam)?, cam.far_m)
+        }
         other => anyhow::bail!("--camera {other}: expected wrist or static"),
     };
-    let t = std::time::Instant::now();
-    let frame = env.render_camera(&cam)?;
     let ms = t.elapsed().as_secs_f64() * 1e3;
     crate::ensure_parent(&a.out)?;
     let k = frame.intrinsics;
     write_png(&a.out, k.width, k.height, &frame.rgb).with_context(|| format!("writing {}", a.out.display()))?;
     if let Some(p) = &a.depth_out {
-        write_png(p, k.width, k.height, &depth_to_rgb(&frame.depth_m, cam.far_m as f32))?;
+        write_png(p, k.width, k.height, &depth_to_rgb(&frame.depth_m, far_m as f32))?;
     }
     println!(
         "wrote {} ({}x{} {} camera of scene {}, rendered in {ms:.1} ms)",

@@ -1,11 +1,12 @@
 //! Conversions between the engine's f64 nalgebra types and rapier's f32 glam types.
-use kisgmm_core::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use kisgmm_core::nalgebra::{Isometry3, Vector3};
 use rapier3d::math::{Pose, Rotation, Vector};
 
 pub(crate) fn vec_to_rapier(v: &Vector3<f64>) -> Vector {
     Vector::new(v.x as f32, v.y as f32, v.z as f32)
 }
 
+#[cfg(test)]
 pub(crate) fn vec_from_rapier(v: Vector) -> Vector3<f64> {
     Vector3::new(v.x as f64, v.y as f64, v.z as f64)
 }
@@ -16,16 +17,4 @@ pub(crate) fn pose_to_rapier(p: &Isometry3<f64>) -> Pose {
         vec_to_rapier(&p.translation.vector),
         Rotation::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32).normalize(),
     )
-}
-
-pub(crate) fn pose_from_rapier(p: &Pose) -> Isometry3<f64> {
-    let r = p.rotation;
-    Isometry3::from_parts(
-        Translation3::from(vec_from_rapier(p.translation)),
-        UnitQuaternion::from_quaternion(Quaternion::new(r.w as f64, r.x as f64, r.y as f64, r.z as f64)),
-    )
-}
-
-pub(crate) fn arr(v: &Vector3<f64>) -> [f64; 3] {
-    [v.x, v.y, v.z]
 }

@@ -65,6 +65,16 @@ pub struct SimEnv {
     gripper: GripperCommand,
     /// Per-reset placement, for the static camera and tests.
     placement: Placement,
+    timing: StepTiming,
+}
+
+/// Where the time of the steps so far went (one thread).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepTiming {
+    pub physics_substeps: u64,
+    pub physics_secs: f64,
+    pub renders: u64,
+    pub render_secs: f64,
 }
 
 impl SimEnv {
@@ -89,7 +99,13 @@ impl SimEnv {
             ref_point: Vector3::zeros(),
             gripper: GripperCommand::Open,
             placement: Placement::default(),
+            timing: StepTiming::default(),
         })
+    }
+
+    /// Time spent in physics substeps and wrist renders since the env was made.
+    pub fn timing(&self) -> StepTiming {
+        self.timing
     }
 
     pub fn config(&self) -> &SimConfig {
@@ -161,25 +177,39 @@ impl SimEnv {
         )
     }
 
-    /// Renders a camera.
+    /// Renders the static camera (everything, with the layout's shadows).
     pub fn render_camera(&self, cam: &CameraModel) -> Result<CameraFrame> {
+        self.render_with(cam, self.cfg.layout.lighting.shadows, false)
+    }
+
+    /// Renders the wrist camera (without the arm it rides on; shadows as its layout says).
+    pub fn render_wrist(&self) -> Result<CameraFrame> {
+        self.render_with(&self.wrist_camera()?, self.cfg.layout.cameras.wrist.shadows, true)
+    }
+
+    fn render_with(&self, cam: &CameraModel, shadows: bool, hide_arm: bool) -> Result<CameraFrame> {
         Ok(render(
             self.scene()?,
             cam,
             &RenderState {
                 led_on: self.led_on,
-                shadows: self.cfg.layout.lighting.shadows,
+                shadows,
+                hide_arm,
             },
         ))
     }
 
-    fn observe(&self) -> Result<Observation> {
+    fn observe(&mut self) -> Result<Observation> {
         let s = self.scene()?;
         let (q, qd, width) = s.joint_state();
         let tcp = s.robot.world_from_base * self.model.base_from_tcp(&q);
         let quat = tcp.rotation.quaternion();
         let wrist = if self.render {
-            Some(self.render_camera(&self.wrist_camera()?)?)
+            let t = std::time::Instant::now();
+            let frame = self.render_wrist()?;
+            self.timing.renders += 1;
+            self.timing.render_secs += t.elapsed().as_secs_f64();
+            Some(frame)
         } else {
             None
         };
@@ -306,7 +336,10 @@ impl SimEnv {
             let (q, _, _) = scene.joint_state();
             let qd = self.controller.command(&q, &v_base, dt)?;
             scene.drive(&self.model, &qd, finger);
+            let t = std::time::Instant::now();
             scene.world.step();
+            self.timing.physics_secs += t.elapsed().as_secs_f64();
+            self.timing.physics_substeps += 1;
             let depth = scene.button_depth_m();
             let switch = self.cfg.layout.button.switch_depth_m;
             if self.prev_button_depth < switch && depth >= switch {

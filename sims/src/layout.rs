@@ -124,8 +124,10 @@ pub struct WristCameraLayout {
     pub far_m: f64,
     /// Camera position in the hand frame (hand z points along the fingers).
     pub pos_in_hand: [f64; 3],
-    /// Tilt toward the fingers, about the hand's x axis.
+    /// Tilt of the view about the hand's y axis (positive turns it toward the fingers).
     pub tilt_deg: f64,
+    /// Cast shadow rays too (twice the rays).
+    pub shadows: bool,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

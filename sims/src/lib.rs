@@ -8,7 +8,7 @@ mod record;
 mod render;
 mod scene;
 
-pub use env::{DOOR_SUCCESS_RAD, DRAWER_SUCCESS_M, SimConfig, SimEnv, skill_gripper};
+pub use env::{DOOR_SUCCESS_RAD, DRAWER_SUCCESS_M, SimConfig, SimEnv, StepTiming, skill_gripper};
 pub use error::{Error, Result};
 pub use expert::ScriptedExpert;
 pub use layout::{Layout, SkillKind, TEXTURES, layouts_dir};

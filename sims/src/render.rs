@@ -92,10 +92,12 @@ fn texture(name: &str, p: Vector) -> f32 {
     }
 }
 
-/// What the renderer needs beyond the scene: the LED state and the lighting switches.
+/// What the renderer needs beyond the scene: the LED state and the camera's switches.
 pub(crate) struct RenderState {
     pub led_on: bool,
     pub shadows: bool,
+    /// Leave the arm's links out (the wrist camera, which rides on the arm, never sees them).
+    pub hide_arm: bool,
 }
 
 /// Renders an RGB-D frame of the scene.
@@ -104,7 +106,16 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
     let (w, h) = (k.width as usize, k.height as usize);
     let mut rgb = vec![0u8; w * h * 3];
     let mut depth_m = vec![0.0f32; w * h];
-    let qp = scene.world.query_pipeline();
+    let filter = if state.hide_arm {
+        QueryFilter::default().groups(InteractionGroups::new(
+            Group::ALL,
+            !crate::scene::G_ARM,
+            InteractionTestMode::And,
+        ))
+    } else {
+        QueryFilter::default()
+    };
+    let qp = scene.world.query_pipeline_with_filter(filter);
     let rot = cam.world_from_camera.rotation.to_rotation_matrix();
     let origin = vec_to_rapier(&cam.world_from_camera.translation.vector);
     let light = &scene.layout.lighting;
@@ -128,7 +139,16 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
             let dir = vec_to_rapier(&(rot * dir_cam));
             let ray = Ray::new(origin + dir * cam.near_m as f32, dir);
             let idx = v * w + u;
-            let color = match qp.cast_ray_and_get_normal(&ray, (cam.far_m - cam.near_m) as f32, true) {
+            // The nearest hit first, then the normal from that one collider.
+            let nearest = qp
+                .cast_ray(&ray, (cam.far_m - cam.near_m) as f32, true)
+                .and_then(|(handle, _)| {
+                    let c = &scene.world.colliders[handle];
+                    c.shape()
+                        .cast_ray_and_get_normal(c.position(), &ray, (cam.far_m - cam.near_m) as f32, true)
+                        .map(|hit| (handle, hit))
+                });
+            let color = match nearest {
                 Some((handle, hit)) => {
                     depth_m[idx] = hit.time_of_impact + cam.near_m as f32;
                     let point = ray.point_at(hit.time_of_impact);

@@ -21,6 +21,8 @@ pub(crate) const PHYSICS_HZ: f64 = 240.0;
 const G_ROBOT: Group = Group::GROUP_1;
 const G_STATIC: Group = Group::GROUP_2;
 const G_OBJECT: Group = Group::GROUP_3;
+/// The arm's links (not the hand and fingers): the wrist camera does not render them.
+pub(crate) const G_ARM: Group = Group::GROUP_4;
 
 /// What a collider looks like to the renderer (its `user_data` indexes these).
 #[derive(Clone, Debug)]
@@ -37,8 +39,6 @@ pub(crate) struct Parts {
     pub button: RigidBodyHandle,
     pub button_top_z: f64,
     pub door: RigidBodyHandle,
-    /// The door's hinge axis position (x, y) in the world.
-    pub door_hinge: Vector3<f64>,
     /// Anchor points of each skill's object (handle centres, button top), at reset.
     pub drawer_handle: Vector3<f64>,
     pub button_top: Vector3<f64>,
@@ -105,7 +105,7 @@ impl Scene {
         world.insert_collider(
             ColliderBuilder::cuboid(3.0, 3.0, 0.01)
                 .translation(Vector::new(0.0, 0.0, -0.01))
-                .collision_groups(groups(G_STATIC, G_ROBOT))
+                .collision_groups(groups(G_STATIC, G_ROBOT | G_ARM))
                 .user_data(floor_mat),
             Some(ground),
         );
@@ -119,7 +119,7 @@ impl Scene {
                 (d.size_m[2] / 2.0) as f32,
             )
             .translation(vec_to_rapier(&(top - Vector3::new(0.0, 0.0, d.size_m[2] / 2.0))))
-            .collision_groups(groups(G_STATIC, G_ROBOT))
+            .collision_groups(groups(G_STATIC, G_ROBOT | G_ARM))
             .user_data(desk_mat),
             Some(ground),
         );
@@ -143,7 +143,7 @@ impl Scene {
                 (dr.size_m[2] / 2.0) as f32,
             )
             .density(200.0)
-            .collision_groups(groups(G_OBJECT, G_ROBOT))
+            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
             .user_data(drawer_mat),
             Some(drawer),
         );
@@ -153,7 +153,7 @@ impl Scene {
                 .translation(vec_to_rapier(&handle_local))
                 .density(200.0)
                 .friction(0.3)
-                .collision_groups(groups(G_OBJECT, G_ROBOT))
+                .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
                 .user_data(handle_mat),
             Some(drawer),
         );
@@ -164,7 +164,7 @@ impl Scene {
             world.insert_collider(
                 ColliderBuilder::cuboid(0.006, (dr.handle_standoff_m / 2.0) as f32, 0.006)
                     .translation(vec_to_rapier(&post))
-                    .collision_groups(groups(G_OBJECT, G_ROBOT))
+                    .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
                     .user_data(handle_mat),
                 Some(drawer),
             );
@@ -194,7 +194,7 @@ impl Scene {
             ColliderBuilder::cylinder(half_h as f32, b.radius_m as f32)
                 .rotation(Vector::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
                 .density(500.0)
-                .collision_groups(groups(G_OBJECT, G_ROBOT))
+                .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
                 .user_data(button_mat),
             Some(button),
         );
@@ -211,7 +211,7 @@ impl Scene {
                 .translation(vec_to_rapier(
                     &(v3(b.led_center_in_world) + off + obj(SkillKind::Button)),
                 ))
-                .collision_groups(groups(G_STATIC, G_ROBOT))
+                .collision_groups(groups(G_STATIC, G_ROBOT | G_ARM))
                 .user_data(led_mat),
             Some(ground),
         );
@@ -224,7 +224,7 @@ impl Scene {
         world.insert_collider(
             ColliderBuilder::cuboid((cs[0] / 2.0) as f32, (cs[1] / 2.0) as f32, (cs[2] / 2.0) as f32)
                 .translation(vec_to_rapier(&(cab_bottom + Vector3::new(0.0, 0.0, cs[2] / 2.0))))
-                .collision_groups(groups(G_STATIC, G_ROBOT))
+                .collision_groups(groups(G_STATIC, G_ROBOT | G_ARM))
                 .user_data(cab_mat),
             Some(ground),
         );
@@ -244,7 +244,7 @@ impl Scene {
             )
             .translation(Vector::new((cs[0] / 2.0) as f32, 0.0, 0.0))
             .density(300.0)
-            .collision_groups(groups(G_OBJECT, G_ROBOT))
+            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
             .user_data(door_mat),
             Some(door),
         );
@@ -253,7 +253,7 @@ impl Scene {
             ColliderBuilder::capsule_x((c.handle_length_m / 2.0) as f32, c.handle_radius_m as f32)
                 .translation(vec_to_rapier(&dhandle_local))
                 .friction(0.3)
-                .collision_groups(groups(G_OBJECT, G_ROBOT))
+                .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
                 .user_data(dhandle_mat),
             Some(door),
         );
@@ -262,7 +262,7 @@ impl Scene {
             world.insert_collider(
                 ColliderBuilder::cuboid(0.006, (c.handle_standoff_m / 2.0) as f32, 0.006)
                     .translation(vec_to_rapier(&post))
-                    .collision_groups(groups(G_OBJECT, G_ROBOT))
+                    .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
                     .user_data(dhandle_mat),
                 Some(door),
             );
@@ -283,7 +283,6 @@ impl Scene {
             button,
             button_top_z: btop.z,
             door,
-            door_hinge: hinge,
             drawer_handle: center + handle_local,
             button_top: btop,
             door_handle: hinge + dhandle_local,
@@ -407,6 +406,8 @@ fn insert_panda(
         create_colliders_from_visual_shapes: false,
         apply_imported_mass_props: true,
         make_roots_fixed: true,
+        // The flange frame carries no geometry: fold it into link 7 (one multibody link less).
+        squeeze_empty_fixed_links: true,
         enable_joint_collisions: false,
         shift: pose_to_rapier(&base),
         ..UrdfLoaderOptions::default()
@@ -419,6 +420,11 @@ fn insert_panda(
     opts.rigid_body_blueprint = opts.rigid_body_blueprint.gravity_scale(0.0).can_sleep(false);
     let (robot, urdf) = UrdfRobot::from_str(PANDA_URDF, opts, Path::new("."))
         .map_err(|e| Error::Scene(format!("cannot load the Panda URDF: {e}")))?;
+    let link_names: Vec<String> = robot
+        .links
+        .iter()
+        .map(|l| urdf.links[l.urdf_link_index].name.clone())
+        .collect();
     let joint_names: Vec<String> = robot
         .joints
         .iter()
@@ -430,6 +436,23 @@ fn insert_panda(
         &mut world.multibody_joints,
         UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
     );
+    // Capsules instead of the URDF's cylinders: parry casts rays and computes contacts for
+    // capsules in closed form, for cylinders only iteratively (GJK), which costs far more.
+    // The arm's links join their own group.
+    for (link, name) in handles.links.iter().zip(&link_names) {
+        let arm_link = name.starts_with("panda_link");
+        for c in &link.colliders {
+            if let Some(col) = world.colliders.get_mut(c.handle) {
+                if arm_link {
+                    col.set_collision_groups(groups(G_ARM, G_STATIC | G_OBJECT));
+                }
+                if let Some(cyl) = col.shape().as_cylinder() {
+                    let (h, r) = (cyl.half_height, cyl.radius);
+                    col.set_shape(SharedShape::capsule_y((h - r).max(0.005), r));
+                }
+            }
+        }
+    }
     let find = |name: &str| -> Result<MultibodyJointHandle> {
         joint_names
             .iter()
