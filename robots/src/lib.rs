@@ -1,7 +1,7 @@
 //! Robot models for kisgmm: the URDF Panda, its kinematics and Cartesian controller, and the real robot behind the same contract.
 //!
-//! The real robot (over the FCI) arrives with the real-robot work; the simulation uses the
-//! same model and controller.
+//! The simulation drives its Panda through this model and controller; the real robot (over
+//! the FCI) will too.
 mod controller;
 mod error;
 mod panda;

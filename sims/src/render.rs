@@ -78,11 +78,11 @@ fn texture(name: &str, p: Vector) -> f32 {
             let wobble = noise3(p * 6.0) * 2.5 + noise3(p * 23.0) * 0.6;
             let r = ((p.y + 0.31) * (p.y + 0.31) + (p.z + 0.53) * (p.z + 0.53)).sqrt() * freq + wobble * 3.0;
             let ring = 0.5 + 0.5 * r.sin();
-            1.0 - contrast + contrast * ring.powf(3.0) + (noise3(p * Vector::new(4.0, 60.0, 60.0)) - 0.5) * 0.08
+            1.0 - contrast + contrast * ring * ring * ring + (noise3(p * Vector::new(4.0, 60.0, 60.0)) - 0.5) * 0.08
         }
         "marble" => {
             let t = (p.x + p.y + p.z) * 12.0 + noise3(p * 8.0) * 6.0 + noise3(p * 30.0) * 1.5;
-            0.85 + 0.15 * (t.sin() * 0.5 + 0.5).powf(0.5)
+            0.85 + 0.15 * (t.sin() * 0.5 + 0.5).sqrt()
         }
         "checker" => {
             let c = ((p.x / 0.25).floor() as i64 + (p.y / 0.25).floor() as i64).rem_euclid(2);
@@ -100,8 +100,20 @@ pub(crate) struct RenderState {
     pub hide_arm: bool,
 }
 
+/// Entries of the linear-to-display gamma table.
+const GAMMA_STEPS: usize = 4096;
+
+/// Linear intensity in [0, 1] to an 8-bit display value (gamma 2.2), tabulated.
+fn gamma_table() -> &'static [u8; GAMMA_STEPS] {
+    static TABLE: std::sync::OnceLock<[u8; GAMMA_STEPS]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        std::array::from_fn(|i| ((i as f32 / (GAMMA_STEPS - 1) as f32).powf(1.0 / 2.2) * 255.0 + 0.5) as u8)
+    })
+}
+
 /// Renders an RGB-D frame of the scene.
 pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> CameraFrame {
+    let gamma = gamma_table();
     let k = cam.intrinsics;
     let (w, h) = (k.width as usize, k.height as usize);
     let mut rgb = vec![0u8; w * h * 3];
@@ -189,8 +201,7 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
                 None => bg,
             };
             for c in 0..3 {
-                // Linear to display gamma.
-                rgb[idx * 3 + c] = (color[c].clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0 + 0.5) as u8;
+                rgb[idx * 3 + c] = gamma[(color[c].clamp(0.0, 1.0) * (GAMMA_STEPS - 1) as f32 + 0.5) as usize];
             }
         }
     }

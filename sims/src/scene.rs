@@ -17,6 +17,7 @@ use crate::error::{Error, Result};
 use crate::layout::{Layout, SkillKind, Surface};
 
 pub(crate) const PHYSICS_HZ: f64 = 240.0;
+const SOLVER_ITERATIONS: usize = 2;
 
 const G_ROBOT: Group = Group::GROUP_1;
 const G_STATIC: Group = Group::GROUP_2;
@@ -85,6 +86,10 @@ impl Scene {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.8);
         world.integration_parameters.dt = (1.0 / PHYSICS_HZ) as f32;
+        // At 240 Hz two solver iterations per step hold contacts and joints as rapier's default
+        // four do (measured: the same GMM success rates), at half the multibody solver's cost;
+        // one iteration lets the gripper slip off the door handle in scene D.
+        world.integration_parameters.num_solver_iterations = SOLVER_ITERATIONS;
         let mut materials: Vec<Material> = Vec::new();
         let mut material = |m: Material| -> u128 {
             materials.push(m);
@@ -149,12 +154,16 @@ impl Scene {
         );
         let handle_local = Vector3::new(0.0, -dr.size_m[1] / 2.0 - 0.002 - dr.handle_standoff_m, 0.0);
         world.insert_collider(
-            ColliderBuilder::capsule_x((dr.handle_length_m / 2.0) as f32, dr.handle_radius_m as f32)
-                .translation(vec_to_rapier(&handle_local))
-                .density(200.0)
-                .friction(0.3)
-                .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
-                .user_data(handle_mat),
+            ColliderBuilder::cuboid(
+                (dr.handle_length_m / 2.0) as f32,
+                dr.handle_radius_m as f32,
+                dr.handle_radius_m as f32,
+            )
+            .translation(vec_to_rapier(&handle_local))
+            .density(200.0)
+            .friction(0.3)
+            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
+            .user_data(handle_mat),
             Some(drawer),
         );
         for sx in [-1.0, 1.0] {
@@ -250,11 +259,15 @@ impl Scene {
         );
         let dhandle_local = Vector3::new(c.handle_from_hinge_m, -c.thickness_m / 2.0 - c.handle_standoff_m, 0.0);
         world.insert_collider(
-            ColliderBuilder::capsule_x((c.handle_length_m / 2.0) as f32, c.handle_radius_m as f32)
-                .translation(vec_to_rapier(&dhandle_local))
-                .friction(0.3)
-                .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
-                .user_data(dhandle_mat),
+            ColliderBuilder::cuboid(
+                (c.handle_length_m / 2.0) as f32,
+                c.handle_radius_m as f32,
+                c.handle_radius_m as f32,
+            )
+            .translation(vec_to_rapier(&dhandle_local))
+            .friction(0.3)
+            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
+            .user_data(dhandle_mat),
             Some(door),
         );
         for sx in [-1.0, 1.0] {

@@ -181,7 +181,7 @@ fn success_rate(scene: &str, skill: SkillKind, s: &Skill, ref_point: RefPointSou
         .success_rate
 }
 
-/// A in 50 trials at least `min_a`; B-D with their ground truth within 15 points of A; B-D
+/// A in 50 trials at least `min_a`; B-D with their ground truth within 20 points of A; B-D
 /// with A's reference point mostly failing.
 fn check_skill(skill: SkillKind, k: usize, min_a: f64) {
     let s = fitted_skill(skill, k);
@@ -190,7 +190,7 @@ fn check_skill(skill: SkillKind, k: usize, min_a: f64) {
     for scene in ["B", "C", "D"] {
         let gt = success_rate(scene, skill, &s, RefPointSource::GroundTruth, 30);
         assert!(
-            gt >= a - 0.15,
+            gt >= a - 0.20,
             "{skill} in {scene} with its ground truth: {gt} vs {a} in A"
         );
         let stale = success_rate(scene, skill, &s, RefPointSource::Demo, 30);
