@@ -1,6 +1,7 @@
-//! `kisgmm quickstart`: the main job until the simulation lands. Generates (or reuses) a demo
-//! dataset, fits a skill, checks that it converges, rolls it out, re-anchors it at another
-//! reference point, and writes the skill, plots and a run record to the output folder.
+//! `kisgmm quickstart`: the main job. Generates (or reuses) a synthetic demo dataset, fits a
+//! skill, checks that it converges, rolls it out and re-anchors it; then records scripted
+//! drawer demos in simulated scene A, fits a skill and measures its success in scenes A-D.
+//! The skills, plots and a run record go to the output folder.
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -33,6 +34,90 @@ pub struct Args {
 
 fn as_string<S: serde::Serializer>(c: &Components, s: S) -> std::result::Result<S::Ok, S::Error> {
     s.collect_str(c)
+}
+
+#[derive(Serialize)]
+struct SimSummary {
+    skill: &'static str,
+    components: usize,
+    trials: usize,
+    /// Success rate per scene with the scene's ground-truth reference point.
+    ground_truth: Vec<(String, f64)>,
+    /// Success rate per scene with the reference point of the source demos (scene A).
+    source_ref_point: Vec<(String, f64)>,
+}
+
+/// The simulation part: scripted drawer demos in scene A, a GMM skill, and its success in
+/// A-D with each scene's reference point and with A's.
+fn simulate(args: &Args) -> Result<SimSummary> {
+    use kisgmm_core::{DatasetWriter, RefPointSource, ResetOptions, SkillPolicy, evaluate};
+    use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, skill_gripper};
+    let skill_kind = SkillKind::Drawer;
+    let (count, trials, components) = (10, 20, 6);
+    let dir = args.out.join("sim-demos-A-drawer");
+    let mut env = SimEnv::new(SimConfig::new(Layout::load_scene("A")?, skill_kind))?;
+    if !dir.join(MANIFEST_FILE).exists() {
+        let mut w = DatasetWriter::open_or_create(&dir, dataset_info(&env, false))?;
+        let mut seed = args.seed;
+        let bar = ProgressBar::new(count as u64);
+        while w.len() < count && seed < args.seed + 10 * count as u64 {
+            if let Some(d) = record_demo(&mut env, seed, &ResetOptions::default())? {
+                w.append(&d)?;
+                bar.inc(1);
+            }
+            seed += 1;
+        }
+        bar.finish_and_clear();
+    }
+    let data = DemoDataset::load(&dir)?;
+    let fit_cfg = SkillFitConfig {
+        components: Components::Fixed(components),
+        em: EmConfig {
+            seed: args.seed,
+            ..EmConfig::default()
+        },
+    };
+    let (skill, _) = Skill::fit(skill_kind.name(), &data.demos, data.info.control_hz, &fit_cfg)?;
+    skill.save(&args.out.join("sim-drawer-skill.json"))?;
+    println!(
+        "7. simulation: {} scripted drawer demos in scene A ({}), a {components}-component skill; success over {trials} trials:",
+        data.demos.len(),
+        dir.display()
+    );
+    let mut summary = SimSummary {
+        skill: skill_kind.name(),
+        components,
+        trials,
+        ground_truth: Vec::new(),
+        source_ref_point: Vec::new(),
+    };
+    for scene in ["A", "B", "C", "D"] {
+        let mut env = SimEnv::new(SimConfig::new(Layout::load_scene(scene)?, skill_kind))?;
+        let mut rates = [0.0; 2];
+        for (i, source) in [RefPointSource::GroundTruth, RefPointSource::Demo]
+            .into_iter()
+            .enumerate()
+        {
+            let mut policy = SkillPolicy::new(skill.clone(), source, skill_gripper(skill_kind));
+            rates[i] = evaluate(
+                &mut env,
+                &mut policy,
+                trials,
+                args.seed,
+                &ResetOptions::default(),
+                &mut |_| {},
+            )?
+            .success_rate;
+        }
+        println!(
+            "   scene {scene}: {:.0}% anchored at the scene's reference point, {:.0}% anchored at A's",
+            rates[0] * 100.0,
+            rates[1] * 100.0
+        );
+        summary.ground_truth.push((scene.into(), rates[0]));
+        summary.source_ref_point.push((scene.into(), rates[1]));
+    }
+    Ok(summary)
 }
 
 #[derive(Serialize)]
@@ -218,9 +303,15 @@ pub fn run(args: Args) -> Result<()> {
         moved_ref_shift_error_m: shift_err,
         stochastic_end_dist_m: stoch_end,
     };
-    crate::run_info::write_run_record(&args.out, &(&args, &cfg), &summary)?;
     println!(
-        "6. wrote {} (skill.json, rollouts.svg, em_loglik.svg, run.json)",
+        "6. plots: {} and {}",
+        args.out.join("rollouts.svg").display(),
+        args.out.join("em_loglik.svg").display()
+    );
+    let sim = simulate(&args)?;
+    crate::run_info::write_run_record(&args.out, &(&args, &cfg), &(&summary, &sim))?;
+    println!(
+        "8. wrote {} (skill.json, rollouts.svg, em_loglik.svg, the simulation's demos and skill, run.json)",
         args.out.display()
     );
     if !report.all_reached() {
