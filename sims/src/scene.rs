@@ -153,13 +153,31 @@ impl Scene {
             Some(drawer),
         );
         let handle_local = Vector3::new(0.0, -dr.size_m[1] / 2.0 - 0.002 - dr.handle_standoff_m, 0.0);
-        add_bar_handle(
-            &mut world,
-            drawer,
-            handle_local,
-            [dr.handle_length_m, dr.handle_radius_m, dr.handle_standoff_m],
-            handle_mat,
+        world.insert_collider(
+            ColliderBuilder::cuboid(
+                (dr.handle_length_m / 2.0) as f32,
+                dr.handle_radius_m as f32,
+                dr.handle_radius_m as f32,
+            )
+            .translation(vec_to_rapier(&handle_local))
+            .density(200.0)
+            .friction(0.3)
+            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
+            .user_data(handle_mat),
+            Some(drawer),
         );
+        for sx in [-1.0, 1.0] {
+            // The handle's two posts.
+            let post =
+                handle_local + Vector3::new(sx * dr.handle_length_m * 0.42, dr.handle_standoff_m / 2.0 + 0.001, 0.0);
+            world.insert_collider(
+                ColliderBuilder::cuboid(0.006, (dr.handle_standoff_m / 2.0) as f32, 0.006)
+                    .translation(vec_to_rapier(&post))
+                    .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
+                    .user_data(handle_mat),
+                Some(drawer),
+            );
+        }
         let drawer_joint = PrismaticJointBuilder::new(Vector::new(0.0, -1.0, 0.0))
             .local_anchor1(vec_to_rapier(&center))
             .local_anchor2(Vector::ZERO)
@@ -240,13 +258,28 @@ impl Scene {
             Some(door),
         );
         let dhandle_local = Vector3::new(c.handle_from_hinge_m, -c.thickness_m / 2.0 - c.handle_standoff_m, 0.0);
-        add_bar_handle(
-            &mut world,
-            door,
-            dhandle_local,
-            [c.handle_length_m, c.handle_radius_m, c.handle_standoff_m],
-            dhandle_mat,
+        world.insert_collider(
+            ColliderBuilder::cuboid(
+                (c.handle_length_m / 2.0) as f32,
+                c.handle_radius_m as f32,
+                c.handle_radius_m as f32,
+            )
+            .translation(vec_to_rapier(&dhandle_local))
+            .friction(0.3)
+            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
+            .user_data(dhandle_mat),
+            Some(door),
         );
+        for sx in [-1.0, 1.0] {
+            let post = dhandle_local + Vector3::new(sx * c.handle_length_m * 0.42, c.handle_standoff_m / 2.0, 0.0);
+            world.insert_collider(
+                ColliderBuilder::cuboid(0.006, (c.handle_standoff_m / 2.0) as f32, 0.006)
+                    .translation(vec_to_rapier(&post))
+                    .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
+                    .user_data(dhandle_mat),
+                Some(door),
+            );
+        }
         // Hinge about +z; positive angles swing the free edge toward -y.
         let door_joint = RevoluteJointBuilder::new(Vector::new(0.0, 0.0, -1.0))
             .local_anchor1(vec_to_rapier(&hinge))
@@ -366,37 +399,6 @@ impl Scene {
             .position()
             .transform_point(Vector::new(0.0, 0.0, TCP_FROM_FLANGE_M as f32));
         Some(vec_from_rapier(p))
-    }
-}
-
-/// A bar handle along x at `center_local` on `body`, held by two posts that reach back
-/// (+y) to the surface it stands off from. `dims` = [length, half-thickness, standoff].
-fn add_bar_handle(
-    world: &mut PhysicsWorld,
-    body: RigidBodyHandle,
-    center_local: Vector3<f64>,
-    dims: [f64; 3],
-    mat: u128,
-) {
-    let [length, half, standoff] = dims;
-    world.insert_collider(
-        ColliderBuilder::cuboid((length / 2.0) as f32, half as f32, half as f32)
-            .translation(vec_to_rapier(&center_local))
-            .density(200.0)
-            .friction(0.3)
-            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
-            .user_data(mat),
-        Some(body),
-    );
-    for sx in [-1.0, 1.0] {
-        let post = center_local + Vector3::new(sx * length * 0.42, standoff / 2.0, 0.0);
-        world.insert_collider(
-            ColliderBuilder::cuboid(0.006, (standoff / 2.0) as f32, 0.006)
-                .translation(vec_to_rapier(&post))
-                .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
-                .user_data(mat),
-            Some(body),
-        );
     }
 }
 
