@@ -153,31 +153,15 @@ impl Scene {
             Some(drawer),
         );
         let handle_local = Vector3::new(0.0, -dr.size_m[1] / 2.0 - 0.002 - dr.handle_standoff_m, 0.0);
-        world.insert_collider(
-            ColliderBuilder::cuboid(
-                (dr.handle_length_m / 2.0) as f32,
-                dr.handle_radius_m as f32,
-                dr.handle_radius_m as f32,
-            )
-            .translation(vec_to_rapier(&handle_local))
-            .density(200.0)
-            .friction(0.3)
-            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
-            .user_data(handle_mat),
-            Some(drawer),
-        );
-        for sx in [-1.0, 1.0] {
-            // The handle's two posts.
-            let post =
-                handle_local + Vector3::new(sx * dr.handle_length_m * 0.42, dr.handle_standoff_m / 2.0 + 0.001, 0.0);
-            world.insert_collider(
-                ColliderBuilder::cuboid(0.006, (dr.handle_standoff_m / 2.0) as f32, 0.006)
-                    .translation(vec_to_rapier(&post))
-                    .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
-                    .user_data(handle_mat),
-                Some(drawer),
-            );
-        }
+        let handle = BarHandle {
+            center_local: handle_local,
+            length_m: dr.handle_length_m,
+            half_thickness_m: dr.handle_radius_m,
+            standoff_m: dr.handle_standoff_m,
+            post_gap_m: 0.001,
+            density: Some(200.0),
+        };
+        handle.insert(&mut world, drawer, handle_mat);
         let drawer_joint = PrismaticJointBuilder::new(Vector::new(0.0, -1.0, 0.0))
             .local_anchor1(vec_to_rapier(&center))
             .local_anchor2(Vector::ZERO)
@@ -258,28 +242,15 @@ impl Scene {
             Some(door),
         );
         let dhandle_local = Vector3::new(c.handle_from_hinge_m, -c.thickness_m / 2.0 - c.handle_standoff_m, 0.0);
-        world.insert_collider(
-            ColliderBuilder::cuboid(
-                (c.handle_length_m / 2.0) as f32,
-                c.handle_radius_m as f32,
-                c.handle_radius_m as f32,
-            )
-            .translation(vec_to_rapier(&dhandle_local))
-            .friction(0.3)
-            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
-            .user_data(dhandle_mat),
-            Some(door),
-        );
-        for sx in [-1.0, 1.0] {
-            let post = dhandle_local + Vector3::new(sx * c.handle_length_m * 0.42, c.handle_standoff_m / 2.0, 0.0);
-            world.insert_collider(
-                ColliderBuilder::cuboid(0.006, (c.handle_standoff_m / 2.0) as f32, 0.006)
-                    .translation(vec_to_rapier(&post))
-                    .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
-                    .user_data(dhandle_mat),
-                Some(door),
-            );
-        }
+        let handle = BarHandle {
+            center_local: dhandle_local,
+            length_m: c.handle_length_m,
+            half_thickness_m: c.handle_radius_m,
+            standoff_m: c.handle_standoff_m,
+            post_gap_m: 0.0,
+            density: None,
+        };
+        handle.insert(&mut world, door, dhandle_mat);
         // Hinge about +z; positive angles swing the free edge toward -y.
         let door_joint = RevoluteJointBuilder::new(Vector::new(0.0, 0.0, -1.0))
             .local_anchor1(vec_to_rapier(&hinge))
@@ -399,6 +370,45 @@ impl Scene {
             .position()
             .transform_point(Vector::new(0.0, 0.0, TCP_FROM_FLANGE_M as f32));
         Some(vec_from_rapier(p))
+    }
+}
+
+/// A bar handle along x on a body, held by two posts reaching back (+y) to the surface it
+/// stands off from.
+struct BarHandle {
+    center_local: Vector3<f64>,
+    length_m: f64,
+    half_thickness_m: f64,
+    standoff_m: f64,
+    /// Extra clearance between the posts and the bar.
+    post_gap_m: f64,
+    /// The bar's density; rapier's default where None.
+    density: Option<f32>,
+}
+
+impl BarHandle {
+    fn insert(&self, world: &mut PhysicsWorld, body: RigidBodyHandle, mat: u128) {
+        let half = self.half_thickness_m as f32;
+        let mut bar = ColliderBuilder::cuboid((self.length_m / 2.0) as f32, half, half)
+            .translation(vec_to_rapier(&self.center_local))
+            .friction(0.3)
+            .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
+            .user_data(mat);
+        if let Some(d) = self.density {
+            bar = bar.density(d);
+        }
+        world.insert_collider(bar, Some(body));
+        for sx in [-1.0, 1.0] {
+            let post = self.center_local
+                + Vector3::new(sx * self.length_m * 0.42, self.standoff_m / 2.0 + self.post_gap_m, 0.0);
+            world.insert_collider(
+                ColliderBuilder::cuboid(0.006, (self.standoff_m / 2.0) as f32, 0.006)
+                    .translation(vec_to_rapier(&post))
+                    .collision_groups(groups(G_OBJECT, G_ROBOT | G_ARM))
+                    .user_data(mat),
+                Some(body),
+            );
+        }
     }
 }
 
