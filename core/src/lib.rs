@@ -12,6 +12,7 @@ mod gmr;
 mod linalg;
 mod npy;
 mod policy;
+mod sac;
 mod skill;
 mod stats;
 mod synth;
@@ -32,6 +33,7 @@ pub use npy::{
     write_npz_file,
 };
 pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
+pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
 pub use skill::{
     ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,
 };

@@ -10,6 +10,17 @@ pub fn compute_device() -> Device {
     }
 }
 
+static TORCH_SEED_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Runs `init` with libtorch's global generator seeded, holding a lock so that networks built
+/// on other threads at the same time cannot draw from it in between: the same seed gives the
+/// same weights. Everything else in the engine draws its randomness from its own generators.
+pub(crate) fn with_torch_seed<T>(seed: u64, init: impl FnOnce() -> T) -> T {
+    let _guard = TORCH_SEED_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(seed as i64);
+    init()
+}
+
 /// One line about the libtorch in use, for `kisgmm info` and run manifests.
 pub fn torch_summary() -> String {
     let device = compute_device();
