@@ -27,6 +27,13 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// KEY detector inference time for one 84x84 RGB-D frame on one CPU thread.
+    Key {
+        #[arg(long, default_value_t = 200)]
+        repeats: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Simulation speed on one thread: env steps per second with and without the 84x84 wrist
     /// RGB-D render, one physics substep, one wrist render (scripted drawer episodes in A).
     Sim {
@@ -49,6 +56,7 @@ pub fn run(cmd: Command) -> Result<()> {
             json,
         } => bench_gmr(data, save_data, fits.max(1), json),
         Command::Sim { steps, scene, json } => bench_sim(&scene, steps.max(64), json),
+        Command::Key { repeats, json } => bench_key(repeats.max(1), json),
     }
 }
 
@@ -189,6 +197,40 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
         println!("env steps/s with the 84x84 wrist RGB-D render: {with_render:.0}");
         println!("env steps/s without rendering: {without:.0}");
         println!("one physics substep (240 Hz): {substep_us:.1} us; one wrist render: {render_us:.0} us");
+    }
+    Ok(())
+}
+
+fn bench_key(repeats: usize, json: bool) -> Result<()> {
+    use kisgmm_core::{CameraFrame, CameraIntrinsics, KeypointConfig, KeypointDetector, tch};
+    tch::set_num_threads(1);
+    let key = KeypointDetector::new(KeypointConfig::default(), tch::Device::Cpu)?;
+    let k = CameraIntrinsics::from_fov(84, 84, 75.0);
+    let frame = CameraFrame {
+        intrinsics: k,
+        world_from_camera: [
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ],
+        rgb: (0..84 * 84 * 3).map(|i| (i % 251) as u8).collect(),
+        depth_m: (0..84 * 84).map(|i| 0.3 + (i % 97) as f32 * 0.005).collect(),
+    };
+    for _ in 0..10 {
+        key.predict(&[&frame])?;
+    }
+    let mut ms = Vec::with_capacity(repeats);
+    for _ in 0..repeats {
+        let t = Instant::now();
+        std::hint::black_box(key.predict(&[&frame])?);
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let m = median(ms);
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"bench": "key", "key_infer_ms": m, "threads": 1, "channels": key.config().channels, "repeats": repeats})
+        );
+    } else {
+        println!("KEY inference, one 84x84 RGB-D frame, one thread: median {m:.3} ms");
     }
     Ok(())
 }

@@ -9,6 +9,7 @@ mod error;
 mod fsio;
 mod gmm;
 mod gmr;
+mod keypoint;
 mod linalg;
 mod npy;
 mod policy;
@@ -28,6 +29,9 @@ pub use error::{Error, Result};
 pub use fsio::{write_atomic, write_bytes_atomic};
 pub use gmm::{Components, EmConfig, Gmm, GmmFit, fit_gmm, fit_gmm_with_progress};
 pub use gmr::{Conditional, Gmr};
+pub use keypoint::{
+    KeypointConfig, KeypointDetector, KeypointPrediction, KeypointSample, back_project, depth_under, soft_argmax,
+};
 pub use npy::{
     Dtype, NpyArray, NpyData, read_npy, read_npy_matrix_f64, read_npz_file, write_npy, write_npy_matrix_f64,
     write_npz_file,
