@@ -13,6 +13,7 @@ mod keypoint;
 mod linalg;
 mod npy;
 mod policy;
+mod refine;
 mod sac;
 mod skill;
 mod stats;
@@ -37,6 +38,7 @@ pub use npy::{
     write_npz_file,
 };
 pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
+pub use refine::GmmDeltaConfig;
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
 pub use skill::{
     ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,
