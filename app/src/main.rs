@@ -36,6 +36,8 @@ enum Command {
     Bench(bench::Command),
     /// Success rate of a policy in a simulated scene.
     Eval(sim::EvalArgs),
+    /// Refine a skill with SAC-GMM in a simulated scene and print the learning curve.
+    Refine(sim::RefineArgs),
     /// Render a camera of a simulated scene to PNG.
     Render(sim::RenderArgs),
     /// What this build links and where networks run.
@@ -51,6 +53,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(c) => bench::run(c),
         Command::Render(a) => sim::render(a),
         Command::Eval(a) => sim::eval(a),
+        Command::Refine(a) => sim::refine(a),
         Command::Info => info(),
     };
     match result {

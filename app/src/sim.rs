@@ -193,3 +193,75 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[derive(Parser)]
+pub struct RefineArgs {
+    #[arg(long, default_value = "A")]
+    scene: String,
+    #[arg(long)]
+    skill: SkillKind,
+    #[arg(long)]
+    skill_file: PathBuf,
+    #[arg(long, default_value_t = 200)]
+    episodes: usize,
+    #[arg(long, default_value_t = 50)]
+    eval_every: usize,
+    #[arg(long, default_value_t = 30)]
+    eval_trials: usize,
+    /// Largest change of each mean coordinate.
+    #[arg(long, default_value_t = 0.03)]
+    mean_range: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// `kisgmm refine`: SAC-GMM refinement of a skill in a scene (ground-truth reference point),
+/// with the learning curve on fixed evaluation seeds. The full training job (configs,
+/// checkpoints, resume, KEY) is `kisgmm train`, still to come.
+pub fn refine(a: RefineArgs) -> Result<()> {
+    let skill = kisgmm_core::Skill::load(&a.skill_file)?;
+    let layout = Layout::load_scene(&a.scene)?;
+    let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
+    let mut cfg = kisgmm_core::SacGmmConfig::default();
+    cfg.delta.mean_range = a.mean_range;
+    cfg.sac.seed = a.seed;
+    let mut agent = kisgmm_core::SacGmmAgent::new(
+        skill,
+        kisgmm_core::RefPointSource::GroundTruth,
+        kisgmm_sims::skill_gripper(a.skill),
+        cfg,
+    )?;
+    let opts = ResetOptions::default();
+    let eval_seed = 1_000_000;
+    let (rate, ci) = agent.evaluate(&mut env, a.eval_trials, eval_seed, &opts)?;
+    println!(
+        "episode 0: success {:.0}% (95% CI {:.0}-{:.0}%)",
+        rate * 100.0,
+        ci[0] * 100.0,
+        ci[1] * 100.0
+    );
+    let bar = indicatif::ProgressBar::new(a.episodes as u64);
+    let t = std::time::Instant::now();
+    let mut recent = Vec::new();
+    for ep in 1..=a.episodes {
+        let r = agent.run_episode(&mut env, a.seed * 1_000_003 + ep as u64, &opts, true)?;
+        recent.push(r.success);
+        bar.inc(1);
+        if ep % a.eval_every == 0 {
+            let (rate, ci) = agent.evaluate(&mut env, a.eval_trials, eval_seed, &opts)?;
+            let train_rate = recent.iter().filter(|s| **s).count() as f64 / recent.len() as f64;
+            recent.clear();
+            bar.suspend(|| println!(
+                "episode {ep}: success {:.0}% (95% CI {:.0}-{:.0}%), training episodes {:.0}%, alpha {:.4}, {:.0} s",
+                rate * 100.0,
+                ci[0] * 100.0,
+                ci[1] * 100.0,
+                train_rate * 100.0,
+                agent.sac().alpha(),
+                t.elapsed().as_secs_f64()
+            ));
+        }
+    }
+    bar.finish_and_clear();
+    Ok(())
+}

@@ -15,6 +15,7 @@ mod npy;
 mod policy;
 mod refine;
 mod sac;
+mod sacgmm;
 mod skill;
 mod stats;
 mod synth;
@@ -40,6 +41,7 @@ pub use npy::{
 pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
 pub use refine::GmmDeltaConfig;
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
+pub use sacgmm::{EpisodeResult, SacGmmAgent, SacGmmConfig};
 pub use skill::{
     ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,
 };

@@ -11,6 +11,9 @@ use crate::error::{Error, Result};
 
 const LOG_STD_MIN: f64 = -20.0;
 const LOG_STD_MAX: f64 = 2.0;
+/// Added to the actor's log-std output: with the near-zero output layer the initial spread of
+/// the pre-squash Gaussian is exp(-1.5), about 0.22.
+const LOG_STD_OFFSET: f64 = -1.5;
 
 /// The entropy temperature: fixed, or tuned so the policy's entropy tracks a target.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -231,6 +234,15 @@ impl Sac {
                 let critic_vs = nn::VarStore::new(device);
                 let q1 = mlp(critic_vs.root() / "q1", o + a, &cfg.hidden, 1);
                 let q2 = mlp(critic_vs.root() / "q2", o + a, &cfg.hidden, 1);
+                // The actor's output layer starts near zero: the initial policy is the mean
+                // action 0 (for SAC-GMM: the unrefined skill) with a moderate spread.
+                tch::no_grad(|| {
+                    for (name, mut t) in actor_vs.variables() {
+                        if name.starts_with("actor.out") {
+                            let _ = t.f_mul_(&Tensor::from(0.01)).map(|_| ());
+                        }
+                    }
+                });
                 let target_vs = nn::VarStore::new(device);
                 let q1_target = mlp(target_vs.root() / "q1", o + a, &cfg.hidden, 1);
                 let q2_target = mlp(target_vs.root() / "q2", o + a, &cfg.hidden, 1);
@@ -304,7 +316,7 @@ impl Sac {
     fn sample_action(&self, obs: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
         let out = self.actor.forward(obs);
         let parts = out.chunk(2, -1);
-        let (mean, log_std) = (&parts[0], parts[1].clamp(LOG_STD_MIN, LOG_STD_MAX));
+        let (mean, log_std) = (&parts[0], (&parts[1] + LOG_STD_OFFSET).clamp(LOG_STD_MIN, LOG_STD_MAX));
         let std = log_std.exp();
         let u = mean + &std * eps;
         let a = u.tanh();

@@ -215,3 +215,40 @@ fn gmm_button_skill_from_scripted_demos_transfers_with_its_reference_point() {
 fn gmm_door_skill_from_scripted_demos_transfers_with_its_reference_point() {
     check_skill(SkillKind::Door, 7, 0.70);
 }
+
+#[test]
+fn sac_gmm_with_a_zero_change_range_runs_the_unrefined_skill() {
+    let s = fitted_skill(SkillKind::Button, 3);
+    let mut e = env("A", SkillKind::Button);
+    let plain: Vec<bool> = {
+        let mut p = SkillPolicy::new(s.clone(), RefPointSource::GroundTruth, skill_gripper(SkillKind::Button));
+        evaluate(&mut e, &mut p, 6, 40, &ResetOptions::default(), &mut |_| {})
+            .unwrap()
+            .trials
+            .iter()
+            .map(|t| t.success)
+            .collect()
+    };
+    let mut cfg = kisgmm_core::SacGmmConfig::default();
+    cfg.delta.mean_range = 0.0;
+    cfg.sac.hidden = vec![16];
+    cfg.warmup_decisions = 4;
+    let mut agent =
+        kisgmm_core::SacGmmAgent::new(s, RefPointSource::GroundTruth, skill_gripper(SkillKind::Button), cfg).unwrap();
+    let refined: Vec<bool> = (0..6)
+        .map(|t| {
+            agent
+                .run_episode(&mut e, 40 + t, &ResetOptions::default(), false)
+                .unwrap()
+                .success
+        })
+        .collect();
+    assert_eq!(plain, refined);
+    // Learning episodes fill the replay buffer and update SAC once warm-up is over.
+    for t in 0..10 {
+        agent
+            .run_episode(&mut e, 100 + t, &ResetOptions::default(), true)
+            .unwrap();
+    }
+    assert!(agent.last_losses.is_some());
+}

@@ -1,0 +1,190 @@
+//! SAC-GMM: a SAC agent refines a GMM skill from sparse success. Each episode holds
+//! `decisions` decisions of `steps_per_decision` control steps; at each decision the agent
+//! sees the end-effector position relative to the skill's reference point and picks a change
+//! of the initial mixture's means; the changed skill then drives the arm until the next
+//! decision. The reward is 1 on success, which ends the episode.
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::env::{Env, GripperCommand, Observation, ResetOptions};
+use crate::error::{Error, Result};
+use crate::policy::{Policy, RefPointSource, SkillPolicy, wilson_interval};
+use crate::refine::GmmDeltaConfig;
+use crate::sac::{ReplayBuffer, Sac, SacConfig, SacLosses};
+use crate::skill::Skill;
+
+/// Settings of SAC-GMM refinement.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacGmmConfig {
+    pub decisions: usize,
+    pub steps_per_decision: usize,
+    pub delta: GmmDeltaConfig,
+    /// The SAC agent; its obs_dim and action_dim are set from the skill.
+    pub sac: SacConfig,
+    /// Decisions with random actions before SAC acts.
+    pub warmup_decisions: usize,
+    /// Spread of the warm-up actions around 0.
+    pub warmup_std: f64,
+    pub updates_per_decision: usize,
+}
+
+impl Default for SacGmmConfig {
+    fn default() -> Self {
+        SacGmmConfig {
+            decisions: 4,
+            steps_per_decision: 16,
+            delta: GmmDeltaConfig::default(),
+            // The authors' code: fixed temperature 0.002 for a 0/1 reward.
+            sac: SacConfig {
+                batch_size: 64,
+                alpha: crate::sac::AlphaConfig::Fixed { alpha: 0.002 },
+                ..SacConfig::default()
+            },
+            warmup_decisions: 32,
+            warmup_std: 0.3,
+            updates_per_decision: 1,
+        }
+    }
+}
+
+/// The outcome of one episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    pub seed: u64,
+    pub success: bool,
+    pub steps: usize,
+}
+
+/// A GMM skill refined by SAC.
+pub struct SacGmmAgent {
+    cfg: SacGmmConfig,
+    initial: Skill,
+    ref_point: RefPointSource,
+    gripper: GripperCommand,
+    sac: Sac,
+    buffer: ReplayBuffer,
+    decisions_seen: usize,
+    pub last_losses: Option<SacLosses>,
+}
+
+fn features(obs: &Observation, ref_point: &Vector3<f64>) -> Vec<f32> {
+    (0..3).map(|i| (obs.ee_pos_in_world[i] - ref_point[i]) as f32).collect()
+}
+
+impl SacGmmAgent {
+    pub fn new(
+        skill: Skill,
+        ref_point: RefPointSource,
+        gripper: GripperCommand,
+        mut cfg: SacGmmConfig,
+    ) -> Result<Self> {
+        cfg.sac.obs_dim = 3;
+        cfg.sac.action_dim = cfg.delta.action_dim(skill.gmm());
+        let sac = Sac::new(cfg.sac.clone(), crate::torch::compute_device())?;
+        let buffer = ReplayBuffer::new(cfg.sac.obs_dim, cfg.sac.action_dim, cfg.sac.replay_capacity);
+        Ok(SacGmmAgent {
+            cfg,
+            initial: skill,
+            ref_point,
+            gripper,
+            sac,
+            buffer,
+            decisions_seen: 0,
+            last_losses: None,
+        })
+    }
+
+    pub fn sac(&self) -> &Sac {
+        &self.sac
+    }
+
+    /// Runs one episode. With `learn`, actions explore (random during warm-up), transitions
+    /// go to the replay buffer and SAC updates after each decision; without, actions are the
+    /// deterministic policy's.
+    pub fn run_episode(
+        &mut self,
+        env: &mut dyn Env,
+        seed: u64,
+        options: &ResetOptions,
+        learn: bool,
+    ) -> Result<EpisodeResult> {
+        let mut obs = env.reset(seed, options)?;
+        let mut policy = SkillPolicy::new(self.initial.clone(), self.ref_point, self.gripper);
+        policy.reset(&obs)?;
+        let anchor = policy.skill().ref_point_in_world();
+        let mut steps = 0;
+        let mut success = false;
+        for d in 0..self.cfg.decisions {
+            let s = features(&obs, &anchor);
+            let action: Vec<f32> = if learn && self.decisions_seen < self.cfg.warmup_decisions {
+                self.random_action(seed, d)
+            } else {
+                self.sac.act(&s, !learn)?
+            };
+            let gmm = self.cfg.delta.apply(self.initial.gmm(), &action)?;
+            let refined = self.initial.with_gmm(gmm)?.with_ref_point_in_world(anchor);
+            let mut held = SkillPolicy::new(refined, RefPointSource::Demo, self.gripper);
+            held.reset(&obs)?;
+            let mut reward = 0.0;
+            let mut done = false;
+            for _ in 0..self.cfg.steps_per_decision {
+                let r = env.step(&held.act(&obs)?)?;
+                steps += 1;
+                obs = r.observation;
+                if r.success {
+                    success = true;
+                    reward = 1.0;
+                }
+                if r.done {
+                    done = true;
+                    break;
+                }
+            }
+            let last = done || d + 1 == self.cfg.decisions;
+            if learn {
+                self.buffer
+                    .push(&s, &action, reward, &features(&obs, &anchor), success || last)?;
+                self.decisions_seen += 1;
+                if self.decisions_seen >= self.cfg.warmup_decisions {
+                    for _ in 0..self.cfg.updates_per_decision {
+                        self.last_losses = Some(self.sac.update(&self.buffer)?);
+                    }
+                }
+            }
+            if last {
+                break;
+            }
+        }
+        Ok(EpisodeResult { seed, success, steps })
+    }
+
+    /// A warm-up action: Gaussian around 0 (the unrefined skill) with `warmup_std`, clipped to
+    /// [-1, 1], reproducible from the episode seed and decision.
+    fn random_action(&self, seed: u64, decision: usize) -> Vec<f32> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_mul(31).wrapping_add(decision as u64));
+        (0..self.cfg.sac.action_dim)
+            .map(|_| (rng.sample::<f32, _>(rand_distr::StandardNormal) * self.cfg.warmup_std as f32).clamp(-1.0, 1.0))
+            .collect()
+    }
+
+    /// Success rate of the deterministic policy over `trials` seeded episodes, with its 95%
+    /// interval.
+    pub fn evaluate(
+        &mut self,
+        env: &mut dyn Env,
+        trials: usize,
+        seed: u64,
+        options: &ResetOptions,
+    ) -> Result<(f64, [f64; 2])> {
+        if trials == 0 {
+            return Err(Error::arg("evaluation", "needs at least one trial"));
+        }
+        let mut k = 0;
+        for t in 0..trials {
+            k += self.run_episode(env, seed + t as u64, options, false)?.success as usize;
+        }
+        Ok((k as f64 / trials as f64, wilson_interval(k, trials)))
+    }
+}
