@@ -133,12 +133,7 @@ impl Scene {
         let dr = &layout.drawer;
         let front = v3(dr.front_center_in_world) + off + obj(SkillKind::Drawer);
         let center = front + Vector3::new(0.0, dr.size_m[1] / 2.0 + 0.002, 0.0);
-        let drawer = world.insert_body(
-            RigidBodyBuilder::dynamic()
-                .translation(vec_to_rapier(&center))
-                .can_sleep(false)
-                .enabled_rotations(false, false, false),
-        );
+        let drawer = insert_slider(&mut world, &center);
         let drawer_mat = material(Material::Surface(dr.surface.clone()));
         let handle_mat = material(Material::Surface(dr.handle_surface.clone()));
         world.insert_collider(
@@ -176,12 +171,7 @@ impl Scene {
         let btop = v3(b.top_center_in_world) + off + obj(SkillKind::Button);
         let half_h = 0.0125;
         let bcenter = btop - Vector3::new(0.0, 0.0, half_h);
-        let button = world.insert_body(
-            RigidBodyBuilder::dynamic()
-                .translation(vec_to_rapier(&bcenter))
-                .can_sleep(false)
-                .enabled_rotations(false, false, false),
-        );
+        let button = insert_slider(&mut world, &bcenter);
         let button_mat = material(Material::Surface(b.surface.clone()));
         world.insert_collider(
             ColliderBuilder::cylinder(half_h as f32, b.radius_m as f32)
@@ -371,6 +361,16 @@ impl Scene {
             .transform_point(Vector::new(0.0, 0.0, TCP_FROM_FLANGE_M as f32));
         Some(vec_from_rapier(p))
     }
+}
+
+/// A dynamic body at `center` that cannot rotate: it moves only along its prismatic joint.
+fn insert_slider(world: &mut PhysicsWorld, center: &Vector3<f64>) -> RigidBodyHandle {
+    world.insert_body(
+        RigidBodyBuilder::dynamic()
+            .translation(vec_to_rapier(center))
+            .can_sleep(false)
+            .enabled_rotations(false, false, false),
+    )
 }
 
 /// A bar handle along x on a body, held by two posts reaching back (+y) to the surface it
