@@ -63,8 +63,6 @@ pub struct SimEnv {
     success: bool,
     ref_point: Vector3<f64>,
     gripper: GripperCommand,
-    /// Per-reset placement, for the static camera and tests.
-    placement: Placement,
     timing: StepTiming,
 }
 
@@ -98,7 +96,6 @@ impl SimEnv {
             success: false,
             ref_point: Vector3::zeros(),
             gripper: GripperCommand::Open,
-            placement: Placement::default(),
             timing: StepTiming::default(),
         })
     }
@@ -164,11 +161,9 @@ impl SimEnv {
         })
     }
 
-    /// The static scene camera.
+    /// The static scene camera (fixed in the world: a displaced desk moves in its view).
     pub fn static_camera(&self) -> CameraModel {
         let s = &self.cfg.layout.cameras.static_cam;
-        let off = self.placement.desk_offset;
-        let _ = off;
         CameraModel::look_at(
             CameraIntrinsics::from_fov(s.width, s.height, s.fov_deg),
             Vector3::from(s.pos_in_world),
@@ -312,7 +307,6 @@ impl SimEnv {
         scene.world.step();
         self.scene = Some(scene);
         self.controller.reset_with_orientation(&q0, start_rot_in_base);
-        self.placement = placement;
         self.render = options.render;
         self.steps = 0;
         self.led_on = false;
