@@ -259,21 +259,24 @@ impl Demo {
                 format!("demo has {n} steps, at least {MIN_DEMO_STEPS} are needed"),
             );
         }
-        let lens = [
+        for (field, len) in [
             ("ee_pos_in_world", self.ee_pos_in_world.len()),
             ("ee_quat_in_world", self.ee_quat_in_world.len()),
             ("gripper_width_m", self.gripper_width_m.len()),
-            ("joint_pos_rad", self.joint_pos_rad.len() / self.n_joints.max(1)),
-        ];
-        for (field, len) in lens {
-            let expect = if field == "joint_pos_rad" && self.n_joints == 0 {
-                0
-            } else {
-                n
-            };
-            if len != expect || (field == "joint_pos_rad" && self.joint_pos_rad.len() != n * self.n_joints) {
+        ] {
+            if len != n {
                 return bad(field, format!("{len} rows, but t_secs has {n}"));
             }
+        }
+        if self.joint_pos_rad.len() != n * self.n_joints {
+            return bad(
+                "joint_pos_rad",
+                format!(
+                    "{} values, expected {n} steps x {} joints",
+                    self.joint_pos_rad.len(),
+                    self.n_joints
+                ),
+            );
         }
         let finite: [(&str, Box<dyn Iterator<Item = f64> + '_>); 6] = [
             ("t_secs", Box::new(self.t_secs.iter().copied())),

@@ -118,11 +118,6 @@ impl Gmm {
         &self.means
     }
 
-    /// Mutable means, for refinement agents that shift them. Covariances stay untouched.
-    pub fn means_mut(&mut self) -> &mut [f64] {
-        &mut self.means
-    }
-
     /// Number of free parameters: (K-1) weights, K*d means, K*d(d+1)/2 covariance entries.
     pub fn n_free_parameters(&self) -> usize {
         let (k, d) = (self.n_components(), self.dim);
@@ -253,9 +248,9 @@ impl Precomputed {
         true
     }
 
-    /// Writes log(w_k N(x | k)) for every k into `out` and returns their maximum.
-    #[inline(always)]
-    fn log_terms_row<D: Dim>(&self, d: D, means: &[f64], x: &[f64], out: &mut [f64]) -> f64 {
+    /// log p(x): writes log(w_k N(x | k)) for every k into `out` (scratch of length k) and
+    /// returns their log-sum-exp.
+    fn log_pdf_row<D: Dim>(&self, d: D, means: &[f64], x: &[f64], out: &mut [f64]) -> f64 {
         let n = d.n();
         let mut delta = [0.0f64; 16];
         let mut heap;
@@ -275,12 +270,6 @@ impl Precomputed {
             *o = self.log_norm[c] - 0.5 * q;
             max = max.max(*o);
         }
-        max
-    }
-
-    /// log p(x) = log-sum-exp of the per-component terms; `out` is scratch of length k.
-    fn log_pdf_row<D: Dim>(&self, d: D, means: &[f64], x: &[f64], out: &mut [f64]) -> f64 {
-        let max = self.log_terms_row(d, means, x, out);
         if max == f64::NEG_INFINITY {
             return max;
         }
