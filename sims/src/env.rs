@@ -147,18 +147,22 @@ impl SimEnv {
 
     /// The wrist camera model for the current arm pose.
     pub fn wrist_camera(&self) -> Result<CameraModel> {
-        let tcp = self.tcp_in_world()?;
+        Ok(self.wrist_camera_at(&self.tcp_in_world()?))
+    }
+
+    /// The wrist camera model for the TCP at `tcp` (world frame).
+    fn wrist_camera_at(&self, tcp: &Isometry3<f64>) -> CameraModel {
         let w = &self.cfg.layout.cameras.wrist;
         // The hand frame: the TCP frame moved back up to the flange.
         let hand = tcp * Translation3::new(0.0, 0.0, -kisgmm_robots::TCP_FROM_FLANGE_M);
         let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), w.tilt_deg.to_radians());
         let world_from_camera = hand * Translation3::new(w.pos_in_hand[0], w.pos_in_hand[1], w.pos_in_hand[2]) * tilt;
-        Ok(CameraModel {
+        CameraModel {
             intrinsics: CameraIntrinsics::from_fov(w.width, w.height, w.fov_deg),
             world_from_camera,
             near_m: w.near_m,
             far_m: w.far_m,
-        })
+        }
     }
 
     /// The static scene camera (fixed in the world: a displaced desk moves in its view).
@@ -179,7 +183,11 @@ impl SimEnv {
 
     /// Renders the wrist camera (without the arm it rides on; shadows as its layout says).
     pub fn render_wrist(&self) -> Result<CameraFrame> {
-        self.render_with(&self.wrist_camera()?, self.cfg.layout.cameras.wrist.shadows, true)
+        self.render_wrist_at(&self.tcp_in_world()?)
+    }
+
+    fn render_wrist_at(&self, tcp: &Isometry3<f64>) -> Result<CameraFrame> {
+        self.render_with(&self.wrist_camera_at(tcp), self.cfg.layout.cameras.wrist.shadows, true)
     }
 
     fn render_with(&self, cam: &CameraModel, shadows: bool, hide_arm: bool) -> Result<CameraFrame> {
@@ -201,7 +209,7 @@ impl SimEnv {
         let quat = tcp.rotation.quaternion();
         let wrist = if self.render {
             let t = std::time::Instant::now();
-            let frame = self.render_wrist()?;
+            let frame = self.render_wrist_at(&tcp)?;
             self.timing.renders += 1;
             self.timing.render_secs += t.elapsed().as_secs_f64();
             Some(frame)
@@ -374,5 +382,23 @@ impl Env for SimEnv {
 
     fn max_steps(&self) -> usize {
         self.cfg.max_steps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn model_kinematics_match_the_simulated_bodies() {
+        let layout = Layout::load_scene("A").unwrap();
+        let mut e = SimEnv::new(SimConfig::new(layout, SkillKind::Drawer)).unwrap();
+        e.reset(0, &ResetOptions::default()).unwrap();
+        for _ in 0..10 {
+            e.step(&Action::velocity([0.05, -0.03, 0.02])).unwrap();
+        }
+        let model = e.tcp_in_world().unwrap().translation.vector;
+        let bodies = e.scene.as_ref().unwrap().tcp_from_bodies().unwrap();
+        assert!((model - bodies).norm() < 1e-5, "model {model} vs bodies {bodies}");
     }
 }
