@@ -6,6 +6,7 @@ mod quickstart;
 mod run_info;
 mod sim;
 mod skill;
+mod train;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -38,6 +39,8 @@ enum Command {
     Eval(sim::EvalArgs),
     /// Refine a skill with SAC-GMM in a simulated scene and print the learning curve.
     Refine(sim::RefineArgs),
+    /// Train a skill in its source scene from a config: demos, GMM, SAC-GMM (+ KEY) with checkpoints.
+    Train(train::TrainArgs),
     /// Render a camera of a simulated scene to PNG.
     Render(sim::RenderArgs),
     /// What this build links and where networks run.
@@ -54,6 +57,7 @@ fn main() -> std::process::ExitCode {
         Command::Render(a) => sim::render(a),
         Command::Eval(a) => sim::eval(a),
         Command::Refine(a) => sim::refine(a),
+        Command::Train(a) => train::train(a),
         Command::Info => info(),
     };
     match result {

@@ -202,3 +202,82 @@ mod tests {
         );
     }
 }
+
+/// The series as an RGB raster (width x height) for a PNG: grid at round ticks, one
+/// coloured polyline per series in the SVG chart's colours (labels live in the SVG).
+pub fn line_chart_rgb(series: &[Series], width: usize, height: usize) -> Vec<u8> {
+    let mut img = vec![255u8; width * height * 3];
+    let (ml, mr, mt, mb) = (40.0, 20.0, 20.0, 30.0);
+    let pts: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .collect();
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in &pts {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    if !x0.is_finite() {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    if x1 - x0 < 1e-9 {
+        x1 = x0 + 1.0;
+    }
+    if y1 - y0 < 1e-9 {
+        y1 = y0 + 1.0;
+    }
+    let (pw, ph) = (width as f64 - ml - mr, height as f64 - mt - mb);
+    let sx = |x: f64| ml + (x - x0) / (x1 - x0) * pw;
+    let sy = |y: f64| mt + ph - (y - y0) / (y1 - y0) * ph;
+    let put = |img: &mut Vec<u8>, x: i64, y: i64, c: [u8; 3]| {
+        if x >= 0 && y >= 0 && (x as usize) < width && (y as usize) < height {
+            let i = (y as usize * width + x as usize) * 3;
+            img[i..i + 3].copy_from_slice(&c);
+        }
+    };
+    let grey = [220, 220, 220];
+    for t in ticks(x0, x1) {
+        let x = sx(t).round() as i64;
+        for y in mt as i64..(mt + ph) as i64 {
+            put(&mut img, x, y, grey);
+        }
+    }
+    for t in ticks(y0, y1) {
+        let y = sy(t).round() as i64;
+        for x in ml as i64..(ml + pw) as i64 {
+            put(&mut img, x, y, grey);
+        }
+    }
+    let black = [0, 0, 0];
+    for x in ml as i64..=(ml + pw) as i64 {
+        put(&mut img, x, (mt + ph) as i64, black);
+    }
+    for y in mt as i64..=(mt + ph) as i64 {
+        put(&mut img, ml as i64, y, black);
+    }
+    for (si, s) in series.iter().enumerate() {
+        let hex = COLORS[si % COLORS.len()];
+        let c = |i: usize| u8::from_str_radix(&hex[i..i + 2], 16).unwrap_or(0);
+        let colour = [c(1), c(3), c(5)];
+        let p: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+        for w in p.windows(2) {
+            let (ax, ay, bx, by) = (sx(w[0].0), sy(w[0].1), sx(w[1].0), sy(w[1].1));
+            let n = ((bx - ax).abs().max((by - ay).abs()).ceil() as usize).max(1);
+            for k in 0..=n {
+                let f = k as f64 / n as f64;
+                let (x, y) = ((ax + (bx - ax) * f).round() as i64, (ay + (by - ay) * f).round() as i64);
+                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    put(&mut img, x + dx, y + dy, colour);
+                }
+            }
+        }
+        for &(x, y) in &p {
+            for dx in -2..=2 {
+                for dy in -2..=2 {
+                    put(&mut img, sx(x).round() as i64 + dx, sy(y).round() as i64 + dy, colour);
+                }
+            }
+        }
+    }
+    img
+}

@@ -124,13 +124,17 @@ pub fn record(a: RecordArgs) -> Result<()> {
 pub struct EvalArgs {
     #[arg(long, default_value = "A")]
     scene: String,
+    /// The skill (for sac-gmm and kis-gmm: the run's).
     #[arg(long)]
-    skill: SkillKind,
-    /// gmm (sac-gmm and kis-gmm arrive with refinement).
+    skill: Option<SkillKind>,
+    /// gmm (a skill file), or sac-gmm / kis-gmm (a trained run's best checkpoint).
     #[arg(long, default_value = "gmm")]
     policy: String,
     #[arg(long)]
-    skill_file: PathBuf,
+    skill_file: Option<PathBuf>,
+    /// The run folder of `kisgmm train` (for sac-gmm and kis-gmm).
+    #[arg(long)]
+    run: Option<PathBuf>,
     #[arg(long, default_value_t = 50)]
     trials: usize,
     #[arg(long, default_value_t = 0)]
@@ -147,33 +151,62 @@ pub struct EvalArgs {
 
 /// `kisgmm eval`: success rate of a policy over seeded trials.
 pub fn eval(a: EvalArgs) -> Result<()> {
-    if a.policy != "gmm" {
-        anyhow::bail!(
-            "--policy {}: only gmm is available until SAC refinement lands",
-            a.policy
-        );
-    }
-    let skill = kisgmm_core::Skill::load(&a.skill_file)?;
-    let layout = Layout::load_scene(&a.scene)?;
-    let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
-    let mut policy = kisgmm_core::SkillPolicy::new(skill, a.ref_point, kisgmm_sims::skill_gripper(a.skill));
     let opts = ResetOptions {
         displacement: Displacement::from_level(&a.displacement)?,
         ..ResetOptions::default()
     };
-    let bar = indicatif::ProgressBar::new(a.trials as u64);
-    let mut ok = 0;
-    let report = kisgmm_core::evaluate(&mut env, &mut policy, a.trials, a.seed, &opts, &mut |r| {
-        ok += r.success as usize;
-        bar.inc(1);
-        bar.set_message(format!("{ok} successes"));
-    })?;
-    bar.finish_and_clear();
+    let (kind, report) = match a.policy.as_str() {
+        "gmm" => {
+            let (Some(kind), Some(file)) = (a.skill, &a.skill_file) else {
+                anyhow::bail!("--policy gmm needs --skill and --skill-file");
+            };
+            let skill = kisgmm_core::Skill::load(file)?;
+            let layout = Layout::load_scene(&a.scene)?;
+            let mut env = SimEnv::new(SimConfig::new(layout, kind))?;
+            let mut policy = kisgmm_core::SkillPolicy::new(skill, a.ref_point, kisgmm_sims::skill_gripper(kind));
+            let bar = indicatif::ProgressBar::new(a.trials as u64);
+            let mut ok = 0;
+            let report = kisgmm_core::evaluate(&mut env, &mut policy, a.trials, a.seed, &opts, &mut |r| {
+                ok += r.success as usize;
+                bar.inc(1);
+                bar.set_message(format!("{ok} successes"));
+            })?;
+            bar.finish_and_clear();
+            (kind, report)
+        }
+        "sac-gmm" | "kis-gmm" => {
+            let Some(run) = &a.run else {
+                anyhow::bail!("--policy {} needs --run DIR (a `kisgmm train` folder)", a.policy);
+            };
+            let (mut job, cfg) = crate::train::load_run(run)?;
+            let kind = cfg.kind()?;
+            let want = if a.policy == "kis-gmm" { kisgmm_core::Method::KisGmm } else { kisgmm_core::Method::SacGmm };
+            if cfg.train.method != want {
+                anyhow::bail!("{} trained {:?}, not {}", run.display(), cfg.train.method, a.policy);
+            }
+            if a.skill.is_some_and(|k| k != kind) {
+                anyhow::bail!("{} trained the {} skill", run.display(), kind);
+            }
+            let layout = Layout::load_scene(&a.scene)?;
+            let mut env = SimEnv::new(SimConfig::new(layout, kind))?;
+            let s = job.evaluate(&mut env, a.trials, a.seed, &opts)?;
+            if let (Some(e), Some(p)) = (s.key_error_m, s.key_presence_accuracy) {
+                eprintln!("KEY on the evaluation frames: mean 3-D error {:.2} cm, presence accuracy {:.1}%", e * 100.0, p * 100.0);
+            }
+            let results = s
+                .results
+                .iter()
+                .map(|r| kisgmm_core::TrialResult { seed: r.seed, success: r.success, steps: r.steps })
+                .collect();
+            (kind, kisgmm_core::EvalReport { success_rate: s.success_rate, ci95: s.ci95, trials: results })
+        }
+        other => anyhow::bail!("--policy {other}: gmm, sac-gmm or kis-gmm"),
+    };
     if a.json {
         println!(
             "{}",
             serde_json::json!({
-                "scene": a.scene, "skill": a.skill.name(), "policy": a.policy, "ref_point": a.ref_point,
+                "scene": a.scene, "skill": kind.name(), "policy": a.policy, "ref_point": a.ref_point,
                 "displacement": a.displacement, "seed": a.seed,
                 "success_rate": report.success_rate, "ci95": report.ci95, "trials": report.trials,
             })
@@ -182,7 +215,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         println!(
             "{} {} in scene {} ({:?} reference point): {:.0}% of {} trials succeeded (95% CI {:.0}-{:.0}%)",
             a.policy,
-            a.skill,
+            kind,
             a.scene,
             a.ref_point,
             report.success_rate * 100.0,
@@ -213,16 +246,22 @@ pub struct RefineArgs {
     mean_range: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// SAC-GMM settings (TOML); --mean-range and --seed override its values.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 /// `kisgmm refine`: SAC-GMM refinement of a skill in a scene (ground-truth reference point),
-/// with the learning curve on fixed evaluation seeds. The full training job (configs,
-/// checkpoints, resume, KEY) is `kisgmm train`, still to come.
+/// with the learning curve on fixed evaluation seeds: a quick loop for trying SAC-GMM
+/// settings. The full training job (configs, checkpoints, resume, KEY) is `kisgmm train`.
 pub fn refine(a: RefineArgs) -> Result<()> {
     let skill = kisgmm_core::Skill::load(&a.skill_file)?;
     let layout = Layout::load_scene(&a.scene)?;
     let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
-    let mut cfg = kisgmm_core::SacGmmConfig::default();
+    let mut cfg: kisgmm_core::SacGmmConfig = match &a.config {
+        Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
+        None => kisgmm_core::SacGmmConfig::default(),
+    };
     cfg.delta.mean_range = a.mean_range;
     cfg.sac.seed = a.seed;
     let mut agent = kisgmm_core::SacGmmAgent::new(
@@ -230,10 +269,11 @@ pub fn refine(a: RefineArgs) -> Result<()> {
         kisgmm_core::RefPointSource::GroundTruth,
         kisgmm_sims::skill_gripper(a.skill),
         cfg,
+        0,
     )?;
     let opts = ResetOptions::default();
     let eval_seed = 1_000_000;
-    let (rate, ci) = agent.evaluate(&mut env, a.eval_trials, eval_seed, &opts)?;
+    let (rate, ci) = agent.evaluate(&mut env, a.eval_trials, eval_seed, &opts, &mut kisgmm_core::NoPerception)?;
     println!(
         "episode 0: success {:.0}% (95% CI {:.0}-{:.0}%)",
         rate * 100.0,
@@ -244,21 +284,22 @@ pub fn refine(a: RefineArgs) -> Result<()> {
     let t = std::time::Instant::now();
     let mut recent = Vec::new();
     for ep in 1..=a.episodes {
-        let r = agent.run_episode(&mut env, a.seed * 1_000_003 + ep as u64, &opts, true)?;
+        let r = agent.run_episode(&mut env, a.seed * 1_000_003 + ep as u64, &opts, true, &mut kisgmm_core::NoPerception)?;
         recent.push(r.success);
         bar.inc(1);
         if ep % a.eval_every == 0 {
-            let (rate, ci) = agent.evaluate(&mut env, a.eval_trials, eval_seed, &opts)?;
+            let (rate, ci) = agent.evaluate(&mut env, a.eval_trials, eval_seed, &opts, &mut kisgmm_core::NoPerception)?;
             let train_rate = recent.iter().filter(|s| **s).count() as f64 / recent.len() as f64;
             recent.clear();
             bar.suspend(|| println!(
-                "episode {ep}: success {:.0}% (95% CI {:.0}-{:.0}%), training episodes {:.0}%, alpha {:.4}, {:.0} s",
+                "episode {ep}: success {:.0}% (95% CI {:.0}-{:.0}%), training episodes {:.0}%, alpha {:.4}, critic loss {}, {:.0} s",
                 rate * 100.0,
                 ci[0] * 100.0,
                 ci[1] * 100.0,
                 train_rate * 100.0,
                 agent.sac().alpha(),
-                t.elapsed().as_secs_f64()
+                agent.last_losses.map_or("-".into(), |l| format!("{:.4}", l.critic)),
+                t.elapsed().as_secs_f64(),
             ));
         }
     }

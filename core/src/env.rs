@@ -152,4 +152,9 @@ pub trait Env {
     fn control_hz(&self) -> f64;
     /// Control steps after which an episode is done.
     fn max_steps(&self) -> usize;
+    /// The wrist camera's frame now, whatever the per-step render option says; None where
+    /// the env has no camera.
+    fn wrist_frame(&mut self) -> Result<Option<CameraFrame>> {
+        Ok(None)
+    }
 }

@@ -7,11 +7,15 @@ use nalgebra::{Matrix4, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, Module, OptimizerConfig};
+use std::collections::BTreeMap;
+
+use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::camera::CameraIntrinsics;
 use crate::env::CameraFrame;
+use crate::adam::{Adam, load_net_state, net_state_tensors};
+use crate::checkpoint::RngState;
 use crate::error::{Error, Result};
 
 /// The heatmap is this many times coarser than the image.
@@ -91,7 +95,7 @@ pub fn back_project(u: &Tensor, v: &Tensor, z: &Tensor, k: &CameraIntrinsics) ->
 }
 
 /// A frame as a [4, S, S] tensor: RGB in [0, 1] and depth in metres.
-fn frame_tensor(frame: &CameraFrame) -> Result<Tensor> {
+pub(crate) fn frame_tensor(frame: &CameraFrame) -> Result<Tensor> {
     let (w, h) = (frame.intrinsics.width as i64, frame.intrinsics.height as i64);
     if frame.rgb.len() as i64 != w * h * 3 || frame.depth_m.len() as i64 != w * h {
         return Err(Error::arg(
@@ -127,7 +131,7 @@ pub struct KeypointDetector {
     trunk: nn::Sequential,
     heatmap: nn::Conv2D,
     presence: nn::Linear,
-    opt: nn::Optimizer,
+    opt: Adam,
     rng: ChaCha8Rng,
     running: Option<(Vector3<f64>, usize)>,
 }
@@ -166,7 +170,7 @@ impl KeypointDetector {
             let presence = nn::linear(&p / "presence", last, 1, Default::default());
             (vs, trunk, heatmap, presence)
         });
-        let opt = nn::Adam::default().build(&vs, cfg.lr)?;
+        let opt = Adam::new(&vs, cfg.lr);
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6e7);
         Ok(KeypointDetector {
             cfg,
@@ -244,7 +248,7 @@ impl KeypointDetector {
 
     /// Whether a world point projects into the frame with at least `margin_px` to spare, and
     /// its camera-frame position.
-    fn in_view(frame: &CameraFrame, p_in_world: &[f64; 3], margin_px: f64) -> (bool, Vector3<f64>) {
+    pub(crate) fn in_view(frame: &CameraFrame, p_in_world: &[f64; 3], margin_px: f64) -> (bool, Vector3<f64>) {
         let inv = row_major_to_matrix(&frame.world_from_camera)
             .try_inverse()
             .unwrap_or_else(Matrix4::identity);
@@ -337,6 +341,24 @@ impl KeypointDetector {
             });
         }
         self.running.map(|(m, _)| m)
+    }
+
+    /// The weights and optimiser state as named tensors under `prefix`, for checkpoints.
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        net_state_tensors(prefix, &self.vs, &self.opt)
+    }
+
+    /// Restores what `state_tensors` saved.
+    pub fn load_state_tensors(&mut self, prefix: &str, t: &BTreeMap<String, Tensor>) -> Result<()> {
+        load_net_state(prefix, &self.vs, &mut self.opt, t)
+    }
+
+    pub fn rng_state(&self) -> RngState {
+        RngState::of(&self.rng)
+    }
+
+    pub fn set_rng_state(&mut self, s: &RngState) {
+        self.rng = s.restore();
     }
 
     /// Forgets the running average (at the start of an episode).

@@ -2,8 +2,11 @@
 //!
 //! The surface is curated: modules are private and what callers use is re-exported here.
 
+mod adam;
 mod camera;
+mod checkpoint;
 mod dataset;
+mod encoder;
 mod env;
 mod error;
 mod fsio;
@@ -20,8 +23,11 @@ mod skill;
 mod stats;
 mod synth;
 mod torch;
+mod train;
 
+pub use adam::Adam;
 pub use camera::CameraIntrinsics;
+pub use checkpoint::{Checkpoint, CheckpointPointer, RngState, read_checkpoint, read_pointer, write_checkpoint, write_pointer};
 pub use dataset::{
     ARRAYS, ArraySpec, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetWriter, Demo, DemoDataset, MANIFEST_FILE,
     MIN_DEMO_STEPS, WristFrames,
@@ -41,12 +47,14 @@ pub use npy::{
 pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
 pub use refine::GmmDeltaConfig;
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
-pub use sacgmm::{EpisodeResult, SacGmmAgent, SacGmmConfig};
+pub use encoder::{EncoderConfig, ImageEncoder};
+pub use sacgmm::{EpisodeResult, NoPerception, Perception, SacGmmAgent, SacGmmConfig, SacGmmState};
 pub use skill::{
     ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,
 };
 pub use synth::{LinearDemoConfig, linear_system_demos};
 pub use torch::{compute_device, torch_summary};
+pub use train::{CurvePoint, EvalSummary, JobState, KeyTrainConfig, Method, TrainConfig, TrainEvent, TrainJob};
 
 /// Re-exported so callers use the same tch and nalgebra as the engine.
 pub use nalgebra;

@@ -4,9 +4,13 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, Module, OptimizerConfig};
+use std::collections::BTreeMap;
+
+use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+use crate::adam::{Adam, load_var_tensors, var_tensors};
+use crate::checkpoint::RngState;
 use crate::error::{Error, Result};
 
 const LOG_STD_MIN: f64 = -20.0;
@@ -47,6 +51,15 @@ pub struct SacConfig {
     pub alpha: AlphaConfig,
     pub replay_capacity: usize,
     pub seed: u64,
+    /// Weight of a penalty on the squared action in the actor's loss: it keeps the policy
+    /// near action 0 (for SAC-GMM: the unrefined skill) where the critic has no evidence
+    /// that moving away pays. 0 is plain SAC.
+    pub action_penalty: f64,
+    /// The largest return an episode can give (1 for a 0/1 success reward that ends the
+    /// episode): critic targets are clipped to [0, max_return], which stops a critic from
+    /// talking itself into values no episode can reach at actions it never saw. None
+    /// leaves targets unclipped (rewards of any sign).
+    pub max_return: Option<f64>,
 }
 
 impl Default for SacConfig {
@@ -67,6 +80,8 @@ impl Default for SacConfig {
             },
             replay_capacity: 100_000,
             seed: 0,
+            action_penalty: 0.0,
+            max_return: None,
         }
     }
 }
@@ -88,6 +103,12 @@ impl SacConfig {
         }
         if !(self.actor_lr > 0.0 && self.critic_lr > 0.0) {
             return bad("learning rates must be positive".into());
+        }
+        if !(self.action_penalty >= 0.0 && self.action_penalty.is_finite()) {
+            return bad("action_penalty must be finite and not negative".into());
+        }
+        if matches!(self.max_return, Some(m) if !(m > 0.0 && m.is_finite())) {
+            return bad("max_return must be positive and finite".into());
         }
         Ok(())
     }
@@ -172,6 +193,62 @@ impl ReplayBuffer {
         Ok(())
     }
 
+    /// The stored transitions as named tensors under `prefix`, for checkpoints.
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let n = self.len as i64;
+        let rows = |v: &[f32], w: usize| Tensor::from_slice(&v[..self.len * w]).view([n, w as i64]);
+        vec![
+            (format!("{prefix}.obs"), rows(&self.obs, self.obs_dim)),
+            (format!("{prefix}.actions"), rows(&self.actions, self.action_dim)),
+            (format!("{prefix}.rewards"), rows(&self.rewards, 1)),
+            (format!("{prefix}.next_obs"), rows(&self.next_obs, self.obs_dim)),
+            (format!("{prefix}.dones"), rows(&self.dones, 1)),
+            (format!("{prefix}.next"), Tensor::from_slice(&[self.next as i64])),
+        ]
+    }
+
+    /// Refills an empty buffer of the same sizes from what `state_tensors` saved.
+    pub fn load_state_tensors(&mut self, prefix: &str, t: &BTreeMap<String, Tensor>) -> Result<()> {
+        let bad = |p: String| Error::arg("checkpoint", p);
+        let get = |name: &str, width: usize| -> Result<Vec<f32>> {
+            let key = format!("{prefix}.{name}");
+            let x = t.get(&key).ok_or_else(|| bad(format!("tensor {key} is missing")))?;
+            let size = x.size();
+            if size.len() != 2 || size[1] != width as i64 || size[0] as usize > self.capacity {
+                return Err(bad(format!("tensor {key} has shape {size:?}")));
+            }
+            Ok(Vec::<f32>::try_from(x.to_kind(tch::Kind::Float).flatten(0, -1))?)
+        };
+        let obs = get("obs", self.obs_dim)?;
+        let len = obs.len() / self.obs_dim;
+        let parts = [
+            get("actions", self.action_dim)?,
+            get("rewards", 1)?,
+            get("next_obs", self.obs_dim)?,
+            get("dones", 1)?,
+        ];
+        let widths = [self.action_dim, 1, self.obs_dim, 1];
+        if parts.iter().zip(widths).any(|(p, w)| p.len() != len * w) {
+            return Err(bad(format!("replay tensors under {prefix} disagree in length")));
+        }
+        let key = format!("{prefix}.next");
+        let next = t
+            .get(&key)
+            .ok_or_else(|| bad(format!("tensor {key} is missing")))?
+            .int64_value(&[0]);
+        if next < 0 || next as usize >= self.capacity.max(1) || (len < self.capacity && next as usize != len) {
+            return Err(bad(format!("tensor {key} = {next} does not fit {len} stored transitions")));
+        }
+        self.obs[..obs.len()].copy_from_slice(&obs);
+        self.actions[..parts[0].len()].copy_from_slice(&parts[0]);
+        self.rewards[..len].copy_from_slice(&parts[1]);
+        self.next_obs[..parts[2].len()].copy_from_slice(&parts[2]);
+        self.dones[..len].copy_from_slice(&parts[3]);
+        self.len = len;
+        self.next = next as usize;
+        Ok(())
+    }
+
     /// `n` transitions drawn uniformly with replacement.
     pub fn sample(&self, n: usize, rng: &mut impl Rng, device: Device) -> Batch {
         let idx: Vec<usize> = (0..n).map(|_| rng.gen_range(0..self.len.max(1))).collect();
@@ -214,9 +291,9 @@ pub struct Sac {
     q1_target: nn::Sequential,
     q2_target: nn::Sequential,
     log_alpha: Tensor,
-    actor_opt: nn::Optimizer,
-    critic_opt: nn::Optimizer,
-    alpha_opt: Option<nn::Optimizer>,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    alpha_opt: Option<Adam>,
     alpha_vs: nn::VarStore,
     target_entropy: f64,
     rng: ChaCha8Rng,
@@ -263,12 +340,9 @@ impl Sac {
             return Err(Error::arg("SAC config", "alpha must be positive"));
         }
         let log_alpha = alpha_vs.root().var("log_alpha", &[1], nn::Init::Const(initial.ln()));
-        let actor_opt = nn::Adam::default().build(&actor_vs, cfg.actor_lr)?;
-        let critic_opt = nn::Adam::default().build(&critic_vs, cfg.critic_lr)?;
-        let alpha_opt = match alpha_lr {
-            Some(lr) => Some(nn::Adam::default().build(&alpha_vs, lr)?),
-            None => None,
-        };
+        let actor_opt = Adam::new(&actor_vs, cfg.actor_lr);
+        let critic_opt = Adam::new(&critic_vs, cfg.critic_lr);
+        let alpha_opt = alpha_lr.map(|lr| Adam::new(&alpha_vs, lr));
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5ac);
         Ok(Sac {
             cfg,
@@ -349,6 +423,19 @@ impl Sac {
         Ok(Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1))?)
     }
 
+    /// The deterministic action (the mean's tanh) without touching the noise generator.
+    pub fn deterministic_action(&self, obs: &[f32]) -> Result<Vec<f32>> {
+        if obs.len() != self.cfg.obs_dim || !obs.iter().all(|v| v.is_finite()) {
+            return Err(Error::arg(
+                "observation",
+                format!("expected {} finite values", self.cfg.obs_dim),
+            ));
+        }
+        let t = Tensor::from_slice(obs).view([1, obs.len() as i64]).to_device(self.device);
+        let a = tch::no_grad(|| self.actor.forward(&t).chunk(2, -1)[0].tanh());
+        Ok(Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1))?)
+    }
+
     fn q(net: &nn::Sequential, obs: &Tensor, actions: &Tensor) -> Tensor {
         net.forward(&Tensor::cat(&[obs, actions], -1))
     }
@@ -366,7 +453,11 @@ impl Sac {
         let target = tch::no_grad(|| {
             let (a2, logp2) = self.sample_action(&b.next_obs, &eps_next);
             let q = Self::q(&self.q1_target, &b.next_obs, &a2).min_other(&Self::q(&self.q2_target, &b.next_obs, &a2));
-            &b.rewards + (1.0 - &b.dones) * self.cfg.gamma * (q - &alpha * logp2)
+            let t: Tensor = &b.rewards + (1.0 - &b.dones) * self.cfg.gamma * (q - &alpha * logp2);
+            match self.cfg.max_return {
+                Some(max) => t.clamp(0.0, max),
+                None => t,
+            }
         });
         let critic_loss = (Self::q(&self.q1, &b.obs, &b.actions) - &target)
             .square()
@@ -378,7 +469,11 @@ impl Sac {
 
         let (a, logp) = self.sample_action(&b.obs, &eps_now);
         let q = Self::q(&self.q1, &b.obs, &a).min_other(&Self::q(&self.q2, &b.obs, &a));
-        let actor_loss = (&alpha * &logp - q).mean(Kind::Float);
+        let mut actor_loss = (&alpha * &logp - q).mean(Kind::Float);
+        if self.cfg.action_penalty > 0.0 {
+            actor_loss = actor_loss
+                + a.square().sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float) * self.cfg.action_penalty;
+        }
         self.actor_opt.backward_step(&actor_loss);
         // The actor step also left gradients on the critics; the next critic step zeroes them.
 
@@ -403,14 +498,44 @@ impl Sac {
         })
     }
 
-    /// The variable stores (actor, critics, targets, temperature), for checkpoints.
-    pub fn var_stores(&self) -> [(&'static str, &nn::VarStore); 4] {
-        [
-            ("actor", &self.actor_vs),
-            ("critic", &self.critic_vs),
-            ("critic_target", &self.target_vs),
-            ("alpha", &self.alpha_vs),
-        ]
+    /// Everything a checkpoint needs to continue exactly: the networks, the temperature and
+    /// the optimiser states as named tensors under `prefix`.
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        out.extend(var_tensors(&format!("{prefix}.actor"), &self.actor_vs));
+        out.extend(var_tensors(&format!("{prefix}.critic"), &self.critic_vs));
+        out.extend(var_tensors(&format!("{prefix}.critic_target"), &self.target_vs));
+        out.extend(var_tensors(&format!("{prefix}.alpha"), &self.alpha_vs));
+        out.extend(self.actor_opt.state_tensors(&format!("{prefix}.actor_opt")));
+        out.extend(self.critic_opt.state_tensors(&format!("{prefix}.critic_opt")));
+        if let Some(opt) = &self.alpha_opt {
+            out.extend(opt.state_tensors(&format!("{prefix}.alpha_opt")));
+        }
+        out
+    }
+
+    /// Restores what `state_tensors` saved (the agent must have been built from the same
+    /// config).
+    pub fn load_state_tensors(&mut self, prefix: &str, t: &BTreeMap<String, Tensor>) -> Result<()> {
+        load_var_tensors(&format!("{prefix}.actor"), &self.actor_vs, t)?;
+        load_var_tensors(&format!("{prefix}.critic"), &self.critic_vs, t)?;
+        load_var_tensors(&format!("{prefix}.critic_target"), &self.target_vs, t)?;
+        load_var_tensors(&format!("{prefix}.alpha"), &self.alpha_vs, t)?;
+        self.actor_opt.load_state_tensors(&format!("{prefix}.actor_opt"), t)?;
+        self.critic_opt.load_state_tensors(&format!("{prefix}.critic_opt"), t)?;
+        if let Some(opt) = &mut self.alpha_opt {
+            opt.load_state_tensors(&format!("{prefix}.alpha_opt"), t)?;
+        }
+        Ok(())
+    }
+
+    /// The agent's noise generator, for checkpoints.
+    pub fn rng_state(&self) -> RngState {
+        RngState::of(&self.rng)
+    }
+
+    pub fn set_rng_state(&mut self, s: &RngState) {
+        self.rng = s.restore();
     }
 }
 

@@ -68,8 +68,45 @@ pub struct SacGmmAgent {
     pub last_losses: Option<SacLosses>,
 }
 
-fn features(obs: &Observation, ref_point: &Vector3<f64>) -> Vec<f32> {
-    (0..3).map(|i| (obs.ee_pos_in_world[i] - ref_point[i]) as f32).collect()
+fn features(obs: &Observation, ref_point: &Vector3<f64>, extra: &[f32]) -> Vec<f32> {
+    let mut f: Vec<f32> = (0..3).map(|i| (obs.ee_pos_in_world[i] - ref_point[i]) as f32).collect();
+    f.extend_from_slice(extra);
+    f
+}
+
+/// What the agent perceives at each decision beyond the end-effector position: image
+/// features, a keypoint estimate. `decision` may also re-anchor the skill (KIS-GMM grounds
+/// it at the detector's running average); None keeps the anchor the episode started with.
+pub trait Perception {
+    /// Length of the extra features.
+    fn extra_dim(&self) -> usize;
+    /// At the start of an episode (forget per-episode state).
+    fn begin_episode(&mut self) {}
+    fn decision(&mut self, env: &mut dyn Env, obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)>;
+    /// At the end of an episode, with its outcome.
+    fn end_episode(&mut self, _success: bool) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// No perception: the observation is the end-effector position alone.
+pub struct NoPerception;
+
+impl Perception for NoPerception {
+    fn extra_dim(&self) -> usize {
+        0
+    }
+
+    fn decision(&mut self, _env: &mut dyn Env, _obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
+        Ok((Vec::new(), None))
+    }
+}
+
+/// The agent's learning state beyond its tensors, for checkpoints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SacGmmState {
+    pub decisions_seen: usize,
+    pub sac_rng: crate::checkpoint::RngState,
 }
 
 impl SacGmmAgent {
@@ -78,8 +115,9 @@ impl SacGmmAgent {
         ref_point: RefPointSource,
         gripper: GripperCommand,
         mut cfg: SacGmmConfig,
+        extra_obs_dim: usize,
     ) -> Result<Self> {
-        cfg.sac.obs_dim = 3;
+        cfg.sac.obs_dim = 3 + extra_obs_dim;
         cfg.sac.action_dim = cfg.delta.action_dim(skill.gmm());
         let sac = Sac::new(cfg.sac.clone(), crate::torch::compute_device())?;
         let buffer = ReplayBuffer::new(cfg.sac.obs_dim, cfg.sac.action_dim, cfg.sac.replay_capacity);
@@ -99,6 +137,42 @@ impl SacGmmAgent {
         &self.sac
     }
 
+    pub fn config(&self) -> &SacGmmConfig {
+        &self.cfg
+    }
+
+    pub fn initial_skill(&self) -> &Skill {
+        &self.initial
+    }
+
+    /// The agent's tensors (SAC and its replay buffer) under `prefix`.
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, tch::Tensor)> {
+        let mut out = self.sac.state_tensors(&format!("{prefix}.sac"));
+        out.extend(self.buffer.state_tensors(&format!("{prefix}.replay")));
+        out
+    }
+
+    pub fn state(&self) -> SacGmmState {
+        SacGmmState {
+            decisions_seen: self.decisions_seen,
+            sac_rng: self.sac.rng_state(),
+        }
+    }
+
+    /// Restores what `state_tensors` and `state` saved.
+    pub fn load_state(
+        &mut self,
+        prefix: &str,
+        t: &std::collections::BTreeMap<String, tch::Tensor>,
+        s: &SacGmmState,
+    ) -> Result<()> {
+        self.sac.load_state_tensors(&format!("{prefix}.sac"), t)?;
+        self.buffer.load_state_tensors(&format!("{prefix}.replay"), t)?;
+        self.decisions_seen = s.decisions_seen;
+        self.sac.set_rng_state(&s.sac_rng);
+        Ok(())
+    }
+
     /// Runs one episode. With `learn`, actions explore (random during warm-up), transitions
     /// go to the replay buffer and SAC updates after each decision; without, actions are the
     /// deterministic policy's.
@@ -108,15 +182,27 @@ impl SacGmmAgent {
         seed: u64,
         options: &ResetOptions,
         learn: bool,
+        perception: &mut dyn Perception,
     ) -> Result<EpisodeResult> {
+        if perception.extra_dim() + 3 != self.cfg.sac.obs_dim {
+            return Err(Error::arg(
+                "perception",
+                format!("gives {} extra features, the agent was built for {}", perception.extra_dim(), self.cfg.sac.obs_dim - 3),
+            ));
+        }
         let mut obs = env.reset(seed, options)?;
         let mut policy = SkillPolicy::new(self.initial.clone(), self.ref_point, self.gripper);
         policy.reset(&obs)?;
-        let anchor = policy.skill().ref_point_in_world();
+        let mut anchor = policy.skill().ref_point_in_world();
+        perception.begin_episode();
+        let (mut extra, a0) = perception.decision(env, &obs)?;
+        if let Some(a) = a0 {
+            anchor = a;
+        }
         let mut steps = 0;
         let mut success = false;
         for d in 0..self.cfg.decisions {
-            let s = features(&obs, &anchor);
+            let s = features(&obs, &anchor, &extra);
             let action: Vec<f32> = if learn && self.decisions_seen < self.cfg.warmup_decisions {
                 self.random_action(seed, d)
             } else {
@@ -142,9 +228,16 @@ impl SacGmmAgent {
                 }
             }
             let last = done || d + 1 == self.cfg.decisions;
+            if !last {
+                let (e, a) = perception.decision(env, &obs)?;
+                extra = e;
+                if let Some(a) = a {
+                    anchor = a;
+                }
+            }
             if learn {
                 self.buffer
-                    .push(&s, &action, reward, &features(&obs, &anchor), success || last)?;
+                    .push(&s, &action, reward, &features(&obs, &anchor, &extra), success || last)?;
                 self.decisions_seen += 1;
                 if self.decisions_seen >= self.cfg.warmup_decisions {
                     for _ in 0..self.cfg.updates_per_decision {
@@ -156,6 +249,7 @@ impl SacGmmAgent {
                 break;
             }
         }
+        perception.end_episode(success)?;
         Ok(EpisodeResult { seed, success, steps })
     }
 
@@ -177,13 +271,14 @@ impl SacGmmAgent {
         trials: usize,
         seed: u64,
         options: &ResetOptions,
+        perception: &mut dyn Perception,
     ) -> Result<(f64, [f64; 2])> {
         if trials == 0 {
             return Err(Error::arg("evaluation", "needs at least one trial"));
         }
         let mut k = 0;
         for t in 0..trials {
-            k += self.run_episode(env, seed + t as u64, options, false)?.success as usize;
+            k += self.run_episode(env, seed + t as u64, options, false, perception)?.success as usize;
         }
         Ok((k as f64 / trials as f64, wilson_interval(k, trials)))
     }

@@ -383,6 +383,14 @@ impl Env for SimEnv {
     fn max_steps(&self) -> usize {
         self.cfg.max_steps
     }
+
+    fn wrist_frame(&mut self) -> kisgmm_core::Result<Option<CameraFrame>> {
+        let t = std::time::Instant::now();
+        let frame = self.render_wrist()?;
+        self.timing.renders += 1;
+        self.timing.render_secs += t.elapsed().as_secs_f64();
+        Ok(Some(frame))
+    }
 }
 
 #[cfg(test)]

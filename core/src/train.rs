@@ -1,0 +1,688 @@
+//! The training job in the source scene: SAC-GMM refinement of a fitted skill, with the image
+//! encoder trained first on frames of the unrefined skill's rollouts and the KEY detector
+//! trained alongside on the rollouts' frames against the scene's ground truth. Evaluates on
+//! fixed seeds every `eval_every` episodes, checkpoints after every `checkpoint_every`
+//! episodes (all state: weights, optimisers, replay, frames, generators, counters), keeps the
+//! best checkpoint by evaluated success, and resumes exactly from the latest one.
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::camera::CameraIntrinsics;
+use crate::checkpoint::{CheckpointPointer, RngState, read_checkpoint, read_pointer, write_checkpoint, write_pointer};
+use crate::encoder::{EncoderConfig, ImageEncoder};
+use crate::env::{CameraFrame, Env, GripperCommand, Observation, ResetOptions};
+use crate::error::{Error, Result};
+use crate::keypoint::{KeypointConfig, KeypointDetector, KeypointSample};
+use crate::policy::{RefPointSource, wilson_interval};
+use crate::sacgmm::{Perception, SacGmmAgent, SacGmmConfig, SacGmmState};
+use crate::skill::Skill;
+
+/// Which model the job trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// SAC-GMM: the skill anchored at the scene's ground truth.
+    SacGmm,
+    /// KIS-GMM: SAC-GMM plus the KEY detector, whose estimate and presence SAC observes; at
+    /// evaluation the skill is anchored at the detector's running average.
+    KisGmm,
+}
+
+/// Settings of the KEY detector's training during refinement.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KeyTrainConfig {
+    pub detector: KeypointConfig,
+    /// Labelled frames kept (the oldest go first).
+    pub frame_capacity: usize,
+    pub batch_size: usize,
+    /// Gradient steps after each training episode.
+    pub steps_per_episode: usize,
+}
+
+impl Default for KeyTrainConfig {
+    fn default() -> Self {
+        KeyTrainConfig {
+            detector: KeypointConfig::default(),
+            frame_capacity: 2000,
+            batch_size: 32,
+            steps_per_episode: 2,
+        }
+    }
+}
+
+/// Settings of a training job.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    pub method: Method,
+    /// Training episodes in all.
+    pub episodes: usize,
+    pub eval_every: usize,
+    pub eval_trials: usize,
+    /// Evaluation episodes use seeds eval_seed, eval_seed + 1, ...
+    pub eval_seed: u64,
+    /// Seeds the training episodes and every network.
+    pub seed: u64,
+    pub checkpoint_every: usize,
+    /// Image features in SAC's observation.
+    pub image_features: bool,
+    pub encoder: EncoderConfig,
+    /// Episodes of the unrefined skill whose frames train the encoder (and start KEY's set).
+    pub encoder_episodes: usize,
+    pub key: KeyTrainConfig,
+    pub sacgmm: SacGmmConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            method: Method::SacGmm,
+            episodes: 1000,
+            eval_every: 50,
+            eval_trials: 30,
+            eval_seed: 1_000_000,
+            seed: 0,
+            checkpoint_every: 1,
+            image_features: true,
+            encoder: EncoderConfig::default(),
+            encoder_episodes: 20,
+            key: KeyTrainConfig::default(),
+            sacgmm: SacGmmConfig::default(),
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn validate(&self) -> Result<()> {
+        let bad = |p: &str| Err(Error::arg("train config", p.to_string()));
+        if self.eval_every == 0 || self.eval_trials == 0 || self.checkpoint_every == 0 {
+            return bad("eval_every, eval_trials and checkpoint_every must be positive");
+        }
+        if self.key.frame_capacity == 0 || self.key.batch_size == 0 {
+            return bad("key.frame_capacity and key.batch_size must be positive");
+        }
+        Ok(())
+    }
+
+    fn uses_key(&self) -> bool {
+        self.method == Method::KisGmm
+    }
+
+    fn needs_frames(&self) -> bool {
+        self.image_features || self.uses_key()
+    }
+}
+
+/// One evaluation of the learning curve.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub episode: usize,
+    pub wall_secs: f64,
+    pub success_rate: f64,
+    pub ci95: [f64; 2],
+    /// Success of the training episodes since the previous point (None at the start).
+    pub train_success_rate: Option<f64>,
+    pub critic_loss: Option<f64>,
+    pub key_loss: Option<f64>,
+    /// KEY's mean 3-D error (m) on the evaluation frames with the point in view.
+    pub key_error_m: Option<f64>,
+    /// KEY's presence accuracy on the evaluation frames.
+    pub key_presence_accuracy: Option<f64>,
+}
+
+/// Progress of a job.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TrainEvent {
+    EncoderTrained { frames: usize, loss_first: f64, loss_last: f64 },
+    Episode { episode: usize, success: bool, critic_loss: Option<f64>, key_loss: Option<f64> },
+    Evaluated(CurvePoint),
+}
+
+/// Labelled wrist frames for KEY, a ring of fixed capacity.
+struct FrameSet {
+    capacity: usize,
+    next: usize,
+    frames: Vec<(CameraFrame, [f64; 3])>,
+}
+
+impl FrameSet {
+    fn push(&mut self, f: CameraFrame, target: [f64; 3]) {
+        if self.frames.len() < self.capacity {
+            self.frames.push((f, target));
+        } else {
+            self.frames[self.next] = (f, target);
+        }
+        self.next = (self.next + 1) % self.capacity;
+    }
+
+    fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let n = self.frames.len() as i64;
+        let rgb: Vec<u8> = self.frames.iter().flat_map(|(f, _)| f.rgb.iter().copied()).collect();
+        let depth: Vec<f32> = self.frames.iter().flat_map(|(f, _)| f.depth_m.iter().copied()).collect();
+        let pose: Vec<f64> = self.frames.iter().flat_map(|(f, _)| f.world_from_camera).collect();
+        let target: Vec<f64> = self.frames.iter().flat_map(|(_, t)| *t).collect();
+        let intr: Vec<f64> = self
+            .frames
+            .iter()
+            .flat_map(|(f, _)| {
+                let k = f.intrinsics;
+                [k.width as f64, k.height as f64, k.fx, k.fy, k.cx, k.cy]
+            })
+            .collect();
+        vec![
+            (format!("{prefix}.rgb"), Tensor::from_slice(&rgb).view([n, -1])),
+            (format!("{prefix}.depth"), Tensor::from_slice(&depth).view([n, -1])),
+            (format!("{prefix}.pose"), Tensor::from_slice(&pose).view([n, 16])),
+            (format!("{prefix}.target"), Tensor::from_slice(&target).view([n, 3])),
+            (format!("{prefix}.intrinsics"), Tensor::from_slice(&intr).view([n, 6])),
+            (format!("{prefix}.next"), Tensor::from_slice(&[self.next as i64])),
+        ]
+    }
+
+    fn load(&mut self, prefix: &str, t: &std::collections::BTreeMap<String, Tensor>) -> Result<()> {
+        let get = |name: &str| {
+            let key = format!("{prefix}.{name}");
+            t.get(&key)
+                .ok_or_else(|| Error::arg("checkpoint", format!("tensor {key} is missing")))
+        };
+        let n = get("target")?.size()[0] as usize;
+        if n > self.capacity {
+            return Err(Error::arg("checkpoint", format!("{n} KEY frames exceed the capacity {}", self.capacity)));
+        }
+        let rgb: Vec<u8> = Vec::try_from(get("rgb")?.flatten(0, -1))?;
+        let depth: Vec<f32> = Vec::try_from(get("depth")?.flatten(0, -1))?;
+        let pose: Vec<f64> = Vec::try_from(get("pose")?.flatten(0, -1))?;
+        let target: Vec<f64> = Vec::try_from(get("target")?.flatten(0, -1))?;
+        let intr: Vec<f64> = Vec::try_from(get("intrinsics")?.flatten(0, -1))?;
+        let next = get("next")?.int64_value(&[0]) as usize;
+        if n > 0 && (rgb.len() % n != 0 || depth.len() % n != 0 || pose.len() != 16 * n || intr.len() != 6 * n) {
+            return Err(Error::arg("checkpoint", format!("KEY frame tensors under {prefix} disagree in size")));
+        }
+        let (rw, dw) = if n > 0 { (rgb.len() / n, depth.len() / n) } else { (0, 0) };
+        self.frames.clear();
+        for i in 0..n {
+            let k = &intr[6 * i..6 * i + 6];
+            let mut m = [0.0; 16];
+            m.copy_from_slice(&pose[16 * i..16 * i + 16]);
+            let f = CameraFrame {
+                intrinsics: CameraIntrinsics {
+                    width: k[0] as u32,
+                    height: k[1] as u32,
+                    fx: k[2],
+                    fy: k[3],
+                    cx: k[4],
+                    cy: k[5],
+                },
+                world_from_camera: m,
+                rgb: rgb[i * rw..(i + 1) * rw].to_vec(),
+                depth_m: depth[i * dw..(i + 1) * dw].to_vec(),
+            };
+            self.frames.push((f, [target[3 * i], target[3 * i + 1], target[3 * i + 2]]));
+        }
+        self.next = if n < self.capacity { n } else { next % self.capacity };
+        Ok(())
+    }
+}
+
+/// Running KEY accuracy over evaluation frames.
+#[derive(Default)]
+struct KeyMetrics {
+    err_sum: f64,
+    err_n: usize,
+    presence_ok: usize,
+    frames: usize,
+}
+
+/// The job's perception: the encoder's features, KEY's estimate, the frames it learns from.
+struct JobPerception {
+    method: Method,
+    encoder: Option<ImageEncoder>,
+    key: Option<KeypointDetector>,
+    frames: FrameSet,
+    /// Store labelled frames (training episodes); else measure KEY (evaluation).
+    learning: bool,
+    /// Anchor the skill at KEY's running average.
+    anchor_at_key: bool,
+    metrics: KeyMetrics,
+}
+
+impl Perception for JobPerception {
+    fn extra_dim(&self) -> usize {
+        self.encoder.as_ref().map_or(0, |e| e.config().latent_dim) + if self.key.is_some() { 4 } else { 0 }
+    }
+
+    fn begin_episode(&mut self) {
+        if let Some(k) = &mut self.key {
+            k.reset_average();
+        }
+    }
+
+    fn decision(&mut self, env: &mut dyn Env, obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
+        if self.encoder.is_none() && self.key.is_none() {
+            return Ok((Vec::new(), None));
+        }
+        let frame = env
+            .wrist_frame()?
+            .ok_or_else(|| Error::arg("environment", "has no wrist camera, which image features and KEY need"))?;
+        let mut extra = match &self.encoder {
+            Some(e) => e.encode(&frame)?,
+            None => Vec::new(),
+        };
+        let mut anchor = None;
+        if let Some(key) = &mut self.key {
+            let pred = key.predict(&[&frame])?[0];
+            let avg = key.observe(&pred);
+            let est = avg.unwrap_or_else(|| Vector3::from(obs.ee_pos_in_world));
+            for i in 0..3 {
+                extra.push((obs.ee_pos_in_world[i] - est[i]) as f32);
+            }
+            extra.push(pred.presence as f32);
+            if self.anchor_at_key {
+                anchor = avg;
+            }
+            if let Some(gt) = obs.ref_point_in_world {
+                if self.learning {
+                    self.frames.push(frame.clone(), gt);
+                } else {
+                    let (visible, _) = KeypointDetector::in_view(&frame, &gt, 5.0);
+                    self.metrics.frames += 1;
+                    self.metrics.presence_ok += ((pred.presence >= key.config().presence_threshold) == visible) as usize;
+                    if visible {
+                        let e = (Vector3::from(pred.pos_in_world) - Vector3::from(gt)).norm();
+                        self.metrics.err_sum += e;
+                        self.metrics.err_n += 1;
+                    }
+                }
+            }
+        }
+        let _ = self.method;
+        Ok((extra, anchor))
+    }
+}
+
+/// What a checkpoint's state.json holds besides the tensors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct JobState {
+    /// Training episodes finished.
+    pub episode: usize,
+    pub wall_secs: f64,
+    pub encoder_trained: bool,
+    pub agent: SacGmmState,
+    pub key_rng: Option<RngState>,
+    pub key_detector_rng: Option<RngState>,
+    pub curve: Vec<CurvePoint>,
+    pub best: Option<(usize, f64)>,
+    pub recent_successes: Vec<bool>,
+    pub last_critic_loss: Option<f64>,
+    pub last_key_loss: Option<f64>,
+}
+
+/// A training job over one output folder.
+pub struct TrainJob {
+    cfg: TrainConfig,
+    out: PathBuf,
+    agent: SacGmmAgent,
+    perception: JobPerception,
+    key_rng: ChaCha8Rng,
+    state: JobState,
+}
+
+const CHECKPOINTS: &str = "checkpoints";
+
+impl TrainJob {
+    /// A new job refining `skill` (its gripper command `gripper`), writing under `out`.
+    pub fn new(cfg: TrainConfig, skill: Skill, gripper: GripperCommand, out: &Path) -> Result<TrainJob> {
+        cfg.validate()?;
+        let device = crate::torch::compute_device();
+        let encoder = if cfg.image_features {
+            Some(ImageEncoder::new(
+                EncoderConfig {
+                    seed: cfg.seed ^ cfg.encoder.seed,
+                    ..cfg.encoder.clone()
+                },
+                device,
+            )?)
+        } else {
+            None
+        };
+        let key = if cfg.uses_key() {
+            Some(KeypointDetector::new(
+                KeypointConfig {
+                    seed: cfg.seed ^ cfg.key.detector.seed,
+                    ..cfg.key.detector.clone()
+                },
+                device,
+            )?)
+        } else {
+            None
+        };
+        let perception = JobPerception {
+            method: cfg.method,
+            encoder,
+            key,
+            frames: FrameSet {
+                capacity: cfg.key.frame_capacity,
+                next: 0,
+                frames: Vec::new(),
+            },
+            learning: true,
+            anchor_at_key: false,
+            metrics: KeyMetrics::default(),
+        };
+        let mut sg = cfg.sacgmm.clone();
+        sg.sac.seed ^= cfg.seed;
+        let agent = SacGmmAgent::new(skill, RefPointSource::GroundTruth, gripper, sg, perception.extra_dim())?;
+        let state = JobState {
+            episode: 0,
+            wall_secs: 0.0,
+            encoder_trained: false,
+            agent: agent.state(),
+            key_rng: None,
+            key_detector_rng: perception.key.as_ref().map(|k| k.rng_state()),
+            curve: Vec::new(),
+            best: None,
+            recent_successes: Vec::new(),
+            last_critic_loss: None,
+            last_key_loss: None,
+        };
+        Ok(TrainJob {
+            key_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6b65),
+            cfg,
+            out: out.to_path_buf(),
+            agent,
+            perception,
+            state,
+        })
+    }
+
+    /// The job in `out` continued from its latest checkpoint (built from the same config
+    /// and skill it was started with).
+    pub fn resume(cfg: TrainConfig, skill: Skill, gripper: GripperCommand, out: &Path) -> Result<TrainJob> {
+        let mut job = TrainJob::new(cfg, skill, gripper, out)?;
+        let root = out.join(CHECKPOINTS);
+        if let Some(p) = read_pointer(&root, "latest")? {
+            job.load_checkpoint(&root.join(&p.checkpoint))?;
+        }
+        Ok(job)
+    }
+
+    /// Loads a checkpoint folder into this job.
+    pub fn load_checkpoint(&mut self, dir: &Path) -> Result<()> {
+        let ck = read_checkpoint::<JobState>(dir)?;
+        let t = &ck.tensors;
+        self.agent.load_state("agent", t, &ck.state.agent)?;
+        if let Some(e) = &mut self.perception.encoder {
+            e.load_state_tensors("encoder", t)?;
+        }
+        if let Some(k) = &mut self.perception.key {
+            k.load_state_tensors("key", t)?;
+            if let Some(r) = &ck.state.key_detector_rng {
+                k.set_rng_state(r);
+            }
+            self.perception.frames.load("key_frames", t)?;
+        }
+        if let Some(r) = &ck.state.key_rng {
+            self.key_rng = r.restore();
+        }
+        self.state = ck.state;
+        Ok(())
+    }
+
+    pub fn state(&self) -> &JobState {
+        &self.state
+    }
+
+    pub fn agent(&self) -> &SacGmmAgent {
+        &self.agent
+    }
+
+    fn save_checkpoint(&mut self) -> Result<()> {
+        let root = self.out.join(CHECKPOINTS);
+        self.state.agent = self.agent.state();
+        self.state.key_rng = Some(RngState::of(&self.key_rng));
+        self.state.key_detector_rng = self.perception.key.as_ref().map(|k| k.rng_state());
+        let mut tensors = self.agent.state_tensors("agent");
+        if let Some(e) = &self.perception.encoder {
+            tensors.extend(e.state_tensors("encoder"));
+        }
+        if let Some(k) = &self.perception.key {
+            tensors.extend(k.state_tensors("key"));
+            tensors.extend(self.perception.frames.state_tensors("key_frames"));
+        }
+        let name = format!("ep-{:06}", self.state.episode);
+        write_checkpoint(&root, &name, &tensors, &self.state)?;
+        let pointer = CheckpointPointer {
+            checkpoint: name.clone(),
+            episode: self.state.episode,
+            success_rate: None,
+        };
+        let previous = read_pointer(&root, "latest")?;
+        write_pointer(&root, "latest", &pointer)?;
+        // The best checkpoint: copy of the one evaluated best, kept under its own name.
+        if let Some(last) = self.state.curve.last() {
+            if last.episode == self.state.episode && self.state.best.is_some_and(|(e, _)| e == self.state.episode) {
+                write_checkpoint(&root, "best", &tensors, &self.state)?;
+                write_pointer(
+                    &root,
+                    "best",
+                    &CheckpointPointer {
+                        checkpoint: "best".into(),
+                        episode: self.state.episode,
+                        success_rate: Some(last.success_rate),
+                    },
+                )?;
+            }
+        }
+        if let Some(prev) = previous {
+            if prev.checkpoint != name && prev.checkpoint.starts_with("ep-") {
+                let _ = std::fs::remove_dir_all(root.join(prev.checkpoint));
+            }
+        }
+        Ok(())
+    }
+
+    fn train_encoder(&mut self, env: &mut dyn Env, on_event: &mut dyn FnMut(&TrainEvent)) -> Result<()> {
+        if self.state.encoder_trained || !self.cfg.needs_frames() {
+            self.state.encoder_trained = true;
+            return Ok(());
+        }
+        // Frames of the unrefined skill: every decision point of a few episodes (zero action).
+        let mut frames: Vec<CameraFrame> = Vec::new();
+        let options = ResetOptions::default();
+        let zero_perception_dim = self.perception.extra_dim();
+        let mut collector = FrameCollector {
+            dim: zero_perception_dim,
+            frames: &mut frames,
+            labelled: &mut self.perception.frames,
+            store_labels: self.perception.key.is_some(),
+        };
+        for e in 0..self.cfg.encoder_episodes {
+            let seed = self.cfg.seed.wrapping_mul(1_000_003).wrapping_add((usize::MAX - e) as u64);
+            self.agent.run_episode(env, seed, &options, false, &mut collector)?;
+        }
+        if let Some(enc) = &mut self.perception.encoder {
+            if !frames.is_empty() {
+                let refs: Vec<&CameraFrame> = frames.iter().collect();
+                let (first, last) = enc.fit(&refs)?;
+                on_event(&TrainEvent::EncoderTrained {
+                    frames: frames.len(),
+                    loss_first: first,
+                    loss_last: last,
+                });
+            }
+        }
+        self.state.encoder_trained = true;
+        Ok(())
+    }
+
+    fn train_seed(&self, episode: usize) -> u64 {
+        self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(episode as u64)
+    }
+
+    fn key_steps(&mut self) -> Result<Option<f64>> {
+        let Some(key) = &mut self.perception.key else { return Ok(None) };
+        let n = self.perception.frames.frames.len();
+        if n < self.cfg.key.batch_size {
+            return Ok(None);
+        }
+        let mut loss = None;
+        for _ in 0..self.cfg.key.steps_per_episode {
+            let samples: Vec<KeypointSample<'_>> = (0..self.cfg.key.batch_size)
+                .map(|_| {
+                    let (f, t) = &self.perception.frames.frames[self.key_rng.gen_range(0..n)];
+                    KeypointSample {
+                        frame: f,
+                        target_in_world: *t,
+                    }
+                })
+                .collect();
+            loss = Some(key.train_step(&samples, true)?);
+        }
+        Ok(loss)
+    }
+
+    /// Evaluates the deterministic policy on the fixed seeds; KIS-GMM anchors at KEY.
+    pub fn evaluate(&mut self, env: &mut dyn Env, trials: usize, seed: u64, options: &ResetOptions) -> Result<EvalSummary> {
+        self.perception.learning = false;
+        self.perception.anchor_at_key = self.cfg.uses_key();
+        self.perception.metrics = KeyMetrics::default();
+        let mut results = Vec::with_capacity(trials);
+        let r = (|| -> Result<()> {
+            for t in 0..trials {
+                results.push(self.agent.run_episode(env, seed + t as u64, options, false, &mut self.perception)?);
+            }
+            Ok(())
+        })();
+        self.perception.learning = true;
+        self.perception.anchor_at_key = false;
+        r?;
+        let k = results.iter().filter(|r| r.success).count();
+        let m = &self.perception.metrics;
+        Ok(EvalSummary {
+            success_rate: k as f64 / trials.max(1) as f64,
+            ci95: wilson_interval(k, trials),
+            results,
+            key_error_m: (m.err_n > 0).then(|| m.err_sum / m.err_n as f64),
+            key_presence_accuracy: (m.frames > 0).then(|| m.presence_ok as f64 / m.frames as f64),
+        })
+    }
+
+    /// Runs the job to `cfg.episodes` (or until `stop_after` more episodes, for tests of
+    /// interruption), evaluating, checkpointing and reporting events.
+    pub fn run(
+        &mut self,
+        env: &mut dyn Env,
+        stop_after: Option<usize>,
+        on_event: &mut dyn FnMut(&TrainEvent),
+    ) -> Result<()> {
+        let started = std::time::Instant::now();
+        let base_secs = self.state.wall_secs;
+        let options = ResetOptions::default();
+        if !self.state.encoder_trained {
+            self.train_encoder(env, on_event)?;
+        }
+        if self.state.curve.is_empty() {
+            self.evaluate_point(env, &options, base_secs, on_event)?;
+            self.save_checkpoint()?;
+        }
+        let mut ran = 0;
+        while self.state.episode < self.cfg.episodes && stop_after.is_none_or(|n| ran < n) {
+            let seed = self.train_seed(self.state.episode);
+            let r = self.agent.run_episode(env, seed, &options, true, &mut self.perception)?;
+            let key_loss = self.key_steps()?;
+            self.state.episode += 1;
+            ran += 1;
+            self.state.recent_successes.push(r.success);
+            self.state.last_critic_loss = self.agent.last_losses.map(|l| l.critic);
+            if key_loss.is_some() {
+                self.state.last_key_loss = key_loss;
+            }
+            self.state.wall_secs = base_secs + started.elapsed().as_secs_f64();
+            on_event(&TrainEvent::Episode {
+                episode: self.state.episode,
+                success: r.success,
+                critic_loss: self.state.last_critic_loss,
+                key_loss: self.state.last_key_loss,
+            });
+            let eval_now = self.state.episode % self.cfg.eval_every == 0 || self.state.episode == self.cfg.episodes;
+            if eval_now {
+                self.evaluate_point(env, &options, self.state.wall_secs, on_event)?;
+            }
+            if eval_now || self.state.episode % self.cfg.checkpoint_every == 0 {
+                self.save_checkpoint()?;
+            }
+        }
+        Ok(())
+    }
+
+    fn evaluate_point(
+        &mut self,
+        env: &mut dyn Env,
+        options: &ResetOptions,
+        wall_secs: f64,
+        on_event: &mut dyn FnMut(&TrainEvent),
+    ) -> Result<()> {
+        let s = self.evaluate(env, self.cfg.eval_trials, self.cfg.eval_seed, options)?;
+        let recent = &self.state.recent_successes;
+        let point = CurvePoint {
+            episode: self.state.episode,
+            wall_secs,
+            success_rate: s.success_rate,
+            ci95: s.ci95,
+            train_success_rate: (!recent.is_empty())
+                .then(|| recent.iter().filter(|x| **x).count() as f64 / recent.len() as f64),
+            critic_loss: self.state.last_critic_loss,
+            key_loss: self.state.last_key_loss,
+            key_error_m: s.key_error_m,
+            key_presence_accuracy: s.key_presence_accuracy,
+        };
+        self.state.recent_successes.clear();
+        if self.state.best.is_none_or(|(_, b)| s.success_rate > b) {
+            self.state.best = Some((self.state.episode, s.success_rate));
+        }
+        on_event(&TrainEvent::Evaluated(point.clone()));
+        self.state.curve.push(point);
+        Ok(())
+    }
+}
+
+/// An evaluation's outcome.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalSummary {
+    pub success_rate: f64,
+    pub ci95: [f64; 2],
+    pub results: Vec<crate::sacgmm::EpisodeResult>,
+    pub key_error_m: Option<f64>,
+    pub key_presence_accuracy: Option<f64>,
+}
+
+/// Collects the frames at decision points (and labels them for KEY) while giving zeros as
+/// features: the unrefined skill's rollouts before the encoder exists.
+struct FrameCollector<'a> {
+    dim: usize,
+    frames: &'a mut Vec<CameraFrame>,
+    labelled: &'a mut FrameSet,
+    store_labels: bool,
+}
+
+impl Perception for FrameCollector<'_> {
+    fn extra_dim(&self) -> usize {
+        self.dim
+    }
+
+    fn decision(&mut self, env: &mut dyn Env, obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
+        if let Some(f) = env.wrist_frame()? {
+            if let (true, Some(gt)) = (self.store_labels, obs.ref_point_in_world) {
+                self.labelled.push(f.clone(), gt);
+            }
+            self.frames.push(f);
+        }
+        Ok((vec![0.0; self.dim], None))
+    }
+}

@@ -1,0 +1,130 @@
+//! The training job: checkpoints restore identical actions, an interrupted-then-resumed run
+//! ends where an uninterrupted one does, and damaged checkpoints give clear errors.
+use std::path::PathBuf;
+
+use kisgmm_core::{
+    Components, DatasetWriter, DemoDataset, Method, ResetOptions, Skill, SkillFitConfig, TrainConfig, TrainJob,
+};
+use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, skill_gripper};
+
+fn env() -> SimEnv {
+    SimEnv::new(SimConfig::new(Layout::load_scene("A").unwrap(), SkillKind::Button)).unwrap()
+}
+
+fn skill(dir: &PathBuf) -> Skill {
+    let mut e = env();
+    let mut w = DatasetWriter::open_or_create(&dir.join("demos"), dataset_info(&e, false)).unwrap();
+    let mut seed = 0;
+    while w.len() < 3 {
+        if let Some(d) = record_demo(&mut e, seed, &ResetOptions::default()).unwrap() {
+            w.append(&d).unwrap();
+        }
+        seed += 1;
+    }
+    let data = DemoDataset::load(&dir.join("demos")).unwrap();
+    let cfg = SkillFitConfig {
+        components: Components::Fixed(2),
+        ..SkillFitConfig::default()
+    };
+    Skill::fit(&data.info.skill, &data.demos, data.info.control_hz, &cfg).unwrap().0
+}
+
+/// A small but complete KIS-GMM job: image encoder, KEY, SAC updates, evaluations.
+fn config() -> TrainConfig {
+    let mut c = TrainConfig {
+        method: Method::KisGmm,
+        episodes: 6,
+        eval_every: 3,
+        eval_trials: 2,
+        encoder_episodes: 1,
+        ..TrainConfig::default()
+    };
+    c.encoder.train_steps = 3;
+    c.encoder.batch_size = 4;
+    c.key.batch_size = 4;
+    c.key.frame_capacity = 10;
+    c.key.steps_per_episode = 1;
+    c.key.detector.channels = vec![8, 8];
+    c.sacgmm.sac.hidden = vec![16];
+    c.sacgmm.sac.batch_size = 4;
+    c.sacgmm.warmup_decisions = 4;
+    c
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("kisgmm-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn probe_actions(job: &TrainJob) -> Vec<f32> {
+    let dim = job.agent().sac().config().obs_dim;
+    let obs: Vec<f32> = (0..dim).map(|i| 0.01 * i as f32 - 0.02).collect();
+    job.agent().sac().deterministic_action(&obs).unwrap()
+}
+
+#[test]
+fn interrupted_then_resumed_run_matches_an_uninterrupted_one_and_checkpoints_restore_actions() {
+    let root = scratch("resume");
+    let s = skill(&root);
+    let gripper = skill_gripper(SkillKind::Button);
+
+    let whole = root.join("whole");
+    let mut a = TrainJob::new(config(), s.clone(), gripper, &whole).unwrap();
+    a.run(&mut env(), None, &mut |_| {}).unwrap();
+
+    let split = root.join("split");
+    let mut b = TrainJob::new(config(), s.clone(), gripper, &split).unwrap();
+    b.run(&mut env(), Some(4), &mut |_| {}).unwrap();
+    assert_eq!(b.state().episode, 4);
+    drop(b);
+    // A fresh process would see only the folder: a new job, a new env.
+    let mut c = TrainJob::resume(config(), s.clone(), gripper, &split).unwrap();
+    assert_eq!(c.state().episode, 4);
+    c.run(&mut env(), None, &mut |_| {}).unwrap();
+
+    assert_eq!(c.state().episode, a.state().episode);
+    let rates = |j: &TrainJob| j.state().curve.iter().map(|p| (p.episode, p.success_rate)).collect::<Vec<_>>();
+    assert_eq!(rates(&c), rates(&a));
+    assert_eq!(c.state().agent, a.state().agent);
+    assert_eq!(probe_actions(&c), probe_actions(&a));
+
+    // The latest checkpoint restores identical actions in a new job.
+    let d = TrainJob::resume(config(), s, gripper, &whole).unwrap();
+    assert_eq!(probe_actions(&d), probe_actions(&a));
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn damaged_checkpoints_give_errors_that_name_the_file() {
+    let root = scratch("damage");
+    let s = skill(&root);
+    let gripper = skill_gripper(SkillKind::Button);
+    let out = root.join("run");
+    let mut job = TrainJob::new(config(), s.clone(), gripper, &out).unwrap();
+    job.run(&mut env(), Some(1), &mut |_| {}).unwrap();
+    let ckpt = out.join("checkpoints").join("ep-000001");
+    let tensors = ckpt.join("tensors.safetensors");
+    let bytes = std::fs::read(&tensors).unwrap();
+
+    std::fs::write(&tensors, &bytes[..bytes.len() - 100]).unwrap();
+    let e = TrainJob::resume(config(), s.clone(), gripper, &out).err().unwrap().to_string();
+    assert!(e.contains("tensors.safetensors") && e.contains("truncated"), "{e}");
+
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 2] ^= 0x01;
+    std::fs::write(&tensors, &flipped).unwrap();
+    let e = TrainJob::resume(config(), s.clone(), gripper, &out).err().unwrap().to_string();
+    assert!(e.contains("corrupted"), "{e}");
+
+    std::fs::write(&tensors, &bytes).unwrap();
+    std::fs::write(ckpt.join("state.json"), b"{ not json").unwrap();
+    let e = TrainJob::resume(config(), s.clone(), gripper, &out).err().unwrap().to_string();
+    assert!(e.contains("state.json"), "{e}");
+
+    std::fs::write(out.join("checkpoints").join("latest.json"), b"garbage").unwrap();
+    let e = TrainJob::resume(config(), s, gripper, &out).err().unwrap().to_string();
+    assert!(e.contains("latest.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}
