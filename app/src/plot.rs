@@ -259,7 +259,12 @@ pub fn line_chart_rgb(series: &[Series], width: usize, height: usize) -> Vec<u8>
         let hex = COLORS[si % COLORS.len()];
         let c = |i: usize| u8::from_str_radix(&hex[i..i + 2], 16).unwrap_or(0);
         let colour = [c(1), c(3), c(5)];
-        let p: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+        let p: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .copied()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .collect();
         for w in p.windows(2) {
             let (ax, ay, bx, by) = (sx(w[0].0), sy(w[0].1), sx(w[1].0), sy(w[1].1));
             let n = ((bx - ax).abs().max((by - ay).abs()).ceil() as usize).max(1);

@@ -180,7 +180,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             };
             let (mut job, cfg) = crate::train::load_run(run)?;
             let kind = cfg.kind()?;
-            let want = if a.policy == "kis-gmm" { kisgmm_core::Method::KisGmm } else { kisgmm_core::Method::SacGmm };
+            let want = if a.policy == "kis-gmm" {
+                kisgmm_core::Method::KisGmm
+            } else {
+                kisgmm_core::Method::SacGmm
+            };
             if cfg.train.method != want {
                 anyhow::bail!("{} trained {:?}, not {}", run.display(), cfg.train.method, a.policy);
             }
@@ -191,14 +195,29 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             let mut env = SimEnv::new(SimConfig::new(layout, kind))?;
             let s = job.evaluate(&mut env, a.trials, a.seed, &opts)?;
             if let (Some(e), Some(p)) = (s.key_error_m, s.key_presence_accuracy) {
-                eprintln!("KEY on the evaluation frames: mean 3-D error {:.2} cm, presence accuracy {:.1}%", e * 100.0, p * 100.0);
+                eprintln!(
+                    "KEY on the evaluation frames: mean 3-D error {:.2} cm, presence accuracy {:.1}%",
+                    e * 100.0,
+                    p * 100.0
+                );
             }
             let results = s
                 .results
                 .iter()
-                .map(|r| kisgmm_core::TrialResult { seed: r.seed, success: r.success, steps: r.steps })
+                .map(|r| kisgmm_core::TrialResult {
+                    seed: r.seed,
+                    success: r.success,
+                    steps: r.steps,
+                })
                 .collect();
-            (kind, kisgmm_core::EvalReport { success_rate: s.success_rate, ci95: s.ci95, trials: results })
+            (
+                kind,
+                kisgmm_core::EvalReport {
+                    success_rate: s.success_rate,
+                    ci95: s.ci95,
+                    trials: results,
+                },
+            )
         }
         other => anyhow::bail!("--policy {other}: gmm, sac-gmm or kis-gmm"),
     };
@@ -273,7 +292,13 @@ pub fn refine(a: RefineArgs) -> Result<()> {
     )?;
     let opts = ResetOptions::default();
     let eval_seed = 1_000_000;
-    let (rate, ci) = agent.evaluate(&mut env, a.eval_trials, eval_seed, &opts, &mut kisgmm_core::NoPerception)?;
+    let (rate, ci) = agent.evaluate(
+        &mut env,
+        a.eval_trials,
+        eval_seed,
+        &opts,
+        &mut kisgmm_core::NoPerception,
+    )?;
     println!(
         "episode 0: success {:.0}% (95% CI {:.0}-{:.0}%)",
         rate * 100.0,
@@ -284,11 +309,23 @@ pub fn refine(a: RefineArgs) -> Result<()> {
     let t = std::time::Instant::now();
     let mut recent = Vec::new();
     for ep in 1..=a.episodes {
-        let r = agent.run_episode(&mut env, a.seed * 1_000_003 + ep as u64, &opts, true, &mut kisgmm_core::NoPerception)?;
+        let r = agent.run_episode(
+            &mut env,
+            a.seed * 1_000_003 + ep as u64,
+            &opts,
+            true,
+            &mut kisgmm_core::NoPerception,
+        )?;
         recent.push(r.success);
         bar.inc(1);
         if ep % a.eval_every == 0 {
-            let (rate, ci) = agent.evaluate(&mut env, a.eval_trials, eval_seed, &opts, &mut kisgmm_core::NoPerception)?;
+            let (rate, ci) = agent.evaluate(
+                &mut env,
+                a.eval_trials,
+                eval_seed,
+                &opts,
+                &mut kisgmm_core::NoPerception,
+            )?;
             let train_rate = recent.iter().filter(|s| **s).count() as f64 / recent.len() as f64;
             recent.clear();
             bar.suspend(|| println!(

@@ -38,10 +38,15 @@ pub struct DemoConfig {
 impl JobConfig {
     pub fn load(path: &Path) -> Result<JobConfig> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let cfg: JobConfig = toml::from_str(&text).with_context(|| format!("{}: invalid job config", path.display()))?;
-        cfg.kind().with_context(|| format!("{}: field `skill`", path.display()))?;
-        cfg.components().with_context(|| format!("{}: field `demos.components`", path.display()))?;
-        cfg.train.validate().with_context(|| format!("{}: section [train]", path.display()))?;
+        let cfg: JobConfig =
+            toml::from_str(&text).with_context(|| format!("{}: invalid job config", path.display()))?;
+        cfg.kind()
+            .with_context(|| format!("{}: field `skill`", path.display()))?;
+        cfg.components()
+            .with_context(|| format!("{}: field `demos.components`", path.display()))?;
+        cfg.train
+            .validate()
+            .with_context(|| format!("{}: section [train]", path.display()))?;
         if cfg.demos.count == 0 {
             bail!("{}: field `demos.count` must be positive", path.display());
         }
@@ -53,10 +58,7 @@ impl JobConfig {
     }
 
     fn components(&self) -> Result<Components> {
-        self.demos
-            .components
-            .parse()
-            .map_err(|e| anyhow::anyhow!("{e}"))
+        self.demos.components.parse().map_err(|e| anyhow::anyhow!("{e}"))
     }
 }
 
@@ -152,7 +154,12 @@ fn write_curve(dir: &Path, curve: &[kisgmm_core::CurvePoint]) -> Result<()> {
     let svg = line_chart("Learning curve", "training episodes", "success rate", &series, false);
     kisgmm_core::write_bytes_atomic(&dir.join("curve.svg"), svg.as_bytes())?;
     let (w, h) = (640, 400);
-    kisgmm_sims::write_png(&dir.join("curve.png"), w as u32, h as u32, &line_chart_rgb(&series, w, h))?;
+    kisgmm_sims::write_png(
+        &dir.join("curve.png"),
+        w as u32,
+        h as u32,
+        &line_chart_rgb(&series, w, h),
+    )?;
     Ok(())
 }
 
@@ -198,10 +205,19 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let mut curve = job.state().curve.clone();
     let mut failed_write: Option<anyhow::Error> = None;
     job.run(&mut env, a.stop_after, &mut |e| match e {
-        TrainEvent::EncoderTrained { frames, loss_first, loss_last } => bar.suspend(|| {
+        TrainEvent::EncoderTrained {
+            frames,
+            loss_first,
+            loss_last,
+        } => bar.suspend(|| {
             println!("image encoder trained on {frames} frames: reconstruction loss {loss_first:.4} -> {loss_last:.4}")
         }),
-        TrainEvent::Episode { episode, critic_loss, key_loss, .. } => {
+        TrainEvent::Episode {
+            episode,
+            critic_loss,
+            key_loss,
+            ..
+        } => {
             bar.set_position(*episode as u64);
             bar.set_message(format!(
                 "eval {} | critic {} | key {}",
@@ -287,10 +303,15 @@ mod tests {
         }
         assert_eq!(n, 3);
         let bad = std::env::temp_dir().join(format!("kisgmm-bad-job-{}.toml", std::process::id()));
-        let text = std::fs::read_to_string(dir.join("drawer.toml")).unwrap().replace("\"drawer\"", "\"drawr\"");
+        let text = std::fs::read_to_string(dir.join("drawer.toml"))
+            .unwrap()
+            .replace("\"drawer\"", "\"drawr\"");
         std::fs::write(&bad, text).unwrap();
         let e = format!("{:#}", JobConfig::load(&bad).unwrap_err());
-        assert!(e.contains("kisgmm-bad-job") && e.contains("skill") && e.contains("drawr"), "{e}");
+        assert!(
+            e.contains("kisgmm-bad-job") && e.contains("skill") && e.contains("drawr"),
+            "{e}"
+        );
         let _ = std::fs::remove_file(&bad);
     }
 }

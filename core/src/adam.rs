@@ -22,11 +22,7 @@ pub struct Adam {
 impl Adam {
     /// Adam (betas 0.9, 0.999, eps 1e-8) over every trainable variable of `vs`.
     pub fn new(vs: &nn::VarStore, lr: f64) -> Adam {
-        let vars: BTreeMap<String, Tensor> = vs
-            .variables()
-            .into_iter()
-            .filter(|(_, t)| t.requires_grad())
-            .collect();
+        let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         let vars: Vec<(String, Tensor)> = vars.into_iter().collect();
         let zeros = |t: &Tensor| t.zeros_like().detach();
         let m = vars.iter().map(|(_, t)| zeros(t)).collect();

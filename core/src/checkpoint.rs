@@ -135,14 +135,21 @@ pub struct Checkpoint<S> {
 pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Checkpoint<S>> {
     let state_path = dir.join(STATE);
     let text = fs::read(&state_path).map_err(|e| Error::io(&state_path, e))?;
-    let file: StateFile<S> = serde_json::from_slice(&text).map_err(|e| {
-        invalid(&state_path, "state", format!("not a readable checkpoint state ({e})"))
-    })?;
+    let file: StateFile<S> = serde_json::from_slice(&text)
+        .map_err(|e| invalid(&state_path, "state", format!("not a readable checkpoint state ({e})")))?;
     if file.format != FORMAT {
-        return Err(invalid(&state_path, "format", format!("is {:?}, expected {FORMAT:?}", file.format)));
+        return Err(invalid(
+            &state_path,
+            "format",
+            format!("is {:?}, expected {FORMAT:?}", file.format),
+        ));
     }
     if file.version != VERSION {
-        return Err(invalid(&state_path, "version", format!("is {}, this build reads {VERSION}", file.version)));
+        return Err(invalid(
+            &state_path,
+            "version",
+            format!("is {}, this build reads {VERSION}", file.version),
+        ));
     }
     let tensor_path = dir.join(TENSORS);
     let bytes = fs::read(&tensor_path).map_err(|e| Error::io(&tensor_path, e))?;
@@ -150,7 +157,11 @@ pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Check
         return Err(invalid(
             &tensor_path,
             "size",
-            format!("{} bytes, the checkpoint recorded {} (truncated?)", bytes.len(), file.tensors_bytes),
+            format!(
+                "{} bytes, the checkpoint recorded {} (truncated?)",
+                bytes.len(),
+                file.tensors_bytes
+            ),
         ));
     }
     let hash = format!("{:016x}", fnv1a64(&bytes));
@@ -158,7 +169,10 @@ pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Check
         return Err(invalid(
             &tensor_path,
             "hash",
-            format!("FNV-1a {hash}, the checkpoint recorded {} (corrupted)", file.tensors_fnv1a64),
+            format!(
+                "FNV-1a {hash}, the checkpoint recorded {} (corrupted)",
+                file.tensors_fnv1a64
+            ),
         ));
     }
     let tensors = Tensor::read_safetensors(&tensor_path)
@@ -251,7 +265,16 @@ mod tests {
         let e = read_checkpoint::<S>(&dir).err().unwrap().to_string();
         assert!(e.contains("state.json"), "{e}");
 
-        write_pointer(&root, "latest", &CheckpointPointer { checkpoint: "ep-1".into(), episode: 1, success_rate: None }).unwrap();
+        write_pointer(
+            &root,
+            "latest",
+            &CheckpointPointer {
+                checkpoint: "ep-1".into(),
+                episode: 1,
+                success_rate: None,
+            },
+        )
+        .unwrap();
         assert_eq!(read_pointer(&root, "latest").unwrap().unwrap().checkpoint, "ep-1");
         assert!(read_pointer(&root, "best").unwrap().is_none());
         let _ = fs::remove_dir_all(&root);

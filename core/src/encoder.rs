@@ -91,7 +91,12 @@ impl ImageEncoder {
                 .add(conv("enc2", c1, c2))
                 .add_fn(|x| x.relu())
                 .add_fn(|x| x.flatten(1, -1))
-                .add(nn::linear(&p / "enc_out", flat, cfg.latent_dim as i64, Default::default()))
+                .add(nn::linear(
+                    &p / "enc_out",
+                    flat,
+                    cfg.latent_dim as i64,
+                    Default::default(),
+                ))
                 .add_fn(|x| x.tanh());
             let q = s / 4;
             let decoder = nn::seq()
@@ -117,10 +122,16 @@ impl ImageEncoder {
 
     fn batch(&self, frames: &[&CameraFrame]) -> Result<Tensor> {
         for f in frames {
-            if f.intrinsics.width as usize != self.cfg.image_size || f.intrinsics.height as usize != self.cfg.image_size {
+            if f.intrinsics.width as usize != self.cfg.image_size || f.intrinsics.height as usize != self.cfg.image_size
+            {
                 return Err(Error::arg(
                     "camera frame",
-                    format!("is {}x{}, the encoder takes {s}x{s}", f.intrinsics.width, f.intrinsics.height, s = self.cfg.image_size),
+                    format!(
+                        "is {}x{}, the encoder takes {s}x{s}",
+                        f.intrinsics.width,
+                        f.intrinsics.height,
+                        s = self.cfg.image_size
+                    ),
                 ));
             }
         }

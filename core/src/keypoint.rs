@@ -12,10 +12,10 @@ use std::collections::BTreeMap;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-use crate::camera::CameraIntrinsics;
-use crate::env::CameraFrame;
 use crate::adam::{Adam, load_net_state, net_state_tensors};
+use crate::camera::CameraIntrinsics;
 use crate::checkpoint::RngState;
+use crate::env::CameraFrame;
 use crate::error::{Error, Result};
 
 /// The heatmap is this many times coarser than the image.

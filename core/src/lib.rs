@@ -27,11 +27,14 @@ mod train;
 
 pub use adam::Adam;
 pub use camera::CameraIntrinsics;
-pub use checkpoint::{Checkpoint, CheckpointPointer, RngState, read_checkpoint, read_pointer, write_checkpoint, write_pointer};
+pub use checkpoint::{
+    Checkpoint, CheckpointPointer, RngState, read_checkpoint, read_pointer, write_checkpoint, write_pointer,
+};
 pub use dataset::{
     ARRAYS, ArraySpec, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetWriter, Demo, DemoDataset, MANIFEST_FILE,
     MIN_DEMO_STEPS, WristFrames,
 };
+pub use encoder::{EncoderConfig, ImageEncoder};
 pub use env::{Action, CameraFrame, Displacement, Env, GripperCommand, Observation, ResetOptions, StepResult};
 pub use error::{Error, Result};
 pub use fsio::{write_atomic, write_bytes_atomic};
@@ -47,7 +50,6 @@ pub use npy::{
 pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
 pub use refine::GmmDeltaConfig;
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
-pub use encoder::{EncoderConfig, ImageEncoder};
 pub use sacgmm::{EpisodeResult, NoPerception, Perception, SacGmmAgent, SacGmmConfig, SacGmmState};
 pub use skill::{
     ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,

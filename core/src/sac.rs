@@ -237,7 +237,9 @@ impl ReplayBuffer {
             .ok_or_else(|| bad(format!("tensor {key} is missing")))?
             .int64_value(&[0]);
         if next < 0 || next as usize >= self.capacity.max(1) || (len < self.capacity && next as usize != len) {
-            return Err(bad(format!("tensor {key} = {next} does not fit {len} stored transitions")));
+            return Err(bad(format!(
+                "tensor {key} = {next} does not fit {len} stored transitions"
+            )));
         }
         self.obs[..obs.len()].copy_from_slice(&obs);
         self.actions[..parts[0].len()].copy_from_slice(&parts[0]);
@@ -431,7 +433,9 @@ impl Sac {
                 format!("expected {} finite values", self.cfg.obs_dim),
             ));
         }
-        let t = Tensor::from_slice(obs).view([1, obs.len() as i64]).to_device(self.device);
+        let t = Tensor::from_slice(obs)
+            .view([1, obs.len() as i64])
+            .to_device(self.device);
         let a = tch::no_grad(|| self.actor.forward(&t).chunk(2, -1)[0].tanh());
         Ok(Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1))?)
     }

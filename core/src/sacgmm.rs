@@ -187,7 +187,11 @@ impl SacGmmAgent {
         if perception.extra_dim() + 3 != self.cfg.sac.obs_dim {
             return Err(Error::arg(
                 "perception",
-                format!("gives {} extra features, the agent was built for {}", perception.extra_dim(), self.cfg.sac.obs_dim - 3),
+                format!(
+                    "gives {} extra features, the agent was built for {}",
+                    perception.extra_dim(),
+                    self.cfg.sac.obs_dim - 3
+                ),
             ));
         }
         let mut obs = env.reset(seed, options)?;
@@ -278,7 +282,9 @@ impl SacGmmAgent {
         }
         let mut k = 0;
         for t in 0..trials {
-            k += self.run_episode(env, seed + t as u64, options, false, perception)?.success as usize;
+            k += self
+                .run_episode(env, seed + t as u64, options, false, perception)?
+                .success as usize;
         }
         Ok((k as f64 / trials as f64, wilson_interval(k, trials)))
     }

@@ -139,8 +139,17 @@ pub struct CurvePoint {
 /// Progress of a job.
 #[derive(Clone, Debug, PartialEq)]
 pub enum TrainEvent {
-    EncoderTrained { frames: usize, loss_first: f64, loss_last: f64 },
-    Episode { episode: usize, success: bool, critic_loss: Option<f64>, key_loss: Option<f64> },
+    EncoderTrained {
+        frames: usize,
+        loss_first: f64,
+        loss_last: f64,
+    },
+    Episode {
+        episode: usize,
+        success: bool,
+        critic_loss: Option<f64>,
+        key_loss: Option<f64>,
+    },
     Evaluated(CurvePoint),
 }
 
@@ -164,7 +173,11 @@ impl FrameSet {
     fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
         let n = self.frames.len() as i64;
         let rgb: Vec<u8> = self.frames.iter().flat_map(|(f, _)| f.rgb.iter().copied()).collect();
-        let depth: Vec<f32> = self.frames.iter().flat_map(|(f, _)| f.depth_m.iter().copied()).collect();
+        let depth: Vec<f32> = self
+            .frames
+            .iter()
+            .flat_map(|(f, _)| f.depth_m.iter().copied())
+            .collect();
         let pose: Vec<f64> = self.frames.iter().flat_map(|(f, _)| f.world_from_camera).collect();
         let target: Vec<f64> = self.frames.iter().flat_map(|(_, t)| *t).collect();
         let intr: Vec<f64> = self
@@ -193,7 +206,10 @@ impl FrameSet {
         };
         let n = get("target")?.size()[0] as usize;
         if n > self.capacity {
-            return Err(Error::arg("checkpoint", format!("{n} KEY frames exceed the capacity {}", self.capacity)));
+            return Err(Error::arg(
+                "checkpoint",
+                format!("{n} KEY frames exceed the capacity {}", self.capacity),
+            ));
         }
         let rgb: Vec<u8> = Vec::try_from(get("rgb")?.flatten(0, -1))?;
         let depth: Vec<f32> = Vec::try_from(get("depth")?.flatten(0, -1))?;
@@ -202,9 +218,16 @@ impl FrameSet {
         let intr: Vec<f64> = Vec::try_from(get("intrinsics")?.flatten(0, -1))?;
         let next = get("next")?.int64_value(&[0]) as usize;
         if n > 0 && (rgb.len() % n != 0 || depth.len() % n != 0 || pose.len() != 16 * n || intr.len() != 6 * n) {
-            return Err(Error::arg("checkpoint", format!("KEY frame tensors under {prefix} disagree in size")));
+            return Err(Error::arg(
+                "checkpoint",
+                format!("KEY frame tensors under {prefix} disagree in size"),
+            ));
         }
-        let (rw, dw) = if n > 0 { (rgb.len() / n, depth.len() / n) } else { (0, 0) };
+        let (rw, dw) = if n > 0 {
+            (rgb.len() / n, depth.len() / n)
+        } else {
+            (0, 0)
+        };
         self.frames.clear();
         for i in 0..n {
             let k = &intr[6 * i..6 * i + 6];
@@ -223,7 +246,8 @@ impl FrameSet {
                 rgb: rgb[i * rw..(i + 1) * rw].to_vec(),
                 depth_m: depth[i * dw..(i + 1) * dw].to_vec(),
             };
-            self.frames.push((f, [target[3 * i], target[3 * i + 1], target[3 * i + 2]]));
+            self.frames
+                .push((f, [target[3 * i], target[3 * i + 1], target[3 * i + 2]]));
         }
         self.next = if n < self.capacity { n } else { next % self.capacity };
         Ok(())
@@ -292,7 +316,8 @@ impl Perception for JobPerception {
                 } else {
                     let (visible, _) = KeypointDetector::in_view(&frame, &gt, 5.0);
                     self.metrics.frames += 1;
-                    self.metrics.presence_ok += ((pred.presence >= key.config().presence_threshold) == visible) as usize;
+                    self.metrics.presence_ok +=
+                        ((pred.presence >= key.config().presence_threshold) == visible) as usize;
                     if visible {
                         let e = (Vector3::from(pred.pos_in_world) - Vector3::from(gt)).norm();
                         self.metrics.err_sum += e;
@@ -503,7 +528,11 @@ impl TrainJob {
             store_labels: self.perception.key.is_some(),
         };
         for e in 0..self.cfg.encoder_episodes {
-            let seed = self.cfg.seed.wrapping_mul(1_000_003).wrapping_add((usize::MAX - e) as u64);
+            let seed = self
+                .cfg
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add((usize::MAX - e) as u64);
             self.agent.run_episode(env, seed, &options, false, &mut collector)?;
         }
         if let Some(enc) = &mut self.perception.encoder {
@@ -526,7 +555,9 @@ impl TrainJob {
     }
 
     fn key_steps(&mut self) -> Result<Option<f64>> {
-        let Some(key) = &mut self.perception.key else { return Ok(None) };
+        let Some(key) = &mut self.perception.key else {
+            return Ok(None);
+        };
         let n = self.perception.frames.frames.len();
         if n < self.cfg.key.batch_size {
             return Ok(None);
@@ -548,14 +579,23 @@ impl TrainJob {
     }
 
     /// Evaluates the deterministic policy on the fixed seeds; KIS-GMM anchors at KEY.
-    pub fn evaluate(&mut self, env: &mut dyn Env, trials: usize, seed: u64, options: &ResetOptions) -> Result<EvalSummary> {
+    pub fn evaluate(
+        &mut self,
+        env: &mut dyn Env,
+        trials: usize,
+        seed: u64,
+        options: &ResetOptions,
+    ) -> Result<EvalSummary> {
         self.perception.learning = false;
         self.perception.anchor_at_key = self.cfg.uses_key();
         self.perception.metrics = KeyMetrics::default();
         let mut results = Vec::with_capacity(trials);
         let r = (|| -> Result<()> {
             for t in 0..trials {
-                results.push(self.agent.run_episode(env, seed + t as u64, options, false, &mut self.perception)?);
+                results.push(
+                    self.agent
+                        .run_episode(env, seed + t as u64, options, false, &mut self.perception)?,
+                );
             }
             Ok(())
         })();
@@ -594,7 +634,9 @@ impl TrainJob {
         let mut ran = 0;
         while self.state.episode < self.cfg.episodes && stop_after.is_none_or(|n| ran < n) {
             let seed = self.train_seed(self.state.episode);
-            let r = self.agent.run_episode(env, seed, &options, true, &mut self.perception)?;
+            let r = self
+                .agent
+                .run_episode(env, seed, &options, true, &mut self.perception)?;
             let key_loss = self.key_steps()?;
             self.state.episode += 1;
             ran += 1;

@@ -234,11 +234,18 @@ fn sac_gmm_with_a_zero_change_range_runs_the_unrefined_skill() {
     cfg.sac.hidden = vec![16];
     cfg.warmup_decisions = 4;
     let mut agent =
-        kisgmm_core::SacGmmAgent::new(s, RefPointSource::GroundTruth, skill_gripper(SkillKind::Button), cfg, 0).unwrap();
+        kisgmm_core::SacGmmAgent::new(s, RefPointSource::GroundTruth, skill_gripper(SkillKind::Button), cfg, 0)
+            .unwrap();
     let refined: Vec<bool> = (0..6)
         .map(|t| {
             agent
-                .run_episode(&mut e, 40 + t, &ResetOptions::default(), false, &mut kisgmm_core::NoPerception)
+                .run_episode(
+                    &mut e,
+                    40 + t,
+                    &ResetOptions::default(),
+                    false,
+                    &mut kisgmm_core::NoPerception,
+                )
                 .unwrap()
                 .success
         })
@@ -247,7 +254,13 @@ fn sac_gmm_with_a_zero_change_range_runs_the_unrefined_skill() {
     // Learning episodes fill the replay buffer and update SAC once warm-up is over.
     for t in 0..10 {
         agent
-            .run_episode(&mut e, 100 + t, &ResetOptions::default(), true, &mut kisgmm_core::NoPerception)
+            .run_episode(
+                &mut e,
+                100 + t,
+                &ResetOptions::default(),
+                true,
+                &mut kisgmm_core::NoPerception,
+            )
             .unwrap();
     }
     assert!(agent.last_losses.is_some());

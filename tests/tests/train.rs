@@ -26,7 +26,9 @@ fn skill(dir: &PathBuf) -> Skill {
         components: Components::Fixed(2),
         ..SkillFitConfig::default()
     };
-    Skill::fit(&data.info.skill, &data.demos, data.info.control_hz, &cfg).unwrap().0
+    Skill::fit(&data.info.skill, &data.demos, data.info.control_hz, &cfg)
+        .unwrap()
+        .0
 }
 
 /// A small but complete KIS-GMM job: image encoder, KEY, SAC updates, evaluations.
@@ -85,7 +87,13 @@ fn interrupted_then_resumed_run_matches_an_uninterrupted_one_and_checkpoints_res
     c.run(&mut env(), None, &mut |_| {}).unwrap();
 
     assert_eq!(c.state().episode, a.state().episode);
-    let rates = |j: &TrainJob| j.state().curve.iter().map(|p| (p.episode, p.success_rate)).collect::<Vec<_>>();
+    let rates = |j: &TrainJob| {
+        j.state()
+            .curve
+            .iter()
+            .map(|p| (p.episode, p.success_rate))
+            .collect::<Vec<_>>()
+    };
     assert_eq!(rates(&c), rates(&a));
     assert_eq!(c.state().agent, a.state().agent);
     assert_eq!(probe_actions(&c), probe_actions(&a));
@@ -109,18 +117,27 @@ fn damaged_checkpoints_give_errors_that_name_the_file() {
     let bytes = std::fs::read(&tensors).unwrap();
 
     std::fs::write(&tensors, &bytes[..bytes.len() - 100]).unwrap();
-    let e = TrainJob::resume(config(), s.clone(), gripper, &out).err().unwrap().to_string();
+    let e = TrainJob::resume(config(), s.clone(), gripper, &out)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("tensors.safetensors") && e.contains("truncated"), "{e}");
 
     let mut flipped = bytes.clone();
     flipped[bytes.len() / 2] ^= 0x01;
     std::fs::write(&tensors, &flipped).unwrap();
-    let e = TrainJob::resume(config(), s.clone(), gripper, &out).err().unwrap().to_string();
+    let e = TrainJob::resume(config(), s.clone(), gripper, &out)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("corrupted"), "{e}");
 
     std::fs::write(&tensors, &bytes).unwrap();
     std::fs::write(ckpt.join("state.json"), b"{ not json").unwrap();
-    let e = TrainJob::resume(config(), s.clone(), gripper, &out).err().unwrap().to_string();
+    let e = TrainJob::resume(config(), s.clone(), gripper, &out)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("state.json"), "{e}");
 
     std::fs::write(out.join("checkpoints").join("latest.json"), b"garbage").unwrap();
