@@ -4,6 +4,7 @@ use std::collections::BTreeMap;
 
 use tch::{Kind, Tensor, nn};
 
+use crate::checkpoint::tensor;
 use crate::error::{Error, Result};
 
 /// Adam over the trainable variables of one variable store.
@@ -80,28 +81,13 @@ impl Adam {
     /// Restores the state written by `state_tensors`; every entry must be there with the
     /// right shape.
     pub fn load_state_tensors(&mut self, prefix: &str, tensors: &BTreeMap<String, Tensor>) -> Result<()> {
-        let get = |key: String, like: &Tensor| -> Result<Tensor> {
-            let t = tensors
-                .get(&key)
-                .ok_or_else(|| Error::arg("checkpoint", format!("tensor {key} is missing")))?;
-            if t.size() != like.size() {
-                return Err(Error::arg(
-                    "checkpoint",
-                    format!("tensor {key} has shape {:?}, expected {:?}", t.size(), like.size()),
-                ));
-            }
-            Ok(t.to_kind(like.kind()).to_device(like.device()))
-        };
         let mut ms = Vec::with_capacity(self.vars.len());
         let mut vs = Vec::with_capacity(self.vars.len());
         for ((name, _), (m, v)) in self.vars.iter().zip(self.m.iter().zip(&self.v)) {
-            ms.push(get(format!("{prefix}.m.{name}"), m)?);
-            vs.push(get(format!("{prefix}.v.{name}"), v)?);
+            ms.push(tensor_like(tensors, &format!("{prefix}.m.{name}"), m)?);
+            vs.push(tensor_like(tensors, &format!("{prefix}.v.{name}"), v)?);
         }
-        let steps_key = format!("{prefix}.steps");
-        let steps = tensors
-            .get(&steps_key)
-            .ok_or_else(|| Error::arg("checkpoint", format!("tensor {steps_key} is missing")))?
+        let steps = tensor(tensors, &format!("{prefix}.steps"))?
             .to_kind(Kind::Int64)
             .int64_value(&[0]);
         tch::no_grad(|| {
@@ -112,6 +98,18 @@ impl Adam {
         self.steps = steps;
         Ok(())
     }
+}
+
+/// The tensor `key`, which must have the shape of `like`, in `like`'s kind and device.
+fn tensor_like(tensors: &BTreeMap<String, Tensor>, key: &str, like: &Tensor) -> Result<Tensor> {
+    let t = tensor(tensors, key)?;
+    if t.size() != like.size() {
+        return Err(Error::arg(
+            "checkpoint",
+            format!("tensor {key} has shape {:?}, expected {:?}", t.size(), like.size()),
+        ));
+    }
+    Ok(t.to_kind(like.kind()).to_device(like.device()))
 }
 
 /// The variables of `vs` as named tensors under `prefix`.
@@ -127,17 +125,8 @@ pub fn var_tensors(prefix: &str, vs: &nn::VarStore) -> Vec<(String, Tensor)> {
 pub fn load_var_tensors(prefix: &str, vs: &nn::VarStore, tensors: &BTreeMap<String, Tensor>) -> Result<()> {
     let mut pairs = Vec::new();
     for (name, t) in vs.variables() {
-        let key = format!("{prefix}.{name}");
-        let src = tensors
-            .get(&key)
-            .ok_or_else(|| Error::arg("checkpoint", format!("tensor {key} is missing")))?;
-        if src.size() != t.size() {
-            return Err(Error::arg(
-                "checkpoint",
-                format!("tensor {key} has shape {:?}, expected {:?}", src.size(), t.size()),
-            ));
-        }
-        pairs.push((t, src.to_kind(Kind::Float).to_device(vs.device())));
+        let src = tensor_like(tensors, &format!("{prefix}.{name}"), &t)?;
+        pairs.push((t, src));
     }
     tch::no_grad(|| {
         for (mut dst, src) in pairs {

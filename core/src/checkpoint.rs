@@ -124,6 +124,13 @@ pub fn write_checkpoint<S: Serialize>(
     Ok(dst)
 }
 
+/// The tensor `key` of a checkpoint, or an error naming it.
+pub(crate) fn tensor<'a>(tensors: &'a BTreeMap<String, Tensor>, key: &str) -> Result<&'a Tensor> {
+    tensors
+        .get(key)
+        .ok_or_else(|| Error::arg("checkpoint", format!("tensor {key} is missing")))
+}
+
 /// A checkpoint read back.
 pub struct Checkpoint<S> {
     pub path: PathBuf,

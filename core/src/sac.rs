@@ -10,7 +10,7 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::{Adam, load_var_tensors, var_tensors};
-use crate::checkpoint::RngState;
+use crate::checkpoint::{RngState, tensor};
 use crate::error::{Error, Result};
 
 const LOG_STD_MIN: f64 = -20.0;
@@ -212,7 +212,7 @@ impl ReplayBuffer {
         let bad = |p: String| Error::arg("checkpoint", p);
         let get = |name: &str, width: usize| -> Result<Vec<f32>> {
             let key = format!("{prefix}.{name}");
-            let x = t.get(&key).ok_or_else(|| bad(format!("tensor {key} is missing")))?;
+            let x = tensor(t, &key)?;
             let size = x.size();
             if size.len() != 2 || size[1] != width as i64 || size[0] as usize > self.capacity {
                 return Err(bad(format!("tensor {key} has shape {size:?}")));
@@ -232,10 +232,7 @@ impl ReplayBuffer {
             return Err(bad(format!("replay tensors under {prefix} disagree in length")));
         }
         let key = format!("{prefix}.next");
-        let next = t
-            .get(&key)
-            .ok_or_else(|| bad(format!("tensor {key} is missing")))?
-            .int64_value(&[0]);
+        let next = tensor(t, &key)?.int64_value(&[0]);
         if next < 0 || next as usize >= self.capacity.max(1) || (len < self.capacity && next as usize != len) {
             return Err(bad(format!(
                 "tensor {key} = {next} does not fit {len} stored transitions"
@@ -404,20 +401,12 @@ impl Sac {
 
     /// An action in [-1, 1]^action_dim: the mean's tanh when `deterministic`, else a sample.
     pub fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Vec<f32>> {
-        if obs.len() != self.cfg.obs_dim || !obs.iter().all(|v| v.is_finite()) {
-            return Err(Error::arg(
-                "observation",
-                format!("expected {} finite values", self.cfg.obs_dim),
-            ));
-        }
-        let t = Tensor::from_slice(obs)
-            .view([1, obs.len() as i64])
-            .to_device(self.device);
+        let t = self.obs_tensor(obs)?;
+        // Drawn in both modes, so the generator's stream does not depend on the mode.
         let eps = self.noise(1, self.cfg.action_dim as i64);
         let a = tch::no_grad(|| {
             if deterministic {
-                let out = self.actor.forward(&t);
-                out.chunk(2, -1)[0].tanh()
+                self.mean_action(&t)
             } else {
                 self.sample_action(&t, &eps).0
             }
@@ -427,17 +416,27 @@ impl Sac {
 
     /// The deterministic action (the mean's tanh) without touching the noise generator.
     pub fn deterministic_action(&self, obs: &[f32]) -> Result<Vec<f32>> {
+        let t = self.obs_tensor(obs)?;
+        let a = tch::no_grad(|| self.mean_action(&t));
+        Ok(Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1))?)
+    }
+
+    /// One observation as a [1, obs_dim] tensor on the agent's device; refuses a wrong size
+    /// or non-finite values.
+    fn obs_tensor(&self, obs: &[f32]) -> Result<Tensor> {
         if obs.len() != self.cfg.obs_dim || !obs.iter().all(|v| v.is_finite()) {
             return Err(Error::arg(
                 "observation",
                 format!("expected {} finite values", self.cfg.obs_dim),
             ));
         }
-        let t = Tensor::from_slice(obs)
+        Ok(Tensor::from_slice(obs)
             .view([1, obs.len() as i64])
-            .to_device(self.device);
-        let a = tch::no_grad(|| self.actor.forward(&t).chunk(2, -1)[0].tanh());
-        Ok(Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1))?)
+            .to_device(self.device))
+    }
+
+    fn mean_action(&self, obs: &Tensor) -> Tensor {
+        self.actor.forward(obs).chunk(2, -1)[0].tanh()
     }
 
     fn q(net: &nn::Sequential, obs: &Tensor, actions: &Tensor) -> Tensor {

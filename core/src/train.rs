@@ -13,7 +13,9 @@ use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
 use crate::camera::CameraIntrinsics;
-use crate::checkpoint::{CheckpointPointer, RngState, read_checkpoint, read_pointer, write_checkpoint, write_pointer};
+use crate::checkpoint::{
+    CheckpointPointer, RngState, read_checkpoint, read_pointer, tensor, write_checkpoint, write_pointer,
+};
 use crate::encoder::{EncoderConfig, ImageEncoder};
 use crate::env::{CameraFrame, Env, GripperCommand, Observation, ResetOptions};
 use crate::error::{Error, Result};
@@ -199,11 +201,7 @@ impl FrameSet {
     }
 
     fn load(&mut self, prefix: &str, t: &std::collections::BTreeMap<String, Tensor>) -> Result<()> {
-        let get = |name: &str| {
-            let key = format!("{prefix}.{name}");
-            t.get(&key)
-                .ok_or_else(|| Error::arg("checkpoint", format!("tensor {key} is missing")))
-        };
+        let get = |name: &str| tensor(t, &format!("{prefix}.{name}"));
         let n = get("target")?.size()[0] as usize;
         if n > self.capacity {
             return Err(Error::arg(
@@ -265,7 +263,6 @@ struct KeyMetrics {
 
 /// The job's perception: the encoder's features, KEY's estimate, the frames it learns from.
 struct JobPerception {
-    method: Method,
     encoder: Option<ImageEncoder>,
     key: Option<KeypointDetector>,
     frames: FrameSet,
@@ -326,7 +323,6 @@ impl Perception for JobPerception {
                 }
             }
         }
-        let _ = self.method;
         Ok((extra, anchor))
     }
 }
@@ -388,7 +384,6 @@ impl TrainJob {
             None
         };
         let perception = JobPerception {
-            method: cfg.method,
             encoder,
             key,
             frames: FrameSet {
@@ -528,11 +523,7 @@ impl TrainJob {
             store_labels: self.perception.key.is_some(),
         };
         for e in 0..self.cfg.encoder_episodes {
-            let seed = self
-                .cfg
-                .seed
-                .wrapping_mul(1_000_003)
-                .wrapping_add((usize::MAX - e) as u64);
+            let seed = train_seed(&self.cfg, usize::MAX - e);
             self.agent.run_episode(env, seed, &options, false, &mut collector)?;
         }
         if let Some(enc) = &mut self.perception.encoder {
@@ -548,10 +539,6 @@ impl TrainJob {
         }
         self.state.encoder_trained = true;
         Ok(())
-    }
-
-    fn train_seed(&self, episode: usize) -> u64 {
-        self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(episode as u64)
     }
 
     fn key_steps(&mut self) -> Result<Option<f64>> {
@@ -633,7 +620,7 @@ impl TrainJob {
         }
         let mut ran = 0;
         while self.state.episode < self.cfg.episodes && stop_after.is_none_or(|n| ran < n) {
-            let seed = self.train_seed(self.state.episode);
+            let seed = train_seed(&self.cfg, self.state.episode);
             let r = self
                 .agent
                 .run_episode(env, seed, &options, true, &mut self.perception)?;
@@ -692,6 +679,11 @@ impl TrainJob {
         self.state.curve.push(point);
         Ok(())
     }
+}
+
+/// The seed of training episode `episode` (the encoder's episodes count down from the top).
+fn train_seed(cfg: &TrainConfig, episode: usize) -> u64 {
+    cfg.seed.wrapping_mul(1_000_003).wrapping_add(episode as u64)
 }
 
 /// An evaluation's outcome.
