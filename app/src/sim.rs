@@ -54,7 +54,7 @@ pub fn render(a: RenderArgs) -> Result<()> {
         write_png(p, k.width, k.height, &depth_to_rgb(&frame.depth_m, far_m as f32))?;
     }
     println!(
-        "wrote {} ({}x{} {} camera of scene {}, rendered in {ms:.1} ms)",
+        "wrote {} ({}x{} {} camera of scene {}, rendered in {ms:.1} ms, the one-off texture bake included)",
         a.out.display(),
         k.width,
         k.height,

@@ -409,4 +409,90 @@ mod tests {
         let bodies = e.scene.as_ref().unwrap().tcp_from_bodies().unwrap();
         assert!((model - bodies).norm() < 1e-5, "model {model} vs bodies {bodies}");
     }
+
+    /// Depth per pixel by one ray each through rapier's query pipeline (the renderer's
+    /// visibility, done the slow and obvious way).
+    fn depth_by_query_pipeline(scene: &Scene, cam: &CameraModel, hide_arm: bool) -> Vec<f32> {
+        use crate::convert::vec_to_rapier;
+        use rapier3d::prelude::*;
+        let filter = if hide_arm {
+            QueryFilter::default().groups(InteractionGroups::new(
+                Group::ALL,
+                !crate::scene::G_ARM,
+                InteractionTestMode::And,
+            ))
+        } else {
+            QueryFilter::default()
+        };
+        let qp = scene.world.query_pipeline_with_filter(filter);
+        let k = cam.intrinsics;
+        let rot = cam.world_from_camera.rotation.to_rotation_matrix();
+        let origin = vec_to_rapier(&cam.world_from_camera.translation.vector);
+        let mut depth = Vec::new();
+        for v in 0..k.height {
+            for u in 0..k.width {
+                let dir_cam =
+                    kisgmm_core::nalgebra::Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let dir = vec_to_rapier(&(rot * dir_cam));
+                let ray = Ray::new(origin + dir * cam.near_m as f32, dir);
+                let hit = qp.cast_ray(&ray, (cam.far_m - cam.near_m) as f32, true);
+                // parry casts rays on cylinders iteratively, a few millimetres off at the rim:
+                // no reference there (the closed form is checked against parry in render.rs).
+                let exact = hit.is_none_or(|(h, _)| scene.world.colliders[h].shape().as_cylinder().is_none());
+                depth.push(match hit {
+                    _ if !exact => f32::NAN,
+                    Some((_, toi)) => toi + cam.near_m as f32,
+                    None => 0.0,
+                });
+            }
+        }
+        depth
+    }
+
+    #[test]
+    fn rendered_depth_matches_rays_cast_through_the_query_pipeline() {
+        for (scene, skill) in [
+            ("A", SkillKind::Drawer),
+            ("B", SkillKind::Button),
+            ("C", SkillKind::Door),
+            ("D", SkillKind::Drawer),
+        ] {
+            let layout = Layout::load_scene(scene).unwrap();
+            let mut e = SimEnv::new(SimConfig::new(layout, skill)).unwrap();
+            let opts = ResetOptions {
+                displacement: Some(kisgmm_core::Displacement::EASY),
+                ..ResetOptions::default()
+            };
+            e.reset(7, &opts).unwrap();
+            let mut checked = 0;
+            for step in 0..40 {
+                let t = step as f64 * 0.3;
+                e.step(&Action::velocity([0.06 * t.sin(), 0.08 * t.cos(), -0.05]))
+                    .unwrap();
+                if step % 8 != 7 {
+                    continue;
+                }
+                let tcp = e.tcp_in_world().unwrap();
+                for (cam, hide_arm) in [(e.wrist_camera_at(&tcp), true), (e.static_camera(), false)] {
+                    let frame = e.render_with(&cam, false, hide_arm).unwrap();
+                    let reference = depth_by_query_pipeline(e.scene().unwrap(), &cam, hide_arm);
+                    let off = frame
+                        .depth_m
+                        .iter()
+                        .zip(&reference)
+                        .filter(|(a, b)| !b.is_nan() && (*a - *b).abs() > 1e-3)
+                        .count();
+                    // Rays grazing an edge may land either side of it.
+                    assert!(
+                        off * 1000 <= reference.len(),
+                        "scene {scene}, step {step}, hide_arm {hide_arm}: {off} of {} pixels differ",
+                        reference.len()
+                    );
+                    assert!(reference.iter().filter(|d| **d > 0.0).count() * 2 > reference.len());
+                    checked += 1;
+                }
+            }
+            assert_eq!(checked, 10);
+        }
+    }
 }

@@ -1,11 +1,18 @@
-//! A CPU renderer: one ray per pixel cast into the physics scene through rapier's query
-//! pipeline, Lambert shading with optional shadows, procedural textures (wood grain, marble,
-//! checker) so scenes differ in appearance, and depth in metres along the optical axis.
+//! A CPU renderer: one ray per pixel cast into the physics scene's colliders, Lambert shading
+//! with optional shadows, procedural textures (wood grain, marble, checker) so scenes differ in
+//! appearance, and depth in metres along the optical axis.
+//!
+//! Primary rays do not walk rapier's BVH: each frame lists the colliders in view with the
+//! pixel rectangle each can cover (its box corners projected, clipped at the near plane), and a
+//! depth buffer is filled collider by collider, boxes, cylinders and balls intersected in closed
+//! form, other shapes through parry. Noise textures are baked once per box face on a 2 mm grid.
+//! Shadow rays (static camera) go through rapier's query pipeline. A test in `env` checks the
+//! depth against one query-pipeline ray per pixel.
 use kisgmm_core::nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use kisgmm_core::{CameraFrame, CameraIntrinsics};
 use rapier3d::prelude::*;
 
-use crate::convert::vec_to_rapier;
+use crate::convert::{pose_to_rapier, vec_to_rapier};
 use crate::scene::{Material, Scene};
 
 /// A camera placed in the world.
@@ -111,13 +118,361 @@ fn gamma_table() -> &'static [u8; GAMMA_STEPS] {
     })
 }
 
-/// Renders an RGB-D frame of the scene.
+/// Spacing of a baked texture's grid on a box face, in metres (a wrist-camera pixel covers
+/// about 5 mm of the desk).
+const BAKE_SPACING_M: f32 = 0.002;
+/// Largest baked face grid; larger faces are textured point by point.
+const BAKE_MAX_CELLS: usize = 1 << 21;
+
+/// A noise texture sampled once on a grid over each face of a box (textures depend only on
+/// the point in the collider's own frame, so one bake serves every frame and every episode).
+struct BakedBox {
+    /// Faces by (axis, side): index `axis * 2 + (side > 0) as usize`.
+    faces: [Option<BakedFace>; 6],
+}
+
+struct BakedFace {
+    /// The two in-face axes (the cyclic successors of the face's normal axis).
+    axes: [usize; 2],
+    /// The face's corner in those axes (at the minus half extents).
+    min: [f32; 2],
+    dims: [usize; 2],
+    values: Vec<f32>,
+}
+
+impl BakedFace {
+    fn bake(name: &str, half: Vector, axis: usize, side: f32) -> Option<BakedFace> {
+        let axes = [(axis + 1) % 3, (axis + 2) % 3];
+        let min = [-half[axes[0]], -half[axes[1]]];
+        let dims = axes.map(|a| (2.0 * half[a] / BAKE_SPACING_M).ceil() as usize + 2);
+        if dims[0] * dims[1] > BAKE_MAX_CELLS {
+            return None;
+        }
+        let mut values = Vec::with_capacity(dims[0] * dims[1]);
+        for j in 0..dims[1] {
+            for i in 0..dims[0] {
+                let mut p = Vector::ZERO;
+                p[axis] = side * half[axis];
+                p[axes[0]] = min[0] + i as f32 * BAKE_SPACING_M;
+                p[axes[1]] = min[1] + j as f32 * BAKE_SPACING_M;
+                values.push(texture(name, p));
+            }
+        }
+        Some(BakedFace {
+            axes,
+            min,
+            dims,
+            values,
+        })
+    }
+
+    /// Bilinear lookup at a point on (or next to) the face.
+    fn sample(&self, p: Vector) -> f32 {
+        let gx = ((p[self.axes[0]] - self.min[0]) / BAKE_SPACING_M).clamp(0.0, (self.dims[0] - 2) as f32);
+        let gy = ((p[self.axes[1]] - self.min[1]) / BAKE_SPACING_M).clamp(0.0, (self.dims[1] - 2) as f32);
+        let (i, j) = (gx as usize, gy as usize);
+        let (tx, ty) = (gx - i as f32, gy - j as f32);
+        let at = |i: usize, j: usize| self.values[j * self.dims[0] + i];
+        let top = at(i, j) + (at(i + 1, j) - at(i, j)) * tx;
+        let bottom = at(i, j + 1) + (at(i + 1, j + 1) - at(i, j + 1)) * tx;
+        top + (bottom - top) * ty
+    }
+}
+
+/// Whether a texture costs enough per point to be worth baking.
+fn is_noise_texture(name: &str) -> bool {
+    matches!(name, "wood" | "dark-wood" | "light-wood" | "marble")
+}
+
+/// The baked faces of a box with this texture and these half extents, baked on first use.
+fn baked_box(name: &str, half: Vector) -> std::sync::Arc<BakedBox> {
+    type Cache = std::collections::HashMap<(String, [u32; 3]), std::sync::Arc<BakedBox>>;
+    static CACHE: std::sync::OnceLock<std::sync::Mutex<Cache>> = std::sync::OnceLock::new();
+    let key = (name.to_string(), [half.x.to_bits(), half.y.to_bits(), half.z.to_bits()]);
+    let cache = CACHE.get_or_init(Default::default);
+    // A poisoned lock only means another thread panicked mid-bake; the map is still valid.
+    let mut map = cache.lock().unwrap_or_else(|e| e.into_inner());
+    map.entry(key)
+        .or_insert_with(|| {
+            std::sync::Arc::new(BakedBox {
+                faces: std::array::from_fn(|f| BakedFace::bake(name, half, f / 2, if f % 2 == 1 { 1.0 } else { -1.0 })),
+            })
+        })
+        .clone()
+}
+
+/// The shapes the renderer intersects in closed form (parry's cylinder ray cast is iterative);
+/// anything else goes through parry.
+#[derive(Clone, Copy)]
+enum Solid {
+    Cuboid {
+        half: Vector,
+    },
+    /// Along the local y axis, as parry's cylinders are.
+    Cylinder {
+        half_height: f32,
+        radius: f32,
+    },
+    Ball {
+        radius: f32,
+    },
+    Other,
+}
+
+impl Solid {
+    fn of(shape: &dyn Shape) -> Solid {
+        if let Some(c) = shape.as_cuboid() {
+            Solid::Cuboid { half: c.half_extents }
+        } else if let Some(c) = shape.as_cylinder() {
+            Solid::Cylinder {
+                half_height: c.half_height,
+                radius: c.radius,
+            }
+        } else if let Some(b) = shape.as_ball() {
+            Solid::Ball { radius: b.radius }
+        } else {
+            Solid::Other
+        }
+    }
+}
+
+/// Where a ray is inside a closed-form solid: entry and exit parameters and the outward normal
+/// at the entry.
+#[inline(always)]
+fn span(solid: Solid, o: Vector, d: Vector) -> Option<(f32, f32, Vector)> {
+    let axis_n = |a: usize, sign: f32| {
+        let mut n = Vector::ZERO;
+        n[a] = sign;
+        n
+    };
+    // The roots of a t^2 + b t + c = 0 as an interval (None where the ray misses).
+    let roots = |a: f32, b: f32, c: f32| -> Option<(f32, f32)> {
+        if a <= f32::EPSILON {
+            return (c <= 0.0).then_some((f32::NEG_INFINITY, f32::INFINITY));
+        }
+        let disc = b * b - 4.0 * a * c;
+        (disc >= 0.0).then(|| {
+            let s = disc.sqrt();
+            ((-b - s) / (2.0 * a), (-b + s) / (2.0 * a))
+        })
+    };
+    match solid {
+        Solid::Cuboid { half } => {
+            let (mut t_in, mut t_out, mut axis) = (f32::NEG_INFINITY, f32::INFINITY, 0);
+            for a in 0..3 {
+                let inv = 1.0 / d[a];
+                let t1 = (-half[a] - o[a]) * inv;
+                let t2 = (half[a] - o[a]) * inv;
+                let (lo, hi) = if t1 < t2 { (t1, t2) } else { (t2, t1) };
+                if lo > t_in {
+                    t_in = lo;
+                    axis = a;
+                }
+                t_out = t_out.min(hi);
+            }
+            (t_in <= t_out).then(|| (t_in, t_out, axis_n(axis, -d[axis].signum())))
+        }
+        Solid::Cylinder { half_height, radius } => {
+            let (c0, c1) = roots(
+                d.x * d.x + d.z * d.z,
+                2.0 * (o.x * d.x + o.z * d.z),
+                o.x * o.x + o.z * o.z - radius * radius,
+            )?;
+            let inv = 1.0 / d.y;
+            let (y1, y2) = ((-half_height - o.y) * inv, (half_height - o.y) * inv);
+            let (y0, y1) = if y1 < y2 { (y1, y2) } else { (y2, y1) };
+            let (t_in, t_out) = (c0.max(y0), c1.min(y1));
+            (t_in <= t_out).then(|| {
+                let n = if y0 >= c0 {
+                    axis_n(1, -d.y.signum())
+                } else {
+                    let p = o + d * t_in;
+                    Vector::new(p.x / radius, 0.0, p.z / radius)
+                };
+                (t_in, t_out, n)
+            })
+        }
+        Solid::Ball { radius } => {
+            let (t_in, t_out) = roots(d.dot(d), 2.0 * o.dot(d), o.dot(o) - radius * radius)?;
+            Some((t_in, t_out, (o + d * t_in) / radius))
+        }
+        Solid::Other => None,
+    }
+}
+
+/// A collider as one frame sees it: the camera ray in the collider's own frame and the part
+/// of the image the collider can cover.
+struct Primitive<'a> {
+    collider: &'a Collider,
+    /// The camera centre in the collider's frame.
+    origin: Vector,
+    /// The ray direction for normalised image coordinates (x, y) is `dir0 + x dir_x + y dir_y`
+    /// (camera z = 1, so the ray parameter is the depth along the optical axis).
+    dir0: Vector,
+    dir_x: Vector,
+    dir_y: Vector,
+    solid: Solid,
+    baked: Option<std::sync::Arc<BakedBox>>,
+    /// Pixel rectangle [u0, u1) x [v0, v1) that can contain the collider.
+    rect: [usize; 4],
+}
+
+impl Primitive<'_> {
+    fn dir(&self, x: f32, y: f32) -> Vector {
+        self.dir0 + self.dir_x * x + self.dir_y * y
+    }
+}
+
+/// The depth buffer being filled.
+struct Raster<'b> {
+    width: usize,
+    xs: &'b [f32],
+    ys: &'b [f32],
+    near: f32,
+    depth: &'b mut [f32],
+    owner: &'b mut [u32],
+    /// Outward normal at each pixel's hit, in its collider's frame.
+    normal: &'b mut [Vector],
+}
+
+impl Raster<'_> {
+    /// Depth-tests every pixel of the primitive's rectangle with a closed-form span.
+    #[inline(always)]
+    fn fill(&mut self, p: &Primitive, index: usize, span: impl Fn(Vector, Vector) -> Option<(f32, f32, Vector)>) {
+        let [u0, u1, v0, v1] = p.rect;
+        for v in v0..v1 {
+            let row = p.dir0 + p.dir_y * self.ys[v];
+            for u in u0..u1 {
+                let idx = v * self.width + u;
+                let dir = row + p.dir_x * self.xs[u];
+                if let Some((t_in, t_out, n)) = span(p.origin, dir) {
+                    let t = t_in.max(self.near);
+                    if t_out >= self.near && t < self.depth[idx] {
+                        self.depth[idx] = t;
+                        self.owner[idx] = index as u32;
+                        // A ray starting inside sees the surface facing back along it.
+                        self.normal[idx] = if t_in < self.near { -dir.normalize() } else { n };
+                    }
+                }
+            }
+        }
+    }
+
+    fn fill_with_parry(&mut self, p: &Primitive, index: usize) {
+        let [u0, u1, v0, v1] = p.rect;
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let idx = v * self.width + u;
+                let dir = p.dir(self.xs[u], self.ys[v]);
+                let ray = Ray::new(p.origin + dir * self.near, dir);
+                let max_toi = self.depth[idx] - self.near;
+                if let Some(hit) = p.collider.shape().cast_local_ray_and_get_normal(&ray, max_toi, true) {
+                    self.depth[idx] = hit.time_of_impact + self.near;
+                    self.owner[idx] = index as u32;
+                    self.normal[idx] = if hit.time_of_impact > 0.0 {
+                        hit.normal
+                    } else {
+                        -dir.normalize()
+                    };
+                }
+            }
+        }
+    }
+}
+
+/// The colliders the camera can see, each with its pixel rectangle.
+fn gather<'a>(
+    scene: &'a Scene,
+    cam: &CameraModel,
+    filter: &QueryFilter,
+    world_from_camera: &Pose,
+) -> Vec<Primitive<'a>> {
+    let k = cam.intrinsics;
+    let (w, h) = (k.width as usize, k.height as usize);
+    let (near, far) = (cam.near_m as f32, cam.far_m as f32);
+    let mut prims = Vec::new();
+    for (handle, collider) in scene.world.colliders.iter() {
+        if !collider.is_enabled() || !filter.test(&scene.world.bodies, handle, collider) {
+            continue;
+        }
+        let local_from_camera = collider.position().inverse() * *world_from_camera;
+        let camera_from_local = local_from_camera.inverse();
+        let aabb = collider.shape().compute_local_aabb();
+        let corners: [Vector; 8] = std::array::from_fn(|c| {
+            camera_from_local.transform_point(Vector::new(
+                if c & 1 == 0 { aabb.mins.x } else { aabb.maxs.x },
+                if c & 2 == 0 { aabb.mins.y } else { aabb.maxs.y },
+                if c & 4 == 0 { aabb.mins.z } else { aabb.maxs.z },
+            ))
+        });
+        let (z_lo, z_hi) = corners.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.z), hi.max(p.z))
+        });
+        if z_hi < near || z_lo > far {
+            continue;
+        }
+        // The box's part at depth >= near projects inside the projections of its corners in
+        // front of the near plane and of its edges' crossings of that plane.
+        let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) =
+            (f32::INFINITY, f32::NEG_INFINITY, f32::INFINITY, f32::NEG_INFINITY);
+        let mut project = |p: Vector| {
+            let (u, v) = (
+                k.fx as f32 * p.x / p.z + k.cx as f32,
+                k.fy as f32 * p.y / p.z + k.cy as f32,
+            );
+            u_lo = u_lo.min(u);
+            u_hi = u_hi.max(u);
+            v_lo = v_lo.min(v);
+            v_hi = v_hi.max(v);
+        };
+        for (c, p) in corners.iter().enumerate() {
+            if p.z >= near {
+                project(*p);
+            }
+            for bit in [1, 2, 4] {
+                let q = corners[c | bit];
+                if c & bit == 0 && (p.z < near) != (q.z < near) {
+                    project(*p + (q - *p) * ((near - p.z) / (q.z - p.z)));
+                }
+            }
+        }
+        let lo = |x: f32, n: usize| (x.floor().max(0.0) as usize).min(n);
+        let hi = |x: f32, n: usize| ((x.ceil() + 1.0).max(0.0) as usize).min(n);
+        let rect = [lo(u_lo, w), hi(u_hi, w), lo(v_lo, h), hi(v_hi, h)];
+        if rect[0] >= rect[1] || rect[2] >= rect[3] {
+            continue;
+        }
+        let solid = Solid::of(collider.shape());
+        let baked = match (solid, scene.materials.get(collider.user_data as usize)) {
+            (Solid::Cuboid { half }, Some(Material::Surface(s))) if is_noise_texture(&s.texture) => {
+                Some(baked_box(&s.texture, half))
+            }
+            _ => None,
+        };
+        let rot = local_from_camera.rotation;
+        prims.push(Primitive {
+            collider,
+            origin: local_from_camera.translation,
+            dir0: rot * Vector::Z,
+            dir_x: rot * Vector::X,
+            dir_y: rot * Vector::Y,
+            solid,
+            baked,
+            rect,
+        });
+    }
+    prims
+}
+
+/// Renders an RGB-D frame of the scene. Visibility is a depth buffer filled collider by
+/// collider, each ray tested only against the colliders whose image rectangle holds its pixel
+/// (boxes in closed form, other shapes through parry); shadow rays go through rapier's query
+/// pipeline.
 pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> CameraFrame {
     let gamma = gamma_table();
     let k = cam.intrinsics;
     let (w, h) = (k.width as usize, k.height as usize);
-    let mut rgb = vec![0u8; w * h * 3];
-    let mut depth_m = vec![0.0f32; w * h];
+    let (near, far) = (cam.near_m as f32, cam.far_m as f32);
     let filter = if state.hide_arm {
         QueryFilter::default().groups(InteractionGroups::new(
             Group::ALL,
@@ -127,9 +482,39 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
     } else {
         QueryFilter::default()
     };
-    let qp = scene.world.query_pipeline_with_filter(filter);
-    let rot = cam.world_from_camera.rotation.to_rotation_matrix();
-    let origin = vec_to_rapier(&cam.world_from_camera.translation.vector);
+    let world_from_camera = pose_to_rapier(&cam.world_from_camera);
+    let prims = gather(scene, cam, &filter, &world_from_camera);
+    let xs: Vec<f32> = (0..w).map(|u| ((u as f64 - k.cx) / k.fx) as f32).collect();
+    let ys: Vec<f32> = (0..h).map(|v| ((v as f64 - k.cy) / k.fy) as f32).collect();
+
+    // Visibility: depth and collider per pixel.
+    const NONE: u32 = u32::MAX;
+    let mut depth = vec![far; w * h];
+    let mut owner = vec![NONE; w * h];
+    let mut normal = vec![Vector::Z; w * h];
+    for (i, p) in prims.iter().enumerate() {
+        let mut raster = Raster {
+            width: w,
+            xs: &xs,
+            ys: &ys,
+            near,
+            depth: &mut depth,
+            owner: &mut owner,
+            normal: &mut normal,
+        };
+        // One loop per kind of solid, so each inlines its own intersection.
+        match p.solid {
+            Solid::Cuboid { half } => raster.fill(p, i, |o, d| span(Solid::Cuboid { half }, o, d)),
+            Solid::Cylinder { half_height, radius } => {
+                raster.fill(p, i, |o, d| span(Solid::Cylinder { half_height, radius }, o, d))
+            }
+            Solid::Ball { radius } => raster.fill(p, i, |o, d| span(Solid::Ball { radius }, o, d)),
+            Solid::Other => raster.fill_with_parry(p, i),
+        }
+    }
+
+    // Shading.
+    let qp = state.shadows.then(|| scene.world.query_pipeline_with_filter(filter));
     let light = &scene.layout.lighting;
     let lights: Vec<(Vector, f32)> = light
         .lights
@@ -143,62 +528,75 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
         .collect();
     let ambient = light.ambient as f32;
     let bg = light.background.map(|c| c as f32);
-    let (led_off, led_on) = (scene.layout.button.led_off_color, scene.layout.button.led_on_color);
+    let led = if state.led_on {
+        scene.layout.button.led_on_color
+    } else {
+        scene.layout.button.led_off_color
+    };
+    // Per collider: how it looks, and the lights in its own frame.
+    enum Look<'a> {
+        Surface { color: [f32; 3], texture: &'a str },
+        Emissive([f32; 3]),
+    }
+    let looks: Vec<(Look, Vec<Vector>)> = prims
+        .iter()
+        .map(|p| {
+            let look = match scene.materials.get(p.collider.user_data as usize) {
+                Some(Material::Surface(s)) => Look::Surface {
+                    color: s.color.map(|c| c as f32),
+                    texture: &s.texture,
+                },
+                Some(Material::Led) if state.led_on => Look::Emissive(led.map(|c| c as f32)),
+                Some(Material::Led) => Look::Surface {
+                    color: led.map(|c| c as f32),
+                    texture: "",
+                },
+                None => Look::Emissive([1.0, 0.0, 1.0]),
+            };
+            let rot = p.collider.position().rotation;
+            (look, lights.iter().map(|(l, _)| rot.inverse() * *l).collect())
+        })
+        .collect();
+    let mut rgb = vec![0u8; w * h * 3];
+    let mut depth_m = vec![0.0f32; w * h];
     for v in 0..h {
         for u in 0..w {
-            let dir_cam = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
-            // With z = 1 in the camera frame, the time of impact is the depth along the axis.
-            let dir = vec_to_rapier(&(rot * dir_cam));
-            let ray = Ray::new(origin + dir * cam.near_m as f32, dir);
             let idx = v * w + u;
-            // The nearest hit first, then the normal from that one collider.
-            let nearest = qp
-                .cast_ray(&ray, (cam.far_m - cam.near_m) as f32, true)
-                .and_then(|(handle, _)| {
-                    let c = &scene.world.colliders[handle];
-                    c.shape()
-                        .cast_ray_and_get_normal(c.position(), &ray, (cam.far_m - cam.near_m) as f32, true)
-                        .map(|hit| (handle, hit))
-                });
-            let color = match nearest {
-                Some((handle, hit)) => {
-                    depth_m[idx] = hit.time_of_impact + cam.near_m as f32;
-                    let point = ray.point_at(hit.time_of_impact);
-                    let collider = &scene.world.colliders[handle];
-                    let (albedo, emissive) = match scene.materials.get(collider.user_data as usize) {
-                        Some(Material::Surface(s)) => {
-                            let local = collider.position().inverse_transform_point(point);
-                            let t = texture(&s.texture, local);
-                            (s.color.map(|c| c as f32 * t), false)
-                        }
-                        Some(Material::Led) => (
-                            if state.led_on { led_on } else { led_off }.map(|c| c as f32),
-                            state.led_on,
-                        ),
-                        None => ([1.0, 0.0, 1.0], false),
-                    };
-                    if emissive {
-                        albedo
-                    } else {
-                        let n = hit.normal;
-                        let mut shade = ambient;
-                        for (l, intensity) in &lights {
-                            let lambert = (-n.dot(*l)).max(0.0);
-                            if lambert <= 0.0 {
-                                continue;
-                            }
-                            let lit = !state.shadows || {
-                                let shadow_ray = Ray::new(point + n * 1e-3, -*l);
-                                qp.cast_ray(&shadow_ray, 3.0, true).is_none()
+            let owner = owner[idx] as usize;
+            let color = match (prims.get(owner), looks.get(owner)) {
+                (Some(p), Some((look, lights_local))) => {
+                    let t = depth[idx];
+                    depth_m[idx] = t;
+                    match look {
+                        Look::Emissive(c) => *c,
+                        Look::Surface { color, texture: name } => {
+                            let local = p.origin + p.dir(xs[u], ys[v]) * t;
+                            let n = normal[idx];
+                            let face = n.abs().max_position() * 2 + (n.max_element() > 0.0) as usize;
+                            let brightness = match p.baked.as_ref().and_then(|b| b.faces[face].as_ref()) {
+                                Some(baked) => baked.sample(local),
+                                None => texture(name, local),
                             };
-                            if lit {
-                                shade += intensity * lambert;
+                            let mut shade = ambient;
+                            for (l, (l_world, intensity)) in lights_local.iter().zip(&lights) {
+                                let lambert = -n.dot(*l);
+                                if lambert <= 0.0 {
+                                    continue;
+                                }
+                                let lit = qp.as_ref().is_none_or(|qp| {
+                                    let pose = p.collider.position();
+                                    let shadow_ray = Ray::new(pose.transform_point(local + n * 1e-3), -*l_world);
+                                    qp.cast_ray(&shadow_ray, 3.0, true).is_none()
+                                });
+                                if lit {
+                                    shade += intensity * lambert;
+                                }
                             }
+                            color.map(|c| c * brightness * shade)
                         }
-                        albedo.map(|c| c * shade)
                     }
                 }
-                None => bg,
+                _ => bg,
             };
             for c in 0..3 {
                 rgb[idx * 3 + c] = gamma[(color[c].clamp(0.0, 1.0) * (GAMMA_STEPS - 1) as f32 + 0.5) as usize];
@@ -239,4 +637,83 @@ pub fn depth_to_rgb(depth_m: &[f32], far_m: f32) -> Vec<u8> {
             [g, g, g]
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Whether a local point is inside the solid (closed).
+    fn inside(solid: Solid, p: Vector) -> bool {
+        match solid {
+            Solid::Cuboid { half } => (0..3).all(|a| p[a].abs() <= half[a]),
+            Solid::Cylinder { half_height, radius } => {
+                p.y.abs() <= half_height && p.x * p.x + p.z * p.z <= radius * radius
+            }
+            Solid::Ball { radius } => p.length() <= radius,
+            Solid::Other => false,
+        }
+    }
+
+    #[test]
+    fn closed_form_spans_are_exact() {
+        let shapes: Vec<(Solid, SharedShape)> = vec![
+            (
+                Solid::Cylinder {
+                    half_height: 0.02,
+                    radius: 0.025,
+                },
+                SharedShape::cylinder(0.02, 0.025),
+            ),
+            (Solid::Ball { radius: 0.03 }, SharedShape::ball(0.03)),
+            (
+                Solid::Cuboid {
+                    half: Vector::new(0.1, 0.02, 0.05),
+                },
+                SharedShape::cuboid(0.1, 0.02, 0.05),
+            ),
+        ];
+        let mut seed = 1u32;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
+        };
+        for (solid, shape) in &shapes {
+            let mut hits = 0;
+            for _ in 0..1000 {
+                let o = Vector::new(rnd(), rnd(), rnd()).normalize() * (0.2 + 0.3 * rnd().abs());
+                let target = Vector::new(rnd(), rnd(), rnd()) * 0.07;
+                let d = (target - o) * (1.0 + rnd().abs());
+                let ours = span(*solid, o, d).filter(|(_, t_out, _)| *t_out >= 0.0);
+                // Marching along the ray in 0.2 mm steps: outside before the entry, inside
+                // just after it, never inside on a miss.
+                let step = 2e-4 / d.length();
+                let entry = ours.map_or(3.0, |(t, _, _)| t);
+                let first_inside = (0..(3.0 / step) as usize)
+                    .map(|i| i as f32 * step)
+                    .find(|t| inside(*solid, o + d * *t));
+                match (ours, first_inside) {
+                    (Some((t_in, t_out, n)), Some(t)) => {
+                        hits += 1;
+                        assert!(t >= t_in - step && t <= t_in + 2.0 * step, "entry {t_in}, marched {t}");
+                        assert!(t_out >= t_in);
+                        assert!((n.length() - 1.0).abs() < 1e-4 && n.dot(d) <= 0.0, "normal {n} for {d}");
+                    }
+                    (None, None) => {}
+                    // Grazing rays can cross the surface between two marching steps.
+                    (Some((t_in, t_out, _)), None) => assert!((t_out - t_in) * d.length() < 4e-4),
+                    (None, Some(t)) => panic!("missed, but {} is inside", o + d * t),
+                }
+                // parry is exact for boxes and balls.
+                if !matches!(solid, Solid::Cylinder { .. }) {
+                    let theirs = shape.cast_local_ray(&Ray::new(o, d), 10.0, true);
+                    assert_eq!(ours.is_some(), theirs.is_some());
+                    if let (Some((t, _, _)), Some(b)) = (ours, theirs) {
+                        assert!((t - b).abs() < 1e-5, "{t} vs {b}");
+                    }
+                }
+            }
+            assert!(hits > 100, "{hits}");
+        }
+    }
 }
