@@ -1,8 +1,8 @@
 //! The kisgmm binary: command-line verbs, the desktop GUI and the SSH terminal UI over the engine.
 mod bench;
 mod demos;
-mod plot;
 mod quickstart;
+mod run;
 mod run_info;
 mod sim;
 mod skill;
@@ -41,6 +41,8 @@ enum Command {
     Refine(sim::RefineArgs),
     /// Train a skill in its source scene from a config: demos, GMM, SAC-GMM (+ KEY) with checkpoints.
     Train(train::TrainArgs),
+    /// Run an experiment of the paper's protocol (experiments/*.toml): train, refine, evaluate, tabulate.
+    Run(run::RunArgs),
     /// Render a camera of a simulated scene to PNG.
     Render(sim::RenderArgs),
     /// What this build links and where networks run.
@@ -58,6 +60,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => sim::eval(a),
         Command::Refine(a) => sim::refine(a),
         Command::Train(a) => train::train(a),
+        Command::Run(a) => run::run(a),
         Command::Info => info(),
     };
     match result {

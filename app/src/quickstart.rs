@@ -13,7 +13,7 @@ use kisgmm_core::{
 };
 use serde::Serialize;
 
-use crate::plot::{Series, line_chart};
+use kisgmm_core::{Series, line_chart};
 
 #[derive(Parser, Serialize)]
 pub struct Args {

@@ -127,7 +127,8 @@ pub struct EvalArgs {
     /// The skill (for sac-gmm and kis-gmm: the run's).
     #[arg(long)]
     skill: Option<SkillKind>,
-    /// gmm (a skill file), or sac-gmm / kis-gmm (a trained run's best checkpoint).
+    /// gmm (a skill file), or sac-gmm / kis-gmm / key-gmm (a trained run's checkpoint;
+    /// KIS-GMM and KEY-GMM are grounded at KEY and never see the scene's ground truth).
     #[arg(long, default_value = "gmm")]
     policy: String,
     #[arg(long)]
@@ -135,6 +136,9 @@ pub struct EvalArgs {
     /// The run folder of `kisgmm train` (for sac-gmm and kis-gmm).
     #[arg(long)]
     run: Option<PathBuf>,
+    /// Which of the run's checkpoints: best, latest, or a folder name under checkpoints/.
+    #[arg(long, default_value = "best")]
+    checkpoint: String,
     #[arg(long, default_value_t = 50)]
     trials: usize,
     #[arg(long, default_value_t = 0)]
@@ -174,16 +178,16 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             bar.finish_and_clear();
             (kind, report)
         }
-        "sac-gmm" | "kis-gmm" => {
+        "sac-gmm" | "kis-gmm" | "key-gmm" => {
             let Some(run) = &a.run else {
                 anyhow::bail!("--policy {} needs --run DIR (a `kisgmm train` folder)", a.policy);
             };
-            let (mut job, cfg) = crate::train::load_run(run)?;
-            let kind = cfg.kind()?;
-            let want = if a.policy == "kis-gmm" {
-                kisgmm_core::Method::KisGmm
-            } else {
-                kisgmm_core::Method::SacGmm
+            let (mut job, cfg) = crate::train::load_run(run, &a.checkpoint)?;
+            let kind: SkillKind = cfg.skill.parse()?;
+            let want = match a.policy.as_str() {
+                "kis-gmm" => kisgmm_core::Method::KisGmm,
+                "key-gmm" => kisgmm_core::Method::KeyGmm,
+                _ => kisgmm_core::Method::SacGmm,
             };
             if cfg.train.method != want {
                 anyhow::bail!("{} trained {:?}, not {}", run.display(), cfg.train.method, a.policy);
@@ -192,8 +196,24 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                 anyhow::bail!("{} trained the {} skill", run.display(), kind);
             }
             let layout = Layout::load_scene(&a.scene)?;
-            let mut env = SimEnv::new(SimConfig::new(layout, kind))?;
-            let s = job.evaluate(&mut env, a.trials, a.seed, &opts)?;
+            let env = SimEnv::new(SimConfig::new(layout, kind))?;
+            // KEY-grounded policies, and SAC-GMM at the demo reference point, meet the scene
+            // as a target: without its ground truth (kept aside only to measure KEY).
+            let grounding = match (want, a.ref_point) {
+                (kisgmm_core::Method::SacGmm, kisgmm_core::RefPointSource::GroundTruth) => {
+                    kisgmm_core::Grounding::GroundTruth
+                }
+                (kisgmm_core::Method::SacGmm, kisgmm_core::RefPointSource::Demo) => kisgmm_core::Grounding::Demo,
+                _ => kisgmm_core::Grounding::Key,
+            };
+            let s = if grounding == kisgmm_core::Grounding::GroundTruth {
+                let mut env = env;
+                job.evaluate_grounded(&mut env, a.trials, a.seed, &opts, grounding)?
+            } else {
+                let (mut target, probe) = kisgmm_core::TargetEnv::new(env);
+                job.set_ground_truth_probe(Some(probe));
+                job.evaluate_grounded(&mut target, a.trials, a.seed, &opts, grounding)?
+            };
             if let (Some(e), Some(p)) = (s.key_error_m, s.key_presence_accuracy) {
                 eprintln!(
                     "KEY on the evaluation frames: mean 3-D error {:.2} cm, presence accuracy {:.1}%",
@@ -219,7 +239,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                 },
             )
         }
-        other => anyhow::bail!("--policy {other}: gmm, sac-gmm or kis-gmm"),
+        other => anyhow::bail!("--policy {other}: gmm, sac-gmm, kis-gmm or key-gmm"),
     };
     if a.json {
         println!(

@@ -5,61 +5,19 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use kisgmm_core::{Components, EmConfig, ResetOptions, Skill, SkillFitConfig, TrainConfig, TrainEvent, TrainJob};
-use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, skill_gripper};
-use serde::{Deserialize, Serialize};
+use kisgmm_core::{JobConfig, Skill, TrainEvent, TrainJob, prepare_skill};
+use kisgmm_sims::{Layout, SimConfig, SimEnv, SimWorkbench, SkillKind, skill_gripper};
 
-use crate::plot::{Series, line_chart, line_chart_rgb};
+use kisgmm_core::Series;
 
-/// A training job's config file.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct JobConfig {
-    /// The source scene (a layout name).
-    pub scene: String,
-    /// drawer, button or door.
-    pub skill: String,
-    pub demos: DemoConfig,
-    pub train: TrainConfig,
-}
-
-/// Scripted demos recorded in the source scene into the run folder, and the GMM fit.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DemoConfig {
-    pub count: usize,
-    pub seed: u64,
-    /// Number of GMM components, `auto` or `auto:MIN-MAX`.
-    pub components: String,
-    #[serde(default)]
-    pub fit_seed: u64,
-}
-
-impl JobConfig {
-    pub fn load(path: &Path) -> Result<JobConfig> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let cfg: JobConfig =
-            toml::from_str(&text).with_context(|| format!("{}: invalid job config", path.display()))?;
-        cfg.kind()
-            .with_context(|| format!("{}: field `skill`", path.display()))?;
-        cfg.components()
-            .with_context(|| format!("{}: field `demos.components`", path.display()))?;
-        cfg.train
-            .validate()
-            .with_context(|| format!("{}: section [train]", path.display()))?;
-        if cfg.demos.count == 0 {
-            bail!("{}: field `demos.count` must be positive", path.display());
-        }
-        Ok(cfg)
-    }
-
-    pub fn kind(&self) -> Result<SkillKind> {
-        Ok(self.skill.parse()?)
-    }
-
-    fn components(&self) -> Result<Components> {
-        self.demos.components.parse().map_err(|e| anyhow::anyhow!("{e}"))
-    }
+/// Loads a job config and checks its skill name; errors name the file and the field.
+pub fn load_job(path: &Path) -> Result<(JobConfig, SkillKind)> {
+    let cfg = JobConfig::load(path)?;
+    let kind = cfg
+        .skill
+        .parse::<SkillKind>()
+        .with_context(|| format!("{}: field `skill`", path.display()))?;
+    Ok((cfg, kind))
 }
 
 #[derive(Parser)]
@@ -79,43 +37,6 @@ pub struct TrainArgs {
 }
 
 const CONFIG_FILE: &str = "config.toml";
-
-/// Records the demos (topping up an interrupted recording) and fits the skill, once.
-fn prepare_skill(cfg: &JobConfig, dir: &Path) -> Result<Skill> {
-    let skill_path = dir.join("skill.json");
-    if skill_path.exists() {
-        return Ok(Skill::load(&skill_path)?);
-    }
-    let kind = cfg.kind()?;
-    let demos = dir.join("demos");
-    let layout = Layout::load_scene(&cfg.scene)?;
-    let mut env = SimEnv::new(SimConfig::new(layout, kind))?;
-    let opts = ResetOptions::default();
-    let mut writer = kisgmm_core::DatasetWriter::open_or_create(&demos, kisgmm_sims::dataset_info(&env, false))?;
-    let (mut seed, mut failed) = (cfg.demos.seed + writer.len() as u64, 0);
-    while writer.len() < cfg.demos.count {
-        if failed > 10 * cfg.demos.count {
-            bail!("the scripted expert failed {failed} times in scene {}", cfg.scene);
-        }
-        match kisgmm_sims::record_demo(&mut env, seed, &opts)? {
-            Some(d) => {
-                writer.append(&d)?;
-            }
-            None => failed += 1,
-        }
-        seed += 1;
-    }
-    let fit = SkillFitConfig {
-        components: cfg.components()?,
-        em: EmConfig {
-            seed: cfg.demos.fit_seed,
-            ..EmConfig::default()
-        },
-    };
-    let skill = crate::skill::fit_from_dataset(&demos, &fit)?;
-    skill.save(&skill_path)?;
-    Ok(skill)
-}
 
 fn write_curve(dir: &Path, curve: &[kisgmm_core::CurvePoint]) -> Result<()> {
     let mut csv = String::from(
@@ -151,14 +72,13 @@ fn write_curve(dir: &Path, curve: &[kisgmm_core::CurvePoint]) -> Result<()> {
                 .collect(),
         },
     ];
-    let svg = line_chart("Learning curve", "training episodes", "success rate", &series, false);
-    kisgmm_core::write_bytes_atomic(&dir.join("curve.svg"), svg.as_bytes())?;
-    let (w, h) = (640, 400);
-    kisgmm_sims::write_png(
-        &dir.join("curve.png"),
-        w as u32,
-        h as u32,
-        &line_chart_rgb(&series, w, h),
+    kisgmm_core::write_chart(
+        dir,
+        "curve",
+        "Learning curve",
+        "training episodes",
+        "success rate",
+        &series,
     )?;
     Ok(())
 }
@@ -167,7 +87,7 @@ fn write_curve(dir: &Path, curve: &[kisgmm_core::CurvePoint]) -> Result<()> {
 pub fn train(a: TrainArgs) -> Result<()> {
     let (dir, cfg, resume) = match (&a.resume, &a.out, &a.config) {
         (Some(dir), None, None) => {
-            let cfg = JobConfig::load(&dir.join(CONFIG_FILE))?;
+            let (cfg, _) = load_job(&dir.join(CONFIG_FILE))?;
             (dir.clone(), cfg, true)
         }
         (None, Some(out), Some(config)) => {
@@ -177,17 +97,16 @@ pub fn train(a: TrainArgs) -> Result<()> {
                     out.display()
                 );
             }
-            let cfg = JobConfig::load(config)?;
+            let (cfg, _) = load_job(config)?;
             std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-            let text = toml::to_string_pretty(&cfg)?;
-            kisgmm_core::write_bytes_atomic(&out.join(CONFIG_FILE), text.as_bytes())?;
+            cfg.save(&out.join(CONFIG_FILE))?;
             crate::run_info::write_run_record(out, &cfg, &serde_json::json!({ "seed": cfg.train.seed }))?;
             (out.clone(), cfg, false)
         }
         _ => bail!("give --config FILE --out DIR for a new run, or --resume DIR alone"),
     };
-    let kind = cfg.kind()?;
-    let skill = prepare_skill(&cfg, &dir)?;
+    let kind: SkillKind = cfg.skill.parse()?;
+    let skill = prepare_skill(&SimWorkbench, &cfg, &dir)?;
     let layout = Layout::load_scene(&cfg.scene)?;
     let mut env = SimEnv::new(SimConfig::new(layout, kind))?;
     let mut job = if resume {
@@ -268,20 +187,32 @@ pub fn train(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Loads a trained run's best checkpoint (or its latest, if none was evaluated best) for
-/// evaluation: the job, its config and the skill kind.
-pub fn load_run(dir: &Path) -> Result<(TrainJob, JobConfig)> {
-    let cfg = JobConfig::load(&dir.join(CONFIG_FILE))?;
-    let kind = cfg.kind()?;
+/// Loads a trained run's checkpoint for evaluation: `best` (or the latest, if none was
+/// evaluated best), `latest`, or a checkpoint folder's name; the job and its config.
+pub fn load_run(dir: &Path, checkpoint: &str) -> Result<(TrainJob, JobConfig)> {
+    let (cfg, kind) = load_job(&dir.join(CONFIG_FILE))?;
     let skill = Skill::load(&dir.join("skill.json"))?;
     let mut job = TrainJob::new(cfg.train.clone(), skill, skill_gripper(kind), dir)?;
     let root = dir.join("checkpoints");
-    let pointer = match kisgmm_core::read_pointer(&root, "best")? {
-        Some(p) => p,
-        None => kisgmm_core::read_pointer(&root, "latest")?
-            .with_context(|| format!("{} has no checkpoint yet", dir.display()))?,
+    let name = match checkpoint {
+        "best" | "latest" => {
+            let best = if checkpoint == "best" {
+                kisgmm_core::read_pointer(&root, "best")?
+            } else {
+                None
+            };
+            match best {
+                Some(p) => p.checkpoint,
+                None => {
+                    kisgmm_core::read_pointer(&root, "latest")?
+                        .with_context(|| format!("{} has no checkpoint yet", dir.display()))?
+                        .checkpoint
+                }
+            }
+        }
+        other => other.to_string(),
     };
-    job.load_checkpoint(&root.join(&pointer.checkpoint))?;
+    job.load_checkpoint(&root.join(&name))?;
     Ok((job, cfg))
 }
 
@@ -296,8 +227,8 @@ mod tests {
         for entry in std::fs::read_dir(&dir).unwrap() {
             let p = entry.unwrap().path();
             if p.extension().is_some_and(|e| e == "toml") {
-                let cfg = JobConfig::load(&p).unwrap();
-                assert_eq!(cfg.kind().unwrap().name(), p.file_stem().unwrap().to_str().unwrap());
+                let (_, kind) = load_job(&p).unwrap();
+                assert_eq!(kind.name(), p.file_stem().unwrap().to_str().unwrap());
                 n += 1;
             }
         }
@@ -307,7 +238,7 @@ mod tests {
             .unwrap()
             .replace("\"drawer\"", "\"drawr\"");
         std::fs::write(&bad, text).unwrap();
-        let e = format!("{:#}", JobConfig::load(&bad).unwrap_err());
+        let e = format!("{:#}", load_job(&bad).unwrap_err());
         assert!(
             e.contains("kisgmm-bad-job") && e.contains("skill") && e.contains("drawr"),
             "{e}"

@@ -138,8 +138,12 @@ pub struct Checkpoint<S> {
     pub state: S,
 }
 
-/// Reads the checkpoint folder `dir`, checking its format, size and hash.
-pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Checkpoint<S>> {
+/// The state of the checkpoint folder `dir` alone (no tensors read), format-checked.
+pub fn read_checkpoint_state<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<S> {
+    Ok(read_state_file(dir)?.state)
+}
+
+fn read_state_file<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<StateFile<S>> {
     let state_path = dir.join(STATE);
     let text = fs::read(&state_path).map_err(|e| Error::io(&state_path, e))?;
     let file: StateFile<S> = serde_json::from_slice(&text)
@@ -158,6 +162,12 @@ pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Check
             format!("is {}, this build reads {VERSION}", file.version),
         ));
     }
+    Ok(file)
+}
+
+/// Reads the checkpoint folder `dir`, checking its format, size and hash.
+pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Checkpoint<S>> {
+    let file: StateFile<S> = read_state_file(dir)?;
     let tensor_path = dir.join(TENSORS);
     let bytes = fs::read(&tensor_path).map_err(|e| Error::io(&tensor_path, e))?;
     if bytes.len() as u64 != file.tensors_bytes {

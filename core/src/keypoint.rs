@@ -343,6 +343,11 @@ impl KeypointDetector {
         self.running.map(|(m, _)| m)
     }
 
+    /// The running average of this episode's confident predictions.
+    pub fn running_average(&self) -> Option<Vector3<f64>> {
+        self.running.map(|(m, _)| m)
+    }
+
     /// The weights and optimiser state as named tensors under `prefix`, for checkpoints.
     pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
         net_state_tensors(prefix, &self.vs, &self.opt)
@@ -367,9 +372,70 @@ impl KeypointDetector {
     }
 }
 
+/// KEY's label in a target scene, which has no ground truth: the mean of the detector's
+/// per-episode running averages over the last `window` successful episodes (a success says
+/// the skill was grounded well enough, so its estimate is a trustworthy label).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PseudoLabels {
+    window: usize,
+    /// Oldest first.
+    recent: std::collections::VecDeque<[f64; 3]>,
+}
+
+impl PseudoLabels {
+    pub fn new(window: usize) -> Self {
+        PseudoLabels {
+            window: window.max(1),
+            recent: Default::default(),
+        }
+    }
+
+    /// Records an episode's outcome with the detector's running average at its end, and
+    /// returns the label now in force (None until a successful episode had an estimate).
+    pub fn end_episode(&mut self, success: bool, average: Option<Vector3<f64>>) -> Option<Vector3<f64>> {
+        if let (true, Some(a)) = (success, average) {
+            if self.recent.len() == self.window {
+                self.recent.pop_front();
+            }
+            self.recent.push_back([a.x, a.y, a.z]);
+        }
+        self.label()
+    }
+
+    pub fn label(&self) -> Option<Vector3<f64>> {
+        if self.recent.is_empty() {
+            return None;
+        }
+        let sum = self.recent.iter().fold(Vector3::zeros(), |s, p| s + Vector3::from(*p));
+        Some(sum / self.recent.len() as f64)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pseudo_labels_average_the_last_three_successful_episodes() {
+        let mut p = PseudoLabels::new(3);
+        let v = |x: f64| Some(Vector3::new(x, 2.0 * x, -x));
+        // Failures and successes without an estimate give no label.
+        assert_eq!(p.end_episode(false, v(1.0)), None);
+        assert_eq!(p.end_episode(true, None), None);
+        assert_eq!(p.end_episode(true, v(1.0)), v(1.0));
+        // A failure changes nothing.
+        assert_eq!(p.end_episode(false, v(100.0)), v(1.0));
+        assert_eq!(p.end_episode(true, v(3.0)), v(2.0));
+        assert_eq!(p.end_episode(true, v(5.0)), v(3.0));
+        // The fourth success pushes the first out: mean of 3, 5, 8.
+        assert_eq!(
+            p.end_episode(true, v(8.0)),
+            Some(Vector3::new(16.0 / 3.0, 32.0 / 3.0, -16.0 / 3.0))
+        );
+        assert_eq!(p.end_episode(false, None), p.label());
+        let json = serde_json::to_string(&p).unwrap();
+        assert_eq!(serde_json::from_str::<PseudoLabels>(&json).unwrap(), p);
+    }
 
     #[test]
     fn soft_argmax_and_back_projection_give_the_exact_point() {

@@ -15,7 +15,9 @@ mod gmr;
 mod keypoint;
 mod linalg;
 mod npy;
+mod plot;
 mod policy;
+mod protocol;
 mod refine;
 mod sac;
 mod sacgmm;
@@ -28,26 +30,36 @@ mod train;
 pub use adam::Adam;
 pub use camera::CameraIntrinsics;
 pub use checkpoint::{
-    Checkpoint, CheckpointPointer, RngState, read_checkpoint, read_pointer, write_checkpoint, write_pointer,
+    Checkpoint, CheckpointPointer, RngState, read_checkpoint, read_checkpoint_state, read_pointer, write_checkpoint,
+    write_pointer,
 };
 pub use dataset::{
     ARRAYS, ArraySpec, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetWriter, Demo, DemoDataset, MANIFEST_FILE,
     MIN_DEMO_STEPS, WristFrames,
 };
 pub use encoder::{EncoderConfig, ImageEncoder};
-pub use env::{Action, CameraFrame, Displacement, Env, GripperCommand, Observation, ResetOptions, StepResult};
+pub use env::{
+    Action, CameraFrame, Displacement, Env, GripperCommand, GroundTruthProbe, Observation, ResetOptions, StepResult,
+    TargetEnv,
+};
 pub use error::{Error, Result};
 pub use fsio::{write_atomic, write_bytes_atomic};
 pub use gmm::{Components, EmConfig, Gmm, GmmFit, fit_gmm, fit_gmm_with_progress};
 pub use gmr::{Conditional, Gmr};
 pub use keypoint::{
-    KeypointConfig, KeypointDetector, KeypointPrediction, KeypointSample, back_project, depth_under, soft_argmax,
+    KeypointConfig, KeypointDetector, KeypointPrediction, KeypointSample, PseudoLabels, back_project, depth_under,
+    soft_argmax,
 };
 pub use npy::{
     Dtype, NpyArray, NpyData, read_npy, read_npy_matrix_f64, read_npz_file, write_npy, write_npy_matrix_f64,
     write_npz_file,
 };
+pub use plot::{Series, line_chart, line_chart_rgb, write_chart, write_png};
 pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
+pub use protocol::{
+    CellResult, DemoConfig, ExperimentConfig, JobConfig, Manifest, Model, Protocol, ProtocolEvent, QuickProfile,
+    TargetRefineConfig, Workbench, best_checkpoint, prepare_skill,
+};
 pub use refine::GmmDeltaConfig;
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
 pub use sacgmm::{EpisodeResult, NoPerception, Perception, SacGmmAgent, SacGmmConfig, SacGmmState};
@@ -56,7 +68,10 @@ pub use skill::{
 };
 pub use synth::{LinearDemoConfig, linear_system_demos};
 pub use torch::{compute_device, torch_summary};
-pub use train::{CurvePoint, EvalSummary, JobState, KeyTrainConfig, Method, TrainConfig, TrainEvent, TrainJob};
+pub use train::{
+    CurvePoint, EvalSummary, Grounding, JobState, KeyTrainConfig, Method, PSEUDO_LABEL_WINDOW, TargetState,
+    TrainConfig, TrainEvent, TrainJob,
+};
 
 /// Re-exported so callers use the same tch and nalgebra as the engine.
 pub use nalgebra;

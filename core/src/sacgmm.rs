@@ -133,6 +133,11 @@ impl SacGmmAgent {
         })
     }
 
+    /// Where episodes take the skill's starting anchor from.
+    pub fn set_ref_point_source(&mut self, r: RefPointSource) {
+        self.ref_point = r;
+    }
+
     pub fn sac(&self) -> &Sac {
         &self.sac
     }

@@ -17,15 +17,15 @@ use crate::checkpoint::{
     CheckpointPointer, RngState, read_checkpoint, read_pointer, tensor, write_checkpoint, write_pointer,
 };
 use crate::encoder::{EncoderConfig, ImageEncoder};
-use crate::env::{CameraFrame, Env, GripperCommand, Observation, ResetOptions};
+use crate::env::{CameraFrame, Env, GripperCommand, GroundTruthProbe, Observation, ResetOptions};
 use crate::error::{Error, Result};
-use crate::keypoint::{KeypointConfig, KeypointDetector, KeypointSample};
+use crate::keypoint::{KeypointConfig, KeypointDetector, KeypointSample, PseudoLabels};
 use crate::policy::{RefPointSource, wilson_interval};
 use crate::sacgmm::{Perception, SacGmmAgent, SacGmmConfig, SacGmmState};
 use crate::skill::Skill;
 
 /// Which model the job trains.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
     /// SAC-GMM: the skill anchored at the scene's ground truth.
@@ -33,6 +33,32 @@ pub enum Method {
     /// KIS-GMM: SAC-GMM plus the KEY detector, whose estimate and presence SAC observes; at
     /// evaluation the skill is anchored at the detector's running average.
     KisGmm,
+    /// KEY-GMM: the unrefined GMM with a KEY detector trained on its rollouts (no SAC: the
+    /// mixture is never changed); at evaluation anchored at the detector's running average.
+    KeyGmm,
+}
+
+impl Method {
+    /// Where the skill is anchored when this method is evaluated as trained.
+    pub fn grounding(self) -> Grounding {
+        match self {
+            Method::SacGmm => Grounding::GroundTruth,
+            Method::KisGmm | Method::KeyGmm => Grounding::Key,
+        }
+    }
+}
+
+/// Where an evaluated skill takes its reference point from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Grounding {
+    /// The scene's ground truth (only where the env gives it).
+    GroundTruth,
+    /// The reference point of the source demos.
+    Demo,
+    /// KEY's running average of confident predictions; until there is one, the pseudo-label
+    /// (after target refinement) or else the demos' reference point. Never the ground truth.
+    Key,
 }
 
 /// Settings of the KEY detector's training during refinement.
@@ -45,6 +71,11 @@ pub struct KeyTrainConfig {
     pub batch_size: usize,
     /// Gradient steps after each training episode.
     pub steps_per_episode: usize,
+    /// A source-scene evaluation counts for the best checkpoint only if KEY's mean error
+    /// on its frames is at most this (m) ...
+    pub best_max_error_m: f64,
+    /// ... and its presence accuracy at least this.
+    pub best_min_presence_accuracy: f64,
 }
 
 impl Default for KeyTrainConfig {
@@ -54,6 +85,8 @@ impl Default for KeyTrainConfig {
             frame_capacity: 2000,
             batch_size: 32,
             steps_per_episode: 2,
+            best_max_error_m: 0.02,
+            best_min_presence_accuracy: 0.9,
         }
     }
 }
@@ -113,7 +146,12 @@ impl TrainConfig {
     }
 
     fn uses_key(&self) -> bool {
-        self.method == Method::KisGmm
+        matches!(self.method, Method::KisGmm | Method::KeyGmm)
+    }
+
+    /// Whether SAC learns (KEY-GMM keeps the unrefined mixture).
+    fn learns_sac(&self) -> bool {
+        self.method != Method::KeyGmm
     }
 
     fn needs_frames(&self) -> bool {
@@ -271,6 +309,12 @@ struct JobPerception {
     /// Anchor the skill at KEY's running average.
     anchor_at_key: bool,
     metrics: KeyMetrics,
+    /// In a target scene (no ground truth): the pseudo-labels, and this episode's frames
+    /// waiting for the label its outcome decides.
+    pseudo: Option<PseudoLabels>,
+    pending: Vec<CameraFrame>,
+    /// Ground truth for measuring KEY in a target scene (never for learning or acting).
+    probe: Option<GroundTruthProbe>,
 }
 
 impl Perception for JobPerception {
@@ -282,6 +326,20 @@ impl Perception for JobPerception {
         if let Some(k) = &mut self.key {
             k.reset_average();
         }
+        self.pending.clear();
+    }
+
+    fn end_episode(&mut self, success: bool) -> Result<()> {
+        let (true, Some(pseudo), Some(key)) = (self.learning, &mut self.pseudo, &self.key) else {
+            return Ok(());
+        };
+        if let Some(label) = pseudo.end_episode(success, key.running_average()) {
+            for f in self.pending.drain(..) {
+                self.frames.push(f, [label.x, label.y, label.z]);
+            }
+        }
+        self.pending.clear();
+        Ok(())
     }
 
     fn decision(&mut self, env: &mut dyn Env, obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
@@ -305,21 +363,25 @@ impl Perception for JobPerception {
             }
             extra.push(pred.presence as f32);
             if self.anchor_at_key {
-                anchor = avg;
+                anchor = avg.or_else(|| self.pseudo.as_ref().and_then(|p| p.label()));
             }
-            if let Some(gt) = obs.ref_point_in_world {
-                if self.learning {
-                    self.frames.push(frame.clone(), gt);
-                } else {
-                    let (visible, _) = KeypointDetector::in_view(&frame, &gt, 5.0);
-                    self.metrics.frames += 1;
-                    self.metrics.presence_ok +=
-                        ((pred.presence >= key.config().presence_threshold) == visible) as usize;
-                    if visible {
-                        let e = (Vector3::from(pred.pos_in_world) - Vector3::from(gt)).norm();
-                        self.metrics.err_sum += e;
-                        self.metrics.err_n += 1;
-                    }
+            if self.learning {
+                match (obs.ref_point_in_world, &self.pseudo) {
+                    (Some(gt), _) => self.frames.push(frame.clone(), gt),
+                    (None, Some(_)) => self.pending.push(frame.clone()),
+                    (None, None) => {}
+                }
+            } else if let Some(gt) = obs
+                .ref_point_in_world
+                .or_else(|| self.probe.as_ref().and_then(|p| p.latest()))
+            {
+                let (visible, _) = KeypointDetector::in_view(&frame, &gt, 5.0);
+                self.metrics.frames += 1;
+                self.metrics.presence_ok += ((pred.presence >= key.config().presence_threshold) == visible) as usize;
+                if visible {
+                    let e = (Vector3::from(pred.pos_in_world) - Vector3::from(gt)).norm();
+                    self.metrics.err_sum += e;
+                    self.metrics.err_n += 1;
                 }
             }
         }
@@ -342,7 +404,21 @@ pub struct JobState {
     pub recent_successes: Vec<bool>,
     pub last_critic_loss: Option<f64>,
     pub last_key_loss: Option<f64>,
+    /// Set for refinement in a target scene.
+    #[serde(default)]
+    pub target: Option<TargetState>,
 }
+
+/// Refinement in a target scene, continuing a source job.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TargetState {
+    /// The source checkpoint it started from.
+    pub source_checkpoint: PathBuf,
+    pub pseudo: PseudoLabels,
+}
+
+/// Successful episodes whose KEY estimates make the pseudo-label (the paper's three).
+pub const PSEUDO_LABEL_WINDOW: usize = 3;
 
 /// A training job over one output folder.
 pub struct TrainJob {
@@ -354,7 +430,7 @@ pub struct TrainJob {
     state: JobState,
 }
 
-const CHECKPOINTS: &str = "checkpoints";
+pub(crate) const CHECKPOINTS: &str = "checkpoints";
 
 impl TrainJob {
     /// A new job refining `skill` (its gripper command `gripper`), writing under `out`.
@@ -394,9 +470,16 @@ impl TrainJob {
             learning: true,
             anchor_at_key: false,
             metrics: KeyMetrics::default(),
+            pseudo: None,
+            pending: Vec::new(),
+            probe: None,
         };
         let mut sg = cfg.sacgmm.clone();
         sg.sac.seed ^= cfg.seed;
+        if !cfg.learns_sac() {
+            sg.delta.mean_range = 0.0;
+            sg.delta.prior_range = 0.0;
+        }
         let agent = SacGmmAgent::new(skill, RefPointSource::GroundTruth, gripper, sg, perception.extra_dim())?;
         let state = JobState {
             episode: 0,
@@ -410,6 +493,7 @@ impl TrainJob {
             recent_successes: Vec::new(),
             last_critic_loss: None,
             last_key_loss: None,
+            target: None,
         };
         Ok(TrainJob {
             key_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6b65),
@@ -432,6 +516,62 @@ impl TrainJob {
         Ok(job)
     }
 
+    /// Refinement in a target scene (no ground truth) of the source job whose checkpoint is
+    /// `source_checkpoint`, writing under `out`; continues from `out`'s latest checkpoint
+    /// where there is one. SAC keeps learning from sparse success, KEY from pseudo-labels.
+    pub fn target(
+        cfg: TrainConfig,
+        skill: Skill,
+        gripper: GripperCommand,
+        source_checkpoint: &Path,
+        out: &Path,
+    ) -> Result<TrainJob> {
+        let mut job = TrainJob::new(cfg, skill, gripper, out)?;
+        let root = out.join(CHECKPOINTS);
+        if let Some(p) = read_pointer(&root, "latest")? {
+            job.load_checkpoint(&root.join(&p.checkpoint))?;
+            if job.state.target.is_none() {
+                return Err(Error::arg(
+                    "target job",
+                    format!("{} holds a source-scene run, not a target refinement", out.display()),
+                ));
+            }
+        } else {
+            job.load_checkpoint(source_checkpoint)?;
+            let s = &mut job.state;
+            s.episode = 0;
+            s.wall_secs = 0.0;
+            s.curve.clear();
+            s.best = None;
+            s.recent_successes.clear();
+            s.target = Some(TargetState {
+                source_checkpoint: source_checkpoint.to_path_buf(),
+                pseudo: PseudoLabels::new(PSEUDO_LABEL_WINDOW),
+            });
+            job.sync_mode();
+        }
+        Ok(job)
+    }
+
+    /// Gives the job the ground truth a `TargetEnv` withholds, to measure KEY with in
+    /// evaluations (it is never used to learn or to act).
+    pub fn set_ground_truth_probe(&mut self, probe: Option<GroundTruthProbe>) {
+        self.perception.probe = probe;
+    }
+
+    /// The learning-time grounding of the mode the job is in: the ground truth in the source
+    /// scene, KEY (with pseudo-labels) in a target.
+    fn sync_mode(&mut self) {
+        let target = self.state.target.is_some();
+        self.perception.pseudo = self.state.target.as_ref().map(|t| t.pseudo.clone());
+        self.perception.anchor_at_key = target;
+        self.agent.set_ref_point_source(if target {
+            RefPointSource::Demo
+        } else {
+            RefPointSource::GroundTruth
+        });
+    }
+
     /// Loads a checkpoint folder into this job.
     pub fn load_checkpoint(&mut self, dir: &Path) -> Result<()> {
         let ck = read_checkpoint::<JobState>(dir)?;
@@ -451,6 +591,7 @@ impl TrainJob {
             self.key_rng = r.restore();
         }
         self.state = ck.state;
+        self.sync_mode();
         Ok(())
     }
 
@@ -467,6 +608,9 @@ impl TrainJob {
         self.state.agent = self.agent.state();
         self.state.key_rng = Some(RngState::of(&self.key_rng));
         self.state.key_detector_rng = self.perception.key.as_ref().map(|k| k.rng_state());
+        if let (Some(t), Some(p)) = (&mut self.state.target, &self.perception.pseudo) {
+            t.pseudo = p.clone();
+        }
         let mut tensors = self.agent.state_tensors("agent");
         if let Some(e) = &self.perception.encoder {
             tensors.extend(e.state_tensors("encoder"));
@@ -565,7 +709,8 @@ impl TrainJob {
         Ok(loss)
     }
 
-    /// Evaluates the deterministic policy on the fixed seeds; KIS-GMM anchors at KEY.
+    /// Evaluates the deterministic policy on the fixed seeds, grounded as the method is
+    /// (SAC-GMM at the ground truth, KIS-GMM and KEY-GMM at KEY).
     pub fn evaluate(
         &mut self,
         env: &mut dyn Env,
@@ -573,8 +718,30 @@ impl TrainJob {
         seed: u64,
         options: &ResetOptions,
     ) -> Result<EvalSummary> {
+        self.evaluate_grounded(env, trials, seed, options, self.cfg.method.grounding())
+    }
+
+    /// Evaluates the deterministic policy on the fixed seeds with the skill grounded as asked.
+    pub fn evaluate_grounded(
+        &mut self,
+        env: &mut dyn Env,
+        trials: usize,
+        seed: u64,
+        options: &ResetOptions,
+        grounding: Grounding,
+    ) -> Result<EvalSummary> {
+        if grounding == Grounding::Key && self.perception.key.is_none() {
+            return Err(Error::arg(
+                "evaluation",
+                format!("{:?} has no KEY detector to ground at", self.cfg.method),
+            ));
+        }
         self.perception.learning = false;
-        self.perception.anchor_at_key = self.cfg.uses_key();
+        self.perception.anchor_at_key = grounding == Grounding::Key;
+        self.agent.set_ref_point_source(match grounding {
+            Grounding::GroundTruth => RefPointSource::GroundTruth,
+            Grounding::Demo | Grounding::Key => RefPointSource::Demo,
+        });
         self.perception.metrics = KeyMetrics::default();
         let mut results = Vec::with_capacity(trials);
         let r = (|| -> Result<()> {
@@ -587,7 +754,7 @@ impl TrainJob {
             Ok(())
         })();
         self.perception.learning = true;
-        self.perception.anchor_at_key = false;
+        self.sync_mode();
         r?;
         let k = results.iter().filter(|r| r.success).count();
         let m = &self.perception.metrics;
@@ -621,9 +788,10 @@ impl TrainJob {
         let mut ran = 0;
         while self.state.episode < self.cfg.episodes && stop_after.is_none_or(|n| ran < n) {
             let seed = train_seed(&self.cfg, self.state.episode);
+            let learn = self.cfg.learns_sac();
             let r = self
                 .agent
-                .run_episode(env, seed, &options, true, &mut self.perception)?;
+                .run_episode(env, seed, &options, learn, &mut self.perception)?;
             let key_loss = self.key_steps()?;
             self.state.episode += 1;
             ran += 1;
@@ -672,7 +840,16 @@ impl TrainJob {
             key_presence_accuracy: s.key_presence_accuracy,
         };
         self.state.recent_successes.clear();
-        if self.state.best.is_none_or(|(_, b)| s.success_rate > b) {
+        // In the source scene a KEY-grounded skill is only kept as best once its detector
+        // is accurate on the evaluation frames (else an untrained detector that never clears
+        // the presence threshold rides on the demos' reference point). In a target scene the
+        // choice rests on success alone: its ground truth is not the job's to use.
+        let key_ready = !self.cfg.uses_key()
+            || self.state.target.is_some()
+            || (s.key_error_m.is_some_and(|e| e <= self.cfg.key.best_max_error_m)
+                && s.key_presence_accuracy
+                    .is_some_and(|a| a >= self.cfg.key.best_min_presence_accuracy));
+        if key_ready && self.state.best.is_none_or(|(_, b)| s.success_rate > b) {
             self.state.best = Some((self.state.episode, s.success_rate));
         }
         on_event(&TrainEvent::Evaluated(point.clone()));

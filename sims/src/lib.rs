@@ -7,10 +7,13 @@ mod layout;
 mod record;
 mod render;
 mod scene;
+mod workbench;
 
 pub use env::{DOOR_SUCCESS_RAD, DRAWER_SUCCESS_M, SimConfig, SimEnv, StepTiming, skill_gripper};
 pub use error::{Error, Result};
 pub use expert::ScriptedExpert;
+pub use kisgmm_core::write_png;
 pub use layout::{Layout, SkillKind, TEXTURES, layouts_dir};
 pub use record::{dataset_info, record_demo};
-pub use render::{CameraModel, depth_to_rgb, write_png};
+pub use render::{CameraModel, depth_to_rgb};
+pub use workbench::SimWorkbench;

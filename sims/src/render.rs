@@ -611,19 +611,6 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
     }
 }
 
-/// Writes an RGB image as a PNG file, atomically.
-pub fn write_png(path: &std::path::Path, width: u32, height: u32, rgb: &[u8]) -> crate::Result<()> {
-    kisgmm_core::write_atomic(path, |w| {
-        let mut enc = png::Encoder::new(w, width, height);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut writer = enc.write_header().map_err(std::io::Error::other)?;
-        writer.write_image_data(rgb).map_err(std::io::Error::other)?;
-        writer.finish().map_err(std::io::Error::other)
-    })?;
-    Ok(())
-}
-
 /// A depth image as a grey PNG-ready RGB buffer (near white, far dark, nothing black).
 pub fn depth_to_rgb(depth_m: &[f32], far_m: f32) -> Vec<u8> {
     depth_m

@@ -1,5 +1,8 @@
-//! Minimal SVG line charts for learning curves and trajectories.
+//! Minimal line charts for learning curves and trajectories: SVG with labels, and a PNG raster.
 use std::fmt::Write;
+use std::path::Path;
+
+use crate::error::Result;
 
 /// One named polyline.
 pub struct Series {
@@ -285,4 +288,30 @@ pub fn line_chart_rgb(series: &[Series], width: usize, height: usize) -> Vec<u8>
         }
     }
     img
+}
+
+/// Writes an RGB image as a PNG file, atomically.
+pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
+    crate::fsio::write_atomic(path, |w| {
+        let mut enc = png::Encoder::new(w, width, height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut writer = enc.write_header().map_err(std::io::Error::other)?;
+        writer.write_image_data(rgb).map_err(std::io::Error::other)?;
+        writer.finish().map_err(std::io::Error::other)
+    })?;
+    Ok(())
+}
+
+/// Writes a chart as `<stem>.svg` (titled, labelled) and `<stem>.png` (640 x 400) in `dir`.
+pub fn write_chart(dir: &Path, stem: &str, title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<()> {
+    let svg = line_chart(title, x_label, y_label, series, false);
+    crate::fsio::write_bytes_atomic(&dir.join(format!("{stem}.svg")), svg.as_bytes())?;
+    let (w, h) = (640, 400);
+    write_png(
+        &dir.join(format!("{stem}.png")),
+        w as u32,
+        h as u32,
+        &line_chart_rgb(series, w, h),
+    )
 }

@@ -1,0 +1,1037 @@
+//! The paper's evaluation protocol as a library job. An experiment file names skills, seeds,
+//! scenes, desk-displacement levels and models; the runner prepares every skill, trains and
+//! refines the jobs the models need, evaluates every cell, and writes `table.md`,
+//! `table.csv`, the refine-vs-scratch curves and a manifest. Every product is kept on disk
+//! (skills, checkpoints, one JSON file per cell), so a second run skips what is done and an
+//! interrupted one resumes. A front end (the CLI now, the GUI and TUI next) drives it and
+//! listens to its events; scenes come from a [`Workbench`].
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::DemoDataset;
+use crate::env::{Displacement, Env, GripperCommand, GroundTruthProbe, ResetOptions, TargetEnv};
+use crate::error::{Error, Result};
+use crate::gmm::{Components, EmConfig};
+use crate::plot::{Series, write_chart};
+use crate::policy::{RefPointSource, SkillPolicy, evaluate, wilson_interval};
+use crate::skill::{Skill, SkillFitConfig};
+use crate::train::{CurvePoint, Grounding, Method, TrainConfig, TrainEvent, TrainJob};
+
+/// What the protocol needs from a world of scenes (the simulation, or a lab).
+pub trait Workbench {
+    /// A fresh env for `skill` in `scene` (a layout name).
+    fn env(&self, scene: &str, skill: &str) -> Result<Box<dyn Env>>;
+    /// Tops the demo dataset in `dir` up to `count` scripted demos recorded in `scene`,
+    /// episode seeds counting from `seed`.
+    fn record_demos(&self, scene: &str, skill: &str, count: usize, seed: u64, dir: &Path) -> Result<()>;
+    /// The gripper command the skill runs with.
+    fn gripper(&self, skill: &str) -> Result<GripperCommand>;
+}
+
+/// The demos a job records and the GMM fitted to them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemoConfig {
+    pub count: usize,
+    pub seed: u64,
+    /// Number of GMM components, `auto` or `auto:MIN-MAX`.
+    pub components: String,
+    #[serde(default)]
+    pub fit_seed: u64,
+}
+
+/// A training job's config file: the scene, the skill, its demos and the training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobConfig {
+    /// The scene the job trains in (a layout name).
+    pub scene: String,
+    /// drawer, button or door.
+    pub skill: String,
+    pub demos: DemoConfig,
+    pub train: TrainConfig,
+}
+
+impl JobConfig {
+    /// Loads and validates a job config; errors name the file and the field.
+    pub fn load(path: &Path) -> Result<JobConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let cfg: JobConfig = toml::from_str(&text).map_err(|e| Error::invalid(path, toml_field(&e), e.message()))?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    fn validate(&self, path: &Path) -> Result<()> {
+        self.components()
+            .map_err(|e| Error::invalid(path, "demos.components", e.to_string()))?;
+        self.train
+            .validate()
+            .map_err(|e| Error::invalid(path, "train", e.to_string()))?;
+        if self.demos.count == 0 {
+            return Err(Error::invalid(path, "demos.count", "must be positive"));
+        }
+        Ok(())
+    }
+
+    pub fn components(&self) -> Result<Components> {
+        self.demos.components.parse()
+    }
+
+    /// Writes the config as TOML, atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = toml::to_string_pretty(self).map_err(|e| Error::arg("job config", e.to_string()))?;
+        crate::fsio::write_bytes_atomic(path, text.as_bytes())
+    }
+}
+
+/// The TOML key a parse error points at, where toml says.
+fn toml_field(e: &toml::de::Error) -> String {
+    e.span()
+        .map_or_else(|| "(file)".into(), |s| format!("bytes {}..{}", s.start, s.end))
+}
+
+/// Records the job's demos into `dir/demos` (topping up an interrupted recording) and fits
+/// the skill into `dir/skill.json`, once.
+pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Result<Skill> {
+    let skill_path = dir.join("skill.json");
+    if skill_path.exists() {
+        return Skill::load(&skill_path);
+    }
+    let demos = dir.join("demos");
+    bench.record_demos(&cfg.scene, &cfg.skill, cfg.demos.count, cfg.demos.seed, &demos)?;
+    let data = DemoDataset::load(&demos)?;
+    let fit = SkillFitConfig {
+        components: cfg.components()?,
+        em: EmConfig {
+            seed: cfg.demos.fit_seed,
+            ..EmConfig::default()
+        },
+    };
+    let (skill, _) = Skill::fit(&data.info.skill, &data.demos, data.info.control_hz, &fit)?;
+    skill.save(&skill_path)?;
+    Ok(skill)
+}
+
+/// The models an experiment compares (the paper's baselines and ours).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Model {
+    /// The GMM at the source demos' reference point, no adaptation.
+    Gmm,
+    /// SAC-GMM trained in the source, given each scene's ground truth.
+    SacGmmGt,
+    /// SAC-GMM trained in the source, at the source demos' reference point.
+    SacGmm,
+    /// The GMM with a KEY detector trained in the source on its rollouts, no SAC.
+    KeyGmm,
+    /// KIS-GMM trained in the source, grounded at KEY in each scene.
+    KisGmmZeroShot,
+    /// KIS-GMM refined in each target scene from sparse success with KEY pseudo-labels.
+    KisGmmRefined,
+    /// The whole source procedure run in the scene itself, with its ground truth.
+    Scratch,
+}
+
+impl Model {
+    pub const ALL: [Model; 7] = [
+        Model::Gmm,
+        Model::SacGmmGt,
+        Model::SacGmm,
+        Model::KeyGmm,
+        Model::KisGmmZeroShot,
+        Model::KisGmmRefined,
+        Model::Scratch,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Model::Gmm => "gmm",
+            Model::SacGmmGt => "sac-gmm-gt",
+            Model::SacGmm => "sac-gmm",
+            Model::KeyGmm => "key-gmm",
+            Model::KisGmmZeroShot => "kis-gmm-zero-shot",
+            Model::KisGmmRefined => "kis-gmm-refined",
+            Model::Scratch => "scratch",
+        }
+    }
+
+    /// The row label in tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Model::Gmm => "GMM",
+            Model::SacGmmGt => "SAC-GMM (ground truth)",
+            Model::SacGmm => "SAC-GMM (source reference point)",
+            Model::KeyGmm => "KEY-GMM",
+            Model::KisGmmZeroShot => "KIS-GMM zero-shot",
+            Model::KisGmmRefined => "KIS-GMM refined",
+            Model::Scratch => "From scratch",
+        }
+    }
+}
+
+/// Refinement in each target scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TargetRefineConfig {
+    pub episodes: usize,
+    pub eval_every: usize,
+    pub eval_trials: usize,
+    pub checkpoint_every: usize,
+}
+
+impl Default for TargetRefineConfig {
+    fn default() -> Self {
+        TargetRefineConfig {
+            episodes: 200,
+            eval_every: 50,
+            eval_trials: 30,
+            checkpoint_every: 10,
+        }
+    }
+}
+
+/// What `--quick` changes: a smoke run of the same protocol.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QuickProfile {
+    pub seeds: Vec<u64>,
+    /// Skills kept (all if empty).
+    pub skills: Vec<String>,
+    pub trials: usize,
+    pub demos: usize,
+    pub source_episodes: usize,
+    pub encoder_episodes: usize,
+    pub encoder_train_steps: usize,
+    pub eval_every: usize,
+    pub eval_trials: usize,
+    pub target_episodes: usize,
+}
+
+impl Default for QuickProfile {
+    fn default() -> Self {
+        QuickProfile {
+            seeds: vec![0],
+            skills: Vec::new(),
+            trials: 10,
+            demos: 10,
+            source_episodes: 12,
+            encoder_episodes: 3,
+            encoder_train_steps: 40,
+            eval_every: 6,
+            eval_trials: 5,
+            target_episodes: 6,
+        }
+    }
+}
+
+/// An experiment file (`experiments/*.toml`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub skills: Vec<String>,
+    pub seeds: Vec<u64>,
+    /// Evaluation trials per cell.
+    pub trials: usize,
+    /// Cells evaluate on seeds eval_seed, eval_seed + 1, ... (the same for every model).
+    #[serde(default = "default_eval_seed")]
+    pub eval_seed: u64,
+    pub source_scene: String,
+    /// The scenes evaluated (table columns).
+    pub scenes: Vec<String>,
+    /// Desk displacement levels evaluated in every scene: none, easy, medium, hard.
+    #[serde(default = "default_displacements")]
+    pub displacements: Vec<String>,
+    pub models: Vec<Model>,
+    /// The source job config of each skill: `<source_configs>/<skill>.toml`, relative to
+    /// the experiment file.
+    #[serde(default = "default_source_configs")]
+    pub source_configs: PathBuf,
+    #[serde(default)]
+    pub target: TargetRefineConfig,
+    /// Also draw the refine-vs-scratch curves (Figure 2) for these scenes.
+    #[serde(default)]
+    pub curves: Vec<String>,
+    #[serde(default)]
+    pub quick: QuickProfile,
+}
+
+fn default_eval_seed() -> u64 {
+    2_000_000
+}
+
+fn default_displacements() -> Vec<String> {
+    vec!["none".into()]
+}
+
+fn default_source_configs() -> PathBuf {
+    PathBuf::from("../configs")
+}
+
+impl ExperimentConfig {
+    /// Loads and validates an experiment file; source configs resolve against its folder.
+    pub fn load(path: &Path) -> Result<ExperimentConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let mut cfg: ExperimentConfig =
+            toml::from_str(&text).map_err(|e| Error::invalid(path, toml_field(&e), e.message()))?;
+        if cfg.source_configs.is_relative() {
+            cfg.source_configs = path.parent().unwrap_or(Path::new(".")).join(&cfg.source_configs);
+        }
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    fn validate(&self, path: &Path) -> Result<()> {
+        let bad = |field: &str, problem: &str| Err(Error::invalid(path, field, problem));
+        if self.skills.is_empty() {
+            return bad("skills", "names no skill");
+        }
+        if self.seeds.is_empty() {
+            return bad("seeds", "names no seed");
+        }
+        if self.trials == 0 {
+            return bad("trials", "must be positive");
+        }
+        if self.scenes.is_empty() {
+            return bad("scenes", "names no scene");
+        }
+        if self.models.is_empty() {
+            return bad("models", "names no model");
+        }
+        for d in &self.displacements {
+            Displacement::from_level(d).map_err(|e| Error::invalid(path, "displacements", e.to_string()))?;
+        }
+        for skill in &self.skills {
+            let p = self.source_config_path(skill);
+            JobConfig::load(&p).map_err(|e| Error::invalid(path, "source_configs", e.to_string()))?;
+        }
+        if self.target.episodes == 0 || self.target.eval_every == 0 || self.target.eval_trials == 0 {
+            return bad("target", "episodes, eval_every and eval_trials must be positive");
+        }
+        Ok(())
+    }
+
+    fn source_config_path(&self, skill: &str) -> PathBuf {
+        self.source_configs.join(format!("{skill}.toml"))
+    }
+
+    /// The experiment as `--quick` runs it.
+    pub fn quick(&self) -> ExperimentConfig {
+        let q = &self.quick;
+        let mut c = self.clone();
+        c.name = format!("{}-quick", self.name);
+        c.seeds = q.seeds.clone();
+        if !q.skills.is_empty() {
+            c.skills.retain(|s| q.skills.contains(s));
+        }
+        c.trials = q.trials;
+        c.target.episodes = q.target_episodes;
+        c.target.eval_every = q.eval_every;
+        c.target.eval_trials = q.eval_trials;
+        c
+    }
+}
+
+/// One evaluated cell.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CellResult {
+    pub skill: String,
+    pub seed: u64,
+    pub model: Model,
+    pub scene: String,
+    pub displacement: String,
+    pub trials: usize,
+    pub success_rate: f64,
+    pub ci95: [f64; 2],
+    /// KEY's mean 3-D error on the frames with the point in view (measured against the
+    /// ground truth the target env withheld from the agent).
+    pub key_error_m: Option<f64>,
+    pub key_presence_accuracy: Option<f64>,
+    pub eval_secs: f64,
+}
+
+/// Progress of a protocol run.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ProtocolEvent {
+    /// Stage `index` of `total` starts (a skill fit, a training job, a cell).
+    Stage {
+        index: usize,
+        total: usize,
+        what: String,
+    },
+    /// The stage was already done on disk.
+    Skipped {
+        index: usize,
+        total: usize,
+        what: String,
+    },
+    /// Inside a training job.
+    Train {
+        what: String,
+        event: TrainEvent,
+    },
+    Cell(CellResult),
+    Finished {
+        out: PathBuf,
+        secs: f64,
+    },
+}
+
+/// The jobs a protocol trains, per skill and seed.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum JobKind {
+    /// Demos and the GMM fit in the source scene.
+    Skill,
+    /// A source-scene training job.
+    Source(Method),
+    /// KIS-GMM refinement in a target scene.
+    Refine(String),
+    /// The whole source procedure in this scene.
+    Scratch(String),
+}
+
+/// One step of the plan.
+#[derive(Clone, Debug, PartialEq)]
+enum Stage {
+    Job {
+        skill: String,
+        seed: u64,
+        kind: JobKind,
+    },
+    Cell {
+        skill: String,
+        seed: u64,
+        model: Model,
+        scene: String,
+        displacement: String,
+    },
+}
+
+/// Timings and facts of a run, beside its results.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Manifest {
+    pub experiment: String,
+    pub quick: bool,
+    pub git_commit: String,
+    pub machine: String,
+    pub seeds: Vec<u64>,
+    pub eval_seed: u64,
+    /// Wall seconds of every stage run (not of skipped ones), by stage name.
+    pub stage_secs: BTreeMap<String, f64>,
+    /// Wall seconds of the last run, and summed over runs.
+    pub last_run_secs: f64,
+    pub total_secs: f64,
+    pub runs: usize,
+}
+
+/// The protocol runner over one results folder.
+pub struct Protocol<'a> {
+    cfg: ExperimentConfig,
+    quick: bool,
+    bench: &'a dyn Workbench,
+    out: PathBuf,
+    /// Where skills and training jobs live (default `<out>/work`); experiments that need the
+    /// same jobs (table 1 and table 2) can share one.
+    work: PathBuf,
+    /// The caller's description of the machine and the code, for the manifest.
+    pub git_commit: String,
+    pub machine: String,
+}
+
+impl<'a> Protocol<'a> {
+    /// A run of `cfg` (as `--quick` changes it, with `quick`) writing under `out`.
+    pub fn new(cfg: ExperimentConfig, quick: bool, bench: &'a dyn Workbench, out: &Path) -> Protocol<'a> {
+        let cfg = if quick { cfg.quick() } else { cfg };
+        Protocol {
+            cfg,
+            quick,
+            bench,
+            out: out.to_path_buf(),
+            work: out.join("work"),
+            git_commit: String::new(),
+            machine: String::new(),
+        }
+    }
+
+    pub fn config(&self) -> &ExperimentConfig {
+        &self.cfg
+    }
+
+    /// Keeps skills and training jobs under `work` instead of `<out>/work`.
+    pub fn with_work_dir(mut self, work: &Path) -> Self {
+        self.work = work.to_path_buf();
+        self
+    }
+
+    fn work_dir(&self, skill: &str, seed: u64) -> PathBuf {
+        self.work.join(skill).join(format!("seed-{seed}"))
+    }
+
+    fn job_dir(&self, skill: &str, seed: u64, kind: &JobKind) -> PathBuf {
+        let w = self.work_dir(skill, seed);
+        match kind {
+            JobKind::Skill => w.join("skill"),
+            JobKind::Source(m) => w.join(match m {
+                Method::SacGmm => "sac-gmm",
+                Method::KisGmm => "kis-gmm",
+                Method::KeyGmm => "key-gmm",
+            }),
+            JobKind::Refine(scene) => w.join(format!("refine-{scene}")),
+            JobKind::Scratch(scene) => w.join(format!("scratch-{scene}")),
+        }
+    }
+
+    fn cell_path(&self, skill: &str, seed: u64, model: Model, scene: &str, displacement: &str) -> PathBuf {
+        self.out
+            .join("cells")
+            .join(skill)
+            .join(format!("seed-{seed}"))
+            .join(model.name())
+            .join(format!("{scene}-{displacement}.json"))
+    }
+
+    /// The source job of a model, if it has one: which method trains it.
+    fn source_method(model: Model) -> Option<Method> {
+        match model {
+            Model::SacGmm | Model::SacGmmGt => Some(Method::SacGmm),
+            Model::KisGmmZeroShot | Model::KisGmmRefined | Model::Scratch => Some(Method::KisGmm),
+            Model::KeyGmm => Some(Method::KeyGmm),
+            Model::Gmm => None,
+        }
+    }
+
+    /// The job whose checkpoint a cell evaluates (None: the GMM alone).
+    fn cell_job(&self, model: Model, scene: &str) -> Option<JobKind> {
+        let source = scene == self.cfg.source_scene;
+        match model {
+            Model::Gmm => None,
+            Model::KisGmmRefined if !source => Some(JobKind::Refine(scene.into())),
+            Model::Scratch if !source => Some(JobKind::Scratch(scene.into())),
+            m => Self::source_method(m).map(JobKind::Source),
+        }
+    }
+
+    /// Every stage in order: per skill and seed, the skill, the jobs, then the cells.
+    fn plan(&self) -> Vec<Stage> {
+        let mut stages = Vec::new();
+        for skill in &self.cfg.skills {
+            for &seed in &self.cfg.seeds {
+                let mut jobs = vec![JobKind::Skill];
+                let mut need = |k: JobKind| {
+                    if !jobs.contains(&k) {
+                        jobs.push(k);
+                    }
+                };
+                for &m in &self.cfg.models {
+                    for scene in &self.cfg.scenes {
+                        if let Some(k) = self.cell_job(m, scene) {
+                            if let JobKind::Refine(_) = k {
+                                need(JobKind::Source(Method::KisGmm));
+                            }
+                            need(k);
+                        }
+                    }
+                }
+                for scene in &self.cfg.curves {
+                    if scene != &self.cfg.source_scene {
+                        need(JobKind::Source(Method::KisGmm));
+                        need(JobKind::Refine(scene.clone()));
+                        need(JobKind::Scratch(scene.clone()));
+                    }
+                }
+                jobs.sort();
+                stages.extend(jobs.into_iter().map(|kind| Stage::Job {
+                    skill: skill.clone(),
+                    seed,
+                    kind,
+                }));
+                for &model in &self.cfg.models {
+                    for scene in &self.cfg.scenes {
+                        for d in &self.cfg.displacements {
+                            stages.push(Stage::Cell {
+                                skill: skill.clone(),
+                                seed,
+                                model,
+                                scene: scene.clone(),
+                                displacement: d.clone(),
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        stages
+    }
+
+    fn stage_name(s: &Stage) -> String {
+        match s {
+            Stage::Job { skill, seed, kind } => {
+                let k = match kind {
+                    JobKind::Skill => "skill".to_string(),
+                    JobKind::Source(m) => format!("train {}", method_name(*m)),
+                    JobKind::Refine(scene) => format!("refine in {scene}"),
+                    JobKind::Scratch(scene) => format!("scratch in {scene}"),
+                };
+                format!("{skill} seed {seed}: {k}")
+            }
+            Stage::Cell {
+                skill,
+                seed,
+                model,
+                scene,
+                displacement,
+            } => format!("{skill} seed {seed}: eval {} in {scene} ({displacement})", model.name()),
+        }
+    }
+
+    /// The source job config of a skill for one seed (as `--quick` shortens it).
+    fn source_job_config(&self, skill: &str, seed: u64, method: Method, scene: &str) -> Result<JobConfig> {
+        let mut cfg = JobConfig::load(&self.cfg.source_config_path(skill))?;
+        cfg.scene = scene.to_string();
+        cfg.demos.seed += 1000 * seed;
+        cfg.train.seed = seed;
+        cfg.train.method = method;
+        if method == Method::KeyGmm {
+            // Nothing to refine: image features would only cost time.
+            cfg.train.image_features = false;
+        }
+        if self.quick {
+            let q = &self.cfg.quick;
+            cfg.demos.count = cfg.demos.count.min(q.demos);
+            cfg.train.episodes = q.source_episodes;
+            cfg.train.eval_every = q.eval_every;
+            cfg.train.eval_trials = q.eval_trials;
+            cfg.train.encoder_episodes = q.encoder_episodes;
+            cfg.train.encoder.train_steps = q.encoder_train_steps;
+            cfg.train.checkpoint_every = q.eval_every;
+        }
+        Ok(cfg)
+    }
+
+    fn skill(&self, skill: &str, seed: u64) -> Result<Skill> {
+        let cfg = self.source_job_config(skill, seed, Method::KisGmm, &self.cfg.source_scene)?;
+        let dir = self.job_dir(skill, seed, &JobKind::Skill);
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        cfg.save(&dir.join("config.toml"))?;
+        prepare_skill(self.bench, &cfg, &dir)
+    }
+
+    /// Whether a job's folder says it finished.
+    fn job_done(dir: &Path, episodes: usize) -> Result<bool> {
+        let root = dir.join(crate::train::CHECKPOINTS);
+        Ok(crate::checkpoint::read_pointer(&root, "latest")?.is_some_and(|p| p.episode >= episodes))
+    }
+
+    /// Builds (resuming) the job of `kind`, ready to run or evaluate.
+    fn open_job(&self, skill: &str, seed: u64, kind: &JobKind) -> Result<(TrainJob, JobConfig)> {
+        let dir = self.job_dir(skill, seed, kind);
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        let gripper = self.bench.gripper(skill)?;
+        match kind {
+            JobKind::Skill => Err(Error::arg("protocol", "the skill stage has no training job")),
+            JobKind::Source(m) => {
+                let cfg = self.source_job_config(skill, seed, *m, &self.cfg.source_scene)?;
+                cfg.save(&dir.join("config.toml"))?;
+                let s = self.skill(skill, seed)?;
+                Ok((TrainJob::resume(cfg.train.clone(), s, gripper, &dir)?, cfg))
+            }
+            JobKind::Refine(scene) => {
+                let mut cfg = self.source_job_config(skill, seed, Method::KisGmm, scene)?;
+                let t = &self.cfg.target;
+                cfg.train.episodes = t.episodes;
+                cfg.train.eval_every = t.eval_every;
+                cfg.train.eval_trials = t.eval_trials;
+                cfg.train.checkpoint_every = t.checkpoint_every.min(t.eval_every).max(1);
+                cfg.save(&dir.join("config.toml"))?;
+                let source_dir = self.job_dir(skill, seed, &JobKind::Source(Method::KisGmm));
+                let source = best_checkpoint(&source_dir)?;
+                let s = self.skill(skill, seed)?;
+                Ok((TrainJob::target(cfg.train.clone(), s, gripper, &source, &dir)?, cfg))
+            }
+            JobKind::Scratch(scene) => {
+                let cfg = self.source_job_config(skill, seed, Method::KisGmm, scene)?;
+                cfg.save(&dir.join("config.toml"))?;
+                let s = prepare_skill(self.bench, &cfg, &dir)?;
+                Ok((TrainJob::resume(cfg.train.clone(), s, gripper, &dir)?, cfg))
+            }
+        }
+    }
+
+    fn run_job(&self, skill: &str, seed: u64, kind: &JobKind, on_event: &mut dyn FnMut(&ProtocolEvent)) -> Result<()> {
+        if *kind == JobKind::Skill {
+            self.skill(skill, seed)?;
+            return Ok(());
+        }
+        let (mut job, cfg) = self.open_job(skill, seed, kind)?;
+        let mut env = self.bench.env(&cfg.scene, skill)?;
+        let what = Self::stage_name(&Stage::Job {
+            skill: skill.into(),
+            seed,
+            kind: kind.clone(),
+        });
+        let mut forward = |e: &TrainEvent| {
+            on_event(&ProtocolEvent::Train {
+                what: what.clone(),
+                event: e.clone(),
+            })
+        };
+        if let JobKind::Refine(_) = kind {
+            // The target scene: no ground truth reaches the job; the probe only measures KEY.
+            let (mut target, probe) = TargetEnv::new(env);
+            job.set_ground_truth_probe(Some(probe));
+            job.run(&mut target, None, &mut forward)
+        } else {
+            job.run(&mut env, None, &mut forward)
+        }
+    }
+
+    fn eval_cell(&self, skill: &str, seed: u64, model: Model, scene: &str, displacement: &str) -> Result<CellResult> {
+        let started = std::time::Instant::now();
+        let options = ResetOptions {
+            displacement: Displacement::from_level(displacement)?,
+            ..ResetOptions::default()
+        };
+        let trials = self.cfg.trials;
+        let env = self.bench.env(scene, skill)?;
+        let (target, probe): (TargetEnv<Box<dyn Env>>, GroundTruthProbe) = TargetEnv::new(env);
+        let mut target = target;
+        let (rate, ci, key_error_m, key_presence_accuracy) = match self.cell_job(model, scene) {
+            None => {
+                let s = self.skill(skill, seed)?;
+                let mut policy = SkillPolicy::new(s, RefPointSource::Demo, self.bench.gripper(skill)?);
+                let r = evaluate(
+                    &mut target,
+                    &mut policy,
+                    trials,
+                    self.cfg.eval_seed,
+                    &options,
+                    &mut |_| {},
+                )?;
+                (r.success_rate, r.ci95, None, None)
+            }
+            Some(kind) => {
+                let (mut job, _) = self.open_job(skill, seed, &kind)?;
+                let dir = self.job_dir(skill, seed, &kind);
+                job.load_checkpoint(&best_checkpoint(&dir)?)?;
+                let s = if model == Model::SacGmmGt {
+                    // The baseline that is given the ground truth: the plain env.
+                    let mut env = self.bench.env(scene, skill)?;
+                    job.evaluate_grounded(&mut env, trials, self.cfg.eval_seed, &options, Grounding::GroundTruth)?
+                } else {
+                    let grounding = if model == Model::SacGmm {
+                        Grounding::Demo
+                    } else {
+                        Grounding::Key
+                    };
+                    job.set_ground_truth_probe(Some(probe));
+                    job.evaluate_grounded(&mut target, trials, self.cfg.eval_seed, &options, grounding)?
+                };
+                (s.success_rate, s.ci95, s.key_error_m, s.key_presence_accuracy)
+            }
+        };
+        debug_assert_eq!(ci, wilson_interval((rate * trials as f64).round() as usize, trials));
+        Ok(CellResult {
+            skill: skill.into(),
+            seed,
+            model,
+            scene: scene.into(),
+            displacement: displacement.into(),
+            trials,
+            success_rate: rate,
+            ci95: ci,
+            key_error_m,
+            key_presence_accuracy,
+            eval_secs: started.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Runs the protocol: every stage not yet done, then the tables, curves and manifest.
+    /// `max_stages` stops after that many stages were run (the run stays resumable).
+    pub fn run(&self, max_stages: Option<usize>, on_event: &mut dyn FnMut(&ProtocolEvent)) -> Result<()> {
+        let started = std::time::Instant::now();
+        std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
+        let text = toml::to_string_pretty(&self.cfg).map_err(|e| Error::arg("experiment", e.to_string()))?;
+        crate::fsio::write_bytes_atomic(&self.out.join("experiment.toml"), text.as_bytes())?;
+        let manifest_path = self.out.join("manifest.json");
+        let mut manifest: Manifest = match std::fs::read_to_string(&manifest_path) {
+            Ok(t) => serde_json::from_str(&t).map_err(|e| Error::invalid(&manifest_path, "(file)", e.to_string()))?,
+            Err(_) => Manifest::default(),
+        };
+        let stages = self.plan();
+        let total = stages.len();
+        let mut ran = 0;
+        let mut result = Ok(());
+        for (i, stage) in stages.iter().enumerate() {
+            if max_stages.is_some_and(|m| ran >= m) {
+                break;
+            }
+            let what = Self::stage_name(stage);
+            let done = match stage {
+                Stage::Job { skill, seed, kind } => match kind {
+                    JobKind::Skill => self.job_dir(skill, *seed, kind).join("skill.json").exists(),
+                    JobKind::Refine(_) => Self::job_done(&self.job_dir(skill, *seed, kind), self.cfg.target.episodes)?,
+                    JobKind::Source(m) => {
+                        let cfg = self.source_job_config(skill, *seed, *m, &self.cfg.source_scene)?;
+                        Self::job_done(&self.job_dir(skill, *seed, kind), cfg.train.episodes)?
+                    }
+                    JobKind::Scratch(scene) => {
+                        let cfg = self.source_job_config(skill, *seed, Method::KisGmm, scene)?;
+                        Self::job_done(&self.job_dir(skill, *seed, kind), cfg.train.episodes)?
+                    }
+                },
+                Stage::Cell {
+                    skill,
+                    seed,
+                    model,
+                    scene,
+                    displacement,
+                } => self.cell_path(skill, *seed, *model, scene, displacement).exists(),
+            };
+            if done {
+                on_event(&ProtocolEvent::Skipped { index: i, total, what });
+                continue;
+            }
+            on_event(&ProtocolEvent::Stage {
+                index: i,
+                total,
+                what: what.clone(),
+            });
+            let t = std::time::Instant::now();
+            let r = match stage {
+                Stage::Job { skill, seed, kind } => self.run_job(skill, *seed, kind, on_event),
+                Stage::Cell {
+                    skill,
+                    seed,
+                    model,
+                    scene,
+                    displacement,
+                } => self.eval_cell(skill, *seed, *model, scene, displacement).and_then(|c| {
+                    let path = self.cell_path(skill, *seed, *model, scene, displacement);
+                    if let Some(parent) = path.parent() {
+                        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+                    }
+                    let text = serde_json::to_string_pretty(&c).map_err(|e| Error::arg("cell", e.to_string()))?;
+                    crate::fsio::write_bytes_atomic(&path, text.as_bytes())?;
+                    on_event(&ProtocolEvent::Cell(c));
+                    Ok(())
+                }),
+            };
+            if let Err(e) = r {
+                result = Err(e);
+                break;
+            }
+            manifest.stage_secs.insert(what, t.elapsed().as_secs_f64());
+            ran += 1;
+        }
+        let secs = started.elapsed().as_secs_f64();
+        manifest.experiment = self.cfg.name.clone();
+        manifest.quick = self.quick;
+        manifest.git_commit = self.git_commit.clone();
+        manifest.machine = self.machine.clone();
+        manifest.seeds = self.cfg.seeds.clone();
+        manifest.eval_seed = self.cfg.eval_seed;
+        manifest.last_run_secs = secs;
+        manifest.total_secs += secs;
+        manifest.runs += 1;
+        let text = serde_json::to_string_pretty(&manifest).map_err(|e| Error::arg("manifest", e.to_string()))?;
+        crate::fsio::write_bytes_atomic(&manifest_path, text.as_bytes())?;
+        result?;
+        self.write_tables()?;
+        self.write_curves()?;
+        on_event(&ProtocolEvent::Finished {
+            out: self.out.clone(),
+            secs,
+        });
+        Ok(())
+    }
+
+    /// The finished cells on disk.
+    pub fn cells(&self) -> Result<Vec<CellResult>> {
+        let mut out = Vec::new();
+        for stage in self.plan() {
+            if let Stage::Cell {
+                skill,
+                seed,
+                model,
+                scene,
+                displacement,
+            } = stage
+            {
+                let p = self.cell_path(&skill, seed, model, &scene, &displacement);
+                if let Ok(text) = std::fs::read_to_string(&p) {
+                    out.push(serde_json::from_str(&text).map_err(|e| Error::invalid(&p, "(file)", e.to_string()))?);
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// `table.md` and `table.csv`: per skill, models by rows, scene (and displacement) by
+    /// columns, the mean success over seeds with its standard deviation.
+    pub fn write_tables(&self) -> Result<()> {
+        let cells = self.cells()?;
+        let columns: Vec<(String, String)> = self
+            .cfg
+            .scenes
+            .iter()
+            .flat_map(|s| self.cfg.displacements.iter().map(move |d| (s.clone(), d.clone())))
+            .collect();
+        let column_label = |(s, d): &(String, String)| {
+            if d == "none" { s.clone() } else { format!("{s} {d}") }
+        };
+        let mut md = format!("# {}\n\n{}\n\n", self.cfg.name, self.cfg.description.trim());
+        md.push_str(&format!(
+            "Success rate in % (mean ± standard deviation over seeds {:?}; {} trials per cell).\n",
+            self.cfg.seeds, self.cfg.trials
+        ));
+        let mut csv = String::from("skill,model,scene,displacement,mean,std,seeds,values\n");
+        for skill in &self.cfg.skills {
+            md.push_str(&format!("\n## {skill}\n\n| model |"));
+            for c in &columns {
+                md.push_str(&format!(" {} |", column_label(c)));
+            }
+            md.push_str("\n|---|");
+            md.push_str(&"---|".repeat(columns.len()));
+            md.push('\n');
+            for &model in &self.cfg.models {
+                md.push_str(&format!("| {} |", model.label()));
+                for (scene, d) in &columns {
+                    let values: Vec<f64> = cells
+                        .iter()
+                        .filter(|c| &c.skill == skill && c.model == model && &c.scene == scene && &c.displacement == d)
+                        .map(|c| c.success_rate)
+                        .collect();
+                    let (mean, std) = mean_std(&values);
+                    if values.is_empty() {
+                        md.push_str(" - |");
+                    } else {
+                        md.push_str(&format!(" {:.0} ± {:.0} |", mean * 100.0, std * 100.0));
+                    }
+                    csv.push_str(&format!(
+                        "{skill},{},{scene},{d},{mean:.4},{std:.4},{},{}\n",
+                        model.name(),
+                        values.len(),
+                        values.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(";")
+                    ));
+                }
+                md.push('\n');
+            }
+        }
+        crate::fsio::write_bytes_atomic(&self.out.join("table.md"), md.as_bytes())?;
+        crate::fsio::write_bytes_atomic(&self.out.join("table.csv"), csv.as_bytes())
+    }
+
+    /// The learning curves of target refinement and of learning from scratch (Figure 2):
+    /// success against episodes and against wall time, per skill, as PNG, SVG and CSV, plus
+    /// the episodes each needed to first reach 90%.
+    pub fn write_curves(&self) -> Result<()> {
+        if self.cfg.curves.is_empty() {
+            return Ok(());
+        }
+        let mut csv = String::from("skill,seed,scene,run,episode,wall_secs,success_rate\n");
+        let mut md = String::from(
+            "# Refinement vs learning from scratch\n\nFirst evaluated episode at >= 90% success (none: never).\n\n| skill | seed | scene | refine | scratch |\n|---|---|---|---|---|\n",
+        );
+        for skill in &self.cfg.skills {
+            let (mut by_episode, mut by_time) = (Vec::new(), Vec::new());
+            for &seed in &self.cfg.seeds {
+                for scene in &self.cfg.curves {
+                    let mut reached = Vec::new();
+                    for (run, kind) in [
+                        ("refine", JobKind::Refine(scene.clone())),
+                        ("scratch", JobKind::Scratch(scene.clone())),
+                    ] {
+                        let curve = read_curve(&self.job_dir(skill, seed, &kind))?;
+                        for p in &curve {
+                            csv.push_str(&format!(
+                                "{skill},{seed},{scene},{run},{},{:.2},{:.4}\n",
+                                p.episode, p.wall_secs, p.success_rate
+                            ));
+                        }
+                        reached.push(
+                            curve
+                                .iter()
+                                .find(|p| p.success_rate >= 0.9)
+                                .map_or("none".to_string(), |p| p.episode.to_string()),
+                        );
+                        let name = format!("{run} in {scene}, seed {seed}");
+                        by_episode.push(Series {
+                            name: name.clone(),
+                            points: curve.iter().map(|p| (p.episode as f64, p.success_rate)).collect(),
+                        });
+                        by_time.push(Series {
+                            name,
+                            points: curve.iter().map(|p| (p.wall_secs, p.success_rate)).collect(),
+                        });
+                    }
+                    md.push_str(&format!(
+                        "| {skill} | {seed} | {scene} | {} | {} |\n",
+                        reached[0], reached[1]
+                    ));
+                }
+            }
+            let title = format!("{skill}: target refinement vs learning from scratch");
+            write_chart(
+                &self.out,
+                &format!("curves-{skill}-episodes"),
+                &title,
+                "episodes",
+                "success rate",
+                &by_episode,
+            )?;
+            write_chart(
+                &self.out,
+                &format!("curves-{skill}-time"),
+                &title,
+                "wall time (s)",
+                "success rate",
+                &by_time,
+            )?;
+        }
+        crate::fsio::write_bytes_atomic(&self.out.join("curves.csv"), csv.as_bytes())?;
+        crate::fsio::write_bytes_atomic(&self.out.join("curves.md"), md.as_bytes())
+    }
+}
+
+fn method_name(m: Method) -> &'static str {
+    match m {
+        Method::SacGmm => "sac-gmm",
+        Method::KisGmm => "kis-gmm",
+        Method::KeyGmm => "key-gmm",
+    }
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (0.0, 0.0);
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+/// A job folder's best checkpoint (its latest where none was evaluated best).
+pub fn best_checkpoint(dir: &Path) -> Result<PathBuf> {
+    let root = dir.join(crate::train::CHECKPOINTS);
+    let p = match crate::checkpoint::read_pointer(&root, "best")? {
+        Some(p) => p,
+        None => crate::checkpoint::read_pointer(&root, "latest")?
+            .ok_or_else(|| Error::invalid(&root, "latest.json", "the job has no checkpoint yet"))?,
+    };
+    Ok(root.join(p.checkpoint))
+}
+
+/// The learning curve in a job folder's latest checkpoint.
+fn read_curve(dir: &Path) -> Result<Vec<CurvePoint>> {
+    let root = dir.join(crate::train::CHECKPOINTS);
+    let Some(p) = crate::checkpoint::read_pointer(&root, "latest")? else {
+        return Ok(Vec::new());
+    };
+    let state: crate::train::JobState = crate::checkpoint::read_checkpoint_state(&root.join(&p.checkpoint))?;
+    Ok(state.curve)
+}

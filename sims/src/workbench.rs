@@ -1,0 +1,52 @@
+//! The simulated scenes as the protocol's workbench: envs by scene and skill name, scripted
+//! demos, the skills' gripper commands.
+use std::path::Path;
+
+use kisgmm_core::{DatasetWriter, Env, GripperCommand, ResetOptions, Workbench};
+
+use crate::env::{SimConfig, SimEnv, skill_gripper};
+use crate::layout::{Layout, SkillKind};
+use crate::record::{dataset_info, record_demo};
+
+/// Scenes from `layouts/` (or layout files), skills by name.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SimWorkbench;
+
+fn kind(skill: &str) -> crate::Result<SkillKind> {
+    skill.parse::<SkillKind>().map_err(Into::into)
+}
+
+fn sim(scene: &str, skill: &str) -> crate::Result<SimEnv> {
+    SimEnv::new(SimConfig::new(Layout::load_scene(scene)?, kind(skill)?))
+}
+
+impl Workbench for SimWorkbench {
+    fn env(&self, scene: &str, skill: &str) -> kisgmm_core::Result<Box<dyn Env>> {
+        Ok(Box::new(sim(scene, skill)?))
+    }
+
+    fn record_demos(&self, scene: &str, skill: &str, count: usize, seed: u64, dir: &Path) -> kisgmm_core::Result<()> {
+        let mut env = sim(scene, skill)?;
+        let mut writer = DatasetWriter::open_or_create(dir, dataset_info(&env, false))?;
+        let (mut episode_seed, mut failed) = (seed + writer.len() as u64, 0);
+        while writer.len() < count {
+            if failed > 10 * count {
+                return Err(kisgmm_core::Error::Numerical(format!(
+                    "the scripted {skill} expert failed {failed} times in scene {scene}"
+                )));
+            }
+            match record_demo(&mut env, episode_seed, &ResetOptions::default())? {
+                Some(d) => {
+                    writer.append(&d)?;
+                }
+                None => failed += 1,
+            }
+            episode_seed += 1;
+        }
+        Ok(())
+    }
+
+    fn gripper(&self, skill: &str) -> kisgmm_core::Result<GripperCommand> {
+        Ok(skill_gripper(kind(skill)?))
+    }
+}

@@ -1,0 +1,230 @@
+//! The protocol: target scenes hand agents no ground truth, and the experiment runner
+//! resumes a half-finished run to the same table; the quick profile runs end to end.
+use std::path::{Path, PathBuf};
+
+use kisgmm_core::{
+    Env, ExperimentConfig, Grounding, Policy, Protocol, ProtocolEvent, RefPointSource, ResetOptions, SkillPolicy,
+    TargetEnv, TrainConfig, TrainJob,
+};
+use kisgmm_sims::{Layout, SimConfig, SimEnv, SimWorkbench, SkillKind, skill_gripper};
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("kisgmm-protocol-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn a_target_env_gives_agents_no_ground_truth() {
+    let sim = || SimEnv::new(SimConfig::new(Layout::load_scene("B").unwrap(), SkillKind::Drawer)).unwrap();
+    let mut plain = sim();
+    plain.reset(0, &ResetOptions::default()).unwrap();
+    let truth = plain.ground_truth_ref_point();
+    let (mut target, probe) = TargetEnv::new(sim());
+    let first = target.reset(0, &ResetOptions::default()).unwrap();
+    assert_eq!(first.ref_point_in_world, None);
+    let step = target.step(&kisgmm_core::Action::velocity([0.0, 0.0, 0.0])).unwrap();
+    assert_eq!(step.observation.ref_point_in_world, None);
+    // Only the harness's probe has it, to measure the detector with.
+    let p = probe.latest().unwrap();
+    assert!((kisgmm_core::nalgebra::Vector3::from(p) - truth).norm() < 1e-9);
+    // A skill that asks for the ground truth is refused.
+    let skill = tiny_skill(&scratch("gt-skill"));
+    let mut policy = SkillPolicy::new(
+        skill.clone(),
+        RefPointSource::GroundTruth,
+        skill_gripper(SkillKind::Button),
+    );
+    let e = policy.reset(&first).unwrap_err().to_string();
+    assert!(e.contains("no ground truth"), "{e}");
+    // So is a trained job evaluated at the ground truth.
+    let dir = scratch("gt-job");
+    let mut job = TrainJob::new(
+        TrainConfig {
+            image_features: false,
+            ..TrainConfig::default()
+        },
+        skill,
+        skill_gripper(SkillKind::Button),
+        &dir,
+    )
+    .unwrap();
+    let e = job
+        .evaluate_grounded(&mut target, 1, 0, &ResetOptions::default(), Grounding::GroundTruth)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no ground truth"), "{e}");
+}
+
+fn tiny_skill(dir: &Path) -> kisgmm_core::Skill {
+    let job = toml_job();
+    kisgmm_core::prepare_skill(&SimWorkbench, &job, dir).unwrap()
+}
+
+fn toml_job() -> kisgmm_core::JobConfig {
+    let dir = scratch("job-config");
+    let p = dir.join("button.toml");
+    std::fs::write(&p, job_config_text()).unwrap();
+    kisgmm_core::JobConfig::load(&p).unwrap()
+}
+
+/// A small but complete KIS-GMM source job for the button.
+fn job_config_text() -> &'static str {
+    r#"
+scene = "A"
+skill = "button"
+
+[demos]
+count = 3
+seed = 0
+components = "2"
+
+[train]
+method = "kis-gmm"
+episodes = 4
+eval_every = 2
+eval_trials = 2
+checkpoint_every = 2
+encoder_episodes = 1
+
+[train.encoder]
+train_steps = 3
+batch_size = 4
+
+[train.key]
+batch_size = 4
+frame_capacity = 10
+steps_per_episode = 1
+
+[train.key.detector]
+channels = [8, 8]
+
+[train.sacgmm]
+warmup_decisions = 4
+
+[train.sacgmm.sac]
+hidden = [16]
+batch_size = 4
+"#
+}
+
+fn tiny_experiment(dir: &Path) -> PathBuf {
+    let configs = dir.join("configs");
+    std::fs::create_dir_all(&configs).unwrap();
+    std::fs::write(configs.join("button.toml"), job_config_text()).unwrap();
+    let p = dir.join("tiny.toml");
+    std::fs::write(
+        &p,
+        r#"
+name = "tiny"
+skills = ["button"]
+seeds = [0]
+trials = 3
+source_scene = "A"
+scenes = ["A", "B"]
+models = ["gmm", "sac-gmm-gt", "sac-gmm", "key-gmm", "kis-gmm-zero-shot", "kis-gmm-refined", "scratch"]
+curves = ["B"]
+source_configs = "configs"
+
+[target]
+episodes = 2
+eval_every = 2
+eval_trials = 2
+checkpoint_every = 1
+"#,
+    )
+    .unwrap();
+    p
+}
+
+fn run(exp: &Path, out: &Path, quick: bool, max_stages: Option<usize>) -> (usize, usize) {
+    let cfg = ExperimentConfig::load(exp).unwrap();
+    let bench = SimWorkbench;
+    let protocol = Protocol::new(cfg, quick, &bench, out);
+    let (mut ran, mut skipped) = (0, 0);
+    protocol
+        .run(max_stages, &mut |e| match e {
+            ProtocolEvent::Stage { .. } => ran += 1,
+            ProtocolEvent::Skipped { .. } => skipped += 1,
+            _ => {}
+        })
+        .unwrap();
+    (ran, skipped)
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn the_runner_resumes_a_half_finished_experiment_to_the_same_table() {
+    let dir = scratch("resume");
+    let exp = tiny_experiment(&dir);
+    let (whole, half) = (dir.join("whole"), dir.join("half"));
+    let (total, skipped) = run(&exp, &whole, false, None);
+    assert_eq!(skipped, 0);
+    // Interrupted after 5 stages (the skill and some training jobs), then finished.
+    let (ran, _) = run(&exp, &half, false, Some(5));
+    assert_eq!(ran, 5);
+    assert!(!half.join("table.md").exists() || read(&half.join("table.md")) != read(&whole.join("table.md")));
+    let (ran_rest, skipped_rest) = run(&exp, &half, false, None);
+    assert_eq!((ran_rest, skipped_rest), (total - 5, 5));
+    for f in ["table.md", "table.csv"] {
+        assert_eq!(read(&half.join(f)), read(&whole.join(f)), "{f}");
+    }
+    // A finished run skips everything.
+    assert_eq!(run(&exp, &whole, false, None), (0, total));
+    let table = read(&whole.join("table.csv"));
+    // 7 models x 2 scenes, every cell from one seed.
+    assert_eq!(table.lines().count(), 1 + 7 * 2, "{table}");
+    assert!(
+        table.lines().skip(1).all(|l| l.split(',').nth(6) == Some("1")),
+        "{table}"
+    );
+    for f in [
+        "curves.csv",
+        "curves.md",
+        "curves-button-episodes.png",
+        "curves-button-time.svg",
+        "manifest.json",
+        "experiment.toml",
+    ] {
+        assert!(whole.join(f).exists(), "{f}");
+    }
+    // The refinement ran in B without ground truth and kept its pseudo-labels.
+    let latest = kisgmm_core::read_pointer(&whole.join("work/button/seed-0/refine-B/checkpoints"), "latest")
+        .unwrap()
+        .unwrap();
+    let state: kisgmm_core::JobState = kisgmm_core::read_checkpoint_state(
+        &whole
+            .join("work/button/seed-0/refine-B/checkpoints")
+            .join(latest.checkpoint),
+    )
+    .unwrap();
+    assert_eq!(state.episode, 2);
+    assert!(state.target.is_some());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_quick_profile_of_table1_runs_end_to_end() {
+    let dir = scratch("quick");
+    let exp = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/table1.toml");
+    let out = dir.join("table1-quick");
+    run(&exp, &out, true, None);
+    let table = read(&out.join("table.md"));
+    for model in [
+        "GMM",
+        "SAC-GMM (ground truth)",
+        "KEY-GMM",
+        "KIS-GMM zero-shot",
+        "KIS-GMM refined",
+    ] {
+        assert_eq!(table.matches(&format!("| {model} |")).count(), 3, "{model} in\n{table}");
+    }
+    assert!(!table.contains(" - |"), "an empty cell in\n{table}");
+    let manifest: serde_json::Value = serde_json::from_str(&read(&out.join("manifest.json"))).unwrap();
+    assert_eq!(manifest["quick"], true);
+    let _ = std::fs::remove_dir_all(&dir);
+}
