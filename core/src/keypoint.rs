@@ -37,6 +37,10 @@ pub struct KeypointConfig {
     /// (range) from the keypoint, on one random side.
     pub occlusion_border_px: [usize; 2],
     pub occlusion_prob: f64,
+    /// Colour augmentation: each training image's RGB is scaled by a random brightness in
+    /// [1 - j, 1 + j] and each channel by a gain in [1 - j/2, 1 + j/2] (0: off), so the
+    /// detector keys on shape and depth more than on the source scene's colours.
+    pub color_jitter: f64,
     pub seed: u64,
 }
 
@@ -50,6 +54,7 @@ impl Default for KeypointConfig {
             presence_threshold: 0.5,
             occlusion_border_px: [10, 20],
             occlusion_prob: 0.5,
+            color_jitter: 0.3,
             seed: 0,
         }
     }
@@ -290,8 +295,26 @@ impl KeypointDetector {
         let noise: Vec<f32> = (0..region.numel()).map(|_| self.rng.r#gen::<f32>()).collect();
         let noise = Tensor::from_slice(&noise)
             .view(region.size().as_slice())
-            .to_device(self.device);
+            .to_device(region.device());
         tch::no_grad(|| region.copy_(&noise));
+    }
+
+    /// Colour augmentation of one image [1, 4, S, S] (RGB only; depth is left alone).
+    fn jitter_colour(&mut self, x: &mut Tensor) {
+        let j = self.cfg.color_jitter as f32;
+        if j <= 0.0 {
+            return;
+        }
+        let brightness = 1.0 + self.rng.gen_range(-j..=j);
+        let gains: Vec<f32> = (0..3)
+            .map(|_| brightness * (1.0 + self.rng.gen_range(-j / 2.0..=j / 2.0)))
+            .collect();
+        let gains = Tensor::from_slice(&gains).view([1, 3, 1, 1]).to_device(x.device());
+        let mut rgb = x.narrow(1, 0, 3);
+        tch::no_grad(|| {
+            let scaled = (&rgb * gains).clamp(0.0, 1.0);
+            rgb.copy_(&scaled);
+        });
     }
 
     /// One gradient step: mean Euclidean distance (m, camera frame) over the frames where the
@@ -309,6 +332,7 @@ impl KeypointDetector {
             if augment {
                 let uv = k.project([p.x, p.y, p.z]).map(|(uv, _)| uv).filter(|_| vis);
                 x = x.unsqueeze(0);
+                self.jitter_colour(&mut x);
                 self.occlude(&mut x, uv);
                 x = x.squeeze_dim(0);
             }
