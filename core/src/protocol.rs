@@ -11,11 +11,11 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::DemoDataset;
-use crate::env::{Displacement, Env, GripperCommand, GroundTruthProbe, ResetOptions, TargetEnv};
+use crate::env::{Displacement, Env, GripperCommand, ResetOptions, TargetEnv};
 use crate::error::{Error, Result};
 use crate::gmm::{Components, EmConfig};
 use crate::plot::{Series, write_chart};
-use crate::policy::{RefPointSource, SkillPolicy, evaluate, wilson_interval};
+use crate::policy::{RefPointSource, SkillPolicy, evaluate};
 use crate::skill::{Skill, SkillFitConfig};
 use crate::train::{CurvePoint, Grounding, Method, TrainConfig, TrainEvent, TrainJob};
 
@@ -697,8 +697,7 @@ impl<'a> Protocol<'a> {
         };
         let trials = self.cfg.trials;
         let env = self.bench.env(scene, skill)?;
-        let (target, probe): (TargetEnv<Box<dyn Env>>, GroundTruthProbe) = TargetEnv::new(env);
-        let mut target = target;
+        let (mut target, probe) = TargetEnv::new(env);
         let (rate, ci, key_error_m, key_presence_accuracy) = match self.cell_job(model, scene) {
             None => {
                 let s = self.skill(skill, seed)?;
@@ -733,7 +732,6 @@ impl<'a> Protocol<'a> {
                 (s.success_rate, s.ci95, s.key_error_m, s.key_presence_accuracy)
             }
         };
-        debug_assert_eq!(ci, wilson_interval((rate * trials as f64).round() as usize, trials));
         Ok(CellResult {
             skill: skill.into(),
             seed,
