@@ -270,41 +270,52 @@ impl SimEnv {
 
     fn reset_impl(&mut self, seed: u64, options: &ResetOptions) -> Result<Observation> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let desk_offset = match options.displacement {
-            Some(d) => {
-                let dist = rng.gen_range(d.min_m..=d.max_m);
-                let angle = rng.gen_range(0.0..std::f64::consts::TAU);
-                Vector3::new(dist * angle.cos(), dist * angle.sin(), 0.0)
-            }
-            None => Vector3::zeros(),
-        };
-        let n = options.ref_point_noise_m;
-        let object_offset = if n > 0.0 {
-            Vector3::new(rng.gen_range(-n..=n), rng.gen_range(-n..=n), 0.0)
-        } else {
-            Vector3::zeros()
-        };
-        let placement = Placement {
-            desk_offset,
-            object_offset,
-            object: Some(self.cfg.skill),
-        };
-        // Where the skill's reference point will be, from a scene built with the arm at rest.
-        let ready = JointVector::from(READY_POSE_RAD);
-        let probe = Scene::build(&self.cfg.layout, &placement, &ready, self.model.finger_max_m * 2.0)?;
         let sk = self.cfg.layout.skill(self.cfg.skill);
-        let ref_point = Self::anchor(&probe.parts, self.cfg.skill) + Vector3::from(sk.ref_point_offset_m);
-        // A start the arm cannot reach (rare, at the noise's tails) is drawn again.
-        let mut attempt = 0;
-        let (q0, start_rot_in_base) = loop {
-            let noise = Vector3::from_fn(|_, _| rng.sample::<f64, _>(StandardNormal) * options.start_noise_m);
-            let start = ref_point + Vector3::from(sk.start_offset_m) + noise;
-            let target = probe.robot.world_from_base.inverse()
-                * Isometry3::from_parts(Translation3::from(start), self.tcp_rot_in_world);
-            match self.start_joints(&target) {
-                Ok(found) => break found,
-                Err(e) if attempt >= 20 => return Err(e),
-                Err(_) => attempt += 1,
+        let ready = JointVector::from(READY_POSE_RAD);
+        // A displaced desk can put the skill's start out of the arm's reach (a hard level
+        // moving it 30 cm away, say): then the desk is displaced again, by a new distance
+        // in the level's range and a new direction.
+        let mut placement_attempt = 0;
+        let (placement, ref_point, q0, start_rot_in_base) = loop {
+            let desk_offset = match options.displacement {
+                Some(d) => {
+                    let dist = rng.gen_range(d.min_m..=d.max_m);
+                    let angle = rng.gen_range(0.0..std::f64::consts::TAU);
+                    Vector3::new(dist * angle.cos(), dist * angle.sin(), 0.0)
+                }
+                None => Vector3::zeros(),
+            };
+            let n = options.ref_point_noise_m;
+            let object_offset = if n > 0.0 {
+                Vector3::new(rng.gen_range(-n..=n), rng.gen_range(-n..=n), 0.0)
+            } else {
+                Vector3::zeros()
+            };
+            let placement = Placement {
+                desk_offset,
+                object_offset,
+                object: Some(self.cfg.skill),
+            };
+            // Where the skill's reference point will be, from a scene built with the arm at rest.
+            let probe = Scene::build(&self.cfg.layout, &placement, &ready, self.model.finger_max_m * 2.0)?;
+            let ref_point = Self::anchor(&probe.parts, self.cfg.skill) + Vector3::from(sk.ref_point_offset_m);
+            // A start the arm cannot reach (rare, at the noise's tails) is drawn again.
+            let mut attempt = 0;
+            let found = loop {
+                let noise = Vector3::from_fn(|_, _| rng.sample::<f64, _>(StandardNormal) * options.start_noise_m);
+                let start = ref_point + Vector3::from(sk.start_offset_m) + noise;
+                let target = probe.robot.world_from_base.inverse()
+                    * Isometry3::from_parts(Translation3::from(start), self.tcp_rot_in_world);
+                match self.start_joints(&target) {
+                    Ok(found) => break Ok(found),
+                    Err(e) if attempt >= 20 => break Err(e),
+                    Err(_) => attempt += 1,
+                }
+            };
+            match found {
+                Ok((q0, rot)) => break (placement, ref_point, q0, rot),
+                Err(_) if options.displacement.is_some() && placement_attempt < 50 => placement_attempt += 1,
+                Err(e) => return Err(e),
             }
         };
         self.gripper = skill_gripper(self.cfg.skill);

@@ -265,3 +265,33 @@ fn sac_gmm_with_a_zero_change_range_runs_the_unrefined_skill() {
     }
     assert!(agent.last_losses.is_some());
 }
+
+/// Regression: a medium or hard desk displacement could put the skill's start out of the
+/// arm's reach, and reset failed ("no joint solution"); the desk is now displaced again.
+#[test]
+fn every_displacement_level_resets_and_moves_the_desk_by_its_range() {
+    for skill in [SkillKind::Drawer, SkillKind::Button, SkillKind::Door] {
+        let mut e = env("A", skill);
+        for (level, (lo, hi)) in [("medium", (0.10, 0.20)), ("hard", (0.20, 0.30))] {
+            let opts = ResetOptions {
+                displacement: kisgmm_core::Displacement::from_level(level).unwrap(),
+                ..ResetOptions::default()
+            };
+            for seed in 0..12 {
+                let home = Vector3::from(
+                    e.reset(seed, &ResetOptions::default())
+                        .unwrap()
+                        .ref_point_in_world
+                        .unwrap(),
+                );
+                let moved = Vector3::from(e.reset(seed, &opts).unwrap().ref_point_in_world.unwrap());
+                let d = moved - home;
+                let dist = (d.x * d.x + d.y * d.y).sqrt();
+                assert!(
+                    d.z.abs() < 1e-6 && dist >= lo - 1e-9 && dist <= hi + 1e-9,
+                    "{skill} {level} seed {seed}: {d}"
+                );
+            }
+        }
+    }
+}
