@@ -15,6 +15,14 @@ use crate::scene::{PHYSICS_HZ, Placement, Scene};
 /// Success thresholds.
 pub const DRAWER_SUCCESS_M: f64 = 0.12;
 pub const DOOR_SUCCESS_RAD: f64 = 0.5;
+/// A displaced desk keeps this far from the robot's base (the Panda's base is 0.1 m in radius).
+const BASE_CLEARANCE_M: f64 = 0.15;
+/// Desk placements tried before a reset gives up.
+const MAX_PLACEMENTS: usize = 50;
+
+fn diverged() -> Error {
+    Error::Scene("the episode's physics diverged (non-finite joint positions); reset the env".into())
+}
 
 /// Settings of a simulated environment.
 #[derive(Clone, Debug)]
@@ -64,6 +72,10 @@ pub struct SimEnv {
     ref_point: Vector3<f64>,
     gripper: GripperCommand,
     timing: StepTiming,
+    /// The physics of this episode diverged: it ended as a failure, the next step errors.
+    diverged: bool,
+    /// The observation the last step returned (what a diverged step returns again).
+    last_obs: Option<Observation>,
 }
 
 /// Where the time of the steps so far went (one thread).
@@ -73,6 +85,8 @@ pub struct StepTiming {
     pub physics_secs: f64,
     pub renders: u64,
     pub render_secs: f64,
+    /// Episodes ended because the physics diverged (counted as failures).
+    pub diverged_episodes: u64,
 }
 
 impl SimEnv {
@@ -97,6 +111,8 @@ impl SimEnv {
             ref_point: Vector3::zeros(),
             gripper: GripperCommand::Open,
             timing: StepTiming::default(),
+            diverged: false,
+            last_obs: None,
         })
     }
 
@@ -268,6 +284,18 @@ impl SimEnv {
         Err(last.map_or_else(|| Error::Scene("no start pose".into()), Error::from))
     }
 
+    /// Whether the desk, moved by `offset`, keeps `BASE_CLEARANCE_M` between its footprint
+    /// and the robot's base.
+    fn desk_clears_base(&self, offset: &Vector3<f64>) -> bool {
+        let desk = &self.cfg.layout.desk;
+        let base = self.cfg.layout.robot.base_pos_in_world;
+        let gap = |axis: usize| {
+            let c = desk.top_center_in_world[axis] + offset[axis];
+            ((base[axis] - c).abs() - desk.size_m[axis] / 2.0).max(0.0)
+        };
+        gap(0).hypot(gap(1)) >= BASE_CLEARANCE_M
+    }
+
     fn reset_impl(&mut self, seed: u64, options: &ResetOptions) -> Result<Observation> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sk = self.cfg.layout.skill(self.cfg.skill);
@@ -285,6 +313,15 @@ impl SimEnv {
                 }
                 None => Vector3::zeros(),
             };
+            // A desk pushed into the robot's base would make the physics blow up: displace
+            // it again (the base stands clear of the desk in every layout).
+            if options.displacement.is_some()
+                && placement_attempt < MAX_PLACEMENTS
+                && !self.desk_clears_base(&desk_offset)
+            {
+                placement_attempt += 1;
+                continue;
+            }
             let n = options.ref_point_noise_m;
             let object_offset = if n > 0.0 {
                 Vector3::new(rng.gen_range(-n..=n), rng.gen_range(-n..=n), 0.0)
@@ -314,7 +351,9 @@ impl SimEnv {
             };
             match found {
                 Ok((q0, rot)) => break (placement, ref_point, q0, rot),
-                Err(_) if options.displacement.is_some() && placement_attempt < 50 => placement_attempt += 1,
+                Err(_) if options.displacement.is_some() && placement_attempt < MAX_PLACEMENTS => {
+                    placement_attempt += 1
+                }
                 Err(e) => return Err(e),
             }
         };
@@ -332,13 +371,19 @@ impl SimEnv {
         self.prev_button_depth = 0.0;
         self.success = false;
         self.ref_point = ref_point;
-        self.observe()
+        self.diverged = false;
+        let obs = self.observe()?;
+        self.last_obs = Some(obs.clone());
+        Ok(obs)
     }
 
     fn step_impl(&mut self, action: &Action) -> Result<StepResult> {
         action.validate()?;
         if self.scene.is_none() {
             return Err(Error::Scene("step before reset".into()));
+        }
+        if self.diverged {
+            return Err(diverged());
         }
         let base_from_world = self.world_from_base().inverse();
         let v_base = base_from_world.rotation * Vector3::from(action.ee_vel_in_world);
@@ -353,6 +398,19 @@ impl SimEnv {
             scene.world.step();
             self.timing.physics_secs += t.elapsed().as_secs_f64();
             self.timing.physics_substeps += 1;
+            if !scene.joint_state().0.iter().all(|q| q.is_finite()) {
+                // The arm was driven into something hard enough to blow the solver up: the
+                // episode ends as a failure (stepping it again would panic inside rapier).
+                self.diverged = true;
+                self.timing.diverged_episodes += 1;
+                let observation = self.last_obs.clone().ok_or_else(diverged)?;
+                return Ok(StepResult {
+                    observation,
+                    reward: 0.0,
+                    success: false,
+                    done: true,
+                });
+            }
             let depth = scene.button_depth_m();
             let switch = self.cfg.layout.button.switch_depth_m;
             if self.prev_button_depth < switch && depth >= switch {
@@ -369,6 +427,7 @@ impl SimEnv {
         };
         self.success |= success;
         let observation = self.observe()?;
+        self.last_obs = Some(observation.clone());
         Ok(StepResult {
             observation,
             reward: if success { 1.0 } else { 0.0 },
