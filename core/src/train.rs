@@ -366,9 +366,11 @@ impl Perception for JobPerception {
                 anchor = avg.or_else(|| self.pseudo.as_ref().and_then(|p| p.label()));
             }
             if self.learning {
-                match (obs.ref_point_in_world, &self.pseudo) {
-                    (Some(gt), _) => self.frames.push(frame.clone(), gt),
-                    (None, Some(_)) => self.pending.push(frame.clone()),
+                // In a target scene frames wait for a pseudo-label, even where an env would
+                // offer its ground truth.
+                match (&self.pseudo, obs.ref_point_in_world) {
+                    (Some(_), _) => self.pending.push(frame.clone()),
+                    (None, Some(gt)) => self.frames.push(frame.clone(), gt),
                     (None, None) => {}
                 }
             } else if let Some(gt) = obs
