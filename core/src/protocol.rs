@@ -627,18 +627,13 @@ impl<'a> Protocol<'a> {
     }
 
     /// Builds (resuming) the job of `kind`, ready to run or evaluate.
-    fn open_job(&self, skill: &str, seed: u64, kind: &JobKind) -> Result<(TrainJob, JobConfig)> {
-        let dir = self.job_dir(skill, seed, kind);
-        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-        let gripper = self.bench.gripper(skill)?;
-        match kind {
-            JobKind::Skill => Err(Error::arg("protocol", "the skill stage has no training job")),
-            JobKind::Source(m) => {
-                let cfg = self.source_job_config(skill, seed, *m, &self.cfg.source_scene)?;
-                cfg.save(&dir.join("config.toml"))?;
-                let s = self.skill(skill, seed)?;
-                Ok((TrainJob::resume(cfg.train.clone(), s, gripper, &dir)?, cfg))
-            }
+    /// The config of a training job (None for the skill stage): the source config, in the
+    /// job's scene, with the target's schedule for a refinement.
+    fn job_config(&self, skill: &str, seed: u64, kind: &JobKind) -> Result<Option<JobConfig>> {
+        Ok(Some(match kind {
+            JobKind::Skill => return Ok(None),
+            JobKind::Source(m) => self.source_job_config(skill, seed, *m, &self.cfg.source_scene)?,
+            JobKind::Scratch(scene) => self.source_job_config(skill, seed, Method::KisGmm, scene)?,
             JobKind::Refine(scene) => {
                 let mut cfg = self.source_job_config(skill, seed, Method::KisGmm, scene)?;
                 let t = &self.cfg.target;
@@ -646,19 +641,32 @@ impl<'a> Protocol<'a> {
                 cfg.train.eval_every = t.eval_every;
                 cfg.train.eval_trials = t.eval_trials;
                 cfg.train.checkpoint_every = t.checkpoint_every.min(t.eval_every).max(1);
-                cfg.save(&dir.join("config.toml"))?;
-                let source_dir = self.job_dir(skill, seed, &JobKind::Source(Method::KisGmm));
-                let source = best_checkpoint(&source_dir)?;
-                let s = self.skill(skill, seed)?;
-                Ok((TrainJob::target(cfg.train.clone(), s, gripper, &source, &dir)?, cfg))
+                cfg
             }
-            JobKind::Scratch(scene) => {
-                let cfg = self.source_job_config(skill, seed, Method::KisGmm, scene)?;
-                cfg.save(&dir.join("config.toml"))?;
-                let s = prepare_skill(self.bench, &cfg, &dir)?;
-                Ok((TrainJob::resume(cfg.train.clone(), s, gripper, &dir)?, cfg))
+        }))
+    }
+
+    /// Builds (resuming) the job of `kind`, ready to run or evaluate.
+    fn open_job(&self, skill: &str, seed: u64, kind: &JobKind) -> Result<(TrainJob, JobConfig)> {
+        let cfg = self
+            .job_config(skill, seed, kind)?
+            .ok_or_else(|| Error::arg("protocol", "the skill stage has no training job"))?;
+        let dir = self.job_dir(skill, seed, kind);
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        cfg.save(&dir.join("config.toml"))?;
+        let gripper = self.bench.gripper(skill)?;
+        let job = match kind {
+            JobKind::Refine(_) => {
+                let source = best_checkpoint(&self.job_dir(skill, seed, &JobKind::Source(Method::KisGmm)))?;
+                TrainJob::target(cfg.train.clone(), self.skill(skill, seed)?, gripper, &source, &dir)?
             }
-        }
+            // Learning from scratch records and fits its own demos in its scene.
+            JobKind::Scratch(_) => {
+                TrainJob::resume(cfg.train.clone(), prepare_skill(self.bench, &cfg, &dir)?, gripper, &dir)?
+            }
+            _ => TrainJob::resume(cfg.train.clone(), self.skill(skill, seed)?, gripper, &dir)?,
+        };
+        Ok((job, cfg))
     }
 
     fn run_job(&self, skill: &str, seed: u64, kind: &JobKind, on_event: &mut dyn FnMut(&ProtocolEvent)) -> Result<()> {
@@ -769,17 +777,9 @@ impl<'a> Protocol<'a> {
             }
             let what = Self::stage_name(stage);
             let done = match stage {
-                Stage::Job { skill, seed, kind } => match kind {
-                    JobKind::Skill => self.job_dir(skill, *seed, kind).join("skill.json").exists(),
-                    JobKind::Refine(_) => Self::job_done(&self.job_dir(skill, *seed, kind), self.cfg.target.episodes)?,
-                    JobKind::Source(m) => {
-                        let cfg = self.source_job_config(skill, *seed, *m, &self.cfg.source_scene)?;
-                        Self::job_done(&self.job_dir(skill, *seed, kind), cfg.train.episodes)?
-                    }
-                    JobKind::Scratch(scene) => {
-                        let cfg = self.source_job_config(skill, *seed, Method::KisGmm, scene)?;
-                        Self::job_done(&self.job_dir(skill, *seed, kind), cfg.train.episodes)?
-                    }
+                Stage::Job { skill, seed, kind } => match self.job_config(skill, *seed, kind)? {
+                    None => self.job_dir(skill, *seed, kind).join("skill.json").exists(),
+                    Some(cfg) => Self::job_done(&self.job_dir(skill, *seed, kind), cfg.train.episodes)?,
                 },
                 Stage::Cell {
                     skill,

@@ -485,16 +485,9 @@ mod tests {
     fn depth_by_query_pipeline(scene: &Scene, cam: &CameraModel, hide_arm: bool) -> Vec<f32> {
         use crate::convert::vec_to_rapier;
         use rapier3d::prelude::*;
-        let filter = if hide_arm {
-            QueryFilter::default().groups(InteractionGroups::new(
-                Group::ALL,
-                !crate::scene::G_ARM,
-                InteractionTestMode::And,
-            ))
-        } else {
-            QueryFilter::default()
-        };
-        let qp = scene.world.query_pipeline_with_filter(filter);
+        let qp = scene
+            .world
+            .query_pipeline_with_filter(crate::render::camera_filter(hide_arm));
         let k = cam.intrinsics;
         let rot = cam.world_from_camera.rotation.to_rotation_matrix();
         let origin = vec_to_rapier(&cam.world_from_camera.translation.vector);

@@ -464,6 +464,19 @@ fn gather<'a>(
     prims
 }
 
+/// What a camera sees: every collider, or all but the arm's links (the wrist camera).
+pub(crate) fn camera_filter(hide_arm: bool) -> QueryFilter<'static> {
+    if hide_arm {
+        QueryFilter::default().groups(InteractionGroups::new(
+            Group::ALL,
+            !crate::scene::G_ARM,
+            InteractionTestMode::And,
+        ))
+    } else {
+        QueryFilter::default()
+    }
+}
+
 /// Renders an RGB-D frame of the scene. Visibility is a depth buffer filled collider by
 /// collider, each ray tested only against the colliders whose image rectangle holds its pixel
 /// (boxes in closed form, other shapes through parry); shadow rays go through rapier's query
@@ -473,15 +486,7 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
     let k = cam.intrinsics;
     let (w, h) = (k.width as usize, k.height as usize);
     let (near, far) = (cam.near_m as f32, cam.far_m as f32);
-    let filter = if state.hide_arm {
-        QueryFilter::default().groups(InteractionGroups::new(
-            Group::ALL,
-            !crate::scene::G_ARM,
-            InteractionTestMode::And,
-        ))
-    } else {
-        QueryFilter::default()
-    };
+    let filter = camera_filter(state.hide_arm);
     let world_from_camera = pose_to_rapier(&cam.world_from_camera);
     let prims = gather(scene, cam, &filter, &world_from_camera);
     let xs: Vec<f32> = (0..w).map(|u| ((u as f64 - k.cx) / k.fx) as f32).collect();
