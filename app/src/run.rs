@@ -24,6 +24,10 @@ pub struct RunArgs {
     /// Stop after this many stages (the run stays resumable).
     #[arg(long)]
     max_stages: Option<usize>,
+    /// Skill-and-seed chains run at once (default: one per core). Results do not depend on
+    /// it beyond floating-point rounding in libtorch, which runs one thread per worker then.
+    #[arg(long)]
+    jobs: Option<usize>,
 }
 
 /// A line about this machine for the manifest.
@@ -54,6 +58,14 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(w) = &a.work {
         protocol = protocol.with_work_dir(w);
     }
+    let jobs = a
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    protocol = protocol.with_workers(jobs);
+    if jobs > 1 {
+        // One libtorch thread per worker: the workers fill the cores, not libtorch's pool.
+        kisgmm_core::tch::set_num_threads(1);
+    }
     protocol.git_commit = crate::run_info::git_commit();
     protocol.machine = machine();
     let bar = indicatif::ProgressBar::new(0).with_style(
@@ -63,14 +75,17 @@ pub fn run(a: RunArgs) -> Result<()> {
     let mut skipped = 0;
     protocol
         .run(a.max_stages, &mut |e| match e {
-            ProtocolEvent::Stage { index, total, what } => {
+            ProtocolEvent::Stage { total, what, .. } => {
                 bar.set_length(*total as u64);
-                bar.set_position(*index as u64);
                 bar.set_message(what.clone());
             }
-            ProtocolEvent::Skipped { index, total, .. } => {
+            ProtocolEvent::StageFinished { total, .. } => {
                 bar.set_length(*total as u64);
-                bar.set_position(*index as u64 + 1);
+                bar.inc(1);
+            }
+            ProtocolEvent::Skipped { total, .. } => {
+                bar.set_length(*total as u64);
+                bar.inc(1);
                 skipped += 1;
             }
             ProtocolEvent::Train { what, event } => match event {

@@ -159,7 +159,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         displacement: Displacement::from_level(&a.displacement)?,
         ..ResetOptions::default()
     };
-    let (kind, report) = match a.policy.as_str() {
+    let (kind, report, grounded_at) = match a.policy.as_str() {
         "gmm" => {
             let (Some(kind), Some(file)) = (a.skill, &a.skill_file) else {
                 anyhow::bail!("--policy gmm needs --skill and --skill-file");
@@ -176,7 +176,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                 bar.set_message(format!("{ok} successes"));
             })?;
             bar.finish_and_clear();
-            (kind, report)
+            (kind, report, format!("{:?} reference point", a.ref_point))
         }
         "sac-gmm" | "kis-gmm" | "key-gmm" => {
             let Some(run) = &a.run else {
@@ -216,9 +216,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             };
             if let (Some(e), Some(p)) = (s.key_error_m, s.key_presence_accuracy) {
                 eprintln!(
-                    "KEY on the evaluation frames: mean 3-D error {:.2} cm, presence accuracy {:.1}%",
+                    "KEY on the evaluation frames: mean 3-D error {:.2} cm, presence accuracy {:.1}%, running-average (anchor) error {}",
                     e * 100.0,
-                    p * 100.0
+                    p * 100.0,
+                    s.key_anchor_error_m
+                        .map_or("-".into(), |a| format!("{:.2} cm", a * 100.0))
                 );
             }
             let results = s
@@ -237,6 +239,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                     ci95: s.ci95,
                     trials: results,
                 },
+                format!("grounded at {grounding:?}"),
             )
         }
         other => anyhow::bail!("--policy {other}: gmm, sac-gmm, kis-gmm or key-gmm"),
@@ -245,18 +248,17 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         println!(
             "{}",
             serde_json::json!({
-                "scene": a.scene, "skill": kind.name(), "policy": a.policy, "ref_point": a.ref_point,
+                "scene": a.scene, "skill": kind.name(), "policy": a.policy, "ref_point": a.ref_point, "grounding": grounded_at,
                 "displacement": a.displacement, "seed": a.seed,
                 "success_rate": report.success_rate, "ci95": report.ci95, "trials": report.trials,
             })
         );
     } else {
         println!(
-            "{} {} in scene {} ({:?} reference point): {:.0}% of {} trials succeeded (95% CI {:.0}-{:.0}%)",
+            "{} {} in scene {} ({grounded_at}): {:.0}% of {} trials succeeded (95% CI {:.0}-{:.0}%)",
             a.policy,
             kind,
             a.scene,
-            a.ref_point,
             report.success_rate * 100.0,
             a.trials,
             report.ci95[0] * 100.0,

@@ -40,12 +40,12 @@ const CONFIG_FILE: &str = "config.toml";
 
 fn write_curve(dir: &Path, curve: &[kisgmm_core::CurvePoint]) -> Result<()> {
     let mut csv = String::from(
-        "episode,wall_secs,success_rate,ci95_low,ci95_high,train_success_rate,critic_loss,key_loss,key_error_m,key_presence_accuracy\n",
+        "episode,wall_secs,success_rate,ci95_low,ci95_high,train_success_rate,critic_loss,key_loss,key_error_m,key_presence_accuracy,key_anchor_error_m\n",
     );
     let opt = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
     for p in curve {
         csv.push_str(&format!(
-            "{},{:.3},{},{},{},{},{},{},{},{}\n",
+            "{},{:.3},{},{},{},{},{},{},{},{},{}\n",
             p.episode,
             p.wall_secs,
             p.success_rate,
@@ -56,6 +56,7 @@ fn write_curve(dir: &Path, curve: &[kisgmm_core::CurvePoint]) -> Result<()> {
             opt(p.key_loss),
             opt(p.key_error_m),
             opt(p.key_presence_accuracy),
+            opt(p.key_anchor_error_m),
         ));
     }
     kisgmm_core::write_bytes_atomic(&dir.join("curve.csv"), csv.as_bytes())?;

@@ -33,6 +33,12 @@ pub struct KeypointConfig {
     pub presence_weight: f64,
     /// Predictions below this presence are ignored by the running average.
     pub presence_threshold: f64,
+    /// Predictions nearer the camera than this (m, predicted depth) are left out of the
+    /// running average: measured on the drawer, views closer than 10 cm (the gripper at the
+    /// handle) err by 10 px against 0.5-0.7 px from 15-30 cm.
+    pub min_depth_m: f64,
+    /// How the episode's confident predictions make the estimate.
+    pub aggregate: KeypointAggregate,
     /// Occlusion augmentation: noise replaces the image beyond a border this many pixels
     /// (range) from the keypoint, on one random side.
     pub occlusion_border_px: [usize; 2],
@@ -52,12 +58,26 @@ impl Default for KeypointConfig {
             lr: 1e-3,
             presence_weight: 0.1,
             presence_threshold: 0.5,
+            min_depth_m: 0.0,
+            aggregate: KeypointAggregate::Mean,
             occlusion_border_px: [10, 20],
             occlusion_prob: 0.5,
             color_jitter: 0.3,
             seed: 0,
         }
     }
+}
+
+/// How KEY's confident predictions over an episode make one estimate of the point.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KeypointAggregate {
+    /// Their mean (the paper's running average).
+    #[default]
+    Mean,
+    /// Their per-axis median: one view whose depth was read off the background (measured:
+    /// 4-8 cm off on the drawer's first, distant view) no longer drags the estimate away.
+    Median,
 }
 
 /// One prediction.
@@ -138,7 +158,8 @@ pub struct KeypointDetector {
     presence: nn::Linear,
     opt: Adam,
     rng: ChaCha8Rng,
-    running: Option<(Vector3<f64>, usize)>,
+    /// This episode's confident predictions (world frame).
+    accepted: Vec<Vector3<f64>>,
 }
 
 impl KeypointDetector {
@@ -172,7 +193,7 @@ impl KeypointDetector {
                 last = c as i64;
             }
             let heatmap = nn::conv2d(&p / "heatmap", last, 1, 1, Default::default());
-            let presence = nn::linear(&p / "presence", last, 1, Default::default());
+            let presence = nn::linear(&p / "presence", 2 * last + 2, 1, Default::default());
             (vs, trunk, heatmap, presence)
         });
         let opt = Adam::new(&vs, cfg.lr);
@@ -186,7 +207,7 @@ impl KeypointDetector {
             presence,
             opt,
             rng,
-            running: None,
+            accepted: Vec::new(),
         })
     }
 
@@ -198,18 +219,25 @@ impl KeypointDetector {
         &self.vs
     }
 
-    /// Heatmap logits [B, H, W] and presence logits [B] for images [B, 4, S, S].
-    fn forward(&self, x: &Tensor) -> (Tensor, Tensor) {
+    /// Camera-frame points [B, 3], presence logits [B] and pixels u [B], v [B] for images
+    /// [B, 4, S, S]. Presence sees the trunk's features pooled by mean and by max, and how far
+    /// the soft-argmax lies from the image centre (a point the heatmap puts at the border is
+    /// often just outside it).
+    fn predict_camera(&self, x: &Tensor, k: &CameraIntrinsics) -> (Tensor, Tensor, Tensor, Tensor) {
         let f = self.trunk.forward(x);
         let logits = self.heatmap.forward(&f).squeeze_dim(1);
-        let pooled = f.mean_dim([2i64, 3].as_slice(), false, Kind::Float);
-        (logits, self.presence.forward(&pooled).squeeze_dim(-1))
-    }
-
-    /// Camera-frame points [B, 3] and presence logits [B].
-    fn predict_camera(&self, x: &Tensor, k: &CameraIntrinsics) -> (Tensor, Tensor, Tensor, Tensor) {
-        let (logits, presence) = self.forward(x);
         let (probs, u, v) = soft_argmax(&logits);
+        let s = self.cfg.image_size as f64;
+        let off_centre = Tensor::stack(&[(&u / s - 0.5).abs(), (&v / s - 0.5).abs()], -1).detach();
+        let pooled = Tensor::cat(
+            &[
+                f.mean_dim([2i64, 3].as_slice(), false, Kind::Float),
+                f.amax([2i64, 3].as_slice(), false),
+                off_centre,
+            ],
+            -1,
+        );
+        let presence = self.presence.forward(&pooled).squeeze_dim(-1);
         let depth = x
             .narrow(1, 3, 1)
             .avg_pool2d([STRIDE, STRIDE], [STRIDE, STRIDE], [0, 0], false, true, None::<i64>)
@@ -357,19 +385,34 @@ impl KeypointDetector {
     /// Adds a prediction to the running average if its presence clears the threshold, and
     /// returns the current average (None until one has).
     pub fn observe(&mut self, p: &KeypointPrediction) -> Option<Vector3<f64>> {
-        if p.presence >= self.cfg.presence_threshold {
-            let x = Vector3::from(p.pos_in_world);
-            self.running = Some(match self.running {
-                None => (x, 1),
-                Some((m, n)) => (m + (x - m) / (n + 1) as f64, n + 1),
-            });
+        let x = Vector3::from(p.pos_in_world);
+        if p.presence >= self.cfg.presence_threshold
+            && p.pos_in_camera[2] >= self.cfg.min_depth_m
+            && x.iter().all(|c| c.is_finite())
+        {
+            self.accepted.push(x);
         }
-        self.running.map(|(m, _)| m)
+        self.running_average()
     }
 
-    /// The running average of this episode's confident predictions.
+    /// The estimate from this episode's confident predictions (their mean or median).
     pub fn running_average(&self) -> Option<Vector3<f64>> {
-        self.running.map(|(m, _)| m)
+        let n = self.accepted.len();
+        if n == 0 {
+            return None;
+        }
+        Some(match self.cfg.aggregate {
+            KeypointAggregate::Mean => self.accepted.iter().sum::<Vector3<f64>>() / n as f64,
+            KeypointAggregate::Median => Vector3::from_fn(|i, _| {
+                let mut v: Vec<f64> = self.accepted.iter().map(|p| p[i]).collect();
+                v.sort_by(f64::total_cmp);
+                if n % 2 == 1 {
+                    v[n / 2]
+                } else {
+                    (v[n / 2 - 1] + v[n / 2]) / 2.0
+                }
+            }),
+        })
     }
 
     /// The weights and optimiser state as named tensors under `prefix`, for checkpoints.
@@ -392,7 +435,7 @@ impl KeypointDetector {
 
     /// Forgets the running average (at the start of an episode).
     pub fn reset_average(&mut self) {
-        self.running = None;
+        self.accepted.clear();
     }
 }
 
@@ -618,5 +661,55 @@ mod tests {
         assert_eq!(key.observe(&p(100.0, 0.2)).unwrap().x, 2.0);
         key.reset_average();
         assert_eq!(key.observe(&p(7.0, 0.2)), None);
+    }
+
+    #[test]
+    fn running_average_leaves_out_close_and_non_finite_predictions() {
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                min_depth_m: 0.12,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let p = |x: f64, z: f64| KeypointPrediction {
+            uv_px: [0.0; 2],
+            pos_in_camera: [0.0, 0.0, z],
+            pos_in_world: [x, 0.0, 0.0],
+            presence: 0.9,
+        };
+        assert_eq!(key.observe(&p(1.0, 0.08)), None);
+        assert_eq!(key.observe(&p(2.0, 0.2)).unwrap().x, 2.0);
+        assert_eq!(key.observe(&p(50.0, 0.11)).unwrap().x, 2.0);
+        assert_eq!(key.observe(&p(f64::NAN, 0.2)).unwrap().x, 2.0);
+        assert_eq!(key.observe(&p(4.0, 0.3)).unwrap().x, 3.0);
+    }
+
+    #[test]
+    fn the_median_aggregate_ignores_one_outlying_view() {
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                aggregate: KeypointAggregate::Median,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let p = |x: f64, y: f64| KeypointPrediction {
+            uv_px: [0.0; 2],
+            pos_in_camera: [0.0, 0.0, 0.2],
+            pos_in_world: [x, y, 0.0],
+            presence: 0.9,
+        };
+        key.observe(&p(0.08, 1.0));
+        key.observe(&p(0.0, 2.0));
+        let m = key.observe(&p(0.002, 3.0)).unwrap();
+        assert_eq!((m.x, m.y), (0.002, 2.0));
+        // An even count takes the middle two's mean.
+        let m = key.observe(&p(0.004, 4.0)).unwrap();
+        assert_eq!((m.x, m.y), (0.003, 2.5));
     }
 }

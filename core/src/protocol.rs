@@ -20,7 +20,7 @@ use crate::skill::{Skill, SkillFitConfig};
 use crate::train::{CurvePoint, Grounding, Method, TrainConfig, TrainEvent, TrainJob};
 
 /// What the protocol needs from a world of scenes (the simulation, or a lab).
-pub trait Workbench {
+pub trait Workbench: Sync {
     /// A fresh env for `skill` in `scene` (a layout name).
     fn env(&self, scene: &str, skill: &str) -> Result<Box<dyn Env>>;
     /// Tops the demo dataset in `dir` up to `count` scripted demos recorded in `scene`,
@@ -351,6 +351,9 @@ pub struct CellResult {
     /// ground truth the target env withheld from the agent).
     pub key_error_m: Option<f64>,
     pub key_presence_accuracy: Option<f64>,
+    /// The error of the running average that grounded the skill.
+    #[serde(default)]
+    pub key_anchor_error_m: Option<f64>,
     pub eval_secs: f64,
 }
 
@@ -362,6 +365,13 @@ pub enum ProtocolEvent {
         index: usize,
         total: usize,
         what: String,
+    },
+    /// Stage `index` finished after `secs` seconds.
+    StageFinished {
+        index: usize,
+        total: usize,
+        what: String,
+        secs: f64,
     },
     /// The stage was already done on disk.
     Skipped {
@@ -411,6 +421,15 @@ enum Stage {
     },
 }
 
+impl Stage {
+    /// The skill and seed whose chain of stages this one belongs to.
+    fn chain(&self) -> (&str, u64) {
+        match self {
+            Stage::Job { skill, seed, .. } | Stage::Cell { skill, seed, .. } => (skill, *seed),
+        }
+    }
+}
+
 /// Timings and facts of a run, beside its results.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Manifest {
@@ -437,6 +456,8 @@ pub struct Protocol<'a> {
     /// Where skills and training jobs live (default `<out>/work`); experiments that need the
     /// same jobs (table 1 and table 2) can share one.
     work: PathBuf,
+    /// Chains of stages (one per skill and seed) run at once.
+    workers: usize,
     /// The caller's description of the machine and the code, for the manifest.
     pub git_commit: String,
     pub machine: String,
@@ -452,6 +473,7 @@ impl<'a> Protocol<'a> {
             bench,
             out: out.to_path_buf(),
             work: out.join("work"),
+            workers: 1,
             git_commit: String::new(),
             machine: String::new(),
         }
@@ -464,6 +486,15 @@ impl<'a> Protocol<'a> {
     /// Keeps skills and training jobs under `work` instead of `<out>/work`.
     pub fn with_work_dir(mut self, work: &Path) -> Self {
         self.work = work.to_path_buf();
+        self
+    }
+
+    /// Runs up to `workers` skill-and-seed chains at once (each chain's stages stay in
+    /// order; chains share no files). Callers running more than one may want libtorch held
+    /// to one thread per operation (`tch::set_num_threads(1)`) so that the workers do not
+    /// oversubscribe the cores.
+    pub fn with_workers(mut self, workers: usize) -> Self {
+        self.workers = workers.max(1);
         self
     }
 
@@ -706,7 +737,7 @@ impl<'a> Protocol<'a> {
         let trials = self.cfg.trials;
         let env = self.bench.env(scene, skill)?;
         let (mut target, probe) = TargetEnv::new(env);
-        let (rate, ci, key_error_m, key_presence_accuracy) = match self.cell_job(model, scene) {
+        let (rate, ci, key_error_m, key_presence_accuracy, key_anchor_error_m) = match self.cell_job(model, scene) {
             None => {
                 let s = self.skill(skill, seed)?;
                 let mut policy = SkillPolicy::new(s, RefPointSource::Demo, self.bench.gripper(skill)?);
@@ -718,7 +749,7 @@ impl<'a> Protocol<'a> {
                     &options,
                     &mut |_| {},
                 )?;
-                (r.success_rate, r.ci95, None, None)
+                (r.success_rate, r.ci95, None, None, None)
             }
             Some(kind) => {
                 let (mut job, _) = self.open_job(skill, seed, &kind)?;
@@ -737,7 +768,13 @@ impl<'a> Protocol<'a> {
                     job.set_ground_truth_probe(Some(probe));
                     job.evaluate_grounded(&mut target, trials, self.cfg.eval_seed, &options, grounding)?
                 };
-                (s.success_rate, s.ci95, s.key_error_m, s.key_presence_accuracy)
+                (
+                    s.success_rate,
+                    s.ci95,
+                    s.key_error_m,
+                    s.key_presence_accuracy,
+                    s.key_anchor_error_m,
+                )
             }
         };
         Ok(CellResult {
@@ -751,6 +788,7 @@ impl<'a> Protocol<'a> {
             ci95: ci,
             key_error_m,
             key_presence_accuracy,
+            key_anchor_error_m,
             eval_secs: started.elapsed().as_secs_f64(),
         })
     }
@@ -769,62 +807,69 @@ impl<'a> Protocol<'a> {
         };
         let stages = self.plan();
         let total = stages.len();
-        let mut ran = 0;
-        let mut result = Ok(());
+        // Chains: the stages of one skill and seed, in plan order.
+        let mut chains: Vec<Vec<(usize, &Stage)>> = Vec::new();
         for (i, stage) in stages.iter().enumerate() {
-            if max_stages.is_some_and(|m| ran >= m) {
-                break;
+            let key = stage.chain();
+            match chains
+                .iter_mut()
+                .find(|c| c.first().is_some_and(|(_, s)| s.chain() == key))
+            {
+                Some(c) => c.push((i, stage)),
+                None => chains.push(vec![(i, stage)]),
             }
-            let what = Self::stage_name(stage);
-            let done = match stage {
-                Stage::Job { skill, seed, kind } => match self.job_config(skill, *seed, kind)? {
-                    None => self.job_dir(skill, *seed, kind).join("skill.json").exists(),
-                    Some(cfg) => Self::job_done(&self.job_dir(skill, *seed, kind), cfg.train.episodes)?,
-                },
-                Stage::Cell {
-                    skill,
-                    seed,
-                    model,
-                    scene,
-                    displacement,
-                } => self.cell_path(skill, *seed, *model, scene, displacement).exists(),
-            };
-            if done {
-                on_event(&ProtocolEvent::Skipped { index: i, total, what });
-                continue;
-            }
-            on_event(&ProtocolEvent::Stage {
-                index: i,
-                total,
-                what: what.clone(),
-            });
-            let t = std::time::Instant::now();
-            let r = match stage {
-                Stage::Job { skill, seed, kind } => self.run_job(skill, *seed, kind, on_event),
-                Stage::Cell {
-                    skill,
-                    seed,
-                    model,
-                    scene,
-                    displacement,
-                } => self.eval_cell(skill, *seed, *model, scene, displacement).and_then(|c| {
-                    let path = self.cell_path(skill, *seed, *model, scene, displacement);
-                    if let Some(parent) = path.parent() {
-                        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-                    }
-                    let text = serde_json::to_string_pretty(&c).map_err(|e| Error::arg("cell", e.to_string()))?;
-                    crate::fsio::write_bytes_atomic(&path, text.as_bytes())?;
-                    on_event(&ProtocolEvent::Cell(c));
-                    Ok(())
-                }),
-            };
-            if let Err(e) = r {
-                result = Err(e);
-                break;
-            }
-            manifest.stage_secs.insert(what, t.elapsed().as_secs_f64());
-            ran += 1;
         }
+        let workers = self.workers.min(chains.len()).max(1);
+        let queue = std::sync::Mutex::new(chains.into_iter().collect::<std::collections::VecDeque<_>>());
+        let started_stages = std::sync::atomic::AtomicUsize::new(0);
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let (tx, rx) = std::sync::mpsc::channel::<Result<ProtocolEvent>>();
+        let mut result = Ok(());
+        std::thread::scope(|scope| {
+            for _ in 0..workers {
+                let tx = tx.clone();
+                let (queue, started_stages, stop) = (&queue, &started_stages, &stop);
+                scope.spawn(move || {
+                    let send = |e: Result<ProtocolEvent>| {
+                        let _ = tx.send(e);
+                    };
+                    'chains: loop {
+                        let Some(chain) = queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front() else {
+                            break;
+                        };
+                        for (index, stage) in chain {
+                            if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                                break 'chains;
+                            }
+                            match self.run_stage(index, total, stage, max_stages, started_stages, &send) {
+                                Ok(()) => {}
+                                Err(e) => {
+                                    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+                                    send(Err(e));
+                                    break 'chains;
+                                }
+                            }
+                        }
+                    }
+                });
+            }
+            drop(tx);
+            for msg in rx {
+                match msg {
+                    Ok(e) => {
+                        if let ProtocolEvent::StageFinished { what, secs, .. } = &e {
+                            manifest.stage_secs.insert(what.clone(), *secs);
+                        }
+                        on_event(&e);
+                    }
+                    Err(e) => {
+                        if result.is_ok() {
+                            result = Err(e);
+                        }
+                    }
+                }
+            }
+        });
         let secs = started.elapsed().as_secs_f64();
         manifest.experiment = self.cfg.name.clone();
         manifest.quick = self.quick;
@@ -844,6 +889,75 @@ impl<'a> Protocol<'a> {
             out: self.out.clone(),
             secs,
         });
+        Ok(())
+    }
+
+    /// Runs one stage unless it is done on disk or `max_stages` stages were already started,
+    /// sending its events.
+    fn run_stage(
+        &self,
+        index: usize,
+        total: usize,
+        stage: &Stage,
+        max_stages: Option<usize>,
+        started_stages: &std::sync::atomic::AtomicUsize,
+        send: &dyn Fn(Result<ProtocolEvent>),
+    ) -> Result<()> {
+        let what = Self::stage_name(stage);
+        let done = match stage {
+            Stage::Job { skill, seed, kind } => match self.job_config(skill, *seed, kind)? {
+                None => self.job_dir(skill, *seed, kind).join("skill.json").exists(),
+                Some(cfg) => Self::job_done(&self.job_dir(skill, *seed, kind), cfg.train.episodes)?,
+            },
+            Stage::Cell {
+                skill,
+                seed,
+                model,
+                scene,
+                displacement,
+            } => self.cell_path(skill, *seed, *model, scene, displacement).exists(),
+        };
+        if done {
+            send(Ok(ProtocolEvent::Skipped { index, total, what }));
+            return Ok(());
+        }
+        let n = started_stages.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        if max_stages.is_some_and(|m| n >= m) {
+            return Ok(());
+        }
+        send(Ok(ProtocolEvent::Stage {
+            index,
+            total,
+            what: what.clone(),
+        }));
+        let t = std::time::Instant::now();
+        match stage {
+            Stage::Job { skill, seed, kind } => {
+                self.run_job(skill, *seed, kind, &mut |e| send(Ok(e.clone())))?;
+            }
+            Stage::Cell {
+                skill,
+                seed,
+                model,
+                scene,
+                displacement,
+            } => {
+                let c = self.eval_cell(skill, *seed, *model, scene, displacement)?;
+                let path = self.cell_path(skill, *seed, *model, scene, displacement);
+                if let Some(parent) = path.parent() {
+                    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+                }
+                let text = serde_json::to_string_pretty(&c).map_err(|e| Error::arg("cell", e.to_string()))?;
+                crate::fsio::write_bytes_atomic(&path, text.as_bytes())?;
+                send(Ok(ProtocolEvent::Cell(c)));
+            }
+        }
+        send(Ok(ProtocolEvent::StageFinished {
+            index,
+            total,
+            what,
+            secs: t.elapsed().as_secs_f64(),
+        }));
         Ok(())
     }
 

@@ -82,7 +82,24 @@ pub trait Perception {
     fn extra_dim(&self) -> usize;
     /// At the start of an episode (forget per-episode state).
     fn begin_episode(&mut self) {}
-    fn decision(&mut self, env: &mut dyn Env, obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)>;
+    /// At a decision, after `step` control steps of the episode (0 at its start).
+    fn decision(
+        &mut self,
+        env: &mut dyn Env,
+        obs: &Observation,
+        step: usize,
+    ) -> Result<(Vec<f32>, Option<Vector3<f64>>)>;
+    /// After control step `step` (counted from 1 over the episode) between two decisions:
+    /// may re-anchor the skill for the rest of the segment (KIS-GMM folds more of KEY's
+    /// predictions into its running average). The SAC action is not changed.
+    fn between_decisions(
+        &mut self,
+        _env: &mut dyn Env,
+        _obs: &Observation,
+        _step: usize,
+    ) -> Result<Option<Vector3<f64>>> {
+        Ok(None)
+    }
     /// At the end of an episode, with its outcome.
     fn end_episode(&mut self, _success: bool) -> Result<()> {
         Ok(())
@@ -97,7 +114,12 @@ impl Perception for NoPerception {
         0
     }
 
-    fn decision(&mut self, _env: &mut dyn Env, _obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
+    fn decision(
+        &mut self,
+        _env: &mut dyn Env,
+        _obs: &Observation,
+        _step: usize,
+    ) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
         Ok((Vec::new(), None))
     }
 }
@@ -204,7 +226,7 @@ impl SacGmmAgent {
         policy.reset(&obs)?;
         let mut anchor = policy.skill().ref_point_in_world();
         perception.begin_episode();
-        let (mut extra, a0) = perception.decision(env, &obs)?;
+        let (mut extra, a0) = perception.decision(env, &obs, 0)?;
         if let Some(a) = a0 {
             anchor = a;
         }
@@ -218,12 +240,16 @@ impl SacGmmAgent {
                 self.sac.act(&s, !learn)?
             };
             let gmm = self.cfg.delta.apply(self.initial.gmm(), &action)?;
-            let refined = self.initial.with_gmm(gmm)?.with_ref_point_in_world(anchor);
-            let mut held = SkillPolicy::new(refined, RefPointSource::Demo, self.gripper);
+            let refined = self.initial.with_gmm(gmm)?;
+            let mut held = SkillPolicy::new(
+                refined.with_ref_point_in_world(anchor),
+                RefPointSource::Demo,
+                self.gripper,
+            );
             held.reset(&obs)?;
             let mut reward = 0.0;
             let mut done = false;
-            for _ in 0..self.cfg.steps_per_decision {
+            for k in 0..self.cfg.steps_per_decision {
                 let r = env.step(&held.act(&obs)?)?;
                 steps += 1;
                 obs = r.observation;
@@ -235,10 +261,21 @@ impl SacGmmAgent {
                     done = true;
                     break;
                 }
+                if k + 1 < self.cfg.steps_per_decision {
+                    if let Some(a) = perception.between_decisions(env, &obs, steps)? {
+                        anchor = a;
+                        held = SkillPolicy::new(
+                            refined.with_ref_point_in_world(anchor),
+                            RefPointSource::Demo,
+                            self.gripper,
+                        );
+                        held.reset(&obs)?;
+                    }
+                }
             }
             let last = done || d + 1 == self.cfg.decisions;
             if !last {
-                let (e, a) = perception.decision(env, &obs)?;
+                let (e, a) = perception.decision(env, &obs, steps)?;
                 extra = e;
                 if let Some(a) = a {
                     anchor = a;

@@ -19,7 +19,7 @@ use crate::checkpoint::{
 use crate::encoder::{EncoderConfig, ImageEncoder};
 use crate::env::{CameraFrame, Env, GripperCommand, GroundTruthProbe, Observation, ResetOptions};
 use crate::error::{Error, Result};
-use crate::keypoint::{KeypointConfig, KeypointDetector, KeypointSample, PseudoLabels};
+use crate::keypoint::{KeypointConfig, KeypointDetector, KeypointPrediction, KeypointSample, PseudoLabels};
 use crate::policy::{RefPointSource, wilson_interval};
 use crate::sacgmm::{Perception, SacGmmAgent, SacGmmConfig, SacGmmState};
 use crate::skill::Skill;
@@ -71,6 +71,15 @@ pub struct KeyTrainConfig {
     pub batch_size: usize,
     /// Gradient steps after each training episode.
     pub steps_per_episode: usize,
+    /// KEY also predicts (and keeps the frame) every this many control steps between the
+    /// agent's decisions, so the running average that grounds the skill has more than one
+    /// view per segment; 0: only at decisions.
+    pub observe_every_steps: usize,
+    /// KEY observes (predicts into the running average, keeps frames to learn from) only in
+    /// the episode's first this many control steps, the approach; later the skill itself
+    /// moves the object, whose reference point is where it was at the start, so the anchor
+    /// is frozen. 0: the whole episode.
+    pub observe_until_step: usize,
     /// A source-scene evaluation counts for the best checkpoint only if KEY's mean error
     /// on its frames is at most this (m) ...
     pub best_max_error_m: f64,
@@ -85,6 +94,8 @@ impl Default for KeyTrainConfig {
             frame_capacity: 2000,
             batch_size: 32,
             steps_per_episode: 2,
+            observe_every_steps: 2,
+            observe_until_step: 16,
             best_max_error_m: 0.02,
             best_min_presence_accuracy: 0.9,
         }
@@ -174,6 +185,9 @@ pub struct CurvePoint {
     pub key_error_m: Option<f64>,
     /// KEY's presence accuracy on the evaluation frames.
     pub key_presence_accuracy: Option<f64>,
+    /// Mean 3-D error (m) of the running average that grounds a KEY-grounded skill.
+    #[serde(default)]
+    pub key_anchor_error_m: Option<f64>,
 }
 
 /// Progress of a job.
@@ -295,6 +309,9 @@ impl FrameSet {
 struct KeyMetrics {
     err_sum: f64,
     err_n: usize,
+    /// The running average's error at each observation (the anchor a KEY-grounded skill uses).
+    anchor_err_sum: f64,
+    anchor_n: usize,
     presence_ok: usize,
     frames: usize,
 }
@@ -308,6 +325,10 @@ struct JobPerception {
     learning: bool,
     /// Anchor the skill at KEY's running average.
     anchor_at_key: bool,
+    /// KEY also predicts every this many control steps between decisions (0: only at them).
+    observe_every_steps: usize,
+    /// KEY observes only before this control step (0: always).
+    observe_until_step: usize,
     metrics: KeyMetrics,
     /// In a target scene (no ground truth): the pseudo-labels, and this episode's frames
     /// waiting for the label its outcome decides.
@@ -342,7 +363,12 @@ impl Perception for JobPerception {
         Ok(())
     }
 
-    fn decision(&mut self, env: &mut dyn Env, obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
+    fn decision(
+        &mut self,
+        env: &mut dyn Env,
+        obs: &Observation,
+        step: usize,
+    ) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
         if self.encoder.is_none() && self.key.is_none() {
             return Ok((Vec::new(), None));
         }
@@ -354,40 +380,93 @@ impl Perception for JobPerception {
             None => Vec::new(),
         };
         let mut anchor = None;
-        if let Some(key) = &mut self.key {
-            let pred = key.predict(&[&frame])?[0];
-            let avg = key.observe(&pred);
-            let est = avg.unwrap_or_else(|| Vector3::from(obs.ee_pos_in_world));
+        if let Some(pred) = self.observe_key(&frame, obs, approaching(self.observe_until_step, step))? {
+            let est = self
+                .key
+                .as_ref()
+                .and_then(|k| k.running_average())
+                .unwrap_or_else(|| Vector3::from(obs.ee_pos_in_world));
             for i in 0..3 {
                 extra.push((obs.ee_pos_in_world[i] - est[i]) as f32);
             }
             extra.push(pred.presence as f32);
-            if self.anchor_at_key {
-                anchor = avg.or_else(|| self.pseudo.as_ref().and_then(|p| p.label()));
-            }
-            if self.learning {
-                // In a target scene frames wait for a pseudo-label, even where an env would
-                // offer its ground truth.
-                match (&self.pseudo, obs.ref_point_in_world) {
-                    (Some(_), _) => self.pending.push(frame.clone()),
-                    (None, Some(gt)) => self.frames.push(frame.clone(), gt),
-                    (None, None) => {}
-                }
-            } else if let Some(gt) = obs
-                .ref_point_in_world
-                .or_else(|| self.probe.as_ref().and_then(|p| p.latest()))
-            {
-                let (visible, _) = KeypointDetector::in_view(&frame, &gt, 5.0);
-                self.metrics.frames += 1;
-                self.metrics.presence_ok += ((pred.presence >= key.config().presence_threshold) == visible) as usize;
-                if visible {
-                    let e = (Vector3::from(pred.pos_in_world) - Vector3::from(gt)).norm();
-                    self.metrics.err_sum += e;
-                    self.metrics.err_n += 1;
-                }
-            }
+            anchor = self.key_anchor();
         }
         Ok((extra, anchor))
+    }
+
+    fn between_decisions(&mut self, env: &mut dyn Env, obs: &Observation, step: usize) -> Result<Option<Vector3<f64>>> {
+        if self.key.is_none()
+            || self.observe_every_steps == 0
+            || step % self.observe_every_steps != 0
+            || !approaching(self.observe_until_step, step)
+        {
+            return Ok(None);
+        }
+        let Some(frame) = env.wrist_frame()? else {
+            return Ok(None);
+        };
+        self.observe_key(&frame, obs, true)?;
+        Ok(self.key_anchor())
+    }
+}
+
+impl JobPerception {
+    /// KEY's prediction in `frame`. While `approaching`, it is folded into the running
+    /// average and the frame is kept for learning, or KEY is measured against the ground
+    /// truth (evaluation).
+    fn observe_key(
+        &mut self,
+        frame: &CameraFrame,
+        obs: &Observation,
+        approaching: bool,
+    ) -> Result<Option<KeypointPrediction>> {
+        let Some(key) = &mut self.key else {
+            return Ok(None);
+        };
+        let pred = key.predict(&[frame])?[0];
+        if !approaching {
+            return Ok(Some(pred));
+        }
+        let avg = key.observe(&pred);
+        if self.learning {
+            // In a target scene frames wait for a pseudo-label, even where an env would
+            // offer its ground truth.
+            match (&self.pseudo, obs.ref_point_in_world) {
+                (Some(_), _) => self.pending.push(frame.clone()),
+                (None, Some(gt)) => self.frames.push(frame.clone(), gt),
+                (None, None) => {}
+            }
+        } else if let Some(gt) = obs
+            .ref_point_in_world
+            .or_else(|| self.probe.as_ref().and_then(|p| p.latest()))
+        {
+            let (visible, _) = KeypointDetector::in_view(frame, &gt, 5.0);
+            let m = &mut self.metrics;
+            m.frames += 1;
+            m.presence_ok += ((pred.presence >= key.config().presence_threshold) == visible) as usize;
+            if visible {
+                m.err_sum += (Vector3::from(pred.pos_in_world) - Vector3::from(gt)).norm();
+                m.err_n += 1;
+            }
+            if let Some(a) = avg {
+                m.anchor_err_sum += (a - Vector3::from(gt)).norm();
+                m.anchor_n += 1;
+            }
+        }
+        Ok(Some(pred))
+    }
+
+    /// Where a KEY-grounded skill is anchored now: KEY's running average, else the
+    /// pseudo-label (in a target scene), else None (the demos' reference point stays).
+    fn key_anchor(&self) -> Option<Vector3<f64>> {
+        if !self.anchor_at_key {
+            return None;
+        }
+        self.key
+            .as_ref()
+            .and_then(|k| k.running_average())
+            .or_else(|| self.pseudo.as_ref().and_then(|p| p.label()))
     }
 }
 
@@ -471,6 +550,8 @@ impl TrainJob {
             },
             learning: true,
             anchor_at_key: false,
+            observe_every_steps: cfg.key.observe_every_steps,
+            observe_until_step: cfg.key.observe_until_step,
             metrics: KeyMetrics::default(),
             pseudo: None,
             pending: Vec::new(),
@@ -667,6 +748,7 @@ impl TrainJob {
             frames: &mut frames,
             labelled: &mut self.perception.frames,
             store_labels: self.perception.key.is_some(),
+            label_until_step: self.cfg.key.observe_until_step,
         };
         for e in 0..self.cfg.encoder_episodes {
             let seed = train_seed(&self.cfg, usize::MAX - e);
@@ -766,6 +848,7 @@ impl TrainJob {
             results,
             key_error_m: (m.err_n > 0).then(|| m.err_sum / m.err_n as f64),
             key_presence_accuracy: (m.frames > 0).then(|| m.presence_ok as f64 / m.frames as f64),
+            key_anchor_error_m: (m.anchor_n > 0).then(|| m.anchor_err_sum / m.anchor_n as f64),
         })
     }
 
@@ -840,6 +923,7 @@ impl TrainJob {
             key_loss: self.state.last_key_loss,
             key_error_m: s.key_error_m,
             key_presence_accuracy: s.key_presence_accuracy,
+            key_anchor_error_m: s.key_anchor_error_m,
         };
         self.state.recent_successes.clear();
         // In the source scene a KEY-grounded skill is only kept as best once its detector
@@ -873,15 +957,23 @@ pub struct EvalSummary {
     pub results: Vec<crate::sacgmm::EpisodeResult>,
     pub key_error_m: Option<f64>,
     pub key_presence_accuracy: Option<f64>,
+    /// Mean 3-D error (m) of the running average the skill was grounded at.
+    pub key_anchor_error_m: Option<f64>,
 }
 
-/// Collects the frames at decision points (and labels them for KEY) while giving zeros as
-/// features: the unrefined skill's rollouts before the encoder exists.
+/// Whether KEY still observes at control step `step` (`until` 0: always).
+fn approaching(until: usize, step: usize) -> bool {
+    until == 0 || step < until
+}
+
+/// Collects the frames at decision points (and labels those of the approach for KEY) while
+/// giving zeros as features: the unrefined skill's rollouts before the encoder exists.
 struct FrameCollector<'a> {
     dim: usize,
     frames: &'a mut Vec<CameraFrame>,
     labelled: &'a mut FrameSet,
     store_labels: bool,
+    label_until_step: usize,
 }
 
 impl Perception for FrameCollector<'_> {
@@ -889,9 +981,15 @@ impl Perception for FrameCollector<'_> {
         self.dim
     }
 
-    fn decision(&mut self, env: &mut dyn Env, obs: &Observation) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
+    fn decision(
+        &mut self,
+        env: &mut dyn Env,
+        obs: &Observation,
+        step: usize,
+    ) -> Result<(Vec<f32>, Option<Vector3<f64>>)> {
         if let Some(f) = env.wrist_frame()? {
-            if let (true, Some(gt)) = (self.store_labels, obs.ref_point_in_world) {
+            let label = self.store_labels && approaching(self.label_until_step, step);
+            if let (true, Some(gt)) = (label, obs.ref_point_in_world) {
                 self.labelled.push(f.clone(), gt);
             }
             self.frames.push(f);

@@ -139,18 +139,56 @@ checkpoint_every = 1
 }
 
 fn run(exp: &Path, out: &Path, quick: bool, max_stages: Option<usize>) -> (usize, usize) {
+    run_with_workers(exp, out, quick, max_stages, 1)
+}
+
+fn run_with_workers(exp: &Path, out: &Path, quick: bool, max_stages: Option<usize>, workers: usize) -> (usize, usize) {
     let cfg = ExperimentConfig::load(exp).unwrap();
     let bench = SimWorkbench;
-    let protocol = Protocol::new(cfg, quick, &bench, out);
-    let (mut ran, mut skipped) = (0, 0);
+    let protocol = Protocol::new(cfg, quick, &bench, out).with_workers(workers);
+    let (mut ran, mut finished, mut skipped) = (0, 0, 0);
     protocol
         .run(max_stages, &mut |e| match e {
             ProtocolEvent::Stage { .. } => ran += 1,
+            ProtocolEvent::StageFinished { .. } => finished += 1,
             ProtocolEvent::Skipped { .. } => skipped += 1,
             _ => {}
         })
         .unwrap();
+    assert_eq!(ran, finished, "every stage started also finished");
     (ran, skipped)
+}
+
+#[test]
+fn two_workers_run_two_seeds_side_by_side_to_the_same_table_as_one() {
+    let dir = scratch("workers");
+    let configs = dir.join("configs");
+    std::fs::create_dir_all(&configs).unwrap();
+    std::fs::write(configs.join("button.toml"), job_config_text()).unwrap();
+    let exp = dir.join("two-seeds.toml");
+    std::fs::write(
+        &exp,
+        r#"
+name = "two-seeds"
+skills = ["button"]
+seeds = [0, 1]
+trials = 3
+source_scene = "A"
+scenes = ["A", "B"]
+models = ["gmm", "sac-gmm-gt", "kis-gmm-zero-shot"]
+source_configs = "configs"
+"#,
+    )
+    .unwrap();
+    let (one, two) = (dir.join("one"), dir.join("two"));
+    let (ran_one, _) = run_with_workers(&exp, &one, false, None, 1);
+    let (ran_two, _) = run_with_workers(&exp, &two, false, None, 2);
+    assert_eq!(ran_one, ran_two);
+    for f in ["table.md", "table.csv"] {
+        assert_eq!(read(&one.join(f)), read(&two.join(f)), "{f}");
+    }
+    let manifest: kisgmm_core::Manifest = serde_json::from_str(&read(&two.join("manifest.json"))).unwrap();
+    assert_eq!(manifest.stage_secs.len(), ran_two);
 }
 
 fn read(p: &Path) -> String {

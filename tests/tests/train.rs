@@ -145,3 +145,60 @@ fn damaged_checkpoints_give_errors_that_name_the_file() {
     assert!(e.contains("latest.json"), "{e}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Counts the control steps at which the wrist camera was asked for a frame.
+struct CountingEnv {
+    inner: SimEnv,
+    step: usize,
+    frames_at: Vec<usize>,
+}
+
+impl kisgmm_core::Env for CountingEnv {
+    fn reset(&mut self, seed: u64, options: &ResetOptions) -> kisgmm_core::Result<kisgmm_core::Observation> {
+        self.step = 0;
+        self.frames_at.clear();
+        self.inner.reset(seed, options)
+    }
+
+    fn step(&mut self, action: &kisgmm_core::Action) -> kisgmm_core::Result<kisgmm_core::StepResult> {
+        self.step += 1;
+        self.inner.step(action)
+    }
+
+    fn control_hz(&self) -> f64 {
+        self.inner.control_hz()
+    }
+
+    fn max_steps(&self) -> usize {
+        self.inner.max_steps()
+    }
+
+    fn wrist_frame(&mut self) -> kisgmm_core::Result<Option<kisgmm_core::CameraFrame>> {
+        self.frames_at.push(self.step);
+        self.inner.wrist_frame()
+    }
+}
+
+#[test]
+fn key_observes_every_other_step_of_the_approach_and_then_only_at_decisions() {
+    let dir = scratch("approach");
+    let mut cfg = config();
+    cfg.image_features = false;
+    cfg.key.observe_every_steps = 2;
+    cfg.key.observe_until_step = 16;
+    let mut job = TrainJob::new(cfg, skill(&dir), skill_gripper(SkillKind::Button), &dir).unwrap();
+    let mut env = CountingEnv {
+        inner: env(),
+        step: 0,
+        frames_at: Vec::new(),
+    };
+    let s = job
+        .evaluate_grounded(&mut env, 1, 7, &ResetOptions::default(), kisgmm_core::Grounding::Key)
+        .unwrap();
+    let steps = s.results[0].steps;
+    // Frames at steps 0, 2, ..., 14 (the approach), then only at the decisions (16, 32, 48)
+    // for SAC's features, all while the episode lasts.
+    let mut want: Vec<usize> = (0..16).step_by(2).filter(|&t| t < steps.max(1)).collect();
+    want.extend([16, 32, 48].into_iter().filter(|&d| d < steps));
+    assert_eq!(env.frames_at, want, "episode of {steps} steps");
+}
