@@ -1,4 +1,4 @@
-//! `kisgmm skill fit|show`.
+//! `kisgmm skill fit|prepare|show`.
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -22,6 +22,16 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// The skill file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// The skill stage of a training job: record the config's demos into OUT/demos (topping
+    /// up), fit (choosing among `demos.fit_candidates` fits by rollouts in the job's scene)
+    /// and write OUT/skill.json; OUT/skill-selection.json lists the candidates.
+    Prepare {
+        /// A job config (configs/<skill>.toml).
+        #[arg(long)]
+        config: PathBuf,
         #[arg(long)]
         out: PathBuf,
     },
@@ -56,6 +66,25 @@ pub fn run(cmd: Command) -> Result<()> {
             skill.save(&out)?;
             print_skill(&skill, &skill.check_convergence(&ConvergenceConfig::default()));
             println!("wrote {}", out.display());
+            Ok(())
+        }
+        Command::Prepare { config, out } => {
+            let cfg = kisgmm_core::JobConfig::load(&config)?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let skill = kisgmm_core::prepare_skill(&kisgmm_sims::SimWorkbench, &cfg, &out)?;
+            if let Ok(t) = std::fs::read_to_string(out.join("skill-selection.json")) {
+                let tried: Vec<kisgmm_core::FitCandidate> = serde_json::from_str(&t)?;
+                for c in tried {
+                    println!(
+                        "fit seed {}: {:.0}% of {} rollouts",
+                        c.fit_seed,
+                        c.success_rate * 100.0,
+                        cfg.demos.select_trials
+                    );
+                }
+            }
+            print_skill(&skill, &skill.check_convergence(&ConvergenceConfig::default()));
+            println!("wrote {}", out.join("skill.json").display());
             Ok(())
         }
         Command::Show { file, json } => {

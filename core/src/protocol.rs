@@ -40,6 +40,33 @@ pub struct DemoConfig {
     pub components: String,
     #[serde(default)]
     pub fit_seed: u64,
+    /// GMM fits tried, with EM seeds fit_seed, fit_seed + 1, ... With more than one, each is
+    /// rolled out `select_trials` times in the job's scene, grounded at its ground truth (a
+    /// source scene's, which the procedure may use), and the most successful is kept (ties:
+    /// the first). Measured: the fit from 10 scripted drawer demos succeeds 27-57% of the time
+    /// over EM seeds and component counts for one demo seed, 95% for another.
+    #[serde(default = "one")]
+    pub fit_candidates: usize,
+    #[serde(default = "default_select_trials")]
+    pub select_trials: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn default_select_trials() -> usize {
+    30
+}
+
+/// Seeds of the rollouts that choose among GMM fits (apart from every evaluation's).
+pub const FIT_SELECTION_SEED: u64 = 3_000_000;
+
+/// One GMM fit tried by [`prepare_skill`], and its success in the selection rollouts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitCandidate {
+    pub fit_seed: u64,
+    pub success_rate: f64,
 }
 
 /// A training job's config file: the scene, the skill, its demos and the training.
@@ -72,6 +99,13 @@ impl JobConfig {
         if self.demos.count == 0 {
             return Err(Error::invalid(path, "demos.count", "must be positive"));
         }
+        if self.demos.fit_candidates == 0 || (self.demos.fit_candidates > 1 && self.demos.select_trials == 0) {
+            return Err(Error::invalid(
+                path,
+                "demos.fit_candidates",
+                "must be positive, and select_trials too when more than one",
+            ));
+        }
         Ok(())
     }
 
@@ -93,7 +127,8 @@ fn toml_field(e: &toml::de::Error) -> String {
 }
 
 /// Records the job's demos into `dir/demos` (topping up an interrupted recording) and fits
-/// the skill into `dir/skill.json`, once.
+/// the skill into `dir/skill.json`, once. With `demos.fit_candidates` > 1 the fits are rolled
+/// out in the job's scene and the best is kept; `dir/skill-selection.json` lists them.
 pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Result<Skill> {
     let skill_path = dir.join("skill.json");
     if skill_path.exists() {
@@ -102,14 +137,48 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
     let demos = dir.join("demos");
     bench.record_demos(&cfg.scene, &cfg.skill, cfg.demos.count, cfg.demos.seed, &demos)?;
     let data = DemoDataset::load(&demos)?;
-    let fit = SkillFitConfig {
-        components: cfg.components()?,
-        em: EmConfig {
-            seed: cfg.demos.fit_seed,
-            ..EmConfig::default()
-        },
+    let n = cfg.demos.fit_candidates.max(1);
+    let mut best: Option<(Skill, f64)> = None;
+    let mut tried = Vec::with_capacity(n);
+    for i in 0..n as u64 {
+        let fit = SkillFitConfig {
+            components: cfg.components()?,
+            em: EmConfig {
+                seed: cfg.demos.fit_seed + i,
+                ..EmConfig::default()
+            },
+        };
+        let (skill, _) = Skill::fit(&data.info.skill, &data.demos, data.info.control_hz, &fit)?;
+        if n == 1 {
+            best = Some((skill, f64::NAN));
+            break;
+        }
+        let mut env = bench.env(&cfg.scene, &cfg.skill)?;
+        let mut policy = SkillPolicy::new(skill.clone(), RefPointSource::GroundTruth, bench.gripper(&cfg.skill)?);
+        let rate = evaluate(
+            &mut env,
+            &mut policy,
+            cfg.demos.select_trials,
+            FIT_SELECTION_SEED,
+            &ResetOptions::default(),
+            &mut |_| {},
+        )?
+        .success_rate;
+        tried.push(FitCandidate {
+            fit_seed: cfg.demos.fit_seed + i,
+            success_rate: rate,
+        });
+        if best.as_ref().is_none_or(|(_, b)| rate > *b) {
+            best = Some((skill, rate));
+        }
+    }
+    let Some((skill, _)) = best else {
+        return Err(Error::arg("demos.fit_candidates", "no fit was made"));
     };
-    let (skill, _) = Skill::fit(&data.info.skill, &data.demos, data.info.control_hz, &fit)?;
+    if !tried.is_empty() {
+        let text = serde_json::to_string_pretty(&tried).map_err(|e| Error::arg("fit selection", e.to_string()))?;
+        crate::fsio::write_bytes_atomic(&dir.join("skill-selection.json"), text.as_bytes())?;
+    }
     skill.save(&skill_path)?;
     Ok(skill)
 }

@@ -266,3 +266,36 @@ fn the_quick_profile_of_table1_runs_end_to_end() {
     assert_eq!(manifest["quick"], true);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_skill_stage_keeps_the_fit_whose_rollouts_succeed_most() {
+    let dir = scratch("fit-selection");
+    let p = dir.join("button.toml");
+    let text = job_config_text().replace("[demos]\n", "[demos]\nfit_candidates = 3\nselect_trials = 4\n");
+    std::fs::write(&p, &text).unwrap();
+    let job = kisgmm_core::JobConfig::load(&p).unwrap();
+    let out = dir.join("skill");
+    let skill = kisgmm_core::prepare_skill(&SimWorkbench, &job, &out).unwrap();
+    let tried: Vec<kisgmm_core::FitCandidate> = serde_json::from_str(&read(&out.join("skill-selection.json"))).unwrap();
+    assert_eq!(tried.iter().map(|c| c.fit_seed).collect::<Vec<_>>(), vec![0, 1, 2]);
+    assert!(tried.iter().all(|c| (0.0..=1.0).contains(&c.success_rate)), "{tried:?}");
+    // The kept fit is the first of the most successful: rolled out again on the selection
+    // seeds it scores that best rate.
+    let best = tried.iter().map(|c| c.success_rate).fold(f64::NEG_INFINITY, f64::max);
+    let mut env = SimEnv::new(SimConfig::new(Layout::load_scene("A").unwrap(), SkillKind::Button)).unwrap();
+    let mut policy = SkillPolicy::new(skill, RefPointSource::GroundTruth, skill_gripper(SkillKind::Button));
+    let again = kisgmm_core::evaluate(
+        &mut env,
+        &mut policy,
+        4,
+        kisgmm_core::FIT_SELECTION_SEED,
+        &ResetOptions::default(),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(again.success_rate, best);
+    // No fit at all is refused, naming the field.
+    std::fs::write(&p, text.replace("fit_candidates = 3", "fit_candidates = 0")).unwrap();
+    let e = kisgmm_core::JobConfig::load(&p).unwrap_err().to_string();
+    assert!(e.contains("demos.fit_candidates"), "{e}");
+}
