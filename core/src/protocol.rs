@@ -137,10 +137,7 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
     let demos = dir.join("demos");
     bench.record_demos(&cfg.scene, &cfg.skill, cfg.demos.count, cfg.demos.seed, &demos)?;
     let data = DemoDataset::load(&demos)?;
-    let n = cfg.demos.fit_candidates.max(1);
-    let mut best: Option<(Skill, f64)> = None;
-    let mut tried = Vec::with_capacity(n);
-    for i in 0..n as u64 {
+    let fit = |i: u64| -> Result<Skill> {
         let fit = SkillFitConfig {
             components: cfg.components()?,
             em: EmConfig {
@@ -148,37 +145,41 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
                 ..EmConfig::default()
             },
         };
-        let (skill, _) = Skill::fit(&data.info.skill, &data.demos, data.info.control_hz, &fit)?;
-        if n == 1 {
-            best = Some((skill, f64::NAN));
-            break;
-        }
-        let mut env = bench.env(&cfg.scene, &cfg.skill)?;
-        let mut policy = SkillPolicy::new(skill.clone(), RefPointSource::GroundTruth, bench.gripper(&cfg.skill)?);
-        let rate = evaluate(
-            &mut env,
-            &mut policy,
-            cfg.demos.select_trials,
-            FIT_SELECTION_SEED,
-            &ResetOptions::default(),
-            &mut |_| {},
-        )?
-        .success_rate;
-        tried.push(FitCandidate {
-            fit_seed: cfg.demos.fit_seed + i,
-            success_rate: rate,
-        });
-        if best.as_ref().is_none_or(|(_, b)| rate > *b) {
-            best = Some((skill, rate));
-        }
-    }
-    let Some((skill, _)) = best else {
-        return Err(Error::arg("demos.fit_candidates", "no fit was made"));
+        Ok(Skill::fit(&data.info.skill, &data.demos, data.info.control_hz, &fit)?.0)
     };
-    if !tried.is_empty() {
+    let n = cfg.demos.fit_candidates.max(1) as u64;
+    let skill = if n == 1 {
+        fit(0)?
+    } else {
+        let mut env = bench.env(&cfg.scene, &cfg.skill)?;
+        let gripper = bench.gripper(&cfg.skill)?;
+        let mut best: Option<(Skill, f64)> = None;
+        let mut tried = Vec::new();
+        for i in 0..n {
+            let skill = fit(i)?;
+            let mut policy = SkillPolicy::new(skill.clone(), RefPointSource::GroundTruth, gripper);
+            let rate = evaluate(
+                &mut env,
+                &mut policy,
+                cfg.demos.select_trials,
+                FIT_SELECTION_SEED,
+                &ResetOptions::default(),
+                &mut |_| {},
+            )?
+            .success_rate;
+            tried.push(FitCandidate {
+                fit_seed: cfg.demos.fit_seed + i,
+                success_rate: rate,
+            });
+            if best.as_ref().is_none_or(|(_, b)| rate > *b) {
+                best = Some((skill, rate));
+            }
+        }
         let text = serde_json::to_string_pretty(&tried).map_err(|e| Error::arg("fit selection", e.to_string()))?;
         crate::fsio::write_bytes_atomic(&dir.join("skill-selection.json"), text.as_bytes())?;
-    }
+        best.map(|(s, _)| s)
+            .ok_or_else(|| Error::arg("demos.fit_candidates", "no fit was made"))?
+    };
     skill.save(&skill_path)?;
     Ok(skill)
 }
@@ -910,13 +911,10 @@ impl<'a> Protocol<'a> {
                             if stop.load(std::sync::atomic::Ordering::SeqCst) {
                                 break 'chains;
                             }
-                            match self.run_stage(index, total, stage, max_stages, started_stages, &send) {
-                                Ok(()) => {}
-                                Err(e) => {
-                                    stop.store(true, std::sync::atomic::Ordering::SeqCst);
-                                    send(Err(e));
-                                    break 'chains;
-                                }
+                            if let Err(e) = self.run_stage(index, total, stage, max_stages, started_stages, &send) {
+                                stop.store(true, std::sync::atomic::Ordering::SeqCst);
+                                send(Err(e));
+                                break 'chains;
                             }
                         }
                     }

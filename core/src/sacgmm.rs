@@ -241,11 +241,12 @@ impl SacGmmAgent {
             };
             let gmm = self.cfg.delta.apply(self.initial.gmm(), &action)?;
             let refined = self.initial.with_gmm(gmm)?;
-            let mut held = SkillPolicy::new(
-                refined.with_ref_point_in_world(anchor),
-                RefPointSource::Demo,
-                self.gripper,
-            );
+            // The segment's skill, anchored where KEY (or the env) puts the reference point.
+            let gripper = self.gripper;
+            let hold = |anchor: Vector3<f64>| {
+                SkillPolicy::new(refined.with_ref_point_in_world(anchor), RefPointSource::Demo, gripper)
+            };
+            let mut held = hold(anchor);
             held.reset(&obs)?;
             let mut reward = 0.0;
             let mut done = false;
@@ -264,11 +265,7 @@ impl SacGmmAgent {
                 if k + 1 < self.cfg.steps_per_decision {
                     if let Some(a) = perception.between_decisions(env, &obs, steps)? {
                         anchor = a;
-                        held = SkillPolicy::new(
-                            refined.with_ref_point_in_world(anchor),
-                            RefPointSource::Demo,
-                            self.gripper,
-                        );
+                        held = hold(anchor);
                         held.reset(&obs)?;
                     }
                 }
