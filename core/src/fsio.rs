@@ -6,6 +6,10 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 
+/// Numbers the temporary files of one process, so that threads writing the same target at
+/// once (two protocol stages saving one config) never share a temporary.
+static TEMPORARIES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// Writes `path` atomically with the bytes `write` produces.
 pub fn write_atomic<F>(path: &Path, write: F) -> Result<()>
 where
@@ -18,7 +22,8 @@ where
     let name = path
         .file_name()
         .ok_or_else(|| Error::arg("path", format!("{} names no file", path.display())))?;
-    let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
+    let n = TEMPORARIES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id()));
     let result = (|| -> std::io::Result<()> {
         let file = File::create(&tmp)?;
         let mut out = BufWriter::new(file);
@@ -73,6 +78,28 @@ mod tests {
         });
         assert!(err.is_err());
         assert_eq!(fs::read(&p).unwrap(), b"kept");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn threads_writing_one_file_at_once_do_not_share_a_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("config.toml");
+        std::thread::scope(|scope| {
+            for t in 0..4u8 {
+                let p = &p;
+                scope.spawn(move || {
+                    for _ in 0..50 {
+                        write_bytes_atomic(p, &[b'a' + t; 4096]).unwrap();
+                    }
+                });
+            }
+        });
+        let bytes = fs::read(&p).unwrap();
+        assert!(
+            bytes.len() == 4096 && bytes.iter().all(|b| *b == bytes[0]),
+            "a torn file"
+        );
         assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 }

@@ -500,6 +500,43 @@ impl Stage {
     }
 }
 
+/// Where a stage of a run stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum StageState {
+    Waiting,
+    Running,
+    Done,
+    Failed,
+}
+
+/// Claims the next stage whose prerequisites are done (the lowest `priority`, then plan
+/// order), waiting while only running stages could unblock one. None once every stage is
+/// claimed, or a stage failed (the others then stop at their next claim).
+fn next_stage(
+    board: &std::sync::Mutex<Vec<StageState>>,
+    changed: &std::sync::Condvar,
+    needs: &[Vec<usize>],
+    priority: impl Fn(usize) -> u8,
+) -> Option<usize> {
+    let mut b = board.lock().unwrap_or_else(|e| e.into_inner());
+    loop {
+        if b.contains(&StageState::Failed) {
+            return None;
+        }
+        let ready = (0..b.len())
+            .filter(|&i| b[i] == StageState::Waiting && needs[i].iter().all(|&n| b[n] == StageState::Done))
+            .min_by_key(|&i| (priority(i), i));
+        if let Some(i) = ready {
+            b[i] = StageState::Running;
+            return Some(i);
+        }
+        if !b.contains(&StageState::Waiting) || !b.contains(&StageState::Running) {
+            return None;
+        }
+        b = changed.wait(b).unwrap_or_else(|e| e.into_inner());
+    }
+}
+
 /// Timings and facts of a run, beside its results.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Manifest {
@@ -559,8 +596,8 @@ impl<'a> Protocol<'a> {
         self
     }
 
-    /// Runs up to `workers` skill-and-seed chains at once (each chain's stages stay in
-    /// order; chains share no files). Callers running more than one may want libtorch held
+    /// Runs up to `workers` stages at once, each as soon as the stages it needs are done (the
+    /// source jobs of one skill side by side, say). Callers running more than one may want libtorch held
     /// to one thread per operation (`tch::set_num_threads(1)`) so that the workers do not
     /// oversubscribe the cores.
     pub fn with_workers(mut self, workers: usize) -> Self {
@@ -666,6 +703,65 @@ impl<'a> Protocol<'a> {
             }
         }
         stages
+    }
+
+    /// For each stage, the stages that must finish first: a skill's jobs need its GMM,
+    /// a refinement the source KIS-GMM job it starts from, a cell the job it evaluates.
+    fn prerequisites(&self, stages: &[Stage]) -> Vec<Vec<usize>> {
+        let find = |skill: &str, seed: u64, kind: JobKind| {
+            let job = Stage::Job {
+                skill: skill.into(),
+                seed,
+                kind,
+            };
+            stages.iter().position(|s| *s == job)
+        };
+        stages
+            .iter()
+            .map(|stage| {
+                let (skill, seed) = stage.chain();
+                let mut needs = Vec::new();
+                match stage {
+                    Stage::Job {
+                        kind: JobKind::Skill, ..
+                    } => {}
+                    Stage::Job { kind, .. } => {
+                        needs.extend(find(skill, seed, JobKind::Skill));
+                        if let JobKind::Refine(_) = kind {
+                            needs.extend(find(skill, seed, JobKind::Source(Method::KisGmm)));
+                        }
+                    }
+                    Stage::Cell { model, scene, .. } => {
+                        needs.extend(find(skill, seed, JobKind::Skill));
+                        if let Some(k) = self.cell_job(*model, scene) {
+                            needs.extend(find(skill, seed, k));
+                        }
+                    }
+                }
+                needs
+            })
+            .collect()
+    }
+
+    /// Which ready stage a free worker takes first: the GMMs, then the source KIS-GMM jobs
+    /// (each unblocks its refinements), the target jobs, the other source jobs, the cells.
+    /// The long jobs start early, so the run does not end on one of them running alone.
+    fn priority(stage: &Stage) -> u8 {
+        match stage {
+            Stage::Job {
+                kind: JobKind::Skill, ..
+            } => 0,
+            Stage::Job {
+                kind: JobKind::Source(Method::KisGmm),
+                ..
+            } => 1,
+            Stage::Job {
+                kind: JobKind::Refine(_) | JobKind::Scratch(_),
+                ..
+            } => 2,
+            Stage::Job { .. } => 3,
+            Stage::Cell { .. } => 4,
+        }
     }
 
     fn stage_name(s: &Stage) -> String {
@@ -877,45 +973,34 @@ impl<'a> Protocol<'a> {
         };
         let stages = self.plan();
         let total = stages.len();
-        // Chains: the stages of one skill and seed, in plan order.
-        let mut chains: Vec<Vec<(usize, &Stage)>> = Vec::new();
-        for (i, stage) in stages.iter().enumerate() {
-            let key = stage.chain();
-            match chains
-                .iter_mut()
-                .find(|c| c.first().is_some_and(|(_, s)| s.chain() == key))
-            {
-                Some(c) => c.push((i, stage)),
-                None => chains.push(vec![(i, stage)]),
-            }
-        }
-        let workers = self.workers.min(chains.len()).max(1);
-        let queue = std::sync::Mutex::new(chains.into_iter().collect::<std::collections::VecDeque<_>>());
+        let needs = self.prerequisites(&stages);
+        let workers = self.workers.min(total).max(1);
+        let board = std::sync::Mutex::new(vec![StageState::Waiting; total]);
+        let changed = std::sync::Condvar::new();
         let started_stages = std::sync::atomic::AtomicUsize::new(0);
-        let stop = std::sync::atomic::AtomicBool::new(false);
         let (tx, rx) = std::sync::mpsc::channel::<Result<ProtocolEvent>>();
         let mut result = Ok(());
         std::thread::scope(|scope| {
             for _ in 0..workers {
                 let tx = tx.clone();
-                let (queue, started_stages, stop) = (&queue, &started_stages, &stop);
+                let (board, changed, started_stages, needs, stages) =
+                    (&board, &changed, &started_stages, &needs, &stages);
                 scope.spawn(move || {
                     let send = |e: Result<ProtocolEvent>| {
                         let _ = tx.send(e);
                     };
-                    'chains: loop {
-                        let Some(chain) = queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front() else {
-                            break;
+                    while let Some(index) = next_stage(board, changed, needs, |i| Self::priority(&stages[i])) {
+                        let outcome = self.run_stage(index, total, &stages[index], max_stages, started_stages, &send);
+                        let mut b = board.lock().unwrap_or_else(|e| e.into_inner());
+                        b[index] = if outcome.is_ok() {
+                            StageState::Done
+                        } else {
+                            StageState::Failed
                         };
-                        for (index, stage) in chain {
-                            if stop.load(std::sync::atomic::Ordering::SeqCst) {
-                                break 'chains;
-                            }
-                            if let Err(e) = self.run_stage(index, total, stage, max_stages, started_stages, &send) {
-                                stop.store(true, std::sync::atomic::Ordering::SeqCst);
-                                send(Err(e));
-                                break 'chains;
-                            }
+                        drop(b);
+                        changed.notify_all();
+                        if let Err(e) = outcome {
+                            send(Err(e));
                         }
                     }
                 });
@@ -1213,4 +1298,43 @@ fn read_curve(dir: &Path) -> Result<Vec<CurvePoint>> {
     };
     let state: crate::train::JobState = crate::checkpoint::read_checkpoint_state(&root.join(&p.checkpoint))?;
     Ok(state.curve)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stage_is_claimed_only_once_its_prerequisites_are_done_and_by_priority() {
+        // 0 <- {1, 2} <- 3; stage 2 goes before 1.
+        let needs = vec![vec![], vec![0], vec![0], vec![1, 2]];
+        let priority = |i: usize| if i == 2 { 0 } else { 1 };
+        let board = std::sync::Mutex::new(vec![StageState::Waiting; 4]);
+        let changed = std::sync::Condvar::new();
+        let claim = || next_stage(&board, &changed, &needs, priority);
+        let finish = |i: usize| board.lock().unwrap()[i] = StageState::Done;
+        assert_eq!(claim(), Some(0));
+        finish(0);
+        assert_eq!(claim(), Some(2));
+        assert_eq!(claim(), Some(1));
+        finish(2);
+        // Stage 3 still waits for 1: a second worker would block, so finish 1 from a thread.
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                std::thread::sleep(std::time::Duration::from_millis(50));
+                finish(1);
+                changed.notify_all();
+            });
+            assert_eq!(claim(), Some(3));
+        });
+        assert_eq!(claim(), None, "nothing left to claim");
+    }
+
+    #[test]
+    fn a_failed_stage_stops_every_worker_at_its_next_claim() {
+        let needs = vec![vec![], vec![]];
+        let board = std::sync::Mutex::new(vec![StageState::Failed, StageState::Waiting]);
+        let changed = std::sync::Condvar::new();
+        assert_eq!(next_stage(&board, &changed, &needs, |_| 0), None);
+    }
 }

@@ -16,6 +16,7 @@ pub struct ScriptedExpert {
     precise: Vec<bool>,
     next: usize,
     gripper: GripperCommand,
+    steps_after_success: usize,
     pub max_speed_m_s: f64,
     pub gain_per_s: f64,
 }
@@ -79,9 +80,23 @@ impl ScriptedExpert {
             precise,
             next: 0,
             gripper: skill_gripper(skill),
+            steps_after_success: if skill == SkillKind::Door { 8 } else { 0 },
             max_speed_m_s: 0.4,
             gain_per_s: 8.0,
         }
+    }
+
+    /// Steps a demo goes on for after the task succeeded.
+    ///
+    /// The door: a demo cut at the step of success ends at the success angle with a zero
+    /// velocity, so the GMM learns to stop right there, and rolled out the door often came to
+    /// rest just short of its 0.5 rad. Carried on for 8 steps, on demo seeds 0 / 1000 / 2000
+    /// the best of 6 fits scored 90 / 20 / 67% in its 30 selection rollouts (the fits chosen
+    /// from the cut demos: 92 / 7 / 53% in 100 trials). On the drawer the tail measured no
+    /// clear gain and cost the sim test's fit its transfer to C (60% against 82% in A), so
+    /// drawer and button demos stop at success.
+    pub fn steps_after_success(&self) -> usize {
+        self.steps_after_success
     }
 
     pub fn waypoints(&self) -> &[Vector3<f64>] {

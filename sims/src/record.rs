@@ -19,27 +19,29 @@ pub fn dataset_info(env: &SimEnv, images: bool) -> DatasetInfo {
     }
 }
 
-/// Runs the scripted expert for one episode and returns the demo if it succeeded. With
-/// `options.render` the wrist RGB-D frames are recorded too.
+/// Runs the scripted expert for one episode and returns the demo if it succeeded; it goes
+/// on for the expert's [`ScriptedExpert::steps_after_success`] after the success (within the
+/// step limit).
+/// With `options.render` the wrist RGB-D frames are recorded too.
 pub fn record_demo(env: &mut SimEnv, seed: u64, options: &ResetOptions) -> Result<Option<Demo>> {
     let first = env.reset(seed, options)?;
     let mut expert = ScriptedExpert::new(env.config().skill, &env.config().layout, env.ground_truth_ref_point());
     let dt = 1.0 / env.control_hz();
     let mut observations: Vec<Observation> = vec![first];
-    let mut success = false;
-    for _ in 0..env.max_steps() {
+    let mut succeeded_at = None;
+    for step in 0..env.max_steps() {
         let p = Vector3::from(observations[observations.len() - 1].ee_pos_in_world);
         let r = env.step(&expert.act(&p))?;
         observations.push(r.observation);
-        if r.success {
-            success = true;
-            break;
+        if r.success && succeeded_at.is_none() {
+            succeeded_at = Some(step);
         }
-        if r.done {
+        let tail_done = succeeded_at.is_some_and(|s| step >= s + expert.steps_after_success());
+        if tail_done || (r.done && !r.success) {
             break;
         }
     }
-    if !success {
+    if succeeded_at.is_none() {
         return Ok(None);
     }
     let n = observations.len();

@@ -295,3 +295,27 @@ fn every_displacement_level_resets_and_moves_the_desk_by_its_range() {
         }
     }
 }
+
+#[test]
+fn door_demos_go_on_past_success_and_drawer_demos_stop_at_it() {
+    for skill in [SkillKind::Door, SkillKind::Drawer] {
+        let mut e = env("A", skill);
+        let demo = record_demo(&mut e, 0, &ResetOptions::default())
+            .unwrap()
+            .expect("the expert succeeds at seed 0");
+        // Replay the same episode to find the step of success.
+        let obs = e.reset(0, &ResetOptions::default()).unwrap();
+        let mut expert = kisgmm_sims::ScriptedExpert::new(skill, &e.config().layout, e.ground_truth_ref_point());
+        let tail = expert.steps_after_success();
+        let mut p = Vector3::from(obs.ee_pos_in_world);
+        let success_step = (0..e.max_steps())
+            .find(|_| {
+                let r = e.step(&expert.act(&p)).unwrap();
+                p = Vector3::from(r.observation.ee_pos_in_world);
+                r.success
+            })
+            .unwrap();
+        assert_eq!(tail, if skill == SkillKind::Door { 8 } else { 0 });
+        assert_eq!(demo.len(), success_step + 2 + tail, "{skill}");
+    }
+}
