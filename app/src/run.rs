@@ -24,8 +24,9 @@ pub struct RunArgs {
     /// Stop after this many stages (the run stays resumable).
     #[arg(long)]
     max_stages: Option<usize>,
-    /// Skill-and-seed chains run at once (default: one per core). Results do not depend on
-    /// it beyond floating-point rounding in libtorch, which runs one thread per worker then.
+    /// Stages run at once (default: one per core), each once the stages it needs are done.
+    /// Results do not depend on it beyond floating-point rounding in libtorch, which runs
+    /// one thread per worker then.
     #[arg(long)]
     jobs: Option<usize>,
 }

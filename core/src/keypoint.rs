@@ -4,6 +4,7 @@
 //! camera frame and its `world_from_camera` into the world; a second head gives the probability
 //! that the point is in view.
 use nalgebra::{Matrix4, Vector3, Vector4};
+use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -47,6 +48,9 @@ pub struct KeypointConfig {
     /// [1 - j, 1 + j] and each channel by a gain in [1 - j/2, 1 + j/2] (0: off), so the
     /// detector keys on shape and depth more than on the source scene's colours.
     pub color_jitter: f64,
+    /// Probability that a training image's RGB channels are also permuted at random, so a
+    /// blue door in the source also looks like a red or green one.
+    pub channel_shuffle_prob: f64,
     pub seed: u64,
 }
 
@@ -63,6 +67,7 @@ impl Default for KeypointConfig {
             occlusion_border_px: [10, 20],
             occlusion_prob: 0.5,
             color_jitter: 0.3,
+            channel_shuffle_prob: 0.0,
             seed: 0,
         }
     }
@@ -339,8 +344,13 @@ impl KeypointDetector {
             .collect();
         let gains = Tensor::from_slice(&gains).view([1, 3, 1, 1]).to_device(x.device());
         let mut rgb = x.narrow(1, 0, 3);
+        let mut order = [0i64, 1, 2];
+        if self.cfg.channel_shuffle_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.channel_shuffle_prob {
+            order.shuffle(&mut self.rng);
+        }
+        let order = Tensor::from_slice(&order).to_device(x.device());
         tch::no_grad(|| {
-            let scaled = (&rgb * gains).clamp(0.0, 1.0);
+            let scaled = (rgb.index_select(1, &order) * gains).clamp(0.0, 1.0);
             rgb.copy_(&scaled);
         });
     }
@@ -607,6 +617,36 @@ mod tests {
             .sum::<f64>()
             / preds.len() as f64;
         assert!(err < 0.02, "mean 3-D error {err} m on the training frames");
+    }
+
+    #[test]
+    fn channel_shuffle_permutes_rgb_and_leaves_depth_alone() {
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                color_jitter: 1e-6,
+                channel_shuffle_prob: 1.0,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let mut seen = std::collections::HashSet::new();
+        for _ in 0..40 {
+            // Channel c holds 0.1 * (c + 1); depth 0.7.
+            let x = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.7])
+                .view([1, 4, 1, 1])
+                .repeat([1, 1, 2, 2]);
+            let mut x = x.copy();
+            key.jitter_colour(&mut x);
+            let v: Vec<f32> = (0..4).map(|c| x.double_value(&[0, c, 1, 1]) as f32).collect();
+            assert!((v[3] - 0.7).abs() < 1e-6, "depth changed: {v:?}");
+            let mut rgb: Vec<i32> = v[..3].iter().map(|a| (a * 10.0).round() as i32).collect();
+            seen.insert(rgb.clone());
+            rgb.sort();
+            assert_eq!(rgb, vec![1, 2, 3], "not a permutation: {v:?}");
+        }
+        assert!(seen.len() >= 4, "only {} orders in 40 draws", seen.len());
     }
 
     #[test]

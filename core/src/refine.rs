@@ -14,6 +14,10 @@ pub struct GmmDeltaConfig {
     /// Largest change of each mean coordinate (0.03 for SAC-GMM, 0.08 for KIS-GMM in the
     /// authors' code).
     pub mean_range: f64,
+    /// Largest change of each coordinate of the means' second half, a skill's velocity part
+    /// (m/s); None: `mean_range`, as in the authors' code. Our skills move at up to 0.4 m/s,
+    /// so a velocity change of `mean_range` (3 mm/s in the configs) cannot slow a motion down.
+    pub velocity_range: Option<f64>,
     /// Largest change of each prior before renormalising; 0 leaves the priors alone.
     pub prior_range: f64,
 }
@@ -22,6 +26,7 @@ impl Default for GmmDeltaConfig {
     fn default() -> Self {
         GmmDeltaConfig {
             mean_range: 0.03,
+            velocity_range: None,
             prior_range: 0.0,
         }
     }
@@ -49,11 +54,16 @@ impl GmmDeltaConfig {
         }
         let clip = |a: f32| (a as f64).clamp(-1.0, 1.0);
         let (k, d) = (initial.n_components(), initial.dim());
+        let velocity_range = self.velocity_range.unwrap_or(self.mean_range);
         let means: Vec<f64> = initial
             .means()
             .iter()
             .zip(&action[..k * d])
-            .map(|(m, a)| m + self.mean_range * clip(*a))
+            .enumerate()
+            .map(|(i, (m, a))| {
+                let range = if i % d < d / 2 { self.mean_range } else { velocity_range };
+                m + range * clip(*a)
+            })
             .collect();
         let mut weights: Vec<f64> = initial.weights().to_vec();
         if self.prior_range > 0.0 {
@@ -87,6 +97,7 @@ mod tests {
         let g = gmm();
         let cfg = GmmDeltaConfig {
             mean_range: 0.08,
+            velocity_range: None,
             prior_range: 0.0,
         };
         assert_eq!(cfg.action_dim(&g), 4);
@@ -106,6 +117,7 @@ mod tests {
         let g = gmm();
         let cfg = GmmDeltaConfig {
             mean_range: 0.03,
+            velocity_range: None,
             prior_range: 0.2,
         };
         assert_eq!(cfg.action_dim(&g), 6);
@@ -113,5 +125,21 @@ mod tests {
         assert!((m.weights()[0] - 0.8).abs() < 1e-12 && (m.weights()[1] - 0.2).abs() < 1e-12);
         assert!(cfg.apply(&g, &[0.0; 4]).is_err());
         assert!(cfg.apply(&g, &[f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]).is_err());
+    }
+
+    #[test]
+    fn the_velocity_half_of_each_mean_takes_its_own_range() {
+        let g = gmm();
+        let cfg = GmmDeltaConfig {
+            mean_range: 0.01,
+            velocity_range: Some(0.5),
+            prior_range: 0.0,
+        };
+        // Each 2-D mean is [position, velocity].
+        let moved = cfg.apply(&g, &[1.0, 1.0, -1.0, -1.0]).unwrap();
+        let want = [0.01, 1.5, 2.0 - 0.01, 3.0 - 0.5];
+        for (m, w) in moved.means().iter().zip(want) {
+            assert!((m - w).abs() < 1e-12, "{m} vs {w}");
+        }
     }
 }

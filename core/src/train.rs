@@ -561,6 +561,7 @@ impl TrainJob {
         sg.sac.seed ^= cfg.seed;
         if !cfg.learns_sac() {
             sg.delta.mean_range = 0.0;
+            sg.delta.velocity_range = Some(0.0);
             sg.delta.prior_range = 0.0;
         }
         let agent = SacGmmAgent::new(skill, RefPointSource::GroundTruth, gripper, sg, perception.extra_dim())?;
