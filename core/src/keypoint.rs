@@ -344,13 +344,19 @@ impl KeypointDetector {
             .collect();
         let gains = Tensor::from_slice(&gains).view([1, 3, 1, 1]).to_device(x.device());
         let mut rgb = x.narrow(1, 0, 3);
-        let mut order = [0i64, 1, 2];
-        if self.cfg.channel_shuffle_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.channel_shuffle_prob {
-            order.shuffle(&mut self.rng);
-        }
-        let order = Tensor::from_slice(&order).to_device(x.device());
+        // Only a shuffled image pays for the channel gather.
+        let shuffled = (self.cfg.channel_shuffle_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.channel_shuffle_prob)
+            .then(|| {
+                let mut order = [0i64, 1, 2];
+                order.shuffle(&mut self.rng);
+                Tensor::from_slice(&order).to_device(x.device())
+            });
         tch::no_grad(|| {
-            let scaled = (rgb.index_select(1, &order) * gains).clamp(0.0, 1.0);
+            let scaled = match &shuffled {
+                Some(order) => rgb.index_select(1, order) * gains,
+                None => &rgb * gains,
+            }
+            .clamp(0.0, 1.0);
             rgb.copy_(&scaled);
         });
     }

@@ -137,9 +137,10 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
     let demos = dir.join("demos");
     bench.record_demos(&cfg.scene, &cfg.skill, cfg.demos.count, cfg.demos.seed, &demos)?;
     let data = DemoDataset::load(&demos)?;
+    let components = cfg.components()?;
     let fit = |i: u64| -> Result<Skill> {
         let fit = SkillFitConfig {
-            components: cfg.components()?,
+            components,
             em: EmConfig {
                 seed: cfg.demos.fit_seed + i,
                 ..EmConfig::default()
