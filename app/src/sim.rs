@@ -77,6 +77,10 @@ pub struct RecordArgs {
     /// Leave out the wrist RGB-D frames.
     #[arg(long)]
     no_images: bool,
+    /// Standard deviation (m, per axis) of the start positions around the skill's start;
+    /// evaluations use 0.03 (a job config's `demos.start_noise_m`).
+    #[arg(long, default_value_t = ResetOptions::default().start_noise_m)]
+    start_noise_m: f64,
     #[arg(long)]
     out: PathBuf,
 }
@@ -85,8 +89,12 @@ pub struct RecordArgs {
 pub fn record(a: RecordArgs) -> Result<()> {
     let layout = Layout::load_scene(&a.scene)?;
     let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
+    if !(a.start_noise_m.is_finite() && a.start_noise_m >= 0.0) {
+        anyhow::bail!("--start-noise-m {}: must be a finite distance >= 0", a.start_noise_m);
+    }
     let opts = ResetOptions {
         render: !a.no_images,
+        start_noise_m: a.start_noise_m,
         ..ResetOptions::default()
     };
     let mut writer = kisgmm_core::DatasetWriter::open_or_create(&a.out, kisgmm_sims::dataset_info(&env, !a.no_images))?;

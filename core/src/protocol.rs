@@ -23,9 +23,10 @@ use crate::train::{CurvePoint, Grounding, Method, TrainConfig, TrainEvent, Train
 pub trait Workbench: Sync {
     /// A fresh env for `skill` in `scene` (a layout name).
     fn env(&self, scene: &str, skill: &str) -> Result<Box<dyn Env>>;
-    /// Tops the demo dataset in `dir` up to `count` scripted demos recorded in `scene`,
-    /// episode seeds counting from `seed`.
-    fn record_demos(&self, scene: &str, skill: &str, count: usize, seed: u64, dir: &Path) -> Result<()>;
+    /// Tops the demo dataset in `dir` up to `demos.count` scripted demos recorded in `scene`,
+    /// episode seeds counting from `demos.seed`, each starting `demos.start_noise_m` (standard
+    /// deviation per axis) around the skill's start.
+    fn record_demos(&self, scene: &str, skill: &str, demos: &DemoConfig, dir: &Path) -> Result<()>;
     /// The gripper command the skill runs with.
     fn gripper(&self, skill: &str) -> Result<GripperCommand>;
 }
@@ -49,6 +50,15 @@ pub struct DemoConfig {
     pub fit_candidates: usize,
     #[serde(default = "default_select_trials")]
     pub select_trials: usize,
+    /// Standard deviation (per axis) of the demos' start positions around the skill's start.
+    /// Evaluations start 0.03 m around it; demos spread wider teach the GMM to converge from
+    /// a wider region than the one it is tested in.
+    #[serde(default = "default_demo_start_noise")]
+    pub start_noise_m: f64,
+}
+
+fn default_demo_start_noise() -> f64 {
+    ResetOptions::default().start_noise_m
 }
 
 fn one() -> usize {
@@ -99,6 +109,13 @@ impl JobConfig {
         if self.demos.count == 0 {
             return Err(Error::invalid(path, "demos.count", "must be positive"));
         }
+        if !(self.demos.start_noise_m.is_finite() && self.demos.start_noise_m >= 0.0) {
+            return Err(Error::invalid(
+                path,
+                "demos.start_noise_m",
+                format!("{}: must be a finite distance >= 0", self.demos.start_noise_m),
+            ));
+        }
         if self.demos.fit_candidates == 0 || (self.demos.fit_candidates > 1 && self.demos.select_trials == 0) {
             return Err(Error::invalid(
                 path,
@@ -135,7 +152,7 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
         return Skill::load(&skill_path);
     }
     let demos = dir.join("demos");
-    bench.record_demos(&cfg.scene, &cfg.skill, cfg.demos.count, cfg.demos.seed, &demos)?;
+    bench.record_demos(&cfg.scene, &cfg.skill, &cfg.demos, &demos)?;
     let data = DemoDataset::load(&demos)?;
     let components = cfg.components()?;
     let fit = |i: u64| -> Result<Skill> {

@@ -2,7 +2,7 @@
 //! demos, the skills' gripper commands.
 use std::path::Path;
 
-use kisgmm_core::{DatasetWriter, Env, GripperCommand, ResetOptions, Workbench};
+use kisgmm_core::{DatasetWriter, DemoConfig, Env, GripperCommand, ResetOptions, Workbench};
 
 use crate::env::{SimConfig, SimEnv, skill_gripper};
 use crate::layout::{Layout, SkillKind};
@@ -25,17 +25,22 @@ impl Workbench for SimWorkbench {
         Ok(Box::new(sim(scene, skill)?))
     }
 
-    fn record_demos(&self, scene: &str, skill: &str, count: usize, seed: u64, dir: &Path) -> kisgmm_core::Result<()> {
+    fn record_demos(&self, scene: &str, skill: &str, demos: &DemoConfig, dir: &Path) -> kisgmm_core::Result<()> {
+        let count = demos.count;
+        let options = ResetOptions {
+            start_noise_m: demos.start_noise_m,
+            ..ResetOptions::default()
+        };
         let mut env = sim(scene, skill)?;
         let mut writer = DatasetWriter::open_or_create(dir, dataset_info(&env, false))?;
-        let (mut episode_seed, mut failed) = (seed + writer.len() as u64, 0);
+        let (mut episode_seed, mut failed) = (demos.seed + writer.len() as u64, 0);
         while writer.len() < count {
             if failed > 10 * count {
                 return Err(kisgmm_core::Error::Numerical(format!(
                     "the scripted {skill} expert failed {failed} times in scene {scene}"
                 )));
             }
-            match record_demo(&mut env, episode_seed, &ResetOptions::default())? {
+            match record_demo(&mut env, episode_seed, &options)? {
                 Some(d) => {
                     writer.append(&d)?;
                 }

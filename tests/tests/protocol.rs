@@ -299,3 +299,49 @@ fn the_skill_stage_keeps_the_fit_whose_rollouts_succeed_most() {
     let e = kisgmm_core::JobConfig::load(&p).unwrap_err().to_string();
     assert!(e.contains("demos.fit_candidates"), "{e}");
 }
+
+#[test]
+fn demos_start_as_far_around_the_skill_start_as_the_config_says() {
+    use kisgmm_core::Workbench;
+    let dir = scratch("demo-start-noise");
+    let p = dir.join("button.toml");
+    let spread_of_starts = |noise: &str| -> f64 {
+        let text = job_config_text().replace("[demos]\n", &format!("[demos]\nstart_noise_m = {noise}\n"));
+        std::fs::write(&p, &text).unwrap();
+        let job = kisgmm_core::JobConfig::load(&p).unwrap();
+        let out = dir.join(format!("demos-{noise}"));
+        let _ = std::fs::remove_dir_all(&out);
+        SimWorkbench
+            .record_demos(&job.scene, &job.skill, &job.demos, &out)
+            .unwrap();
+        let data = kisgmm_core::DemoDataset::load(&out).unwrap();
+        assert_eq!(data.demos.len(), 3);
+        let starts: Vec<[f64; 3]> = data.demos.iter().map(|d| d.ee_pos_in_world[0]).collect();
+        let mean: Vec<f64> = (0..3).map(|j| starts.iter().map(|s| s[j]).sum::<f64>() / 3.0).collect();
+        starts
+            .iter()
+            .map(|s| (0..3).map(|j| (s[j] - mean[j]).powi(2)).sum::<f64>())
+            .sum::<f64>()
+            .sqrt()
+    };
+    // The same episode seeds: only the spread of the start noise differs.
+    let (none, narrow, wide) = (
+        spread_of_starts("0.0"),
+        spread_of_starts("0.03"),
+        spread_of_starts("0.07"),
+    );
+    assert!(none < 2e-3, "starts without noise differ by {none} m");
+    assert!(
+        (wide / narrow - 0.07 / 0.03).abs() < 0.1,
+        "spread {narrow} m at 0.03, {wide} m at 0.07"
+    );
+    // A negative spread is refused, naming the field.
+    std::fs::write(
+        &p,
+        job_config_text().replace("[demos]\n", "[demos]\nstart_noise_m = -0.01\n"),
+    )
+    .unwrap();
+    let e = kisgmm_core::JobConfig::load(&p).unwrap_err().to_string();
+    assert!(e.contains("demos.start_noise_m"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
