@@ -87,11 +87,11 @@ pub struct RecordArgs {
 
 /// `kisgmm demos record`: scripted expert demos, appended to a dataset.
 pub fn record(a: RecordArgs) -> Result<()> {
-    let layout = Layout::load_scene(&a.scene)?;
-    let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
     if !(a.start_noise_m.is_finite() && a.start_noise_m >= 0.0) {
         anyhow::bail!("--start-noise-m {}: must be a finite distance >= 0", a.start_noise_m);
     }
+    let layout = Layout::load_scene(&a.scene)?;
+    let mut env = SimEnv::new(SimConfig::new(layout, a.skill))?;
     let opts = ResetOptions {
         render: !a.no_images,
         start_noise_m: a.start_noise_m,
