@@ -6,6 +6,9 @@ use kisgmm_core::{Action, GripperCommand};
 use crate::env::skill_gripper;
 use crate::layout::{Layout, SkillKind};
 
+/// Steps a door demo goes on for after the door opened (see [`ScriptedExpert::steps_after_success`]).
+const DOOR_STEPS_AFTER_SUCCESS: usize = 20;
+
 /// Follows waypoints placed relative to the reference point at a capped speed.
 #[derive(Clone, Debug)]
 pub struct ScriptedExpert {
@@ -80,7 +83,11 @@ impl ScriptedExpert {
             precise,
             next: 0,
             gripper: skill_gripper(skill),
-            steps_after_success: if skill == SkillKind::Door { 8 } else { 0 },
+            steps_after_success: if skill == SkillKind::Door {
+                DOOR_STEPS_AFTER_SUCCESS
+            } else {
+                0
+            },
             max_speed_m_s: 0.4,
             gain_per_s: 8.0,
         }
@@ -90,11 +97,14 @@ impl ScriptedExpert {
     ///
     /// The door: a demo cut at the step of success ends at the success angle with a zero
     /// velocity, so the GMM learns to stop right there, and rolled out the door often came to
-    /// rest just short of its 0.5 rad. Carried on for 8 steps, on demo seeds 0 / 1000 / 2000
-    /// the best of 6 fits scored 90 / 20 / 67% in its 30 selection rollouts (the fits chosen
-    /// from the cut demos: 92 / 7 / 53% in 100 trials). On the drawer the tail measured no
-    /// clear gain and cost the sim test's fit its transfer to C (60% against 82% in A), so
-    /// drawer and button demos stop at success.
+    /// rest just short of its 0.5 rad. Where the arm reaches farther (the cabinet moved right
+    /// in C and D) it pulls the door along more slowly, and a skill ending that close to the
+    /// threshold stalls below it. Carried on for 20 steps, on demo seeds
+    /// 0 / 1000 / 2000 / 3000 / 4000 the best of 10 fits scored, as the mean over the five in
+    /// 100 trials at the ground truth in A / B / C / D, 89 / 95 / 60 / 49%; carried on for 8,
+    /// 73 / 80 / 20 / 25%. On the drawer the tail measured no clear gain and cost the sim
+    /// test's fit its transfer to C (60% against 82% in A), so drawer and button demos stop at
+    /// success.
     pub fn steps_after_success(&self) -> usize {
         self.steps_after_success
     }

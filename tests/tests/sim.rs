@@ -315,7 +315,7 @@ fn door_demos_go_on_past_success_and_drawer_demos_stop_at_it() {
                 r.success
             })
             .unwrap();
-        assert_eq!(tail, if skill == SkillKind::Door { 8 } else { 0 });
+        assert_eq!(tail, if skill == SkillKind::Door { 20 } else { 0 });
         assert_eq!(demo.len(), success_step + 2 + tail, "{skill}");
     }
 }
