@@ -99,30 +99,16 @@ pub fn record(a: RecordArgs) -> Result<()> {
     };
     let mut writer = kisgmm_core::DatasetWriter::open_or_create(&a.out, kisgmm_sims::dataset_info(&env, !a.no_images))?;
     let bar = indicatif::ProgressBar::new(a.count as u64);
-    let (mut seed, mut failed) = (a.seed, 0usize);
-    let mut written = 0;
-    while written < a.count {
-        if failed > 10 * a.count.max(1) {
-            anyhow::bail!("the scripted expert failed {failed} times; is the layout reachable?");
-        }
-        match kisgmm_sims::record_demo(&mut env, seed, &opts)? {
-            Some(demo) => {
-                writer.append(&demo)?;
-                written += 1;
-                bar.inc(1);
-            }
-            None => failed += 1,
-        }
-        seed += 1;
-    }
+    let target = writer.len() + a.count;
+    let summary = kisgmm_sims::record_until(&mut env, &mut writer, target, a.seed, &opts, &mut || bar.inc(1))?;
     bar.finish_and_clear();
     println!(
         "{}: {} {} demos of scene {} ({} expert failures skipped), {} in the dataset",
         a.out.display(),
-        written,
+        summary.recorded,
         a.skill,
         a.scene,
-        failed,
+        summary.expert_failures,
         writer.len()
     );
     Ok(())

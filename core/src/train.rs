@@ -153,6 +153,16 @@ impl TrainConfig {
         if self.key.frame_capacity == 0 || self.key.batch_size == 0 {
             return bad("key.frame_capacity and key.batch_size must be positive");
         }
+        let d = &self.sacgmm.delta;
+        let range = |r: f64| r.is_finite() && r >= 0.0;
+        if !(range(d.mean_range) && d.velocity_range.is_none_or(range) && range(d.prior_range)) {
+            return bad("sacgmm.delta: mean_range, velocity_range and prior_range must be finite and not negative");
+        }
+        let k = &self.key.detector;
+        let unit = |p: f64| (0.0..=1.0).contains(&p);
+        if !(unit(k.occlusion_prob) && unit(k.channel_shuffle_prob) && unit(k.color_jitter)) {
+            return bad("key.detector: occlusion_prob, channel_shuffle_prob and color_jitter must lie in [0, 1]");
+        }
         Ok(())
     }
 

@@ -1,9 +1,9 @@
 //! Recording scripted demonstrations into the dataset format.
 use kisgmm_core::nalgebra::Vector3;
-use kisgmm_core::{CameraIntrinsics, DatasetInfo, Demo, Env, Observation, ResetOptions, WristFrames};
+use kisgmm_core::{CameraIntrinsics, DatasetInfo, DatasetWriter, Demo, Env, Observation, ResetOptions, WristFrames};
 
 use crate::env::SimEnv;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::expert::ScriptedExpert;
 
 /// The dataset header for demos recorded in `env`'s scene; `images` adds the wrist camera.
@@ -72,4 +72,52 @@ pub fn record_demo(env: &mut SimEnv, seed: u64, options: &ResetOptions) -> Resul
         ref_point_in_world: [ref_point.x, ref_point.y, ref_point.z],
         wrist,
     }))
+}
+
+/// What [`record_until`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RecordSummary {
+    /// Demos appended to the dataset.
+    pub recorded: usize,
+    /// Episodes the expert failed (not recorded).
+    pub expert_failures: usize,
+}
+
+/// Records scripted-expert demos into `writer` until it holds `target` demos, on episode
+/// seeds from `first_seed` up, skipping the episodes the expert fails. `on_demo` is called
+/// after each demo written (a progress bar, say). More than ten failures per missing demo
+/// (at least ten) end it with an error; the demos written until then stay in the dataset.
+pub fn record_until(
+    env: &mut SimEnv,
+    writer: &mut DatasetWriter,
+    target: usize,
+    first_seed: u64,
+    options: &ResetOptions,
+    on_demo: &mut dyn FnMut(),
+) -> Result<RecordSummary> {
+    let max_failures = 10 * target.saturating_sub(writer.len()).max(1);
+    let mut summary = RecordSummary {
+        recorded: 0,
+        expert_failures: 0,
+    };
+    let mut seed = first_seed;
+    while writer.len() < target {
+        if summary.expert_failures > max_failures {
+            let cfg = env.config();
+            return Err(Error::Scene(format!(
+                "the scripted {} expert failed {} times in scene {}; is the layout reachable?",
+                cfg.skill, summary.expert_failures, cfg.layout.name
+            )));
+        }
+        match record_demo(env, seed, options)? {
+            Some(demo) => {
+                writer.append(&demo)?;
+                summary.recorded += 1;
+                on_demo();
+            }
+            None => summary.expert_failures += 1,
+        }
+        seed += 1;
+    }
+    Ok(summary)
 }

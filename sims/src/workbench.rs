@@ -6,7 +6,7 @@ use kisgmm_core::{DatasetWriter, DemoConfig, Env, GripperCommand, ResetOptions, 
 
 use crate::env::{SimConfig, SimEnv, skill_gripper};
 use crate::layout::{Layout, SkillKind};
-use crate::record::{dataset_info, record_demo};
+use crate::record::{dataset_info, record_until};
 
 /// Scenes from `layouts/` (or layout files), skills by name.
 #[derive(Clone, Copy, Debug, Default)]
@@ -33,21 +33,8 @@ impl Workbench for SimWorkbench {
         };
         let mut env = sim(scene, skill)?;
         let mut writer = DatasetWriter::open_or_create(dir, dataset_info(&env, false))?;
-        let (mut episode_seed, mut failed) = (demos.seed + writer.len() as u64, 0);
-        while writer.len() < count {
-            if failed > 10 * count {
-                return Err(kisgmm_core::Error::Numerical(format!(
-                    "the scripted {skill} expert failed {failed} times in scene {scene}"
-                )));
-            }
-            match record_demo(&mut env, episode_seed, &options)? {
-                Some(d) => {
-                    writer.append(&d)?;
-                }
-                None => failed += 1,
-            }
-            episode_seed += 1;
-        }
+        let first_seed = demos.seed + writer.len() as u64;
+        record_until(&mut env, &mut writer, count, first_seed, &options, &mut || {})?;
         Ok(())
     }
 

@@ -345,3 +345,37 @@ fn demos_start_as_far_around_the_skill_start_as_the_config_says() {
     assert!(e.contains("demos.start_noise_m"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn augmentation_probabilities_and_delta_ranges_out_of_range_are_refused_naming_the_field() {
+    let dir = scratch("config-ranges");
+    let p = dir.join("button.toml");
+    for (section, line, field) in [
+        ("[train.key.detector]\n", "channel_shuffle_prob = 1.5\n", "key.detector"),
+        ("[train.key.detector]\n", "color_jitter = -0.1\n", "key.detector"),
+        ("[train.key.detector]\n", "occlusion_prob = nan\n", "key.detector"),
+        ("[train.sacgmm.delta]\n", "mean_range = -0.003\n", "sacgmm.delta"),
+        ("[train.sacgmm.delta]\n", "velocity_range = inf\n", "sacgmm.delta"),
+    ] {
+        let text = job_config_text();
+        let text = if text.contains(section) {
+            text.replace(section, &format!("{section}{line}"))
+        } else {
+            format!("{text}\n{section}{line}")
+        };
+        std::fs::write(&p, text).unwrap();
+        let e = kisgmm_core::JobConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("button.toml") && e.contains(field), "{line}: {e}");
+    }
+    // The configs' own values load.
+    std::fs::write(
+        &p,
+        job_config_text().replace(
+            "[train.key.detector]\n",
+            "[train.key.detector]\nchannel_shuffle_prob = 0.5\ncolor_jitter = 0.6\n",
+        ),
+    )
+    .unwrap();
+    kisgmm_core::JobConfig::load(&p).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -5,7 +5,7 @@ use kisgmm_core::{
     Action, Components, DatasetWriter, DemoDataset, Env, GripperCommand, RefPointSource, ResetOptions, Skill,
     SkillFitConfig, SkillPolicy, evaluate,
 };
-use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, skill_gripper};
+use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, record_until, skill_gripper};
 
 fn env(scene: &str, skill: SkillKind) -> SimEnv {
     SimEnv::new(SimConfig::new(Layout::load_scene(scene).unwrap(), skill)).unwrap()
@@ -318,4 +318,32 @@ fn door_demos_go_on_past_success_and_drawer_demos_stop_at_it() {
         assert_eq!(tail, if skill == SkillKind::Door { 20 } else { 0 });
         assert_eq!(demo.len(), success_step + 2 + tail, "{skill}");
     }
+}
+
+#[test]
+fn record_until_tops_a_dataset_up_to_its_target_and_gives_up_on_an_expert_that_always_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = ResetOptions::default();
+    let mut e = env("A", SkillKind::Button);
+    let mut w = DatasetWriter::open_or_create(dir.path(), dataset_info(&e, false)).unwrap();
+    let mut calls = 0;
+    let s = record_until(&mut e, &mut w, 2, 0, &opts, &mut || calls += 1).unwrap();
+    assert_eq!((s.recorded, w.len(), calls), (2, 2, 2), "{s:?}");
+    // Already at the target: nothing recorded.
+    let s = record_until(&mut e, &mut w, 2, 2, &opts, &mut || {}).unwrap();
+    assert_eq!((s.recorded, w.len()), (0, 2));
+    // An episode of one step: the expert never succeeds, so it gives up after its failure
+    // bound, naming the skill and scene, and the demos already written stay.
+    let mut cfg = SimConfig::new(Layout::load_scene("A").unwrap(), SkillKind::Button);
+    cfg.max_steps = 1;
+    let mut short = SimEnv::new(cfg).unwrap();
+    let err = record_until(&mut short, &mut w, 3, 10, &opts, &mut || {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("button") && err.contains("scene A") && err.contains("11 times"),
+        "{err}"
+    );
+    drop(w);
+    assert_eq!(DemoDataset::load(dir.path()).unwrap().demos.len(), 2);
 }
