@@ -8,6 +8,14 @@ use crate::layout::{Layout, SkillKind};
 
 /// Steps a door demo goes on for after the door opened (see [`ScriptedExpert::steps_after_success`]).
 const DOOR_STEPS_AFTER_SUCCESS: usize = 20;
+/// The door expert pulls the handle along its arc to this angle, through this many waypoints.
+/// Aimed at 1.0 rad instead of 0.8 (the door counts as open at 0.5), its demos carry the door
+/// faster through the success angle, and skills fitted to them stall short of it less where
+/// the arm reaches farther. On demo seeds 0 / 1000 / 2000 / 3000 / 4000 (20 steps after
+/// success, the best of 10 fits, 100 trials at the ground truth), the mean success in
+/// A / B / C / D went from 89 / 95 / 60 / 49% to 96 / 96 / 91 / 88%.
+const DOOR_ARC_END_RAD: f64 = 1.0;
+const DOOR_ARC_WAYPOINTS: usize = 10;
 
 /// Follows waypoints placed relative to the reference point at a capped speed.
 #[derive(Clone, Debug)]
@@ -62,8 +70,8 @@ impl ScriptedExpert {
                 );
                 let mut w = vec![hinge + gap_local + Vector3::new(0.0, 0.0, 0.07), hinge + gap_local];
                 let mut tol = vec![0.006, 0.005];
-                for i in 1..=8 {
-                    let theta = 0.1 * i as f64;
+                for i in 1..=DOOR_ARC_WAYPOINTS {
+                    let theta = DOOR_ARC_END_RAD * i as f64 / DOOR_ARC_WAYPOINTS as f64;
                     let r = Rotation3::from_axis_angle(&Vector3::z_axis(), -theta);
                     let mut p = r * Vector3::new(gap_local.x, gap_local.y, 0.0);
                     p.z = gap_local.z;
@@ -102,7 +110,7 @@ impl ScriptedExpert {
     /// threshold stalls below it. Carried on for 20 steps, on demo seeds
     /// 0 / 1000 / 2000 / 3000 / 4000 the best of 10 fits scored, as the mean over the five in
     /// 100 trials at the ground truth in A / B / C / D, 89 / 95 / 60 / 49%; carried on for 8,
-    /// 73 / 80 / 20 / 25%. On the drawer the tail measured no clear gain and cost the sim
+    /// 73 / 80 / 20 / 25% (both with the arc then ending at 0.8 rad). On the drawer the tail measured no clear gain and cost the sim
     /// test's fit its transfer to C (60% against 82% in A), so drawer and button demos stop at
     /// success.
     pub fn steps_after_success(&self) -> usize {
