@@ -10,8 +10,8 @@ use crate::layout::{Layout, SkillKind};
 const DOOR_STEPS_AFTER_SUCCESS: usize = 20;
 /// The door expert pulls the handle along its arc to this angle, through this many waypoints.
 /// Aimed at 1.0 rad instead of 0.8 (the door counts as open at 0.5), its demos carry the door
-/// faster through the success angle, and skills fitted to them stall short of it less where
-/// the arm reaches farther. On demo seeds 0 / 1000 / 2000 / 3000 / 4000 (20 steps after
+/// faster through the success angle, and skills fitted to them stall short of it less often
+/// where the arm reaches farther. On demo seeds 0 / 1000 / 2000 / 3000 / 4000 (20 steps after
 /// success, the best of 10 fits, 100 trials at the ground truth), the mean success in
 /// A / B / C / D went from 89 / 95 / 60 / 49% to 96 / 96 / 91 / 88%.
 const DOOR_ARC_END_RAD: f64 = 1.0;
@@ -107,12 +107,12 @@ impl ScriptedExpert {
     /// velocity, so the GMM learns to stop right there, and rolled out the door often came to
     /// rest just short of its 0.5 rad. Where the arm reaches farther (the cabinet moved right
     /// in C and D) it pulls the door along more slowly, and a skill ending that close to the
-    /// threshold stalls below it. Carried on for 20 steps, on demo seeds
+    /// threshold stalls below it. With the arc then ending at 0.8 rad, on demo seeds
     /// 0 / 1000 / 2000 / 3000 / 4000 the best of 10 fits scored, as the mean over the five in
-    /// 100 trials at the ground truth in A / B / C / D, 89 / 95 / 60 / 49%; carried on for 8,
-    /// 73 / 80 / 20 / 25% (both with the arc then ending at 0.8 rad). On the drawer the tail measured no clear gain and cost the sim
-    /// test's fit its transfer to C (60% against 82% in A), so drawer and button demos stop at
-    /// success.
+    /// 100 trials at the ground truth in A / B / C / D, 89 / 95 / 60 / 49% carried on for 20
+    /// steps and 73 / 80 / 20 / 25% for 8. On the drawer the tail measured no clear gain and
+    /// cost the sim test's fit its transfer to C (60% against 82% in A), so drawer and button
+    /// demos stop at success.
     pub fn steps_after_success(&self) -> usize {
         self.steps_after_success
     }
