@@ -72,6 +72,8 @@ pub struct RecordArgs {
     skill: SkillKind,
     #[arg(long, default_value_t = 10)]
     count: usize,
+    /// The first episode seed of a new dataset; appending goes on after the dataset's last
+    /// recorded episode (or from this seed if higher), so no episode is recorded twice.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Leave out the wrist RGB-D frames.
@@ -103,11 +105,13 @@ pub fn record(a: RecordArgs) -> Result<()> {
     let summary = kisgmm_sims::record_until(&mut env, &mut writer, target, a.seed, &opts, &mut || bar.inc(1))?;
     bar.finish_and_clear();
     println!(
-        "{}: {} {} demos of scene {} ({} expert failures skipped), {} in the dataset",
+        "{}: {} {} demos of scene {} from episode seeds {}..{} ({} expert failures skipped), {} in the dataset",
         a.out.display(),
         summary.recorded,
         a.skill,
         a.scene,
+        summary.first_seed,
+        summary.next_seed,
         summary.expert_failures,
         writer.len()
     );

@@ -139,6 +139,10 @@ struct Manifest {
     #[serde(flatten)]
     info: DatasetInfo,
     demos: Vec<String>,
+    /// For demos recorded from seeded sim episodes: the episode seed recording continues
+    /// from, so that appending never repeats an episode. Absent for teleop datasets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    next_episode_seed: Option<u64>,
     arrays: BTreeMap<String, ArraySpec>,
 }
 
@@ -702,6 +706,7 @@ impl DatasetWriter {
                 version: DATASET_VERSION,
                 info,
                 demos: Vec::new(),
+                next_episode_seed: None,
                 arrays: array_specs(),
             }
         };
@@ -723,8 +728,25 @@ impl DatasetWriter {
         self.manifest.demos.is_empty()
     }
 
+    /// The episode seed a seeded recorder continues from (one past the last recorded
+    /// episode's), if the demos were recorded with [`DatasetWriter::append_episode`].
+    pub fn next_episode_seed(&self) -> Option<u64> {
+        self.manifest.next_episode_seed
+    }
+
     /// Validates and appends one demo; returns the file it was written to.
     pub fn append(&mut self, demo: &Demo) -> Result<PathBuf> {
+        self.write_demo(demo, None)
+    }
+
+    /// Like [`DatasetWriter::append`], for a demo recorded in the sim episode of
+    /// `episode_seed`: the manifest then records `episode_seed + 1` as the seed to go on
+    /// from, in the same write as the demo's entry.
+    pub fn append_episode(&mut self, demo: &Demo, episode_seed: u64) -> Result<PathBuf> {
+        self.write_demo(demo, Some(episode_seed))
+    }
+
+    fn write_demo(&mut self, demo: &Demo, episode_seed: Option<u64>) -> Result<PathBuf> {
         let index = self.next_index()?;
         let name = format!("demo_{index:04}.npz");
         let path = self.dir.join(&name);
@@ -733,6 +755,10 @@ impl DatasetWriter {
         let refs: Vec<(&str, &NpyArray)> = arrays.iter().map(|(n, a)| (*n, a)).collect();
         write_atomic(&path, |w| write_npz(w, &refs))?;
         self.manifest.demos.push(name);
+        if let Some(seed) = episode_seed {
+            let next = seed.saturating_add(1);
+            self.manifest.next_episode_seed = Some(self.manifest.next_episode_seed.map_or(next, |n| n.max(next)));
+        }
         let text = toml::to_string_pretty(&self.manifest)
             .map_err(|e| Error::Numerical(format!("cannot serialise the manifest: {e}")))?;
         write_bytes_atomic(&self.dir.join(MANIFEST_FILE), text.as_bytes())?;

@@ -14,6 +14,6 @@ pub use error::{Error, Result};
 pub use expert::ScriptedExpert;
 pub use kisgmm_core::write_png;
 pub use layout::{Layout, SkillKind, TEXTURES, layouts_dir};
-pub use record::{RecordSummary, dataset_info, record_demo, record_until};
+pub use record::{RecordSummary, dataset_info, first_episode_seed, record_demo, record_until};
 pub use render::{CameraModel, depth_to_rgb};
 pub use workbench::SimWorkbench;

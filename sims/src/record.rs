@@ -81,24 +81,42 @@ pub struct RecordSummary {
     pub recorded: usize,
     /// Episodes the expert failed (not recorded).
     pub expert_failures: usize,
+    /// The episode seeds tried: `first_seed..next_seed`.
+    pub first_seed: u64,
+    pub next_seed: u64,
 }
 
-/// Records scripted-expert demos into `writer` until it holds `target` demos, on episode
-/// seeds from `first_seed` up, skipping the episodes the expert fails. `on_demo` is called
-/// after each demo written (a progress bar, say). More than ten failures per missing demo
-/// (at least ten) end it with an error; the demos written until then stay in the dataset.
+/// The first episode seed [`record_until`] records into `writer` from: `base_seed` for a new
+/// dataset; for one recorded before, one past its last episode (or `base_seed` if that is
+/// higher), so that appending never records an episode twice. A dataset that keeps no
+/// episode seeds (from an older kisgmm) goes on at `base_seed` plus its demo count.
+pub fn first_episode_seed(writer: &DatasetWriter, base_seed: u64) -> u64 {
+    match writer.next_episode_seed() {
+        Some(next) => next.max(base_seed),
+        None => base_seed.saturating_add(writer.len() as u64),
+    }
+}
+
+/// Records scripted-expert demos into `writer` until it holds `target` demos, skipping the
+/// episodes the expert fails. Episode seeds go up from [`first_episode_seed`]`(writer,
+/// base_seed)`; each demo's is kept in the dataset. `on_demo` is called after each demo
+/// written (a progress bar, say). More than ten failures per missing demo (at least ten) end
+/// it with an error; the demos written until then stay in the dataset.
 pub fn record_until(
     env: &mut SimEnv,
     writer: &mut DatasetWriter,
     target: usize,
-    first_seed: u64,
+    base_seed: u64,
     options: &ResetOptions,
     on_demo: &mut dyn FnMut(),
 ) -> Result<RecordSummary> {
     let max_failures = 10 * target.saturating_sub(writer.len()).max(1);
+    let first_seed = first_episode_seed(writer, base_seed);
     let mut summary = RecordSummary {
         recorded: 0,
         expert_failures: 0,
+        first_seed,
+        next_seed: first_seed,
     };
     let mut seed = first_seed;
     while writer.len() < target {
@@ -111,13 +129,14 @@ pub fn record_until(
         }
         match record_demo(env, seed, options)? {
             Some(demo) => {
-                writer.append(&demo)?;
+                writer.append_episode(&demo, seed)?;
                 summary.recorded += 1;
                 on_demo();
             }
             None => summary.expert_failures += 1,
         }
         seed += 1;
+        summary.next_seed = seed;
     }
     Ok(summary)
 }

@@ -33,8 +33,7 @@ impl Workbench for SimWorkbench {
         };
         let mut env = sim(scene, skill)?;
         let mut writer = DatasetWriter::open_or_create(dir, dataset_info(&env, false))?;
-        let first_seed = demos.seed + writer.len() as u64;
-        record_until(&mut env, &mut writer, count, first_seed, &options, &mut || {})?;
+        record_until(&mut env, &mut writer, count, demos.seed, &options, &mut || {})?;
         Ok(())
     }
 

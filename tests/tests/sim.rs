@@ -5,7 +5,9 @@ use kisgmm_core::{
     Action, Components, DatasetWriter, DemoDataset, Env, GripperCommand, RefPointSource, ResetOptions, Skill,
     SkillFitConfig, SkillPolicy, evaluate,
 };
-use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, record_until, skill_gripper};
+use kisgmm_sims::{
+    Layout, SimConfig, SimEnv, SkillKind, dataset_info, first_episode_seed, record_demo, record_until, skill_gripper,
+};
 
 fn env(scene: &str, skill: SkillKind) -> SimEnv {
     SimEnv::new(SimConfig::new(Layout::load_scene(scene).unwrap(), skill)).unwrap()
@@ -346,4 +348,43 @@ fn record_until_tops_a_dataset_up_to_its_target_and_gives_up_on_an_expert_that_a
     );
     drop(w);
     assert_eq!(DemoDataset::load(dir.path()).unwrap().demos.len(), 2);
+}
+
+/// `kisgmm demos record` used to start at `--seed` on every call, so recording into one folder
+/// twice appended the same episodes again.
+#[test]
+fn recording_into_a_dataset_twice_repeats_no_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = ResetOptions::default();
+    let mut e = env("A", SkillKind::Button);
+    let info = dataset_info(&e, false);
+    let mut w = DatasetWriter::open_or_create(dir.path(), info.clone()).unwrap();
+    let s = record_until(&mut e, &mut w, 2, 0, &opts, &mut || {}).unwrap();
+    assert_eq!((s.first_seed, s.next_seed, w.next_episode_seed()), (0, 2, Some(2)));
+    drop(w);
+    // A second call with the same base seed, as `demos record --seed 0` twice.
+    let mut w = DatasetWriter::open_or_create(dir.path(), info.clone()).unwrap();
+    let s = record_until(&mut e, &mut w, 4, 0, &opts, &mut || {}).unwrap();
+    assert_eq!((s.recorded, s.first_seed, s.next_seed), (2, 2, 4));
+    drop(w);
+    let starts: Vec<[f64; 3]> = DemoDataset::load(dir.path())
+        .unwrap()
+        .demos
+        .iter()
+        .map(|d| d.ee_pos_in_world[0])
+        .collect();
+    assert_eq!(starts.len(), 4);
+    for i in 0..4 {
+        for j in 0..i {
+            assert_ne!(starts[i], starts[j], "demos {j} and {i} start alike");
+        }
+    }
+    // A higher base seed is honoured; a dataset that keeps no seeds goes on after its count.
+    let w = DatasetWriter::open_or_create(dir.path(), info.clone()).unwrap();
+    assert_eq!((first_episode_seed(&w, 1), first_episode_seed(&w, 9)), (4, 9));
+    let legacy = tempfile::tempdir().unwrap();
+    let mut w = DatasetWriter::open_or_create(legacy.path(), info).unwrap();
+    let demo = record_demo(&mut e, 0, &opts).unwrap().unwrap();
+    w.append(&demo).unwrap();
+    assert_eq!((w.next_episode_seed(), first_episode_seed(&w, 3)), (None, 4));
 }
