@@ -118,7 +118,6 @@ pub fn record_until(
         first_seed,
         next_seed: first_seed,
     };
-    let mut seed = first_seed;
     while writer.len() < target {
         if summary.expert_failures > max_failures {
             let cfg = env.config();
@@ -127,6 +126,7 @@ pub fn record_until(
                 cfg.skill, summary.expert_failures, cfg.layout.name
             )));
         }
+        let seed = summary.next_seed;
         match record_demo(env, seed, options)? {
             Some(demo) => {
                 writer.append_episode(&demo, seed)?;
@@ -135,8 +135,7 @@ pub fn record_until(
             }
             None => summary.expert_failures += 1,
         }
-        seed += 1;
-        summary.next_seed = seed;
+        summary.next_seed = seed + 1;
     }
     Ok(summary)
 }
