@@ -27,7 +27,8 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// KEY detector inference time for one 84x84 RGB-D frame on one CPU thread.
+    /// KEY detector time on one CPU thread: inference for one 84x84 RGB-D frame, and one
+    /// training step on a batch of 32 (with and without the augmentation).
     Key {
         #[arg(long, default_value_t = 200)]
         repeats: usize,
@@ -202,9 +203,16 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
 }
 
 fn bench_key(repeats: usize, json: bool) -> Result<()> {
-    use kisgmm_core::{CameraFrame, CameraIntrinsics, KeypointConfig, KeypointDetector, tch};
+    use kisgmm_core::{CameraFrame, CameraIntrinsics, KeypointConfig, KeypointDetector, KeypointSample, tch};
     tch::set_num_threads(1);
-    let key = KeypointDetector::new(KeypointConfig::default(), tch::Device::Cpu)?;
+    // The drawer's augmentation (configs/drawer.toml), so the training step costs what it does
+    // in the jobs.
+    let cfg = KeypointConfig {
+        color_jitter: 0.6,
+        channel_shuffle_prob: 0.5,
+        ..KeypointConfig::default()
+    };
+    let mut key = KeypointDetector::new(cfg, tch::Device::Cpu)?;
     let k = CameraIntrinsics::from_fov(84, 84, 75.0);
     let frame = CameraFrame {
         intrinsics: k,
@@ -223,14 +231,48 @@ fn bench_key(repeats: usize, json: bool) -> Result<()> {
         std::hint::black_box(key.predict(&[&frame])?);
         ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let m = median(ms);
+    let infer = median(ms);
+    // Training steps on a batch of 32 (the jobs' batch size), the point 30 cm ahead in view.
+    const BATCH: usize = 32;
+    let samples: Vec<KeypointSample<'_>> = (0..BATCH)
+        .map(|i| KeypointSample {
+            frame: &frame,
+            target_in_world: [0.002 * i as f64, -0.001 * i as f64, 0.3],
+        })
+        .collect();
+    let train_repeats = (repeats / 4).max(5);
+    let mut step_ms = |augment: bool| -> Result<f64> {
+        key.train_step(&samples, augment)?;
+        let mut ms = Vec::with_capacity(train_repeats);
+        for _ in 0..train_repeats {
+            let t = Instant::now();
+            std::hint::black_box(key.train_step(&samples, augment)?);
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        Ok(median(ms))
+    };
+    let train_aug = step_ms(true)?;
+    let train_plain = step_ms(false)?;
     if json {
         println!(
             "{}",
-            serde_json::json!({"bench": "key", "key_infer_ms": m, "threads": 1, "channels": key.config().channels, "repeats": repeats})
+            serde_json::json!({
+                "bench": "key",
+                "key_infer_ms": infer,
+                "key_train_step_ms": train_aug,
+                "key_train_step_no_augment_ms": train_plain,
+                "train_batch": BATCH,
+                "threads": 1,
+                "channels": key.config().channels,
+                "repeats": repeats,
+                "train_repeats": train_repeats,
+            })
         );
     } else {
-        println!("KEY inference, one 84x84 RGB-D frame, one thread: median {m:.3} ms");
+        println!("KEY inference, one 84x84 RGB-D frame, one thread: median {infer:.3} ms");
+        println!(
+            "KEY training step, {BATCH} frames: median {train_aug:.2} ms augmented, {train_plain:.2} ms without augmentation"
+        );
     }
     Ok(())
 }

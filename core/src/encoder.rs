@@ -13,7 +13,7 @@ use tch::{Device, Kind, Tensor};
 use crate::adam::{Adam, load_net_state, net_state_tensors};
 use crate::env::CameraFrame;
 use crate::error::{Error, Result};
-use crate::keypoint::frame_tensor;
+use crate::keypoint::frames_batch;
 
 /// Settings of the encoder and of its training.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -135,8 +135,7 @@ impl ImageEncoder {
                 ));
             }
         }
-        let ts: Vec<Tensor> = frames.iter().map(|f| frame_tensor(f)).collect::<Result<_>>()?;
-        Ok(Tensor::stack(&ts, 0).to_device(self.device))
+        frames_batch(frames, self.device)
     }
 
     /// The features of one frame, each in [-1, 1].

@@ -142,6 +142,20 @@ pub(crate) fn frame_tensor(frame: &CameraFrame) -> Result<Tensor> {
     Ok(Tensor::cat(&[rgb, depth], 0))
 }
 
+/// Frames as one [B, 4, S, S] batch on `device`, stored channels-last (see `channels_last`).
+pub(crate) fn frames_batch(frames: &[&CameraFrame], device: Device) -> Result<Tensor> {
+    let ts: Vec<Tensor> = frames.iter().map(|f| frame_tensor(f)).collect::<Result<_>>()?;
+    Ok(channels_last(&Tensor::stack(&ts, 0).to_device(device)))
+}
+
+/// The same [B, C, H, W] values stored channels-last (strides B: HWC, C: 1, H: WC, W: C).
+/// libtorch's CPU convolutions run on that layout without reordering: measured on one
+/// thread (`kisgmm bench key`), a KEY training step on 32 frames took 75 ms from the
+/// default layout.
+pub(crate) fn channels_last(x: &Tensor) -> Tensor {
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
 fn row_major_to_matrix(m: &[f64; 16]) -> Matrix4<f64> {
     Matrix4::from_row_slice(m)
 }
@@ -251,18 +265,13 @@ impl KeypointDetector {
         (back_project(&u, &v, &z, k), presence, u, v)
     }
 
-    fn batch(&self, frames: &[&CameraFrame]) -> Result<Tensor> {
-        let ts: Vec<Tensor> = frames.iter().map(|f| frame_tensor(f)).collect::<Result<_>>()?;
-        Ok(Tensor::stack(&ts, 0).to_device(self.device))
-    }
-
     /// Predicts the keypoint in each frame.
     pub fn predict(&self, frames: &[&CameraFrame]) -> Result<Vec<KeypointPrediction>> {
         let Some(first) = frames.first() else {
             return Ok(Vec::new());
         };
         let k = first.intrinsics;
-        let x = self.batch(frames)?;
+        let x = frames_batch(frames, self.device)?;
         let (p, presence, u, v) = tch::no_grad(|| self.predict_camera(&x, &k));
         let p: Vec<f32> = Vec::try_from(p.to_device(Device::Cpu).flatten(0, -1))?;
         let pr: Vec<f32> = Vec::try_from(presence.sigmoid().to_device(Device::Cpu))?;
@@ -384,7 +393,7 @@ impl KeypointDetector {
             targets.extend_from_slice(&[p.x as f32, p.y as f32, p.z as f32]);
             visible.push(if vis { 1.0f32 } else { 0.0 });
         }
-        let x = Tensor::stack(&xs, 0).to_device(self.device);
+        let x = channels_last(&Tensor::stack(&xs, 0).to_device(self.device));
         let n = samples.len() as i64;
         let target = Tensor::from_slice(&targets).view([n, 3]).to_device(self.device);
         let vis = Tensor::from_slice(&visible).to_device(self.device);
