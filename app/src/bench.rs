@@ -203,13 +203,22 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
 }
 
 fn bench_key(repeats: usize, json: bool) -> Result<()> {
+    use kisgmm_core::KeypointPrecision;
+    kisgmm_core::tch::set_num_threads(1);
+    for precision in [KeypointPrecision::F32, KeypointPrecision::Bf16] {
+        bench_key_precision(precision, repeats, json)?;
+    }
+    Ok(())
+}
+
+fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize, json: bool) -> Result<()> {
     use kisgmm_core::{CameraFrame, CameraIntrinsics, KeypointConfig, KeypointDetector, KeypointSample, tch};
-    tch::set_num_threads(1);
     // The drawer's augmentation (configs/drawer.toml), so the training step costs what it does
     // in the jobs.
     let cfg = KeypointConfig {
         color_jitter: 0.6,
         channel_shuffle_prob: 0.5,
+        precision,
         ..KeypointConfig::default()
     };
     let mut key = KeypointDetector::new(cfg, tch::Device::Cpu)?;
@@ -253,11 +262,13 @@ fn bench_key(repeats: usize, json: bool) -> Result<()> {
     };
     let train_aug = step_ms(true)?;
     let train_plain = step_ms(false)?;
+    let name = serde_json::to_value(precision)?;
     if json {
         println!(
             "{}",
             serde_json::json!({
                 "bench": "key",
+                "precision": name,
                 "key_infer_ms": infer,
                 "key_train_step_ms": train_aug,
                 "key_train_step_no_augment_ms": train_plain,
@@ -269,9 +280,9 @@ fn bench_key(repeats: usize, json: bool) -> Result<()> {
             })
         );
     } else {
-        println!("KEY inference, one 84x84 RGB-D frame, one thread: median {infer:.3} ms");
+        println!("KEY ({name}) inference, one 84x84 RGB-D frame, one thread: median {infer:.3} ms");
         println!(
-            "KEY training step, {BATCH} frames: median {train_aug:.2} ms augmented, {train_plain:.2} ms without augmentation"
+            "KEY ({name}) training step, {BATCH} frames: median {train_aug:.2} ms augmented, {train_plain:.2} ms without augmentation"
         );
     }
     Ok(())

@@ -51,6 +51,8 @@ pub struct KeypointConfig {
     /// Probability that a training image's RGB channels are also permuted at random, so a
     /// blue door in the source also looks like a red or green one.
     pub channel_shuffle_prob: f64,
+    /// The number format of the convolutional trunk (weights stay f32 either way).
+    pub precision: KeypointPrecision,
     pub seed: u64,
 }
 
@@ -68,9 +70,24 @@ impl Default for KeypointConfig {
             occlusion_prob: 0.5,
             color_jitter: 0.3,
             channel_shuffle_prob: 0.0,
+            precision: KeypointPrecision::F32,
             seed: 0,
         }
     }
+}
+
+/// The number format KEY's convolutions compute in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KeypointPrecision {
+    /// 32-bit floats throughout.
+    #[default]
+    F32,
+    /// The trunk's convolutions in bfloat16 on f32 copies of the weights (so the optimiser
+    /// keeps f32 weights); the heatmap head, soft-argmax, depth and losses stay f32. On CPUs
+    /// with AMX or AVX512-BF16 (oneDNN), libtorch runs them about twice as fast
+    /// (`kisgmm bench key`); elsewhere they are emulated and slower.
+    Bf16,
 }
 
 /// How KEY's confident predictions over an episode make one estimate of the point.
@@ -172,7 +189,8 @@ pub struct KeypointDetector {
     cfg: KeypointConfig,
     device: Device,
     vs: nn::VarStore,
-    trunk: nn::Sequential,
+    /// Convolutions (each followed by a ReLU) and their strides.
+    trunk: Vec<(nn::Conv2D, i64)>,
     heatmap: nn::Conv2D,
     presence: nn::Linear,
     opt: Adam,
@@ -192,7 +210,7 @@ impl KeypointDetector {
         let (vs, trunk, heatmap, presence) = crate::torch::with_torch_seed(cfg.seed, || {
             let vs = nn::VarStore::new(device);
             let p = vs.root();
-            let mut trunk = nn::seq();
+            let mut trunk = Vec::with_capacity(cfg.channels.len());
             let mut last = 4i64;
             for (i, &c) in cfg.channels.iter().enumerate() {
                 // The first two layers halve the resolution each: a stride-4 heatmap.
@@ -208,7 +226,7 @@ impl KeypointDetector {
                         ..Default::default()
                     },
                 );
-                trunk = trunk.add(conv).add_fn(|x| x.relu());
+                trunk.push((conv, stride));
                 last = c as i64;
             }
             let heatmap = nn::conv2d(&p / "heatmap", last, 1, 1, Default::default());
@@ -238,12 +256,33 @@ impl KeypointDetector {
         &self.vs
     }
 
+    /// The trunk's features [B, C, S/4, S/4] (f32) of images [B, 4, S, S].
+    fn features(&self, x: &Tensor) -> Tensor {
+        match self.cfg.precision {
+            KeypointPrecision::F32 => self
+                .trunk
+                .iter()
+                .fold(x.shallow_clone(), |h, (conv, _)| h.apply(conv).relu()),
+            KeypointPrecision::Bf16 => {
+                let bf = Kind::BFloat16;
+                self.trunk
+                    .iter()
+                    .fold(x.to_kind(bf), |h, (conv, stride)| {
+                        let bias = conv.bs.as_ref().map(|b| b.to_kind(bf));
+                        h.conv2d(&conv.ws.to_kind(bf), bias, [*stride, *stride], [1, 1], [1, 1], 1)
+                            .relu()
+                    })
+                    .to_kind(Kind::Float)
+            }
+        }
+    }
+
     /// Camera-frame points [B, 3], presence logits [B] and pixels u [B], v [B] for images
     /// [B, 4, S, S]. Presence sees the trunk's features pooled by mean and by max, and how far
     /// the soft-argmax lies from the image centre (a point the heatmap puts at the border is
     /// often just outside it).
     fn predict_camera(&self, x: &Tensor, k: &CameraIntrinsics) -> (Tensor, Tensor, Tensor, Tensor) {
-        let f = self.trunk.forward(x);
+        let f = self.features(x);
         let logits = self.heatmap.forward(&f).squeeze_dim(1);
         let (probs, u, v) = soft_argmax(&logits);
         let s = self.cfg.image_size as f64;
@@ -600,11 +639,65 @@ mod tests {
 
     #[test]
     fn key_loss_falls_on_a_fixed_batch() {
+        loss_falls_on_a_fixed_batch(KeypointPrecision::F32);
+    }
+
+    #[test]
+    fn key_loss_falls_on_a_fixed_batch_with_a_bf16_trunk() {
+        loss_falls_on_a_fixed_batch(KeypointPrecision::Bf16);
+    }
+
+    #[test]
+    fn a_bf16_trunk_predicts_what_the_f32_trunk_does_with_the_same_weights() {
+        let (frames, targets) = synthetic(16, 5);
+        let cfg = KeypointConfig {
+            channels: vec![16, 16, 16],
+            lr: 3e-3,
+            ..KeypointConfig::default()
+        };
+        let mut f32_key = KeypointDetector::new(cfg.clone(), Device::Cpu).unwrap();
+        let samples: Vec<KeypointSample> = frames
+            .iter()
+            .zip(&targets)
+            .map(|(frame, t)| KeypointSample {
+                frame,
+                target_in_world: *t,
+            })
+            .collect();
+        for _ in 0..100 {
+            f32_key.train_step(&samples, false).unwrap();
+        }
+        let mut bf16_key = KeypointDetector::new(
+            KeypointConfig {
+                precision: KeypointPrecision::Bf16,
+                ..cfg
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let saved: BTreeMap<String, Tensor> = f32_key.state_tensors("key").into_iter().collect();
+        bf16_key.load_state_tensors("key", &saved).unwrap();
+        let refs: Vec<&CameraFrame> = frames.iter().collect();
+        let (a, b) = (f32_key.predict(&refs).unwrap(), bf16_key.predict(&refs).unwrap());
+        for (a, b) in a.iter().zip(&b) {
+            let du = (a.uv_px[0] - b.uv_px[0]).hypot(a.uv_px[1] - b.uv_px[1]);
+            assert!(du < 0.5, "f32 {:?} against bf16 {:?}", a.uv_px, b.uv_px);
+            assert!(
+                (a.presence - b.presence).abs() < 0.05,
+                "presence {} against {}",
+                a.presence,
+                b.presence
+            );
+        }
+    }
+
+    fn loss_falls_on_a_fixed_batch(precision: KeypointPrecision) {
         let (frames, targets) = synthetic(16, 3);
         let mut key = KeypointDetector::new(
             KeypointConfig {
                 channels: vec![16, 16, 16],
                 lr: 3e-3,
+                precision,
                 ..KeypointConfig::default()
             },
             Device::Cpu,

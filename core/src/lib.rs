@@ -47,8 +47,8 @@ pub use fsio::{write_atomic, write_bytes_atomic};
 pub use gmm::{Components, EmConfig, Gmm, GmmFit, fit_gmm, fit_gmm_with_progress};
 pub use gmr::{Conditional, Gmr};
 pub use keypoint::{
-    KeypointAggregate, KeypointConfig, KeypointDetector, KeypointPrediction, KeypointSample, PseudoLabels,
-    back_project, depth_under, soft_argmax,
+    KeypointAggregate, KeypointConfig, KeypointDetector, KeypointPrecision, KeypointPrediction, KeypointSample,
+    PseudoLabels, back_project, depth_under, soft_argmax,
 };
 pub use npy::{
     Dtype, NpyArray, NpyData, read_npy, read_npy_matrix_f64, read_npz_file, write_npy, write_npy_matrix_f64,

@@ -274,8 +274,8 @@ impl Default for TargetRefineConfig {
         TargetRefineConfig {
             episodes: 200,
             eval_every: 50,
-            eval_trials: 30,
-            checkpoint_every: 10,
+            eval_trials: 50,
+            checkpoint_every: 50,
         }
     }
 }

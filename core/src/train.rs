@@ -946,7 +946,13 @@ impl TrainJob {
             || (s.key_error_m.is_some_and(|e| e <= self.cfg.key.best_max_error_m)
                 && s.key_presence_accuracy
                     .is_some_and(|a| a >= self.cfg.key.best_min_presence_accuracy));
-        if key_ready && self.state.best.is_none_or(|(_, b)| s.success_rate > b) {
+        // In a target scene a tie goes to the later checkpoint, which has refined for longer:
+        // 30 evaluation trials at 90-97% rarely tell two checkpoints apart, and the earlier
+        // rule (the first of equals) kept the unrefined episode-0 checkpoint in all three
+        // drawer-D seeds of the session-10 Table 1.
+        let later_wins_ties = self.state.target.is_some();
+        let better = |b: f64| s.success_rate > b || (later_wins_ties && s.success_rate == b);
+        if key_ready && self.state.best.is_none_or(|(_, b)| better(b)) {
             self.state.best = Some((self.state.episode, s.success_rate));
         }
         on_event(&TrainEvent::Evaluated(point.clone()));
