@@ -642,6 +642,7 @@ impl TrainJob {
                 source_checkpoint: source_checkpoint.to_path_buf(),
                 pseudo: PseudoLabels::new(PSEUDO_LABEL_WINDOW),
             });
+            job.perception.pseudo = Some(PseudoLabels::new(PSEUDO_LABEL_WINDOW));
             job.sync_mode();
         }
         Ok(job)
@@ -654,10 +655,10 @@ impl TrainJob {
     }
 
     /// The learning-time grounding of the mode the job is in: the ground truth in the source
-    /// scene, KEY (with pseudo-labels) in a target.
+    /// scene, KEY (with pseudo-labels) in a target. The live pseudo-labels are left alone:
+    /// they move on every successful episode, `state` only catches up at a checkpoint.
     fn sync_mode(&mut self) {
         let target = self.state.target.is_some();
-        self.perception.pseudo = self.state.target.as_ref().map(|t| t.pseudo.clone());
         self.perception.anchor_at_key = target;
         self.agent.set_ref_point_source(if target {
             RefPointSource::Demo
@@ -685,6 +686,7 @@ impl TrainJob {
             self.key_rng = r.restore();
         }
         self.state = ck.state;
+        self.perception.pseudo = self.state.target.as_ref().map(|t| t.pseudo.clone());
         self.sync_mode();
         Ok(())
     }

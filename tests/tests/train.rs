@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 use kisgmm_core::{
-    Components, DatasetWriter, DemoDataset, Method, ResetOptions, Skill, SkillFitConfig, TrainConfig, TrainJob,
+    Components, DatasetWriter, DemoDataset, Method, ResetOptions, Skill, SkillFitConfig, TargetEnv, TrainConfig,
+    TrainEvent, TrainJob, best_checkpoint,
 };
 use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, skill_gripper};
 
@@ -101,6 +102,64 @@ fn interrupted_then_resumed_run_matches_an_uninterrupted_one_and_checkpoints_res
     // The latest checkpoint restores identical actions in a new job.
     let d = TrainJob::resume(config(), s, gripper, &whole).unwrap();
     assert_eq!(probe_actions(&d), probe_actions(&a));
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// Regression (session 11's Table 1): every evaluation put the pseudo-labels back to the last
+/// checkpoint's, so with checkpoints only at evaluations a target job saved none. Its
+/// checkpoints then evaluated 20-25 points below the live job in drawer C (the first segment,
+/// before KEY is confident, fell back to the source's reference point, not the label).
+#[test]
+fn a_target_checkpoint_keeps_the_pseudo_labels_an_evaluation_saw() {
+    let root = scratch("pseudo");
+    let s = skill(&root);
+    let gripper = skill_gripper(SkillKind::Button);
+    // A source run long enough for KEY to find the button, so target episodes grounded at
+    // it succeed.
+    let mut cfg = config();
+    cfg.episodes = 12;
+    cfg.key.steps_per_episode = 25;
+    cfg.key.detector.presence_threshold = 0.0;
+    let source = root.join("source");
+    TrainJob::new(cfg.clone(), s.clone(), gripper, &source)
+        .unwrap()
+        .run(&mut env(), None, &mut |_| {})
+        .unwrap();
+    // Every prediction counts (threshold 0), so each successful episode adds a label.
+    cfg.episodes = 4;
+    cfg.eval_every = 2;
+    cfg.checkpoint_every = 2;
+    cfg.key.detector.presence_threshold = 0.0;
+    let target = root.join("target");
+    let ck = best_checkpoint(&source).unwrap();
+    let mut job = TrainJob::target(cfg.clone(), s.clone(), gripper, &ck, &target).unwrap();
+    let (mut env_b, _) = TargetEnv::new(env());
+    let mut successes = 0;
+    job.run(&mut env_b, None, &mut |e| {
+        if let TrainEvent::Episode { success: true, .. } = e {
+            successes += 1;
+        }
+    })
+    .unwrap();
+    assert!(
+        successes > 0,
+        "the button skill succeeded in none of the target episodes"
+    );
+    let saved = job.state().target.as_ref().unwrap().pseudo.clone();
+    assert!(
+        saved.label().is_some(),
+        "{successes} successful episodes, yet the checkpoint has no pseudo-label"
+    );
+
+    // A new job from the folder holds the same labels and evaluates as the live job did.
+    let mut again = TrainJob::target(cfg.clone(), s, gripper, &ck, &target).unwrap();
+    assert_eq!(again.state().target.as_ref().unwrap().pseudo, saved);
+    let live = job.state().curve.last().unwrap().success_rate;
+    let (mut env_c, _) = TargetEnv::new(env());
+    let reloaded = again
+        .evaluate(&mut env_c, cfg.eval_trials, cfg.eval_seed, &ResetOptions::default())
+        .unwrap();
+    assert_eq!(reloaded.success_rate, live);
     let _ = std::fs::remove_dir_all(&root);
 }
 
