@@ -22,6 +22,9 @@ use crate::error::{Error, Result};
 /// The heatmap is this many times coarser than the image.
 const STRIDE: i64 = 4;
 
+/// Padding of the trunk's 3x3 convolutions (their output keeps the input's size per stride).
+const TRUNK_PADDING: i64 = 1;
+
 /// Settings of the detector.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -223,7 +226,7 @@ impl KeypointDetector {
                     3,
                     nn::ConvConfig {
                         stride,
-                        padding: 1,
+                        padding: TRUNK_PADDING,
                         ..Default::default()
                     },
                 );
@@ -270,7 +273,8 @@ impl KeypointDetector {
                     .iter()
                     .fold(x.to_kind(bf), |h, (conv, stride)| {
                         let bias = conv.bs.as_ref().map(|b| b.to_kind(bf));
-                        h.conv2d(&conv.ws.to_kind(bf), bias, [*stride, *stride], [1, 1], [1, 1], 1)
+                        let pad = [TRUNK_PADDING, TRUNK_PADDING];
+                        h.conv2d(&conv.ws.to_kind(bf), bias, [*stride, *stride], pad, [1, 1], 1)
                             .relu()
                     })
                     .to_kind(Kind::Float)
@@ -657,14 +661,7 @@ mod tests {
             ..KeypointConfig::default()
         };
         let mut f32_key = KeypointDetector::new(cfg.clone(), Device::Cpu).unwrap();
-        let samples: Vec<KeypointSample> = frames
-            .iter()
-            .zip(&targets)
-            .map(|(frame, t)| KeypointSample {
-                frame,
-                target_in_world: *t,
-            })
-            .collect();
+        let samples = labelled(&frames, &targets);
         for _ in 0..100 {
             f32_key.train_step(&samples, false).unwrap();
         }
@@ -692,6 +689,18 @@ mod tests {
         }
     }
 
+    /// Each frame with its keypoint, as a training batch.
+    fn labelled<'a>(frames: &'a [CameraFrame], targets: &[[f64; 3]]) -> Vec<KeypointSample<'a>> {
+        frames
+            .iter()
+            .zip(targets)
+            .map(|(frame, t)| KeypointSample {
+                frame,
+                target_in_world: *t,
+            })
+            .collect()
+    }
+
     fn loss_falls_on_a_fixed_batch(precision: KeypointPrecision) {
         let (frames, targets) = synthetic(16, 3);
         let mut key = KeypointDetector::new(
@@ -704,14 +713,7 @@ mod tests {
             Device::Cpu,
         )
         .unwrap();
-        let samples: Vec<KeypointSample> = frames
-            .iter()
-            .zip(&targets)
-            .map(|(frame, t)| KeypointSample {
-                frame,
-                target_in_world: *t,
-            })
-            .collect();
+        let samples = labelled(&frames, &targets);
         let first = key.train_step(&samples, false).unwrap();
         let mut last = first;
         for _ in 0..150 {

@@ -642,7 +642,7 @@ impl TrainJob {
                 source_checkpoint: source_checkpoint.to_path_buf(),
                 pseudo: PseudoLabels::new(PSEUDO_LABEL_WINDOW),
             });
-            job.perception.pseudo = Some(PseudoLabels::new(PSEUDO_LABEL_WINDOW));
+            job.restore_pseudo_labels();
             job.sync_mode();
         }
         Ok(job)
@@ -652,6 +652,11 @@ impl TrainJob {
     /// evaluations (it is never used to learn or to act).
     pub fn set_ground_truth_probe(&mut self, probe: Option<GroundTruthProbe>) {
         self.perception.probe = probe;
+    }
+
+    /// The live pseudo-labels from `state` (at a load, or when a refinement starts).
+    fn restore_pseudo_labels(&mut self) {
+        self.perception.pseudo = self.state.target.as_ref().map(|t| t.pseudo.clone());
     }
 
     /// The learning-time grounding of the mode the job is in: the ground truth in the source
@@ -686,7 +691,7 @@ impl TrainJob {
             self.key_rng = r.restore();
         }
         self.state = ck.state;
-        self.perception.pseudo = self.state.target.as_ref().map(|t| t.pseudo.clone());
+        self.restore_pseudo_labels();
         self.sync_mode();
         Ok(())
     }
@@ -949,7 +954,7 @@ impl TrainJob {
                 && s.key_presence_accuracy
                     .is_some_and(|a| a >= self.cfg.key.best_min_presence_accuracy));
         // In a target scene a tie goes to the later checkpoint, which has refined for longer:
-        // 30 evaluation trials at 90-97% rarely tell two checkpoints apart, and the earlier
+        // 30-50 evaluation trials at 90-97% rarely tell two checkpoints apart, and the earlier
         // rule (the first of equals) kept the unrefined episode-0 checkpoint in all three
         // drawer-D seeds of the session-10 Table 1.
         let later_wins_ties = self.state.target.is_some();
