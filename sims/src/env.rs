@@ -1,13 +1,14 @@
 //! The simulated environment: a scene from a layout, the Panda under the shared Cartesian
 //! controller, 30 Hz control over 240 Hz physics, sparse success.
-use kisgmm_core::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use kisgmm_core::nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use kisgmm_core::{Action, CameraFrame, CameraIntrinsics, Env, GripperCommand, Observation, ResetOptions, StepResult};
-use kisgmm_robots::{CartesianVelocityController, ControllerConfig, JointVector, PandaModel, READY_POSE_RAD};
+use kisgmm_robots::{ARM_DOF, CartesianVelocityController, ControllerConfig, JointVector, PandaModel, READY_POSE_RAD};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::error::{Error, Result};
+use crate::expert::ScriptedExpert;
 use crate::layout::{Layout, SkillKind};
 use crate::render::{CameraModel, RenderState, render};
 use crate::scene::{PHYSICS_HZ, Placement, Scene};
@@ -19,6 +20,11 @@ pub const DOOR_SUCCESS_RAD: f64 = 0.5;
 const BASE_CLEARANCE_M: f64 = 0.15;
 /// Desk placements tried before a reset gives up.
 const MAX_PLACEMENTS: usize = 50;
+/// A displaced desk's task path is checked for reach every this far along it, to within these
+/// tolerances.
+const PATH_STEP_M: f64 = 0.02;
+const PATH_TOLERANCE_M: f64 = 0.001;
+const PATH_TOLERANCE_RAD: f64 = 0.05;
 
 fn diverged() -> Error {
     Error::Scene("the episode's physics diverged (non-finite joint positions); reset the env".into())
@@ -284,6 +290,45 @@ impl SimEnv {
         Err(last.map_or_else(|| Error::Scene("no start pose".into()), Error::from))
     }
 
+    /// Whether the TCP, held at `rot_in_base`, can follow the scripted expert's waypoints for
+    /// a reference point at `ref_point` from the joint positions `q0` at the start, each
+    /// `PATH_STEP_M` of the way solved from the last without a change of arm configuration
+    /// (the velocity controller cannot make one either) and clear of the joint limits by the
+    /// controller's margin.
+    fn task_path_reachable(
+        &self,
+        world_from_base: &Isometry3<f64>,
+        ref_point: Vector3<f64>,
+        q0: &JointVector,
+        rot_in_base: &UnitQuaternion<f64>,
+    ) -> bool {
+        // Within the limits less the controller's margin, which it never steps into.
+        let mut arm = self.model.clone();
+        let margin = self.cfg.controller.limit_margin_rad;
+        for i in 0..ARM_DOF {
+            arm.lower_rad[i] += margin;
+            arm.upper_rad[i] -= margin;
+        }
+        let base_from_world = world_from_base.inverse();
+        let expert = ScriptedExpert::new(self.cfg.skill, &self.cfg.layout, ref_point);
+        let mut q = *q0;
+        let mut from = self.model.base_from_tcp(q0).translation.vector;
+        for w in expert.waypoints() {
+            let to = base_from_world * Point3::from(*w);
+            let n = ((to.coords - from).norm() / PATH_STEP_M).ceil().max(1.0) as usize;
+            for k in 1..=n {
+                let p = from + (to.coords - from) * (k as f64 / n as f64);
+                let target = Isometry3::from_parts(Translation3::from(p), *rot_in_base);
+                match arm.inverse_kinematics(&target, &q, PATH_TOLERANCE_M, PATH_TOLERANCE_RAD) {
+                    Ok(next) => q = next,
+                    Err(_) => return false,
+                }
+            }
+            from = to.coords;
+        }
+        true
+    }
+
     /// Whether the desk, moved by `offset`, keeps `BASE_CLEARANCE_M` between its footprint
     /// and the robot's base.
     fn desk_clears_base(&self, offset: &Vector3<f64>) -> bool {
@@ -350,6 +395,18 @@ impl SimEnv {
                 }
             };
             match found {
+                // A desk displaced so far that the arm, from its start posture, cannot follow
+                // the task's path (the expert's waypoints: the button's top out of reach with
+                // the gripper pointing down, a door handle beyond the arm's reach) is displaced
+                // again: the study measures how a skill finds the displaced object, not where
+                // the arm ends.
+                Ok((q0, rot))
+                    if options.displacement.is_some()
+                        && placement_attempt < MAX_PLACEMENTS
+                        && !self.task_path_reachable(&probe.robot.world_from_base, ref_point, &q0, &rot) =>
+                {
+                    placement_attempt += 1
+                }
                 Ok((q0, rot)) => break (placement, ref_point, q0, rot),
                 Err(_) if options.displacement.is_some() && placement_attempt < MAX_PLACEMENTS => {
                     placement_attempt += 1

@@ -388,3 +388,21 @@ fn recording_into_a_dataset_twice_repeats_no_episode() {
     w.append(&demo).unwrap();
     assert_eq!((w.next_episode_seed(), first_episode_seed(&w, 3)), (None, 4));
 }
+
+/// Regression: a medium displacement whose start the arm reached could still put the button's
+/// top out of its reach with the gripper pointing down (joint 6 at its limit). Every model,
+/// ground truth included, failed there (13 of Table 2's 100 medium trials); such a desk is now
+/// displaced again. These seeds drew one before.
+#[test]
+fn a_displaced_button_stays_within_the_arms_reach() {
+    let mut e = env("A", SkillKind::Button);
+    let opts = ResetOptions {
+        displacement: kisgmm_core::Displacement::from_level("medium").unwrap(),
+        ..ResetOptions::default()
+    };
+    let failed: Vec<u64> = [5, 8, 9, 12, 16, 26, 31, 33]
+        .into_iter()
+        .filter(|&seed| record_demo(&mut e, seed, &opts).unwrap().is_none())
+        .collect();
+    assert!(failed.is_empty(), "the scripted expert failed on seeds {failed:?}");
+}
