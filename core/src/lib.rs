@@ -58,7 +58,7 @@ pub use plot::{Series, line_chart, line_chart_rgb, write_chart, write_png};
 pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
 pub use protocol::{
     CellResult, DemoConfig, ExperimentConfig, FIT_SELECTION_SEED, FitCandidate, JobConfig, Manifest, Model, Protocol,
-    ProtocolEvent, QuickProfile, TargetRefineConfig, Workbench, best_checkpoint, prepare_skill,
+    ProtocolEvent, QuickProfile, SkillPreparation, TargetRefineConfig, Workbench, best_checkpoint, prepare_skill,
 };
 pub use refine::GmmDeltaConfig;
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};

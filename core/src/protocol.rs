@@ -72,6 +72,31 @@ fn default_select_trials() -> usize {
 /// Seeds of the rollouts that choose among GMM fits (apart from every evaluation's).
 pub const FIT_SELECTION_SEED: u64 = 3_000_000;
 
+/// What [`prepare_skill`] spent in its scene, beside the skill in `skill-preparation.json`:
+/// the demos recorded and the rollouts that chose among GMM fits.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SkillPreparation {
+    pub episodes: usize,
+    pub wall_secs: f64,
+}
+
+const SKILL_PREPARATION: &str = "skill-preparation.json";
+
+impl SkillPreparation {
+    /// The record in a job folder (None where the skill was prepared before it was kept).
+    pub fn load(dir: &Path) -> Result<Option<SkillPreparation>> {
+        let path = dir.join(SKILL_PREPARATION);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| Error::invalid(&path, "skill preparation", e.to_string()))
+    }
+}
+
 /// One GMM fit tried by [`prepare_skill`], and its success in the selection rollouts.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitCandidate {
@@ -151,6 +176,7 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
     if skill_path.exists() {
         return Skill::load(&skill_path);
     }
+    let started = std::time::Instant::now();
     let demos = dir.join("demos");
     bench.record_demos(&cfg.scene, &cfg.skill, &cfg.demos, &demos)?;
     let data = DemoDataset::load(&demos)?;
@@ -198,6 +224,13 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
         best.map(|(s, _)| s)
             .ok_or_else(|| Error::arg("demos.fit_candidates", "no fit was made"))?
     };
+    let selection_rollouts = if n > 1 { n as usize * cfg.demos.select_trials } else { 0 };
+    let spent = SkillPreparation {
+        episodes: data.demos.len() + selection_rollouts,
+        wall_secs: started.elapsed().as_secs_f64(),
+    };
+    let text = serde_json::to_string_pretty(&spent).map_err(|e| Error::arg("skill preparation", e.to_string()))?;
+    crate::fsio::write_bytes_atomic(&dir.join(SKILL_PREPARATION), text.as_bytes())?;
     skill.save(&skill_path)?;
     Ok(skill)
 }
@@ -848,17 +881,28 @@ impl<'a> Protocol<'a> {
         Ok(Some(match kind {
             JobKind::Skill => return Ok(None),
             JobKind::Source(m) => self.source_job_config(skill, seed, *m, &self.cfg.source_scene)?,
-            JobKind::Scratch(scene) => self.source_job_config(skill, seed, Method::KisGmm, scene)?,
+            // Learning from scratch keeps the source's schedule but is evaluated like a
+            // refinement, so the two curves share their points.
+            JobKind::Scratch(scene) => {
+                let mut cfg = self.source_job_config(skill, seed, Method::KisGmm, scene)?;
+                self.target_cadence(&mut cfg);
+                cfg
+            }
             JobKind::Refine(scene) => {
                 let mut cfg = self.source_job_config(skill, seed, Method::KisGmm, scene)?;
-                let t = &self.cfg.target;
-                cfg.train.episodes = t.episodes;
-                cfg.train.eval_every = t.eval_every;
-                cfg.train.eval_trials = t.eval_trials;
-                cfg.train.checkpoint_every = t.checkpoint_every.min(t.eval_every).max(1);
+                cfg.train.episodes = self.cfg.target.episodes;
+                self.target_cadence(&mut cfg);
                 cfg
             }
         }))
+    }
+
+    /// The target scene's evaluations and checkpoints (`[target]`, as `--quick` shortens it).
+    fn target_cadence(&self, cfg: &mut JobConfig) {
+        let t = &self.cfg.target;
+        cfg.train.eval_every = t.eval_every;
+        cfg.train.eval_trials = t.eval_trials;
+        cfg.train.checkpoint_every = t.checkpoint_every.min(t.eval_every).max(1);
     }
 
     /// Builds (resuming) the job of `kind`, ready to run or evaluate.
@@ -1210,13 +1254,25 @@ impl<'a> Protocol<'a> {
     /// The learning curves of target refinement and of learning from scratch (Figure 2):
     /// success against episodes and against wall time, per skill, as PNG, SVG and CSV, plus
     /// the episodes each needed to first reach 90%.
+    ///
+    /// Learning from scratch spends episodes in the scene before it trains (its demos, the
+    /// rollouts that choose its GMM, its encoder's rollouts); the curves put its points after
+    /// them, and the table gives both counts. Its points from before its KEY detector is
+    /// accurate (the source's rule for a best checkpoint) are left out: there the skill
+    /// rides on its demos' reference point, which in its own scene is the ground truth.
     pub fn write_curves(&self) -> Result<()> {
         if self.cfg.curves.is_empty() {
             return Ok(());
         }
-        let mut csv = String::from("skill,seed,scene,run,episode,wall_secs,success_rate\n");
+        let mut csv = String::from("skill,seed,scene,run,episode,episodes_in_scene,wall_secs,success_rate,key_ready\n");
         let mut md = String::from(
-            "# Refinement vs learning from scratch\n\nFirst evaluated episode at >= 90% success (none: never).\n\n| skill | seed | scene | refine | scratch |\n|---|---|---|---|---|\n",
+            "# Refinement vs learning from scratch\n\n\
+             First evaluated episode at >= 90% success (none: never). Learning from scratch \
+             counts its training episodes, then every episode it spent in the scene: its \
+             demos, the rollouts choosing its GMM and its encoder's rollouts come first. \
+             Its points before its KEY detector is accurate do not count (the skill is then \
+             grounded at its demos' reference point, its own scene's ground truth).\n\n\
+             | skill | seed | scene | refine | scratch | scratch, all episodes in the scene |\n|---|---|---|---|---|---|\n",
         );
         for skill in &self.cfg.skills {
             let (mut by_episode, mut by_time) = (Vec::new(), Vec::new());
@@ -1227,32 +1283,56 @@ impl<'a> Protocol<'a> {
                         ("refine", JobKind::Refine(scene.clone())),
                         ("scratch", JobKind::Scratch(scene.clone())),
                     ] {
-                        let curve = read_curve(&self.job_dir(skill, seed, &kind))?;
+                        let dir = self.job_dir(skill, seed, &kind);
+                        let (lead_episodes, lead_secs) = match kind {
+                            JobKind::Scratch(_) => {
+                                let prep = SkillPreparation::load(&dir)?;
+                                let encoder = self
+                                    .job_config(skill, seed, &kind)?
+                                    .map_or(0, |c| c.train.episodes_before_training());
+                                (
+                                    prep.map_or(0, |p| p.episodes) + encoder,
+                                    prep.map_or(0.0, |p| p.wall_secs),
+                                )
+                            }
+                            _ => (0, 0.0),
+                        };
+                        let curve = read_curve(&dir)?;
                         for p in &curve {
                             csv.push_str(&format!(
-                                "{skill},{seed},{scene},{run},{},{:.2},{:.4}\n",
-                                p.episode, p.wall_secs, p.success_rate
+                                "{skill},{seed},{scene},{run},{},{},{:.2},{:.4},{}\n",
+                                p.episode,
+                                p.episode + lead_episodes,
+                                p.wall_secs + lead_secs,
+                                p.success_rate,
+                                p.key_ready
                             ));
                         }
-                        reached.push(
-                            curve
-                                .iter()
-                                .find(|p| p.success_rate >= 0.9)
-                                .map_or("none".to_string(), |p| p.episode.to_string()),
-                        );
+                        let counted: Vec<&CurvePoint> = curve.iter().filter(|p| p.key_ready).collect();
+                        let first = counted.iter().find(|p| p.success_rate >= 0.9);
+                        reached.push(first.map_or("none".to_string(), |p| p.episode.to_string()));
+                        if run == "scratch" {
+                            reached.push(first.map_or("none".to_string(), |p| (p.episode + lead_episodes).to_string()));
+                        }
                         let name = format!("{run} in {scene}, seed {seed}");
                         by_episode.push(Series {
                             name: name.clone(),
-                            points: curve.iter().map(|p| (p.episode as f64, p.success_rate)).collect(),
+                            points: counted
+                                .iter()
+                                .map(|p| ((p.episode + lead_episodes) as f64, p.success_rate))
+                                .collect(),
                         });
                         by_time.push(Series {
                             name,
-                            points: curve.iter().map(|p| (p.wall_secs, p.success_rate)).collect(),
+                            points: counted
+                                .iter()
+                                .map(|p| (p.wall_secs + lead_secs, p.success_rate))
+                                .collect(),
                         });
                     }
                     md.push_str(&format!(
-                        "| {skill} | {seed} | {scene} | {} | {} |\n",
-                        reached[0], reached[1]
+                        "| {skill} | {seed} | {scene} | {} | {} | {} |\n",
+                        reached[0], reached[1], reached[2]
                     ));
                 }
             }
@@ -1261,7 +1341,7 @@ impl<'a> Protocol<'a> {
                 &self.out,
                 &format!("curves-{skill}-episodes"),
                 &title,
-                "episodes",
+                "episodes in the scene",
                 "success rate",
                 &by_episode,
             )?;
@@ -1269,7 +1349,7 @@ impl<'a> Protocol<'a> {
                 &self.out,
                 &format!("curves-{skill}-time"),
                 &title,
-                "wall time (s)",
+                "wall time in the scene (s)",
                 "success rate",
                 &by_time,
             )?;

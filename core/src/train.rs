@@ -178,6 +178,11 @@ impl TrainConfig {
     fn needs_frames(&self) -> bool {
         self.image_features || self.uses_key()
     }
+
+    /// Episodes a new job rolls out before its first training episode (the encoder's).
+    pub fn episodes_before_training(&self) -> usize {
+        if self.needs_frames() { self.encoder_episodes } else { 0 }
+    }
 }
 
 /// One evaluation of the learning curve.
@@ -198,6 +203,15 @@ pub struct CurvePoint {
     /// Mean 3-D error (m) of the running average that grounds a KEY-grounded skill.
     #[serde(default)]
     pub key_anchor_error_m: Option<f64>,
+    /// Whether the point could be the job's best: in a source scene a KEY-grounded skill
+    /// counts only once its detector is accurate (before, it rides on the demos' reference
+    /// point); always true in a target scene and without KEY.
+    #[serde(default = "yes")]
+    pub key_ready: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Progress of a job.
@@ -929,6 +943,15 @@ impl TrainJob {
         on_event: &mut dyn FnMut(&TrainEvent),
     ) -> Result<()> {
         let s = self.evaluate(env, self.cfg.eval_trials, self.cfg.eval_seed, options)?;
+        // In the source scene a KEY-grounded skill is only kept as best once its detector
+        // is accurate on the evaluation frames (else an untrained detector that never clears
+        // the presence threshold rides on the demos' reference point). In a target scene the
+        // choice rests on success alone: its ground truth is not the job's to use.
+        let key_ready = !self.cfg.uses_key()
+            || self.state.target.is_some()
+            || (s.key_error_m.is_some_and(|e| e <= self.cfg.key.best_max_error_m)
+                && s.key_presence_accuracy
+                    .is_some_and(|a| a >= self.cfg.key.best_min_presence_accuracy));
         let recent = &self.state.recent_successes;
         let point = CurvePoint {
             episode: self.state.episode,
@@ -942,17 +965,9 @@ impl TrainJob {
             key_error_m: s.key_error_m,
             key_presence_accuracy: s.key_presence_accuracy,
             key_anchor_error_m: s.key_anchor_error_m,
+            key_ready,
         };
         self.state.recent_successes.clear();
-        // In the source scene a KEY-grounded skill is only kept as best once its detector
-        // is accurate on the evaluation frames (else an untrained detector that never clears
-        // the presence threshold rides on the demos' reference point). In a target scene the
-        // choice rests on success alone: its ground truth is not the job's to use.
-        let key_ready = !self.cfg.uses_key()
-            || self.state.target.is_some()
-            || (s.key_error_m.is_some_and(|e| e <= self.cfg.key.best_max_error_m)
-                && s.key_presence_accuracy
-                    .is_some_and(|a| a >= self.cfg.key.best_min_presence_accuracy));
         // In a target scene a tie goes to the later checkpoint, which has refined for longer:
         // 30-50 evaluation trials at 90-97% rarely tell two checkpoints apart, and the earlier
         // rule (the first of equals) kept the unrefined episode-0 checkpoint in all three

@@ -129,7 +129,7 @@ source_configs = "configs"
 
 [target]
 episodes = 2
-eval_every = 2
+eval_every = 1
 eval_trials = 2
 checkpoint_every = 1
 "#,
@@ -242,6 +242,23 @@ fn the_runner_resumes_a_half_finished_experiment_to_the_same_table() {
     .unwrap();
     assert_eq!(state.episode, 2);
     assert!(state.target.is_some());
+    // Learning from scratch is evaluated on the target's cadence (every episode, not the
+    // source's every 2), and its curve comes after the episodes it spent in B before
+    // training: 3 demos (one fit, no selection rollouts) and 1 encoder rollout.
+    let prep = kisgmm_core::SkillPreparation::load(&whole.join("work/button/seed-0/scratch-B"))
+        .unwrap()
+        .expect("the scratch job records what preparing its skill cost");
+    assert_eq!(prep.episodes, 3);
+    let curves = read(&whole.join("curves.csv"));
+    let scratch: Vec<(usize, usize)> = curves
+        .lines()
+        .filter(|l| l.contains(",scratch,"))
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[4].parse().unwrap(), f[5].parse().unwrap())
+        })
+        .collect();
+    assert_eq!(scratch, vec![(0, 4), (1, 5), (2, 6), (3, 7), (4, 8)], "{curves}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
