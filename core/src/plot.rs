@@ -1,4 +1,5 @@
-//! Minimal line charts for learning curves and trajectories: SVG with labels, and a PNG raster.
+//! Minimal line charts for learning curves and trajectories: SVG, and a PNG raster with the
+//! same title, labels and legend in an 8x8 bitmap font.
 use std::fmt::Write;
 use std::path::Path;
 
@@ -175,6 +176,45 @@ mod tests {
     use super::*;
 
     #[test]
+    fn png_text_is_drawn_left_to_right_with_the_glyphs_upright() {
+        let mut c = Canvas::new(16, 8);
+        c.text(0, 0, "A", [0, 0, 0], false);
+        // The font's 'A' is 0x0C over 0x1E over 0x33: its apex two pixels in, its legs apart.
+        let dark = |c: &Canvas, x: usize, y: usize| c.rgb[(y * 16 + x) * 3] == 0;
+        assert!(dark(&c, 2, 0) && dark(&c, 3, 0) && !dark(&c, 0, 0) && !dark(&c, 1, 0));
+        assert!(dark(&c, 0, 2) && dark(&c, 1, 2) && dark(&c, 4, 2) && dark(&c, 5, 2));
+        assert!((8..16).all(|x| (0..8).all(|y| !dark(&c, x, y))));
+    }
+
+    #[test]
+    fn the_png_chart_carries_its_title_axis_labels_and_legend() {
+        let s = vec![Series {
+            name: "refine in B".into(),
+            points: vec![(0.0, 0.1), (50.0, 0.9)],
+        }];
+        let (w, h) = (400, 240);
+        let full = line_chart_rgb("success", "episodes", "rate", &s, w, h);
+        let bare = line_chart_rgb("", "", "", &s, w, h);
+        let dark = |img: &[u8], xs: std::ops::Range<usize>, ys: std::ops::Range<usize>| {
+            ys.flat_map(|y| xs.clone().map(move |x| (x, y)))
+                .filter(|&(x, y)| img[(y * w + x) * 3..(y * w + x) * 3 + 3].iter().all(|&v| v < 100))
+                .count()
+        };
+        // Title band, x label under the tick labels, y label at the left edge.
+        for (what, xs, ys) in [
+            ("title", 0..w, 0..26),
+            ("x label", 0..w, h - 16..h),
+            ("y label", 0..20, 0..h),
+        ] {
+            assert!(dark(&full, xs.clone(), ys.clone()) > 20, "{what} missing");
+            assert_eq!(dark(&bare, xs, ys), 0, "{what} without text");
+        }
+        // Tick labels left of the plot, the legend's name right of it.
+        assert!(dark(&bare, 20..60, 26..h - 42) > 20);
+        assert!(dark(&bare, w - 110..w, 26..50) > 20);
+    }
+
+    #[test]
     fn chart_has_every_series_and_round_ticks() {
         let svg = line_chart(
             "t",
@@ -206,11 +246,79 @@ mod tests {
     }
 }
 
-/// The series as an RGB raster (width x height) for a PNG: grid at round ticks, one
-/// coloured polyline per series in the SVG chart's colours (labels live in the SVG).
-pub fn line_chart_rgb(series: &[Series], width: usize, height: usize) -> Vec<u8> {
-    let mut img = vec![255u8; width * height * 3];
-    let (ml, mr, mt, mb) = (40.0, 20.0, 20.0, 30.0);
+/// Glyph cell of the PNG charts' bitmap font (pixels).
+const GLYPH_PX: i64 = 8;
+
+/// An RGB raster being drawn on; pixels outside it are dropped.
+struct Canvas {
+    width: usize,
+    height: usize,
+    rgb: Vec<u8>,
+}
+
+impl Canvas {
+    fn new(width: usize, height: usize) -> Canvas {
+        Canvas {
+            width,
+            height,
+            rgb: vec![255u8; width * height * 3],
+        }
+    }
+
+    fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
+        if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {
+            let i = (y as usize * self.width + x as usize) * 3;
+            self.rgb[i..i + 3].copy_from_slice(&c);
+        }
+    }
+
+    /// `text` in the 8x8 font (ASCII; anything else as `?`) from its top-left corner at
+    /// (x, y), left to right, or bottom to top when `upward` (a y-axis label).
+    fn text(&mut self, x: i64, y: i64, text: &str, c: [u8; 3], upward: bool) {
+        for (k, ch) in text.chars().enumerate() {
+            let code = if ch.is_ascii() { ch as usize } else { '?' as usize };
+            let glyph = font8x8::legacy::BASIC_LEGACY[code];
+            let k = k as i64 * GLYPH_PX;
+            for (row, bits) in glyph.iter().enumerate() {
+                for col in 0..8 {
+                    if bits & (1 << col) != 0 {
+                        let (r, col) = (row as i64, col as i64);
+                        if upward {
+                            self.put(x + r, y - k - col, c);
+                        } else {
+                            self.put(x + k + col, y + r, c);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Pixel width of `text` in the PNG charts' font.
+fn text_px(text: &str) -> i64 {
+    text.chars().count() as i64 * GLYPH_PX
+}
+
+/// The chart as an RGB raster (width x height) for a PNG: the SVG chart's title, axis labels,
+/// tick labels, grid at round ticks, one coloured polyline per series in its colours, and
+/// the legend, in an 8x8 bitmap font.
+pub fn line_chart_rgb(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    width: usize,
+    height: usize,
+) -> Vec<u8> {
+    let mut img = Canvas::new(width, height);
+    let legend_px = series.iter().map(|s| text_px(&s.name)).max().unwrap_or(0);
+    let legend_w = if series.is_empty() {
+        0.0
+    } else {
+        (legend_px + 40) as f64
+    };
+    let (ml, mr, mt, mb) = (64.0, 14.0 + legend_w, 30.0, 42.0);
     let pts: Vec<(f64, f64)> = series
         .iter()
         .flat_map(|s| s.points.iter().copied())
@@ -223,41 +331,49 @@ pub fn line_chart_rgb(series: &[Series], width: usize, height: usize) -> Vec<u8>
     if !x0.is_finite() {
         (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
     }
+    // A flat series sits mid-axis.
     if x1 - x0 < 1e-9 {
-        x1 = x0 + 1.0;
+        (x0, x1) = (x0 - 0.5, x1 + 0.5);
     }
     if y1 - y0 < 1e-9 {
-        y1 = y0 + 1.0;
+        (y0, y1) = (y0 - 0.5, y1 + 0.5);
     }
-    let (pw, ph) = (width as f64 - ml - mr, height as f64 - mt - mb);
+    let (pw, ph) = ((width as f64 - ml - mr).max(1.0), (height as f64 - mt - mb).max(1.0));
     let sx = |x: f64| ml + (x - x0) / (x1 - x0) * pw;
     let sy = |y: f64| mt + ph - (y - y0) / (y1 - y0) * ph;
-    let put = |img: &mut Vec<u8>, x: i64, y: i64, c: [u8; 3]| {
-        if x >= 0 && y >= 0 && (x as usize) < width && (y as usize) < height {
-            let i = (y as usize * width + x as usize) * 3;
-            img[i..i + 3].copy_from_slice(&c);
-        }
-    };
-    let grey = [220, 220, 220];
+    let (grey, black, ink) = ([220, 220, 220], [0, 0, 0], [40, 40, 40]);
+    let (plot_left, plot_bottom) = (ml as i64, (mt + ph) as i64);
     for t in ticks(x0, x1) {
         let x = sx(t).round() as i64;
-        for y in mt as i64..(mt + ph) as i64 {
-            put(&mut img, x, y, grey);
+        for y in mt as i64..plot_bottom {
+            img.put(x, y, grey);
         }
+        let label = fmt_tick(t);
+        img.text(x - text_px(&label) / 2, plot_bottom + 5, &label, ink, false);
     }
     for t in ticks(y0, y1) {
         let y = sy(t).round() as i64;
-        for x in ml as i64..(ml + pw) as i64 {
-            put(&mut img, x, y, grey);
+        for x in plot_left..(ml + pw) as i64 {
+            img.put(x, y, grey);
         }
+        let label = fmt_tick(t);
+        img.text(plot_left - 5 - text_px(&label), y - GLYPH_PX / 2, &label, ink, false);
     }
-    let black = [0, 0, 0];
-    for x in ml as i64..=(ml + pw) as i64 {
-        put(&mut img, x, (mt + ph) as i64, black);
+    for x in plot_left..=(ml + pw) as i64 {
+        img.put(x, plot_bottom, black);
     }
-    for y in mt as i64..=(mt + ph) as i64 {
-        put(&mut img, ml as i64, y, black);
+    for y in mt as i64..=plot_bottom {
+        img.put(plot_left, y, black);
     }
+    img.text((ml + pw / 2.0) as i64 - text_px(title) / 2, 10, title, black, false);
+    img.text(
+        (ml + pw / 2.0) as i64 - text_px(x_label) / 2,
+        height as i64 - 8 - GLYPH_PX,
+        x_label,
+        ink,
+        false,
+    );
+    img.text(8, (mt + ph / 2.0) as i64 + text_px(y_label) / 2, y_label, ink, true);
     for (si, s) in series.iter().enumerate() {
         let hex = COLORS[si % COLORS.len()];
         let c = |i: usize| u8::from_str_radix(&hex[i..i + 2], 16).unwrap_or(0);
@@ -275,19 +391,26 @@ pub fn line_chart_rgb(series: &[Series], width: usize, height: usize) -> Vec<u8>
                 let f = k as f64 / n as f64;
                 let (x, y) = ((ax + (bx - ax) * f).round() as i64, (ay + (by - ay) * f).round() as i64);
                 for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    put(&mut img, x + dx, y + dy, colour);
+                    img.put(x + dx, y + dy, colour);
                 }
             }
         }
         for &(x, y) in &p {
             for dx in -2..=2 {
                 for dy in -2..=2 {
-                    put(&mut img, sx(x).round() as i64 + dx, sy(y).round() as i64 + dy, colour);
+                    img.put(sx(x).round() as i64 + dx, sy(y).round() as i64 + dy, colour);
                 }
             }
         }
+        let (lx, ly) = ((ml + pw) as i64 + 12, mt as i64 + 4 + 16 * si as i64);
+        for dx in 0..20 {
+            for dy in 3..6 {
+                img.put(lx + dx, ly + dy, colour);
+            }
+        }
+        img.text(lx + 26, ly, &s.name, ink, false);
     }
-    img
+    img.rgb
 }
 
 /// Writes an RGB image as a PNG file, atomically.
@@ -303,15 +426,16 @@ pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()>
     Ok(())
 }
 
-/// Writes a chart as `<stem>.svg` (titled, labelled) and `<stem>.png` (640 x 400) in `dir`.
+/// Writes a chart as `<stem>.svg` and `<stem>.png` (800 x 480), both titled and labelled, in
+/// `dir`.
 pub fn write_chart(dir: &Path, stem: &str, title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<()> {
     let svg = line_chart(title, x_label, y_label, series, false);
     crate::fsio::write_bytes_atomic(&dir.join(format!("{stem}.svg")), svg.as_bytes())?;
-    let (w, h) = (640, 400);
+    let (w, h) = (800, 480);
     write_png(
         &dir.join(format!("{stem}.png")),
         w as u32,
         h as u32,
-        &line_chart_rgb(series, w, h),
+        &line_chart_rgb(title, x_label, y_label, series, w, h),
     )
 }
