@@ -3,7 +3,7 @@
 //! libtorch_cuda linked (when the install has it) so CUDA is used where a GPU is present.
 use std::path::PathBuf;
 
-fn main() {
+pub fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     let Some(libtorch) = std::env::var_os("LIBTORCH") else {
         return;

@@ -68,6 +68,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         kisgmm_core::tch::set_num_threads(1);
     }
     protocol.git_commit = crate::run_info::git_commit();
+    protocol.binary_commit = crate::run_info::BUILD_COMMIT.into();
     protocol.machine = machine();
     let bar = indicatif::ProgressBar::new(0).with_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} stages [{elapsed}] {msg}")

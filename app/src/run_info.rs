@@ -4,6 +4,9 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
+/// The git commit the binary was built from (uncommitted changes at build time not seen).
+pub const BUILD_COMMIT: &str = env!("KISGMM_BUILD_COMMIT");
+
 /// The git commit of the checkout the binary runs in, with `-dirty` if it has changes.
 pub fn git_commit() -> String {
     let run = |args: &[&str]| {
@@ -27,6 +30,7 @@ pub fn git_commit() -> String {
 struct RunRecord<'a, C: Serialize, S: Serialize> {
     command: Vec<String>,
     git_commit: String,
+    binary_commit: &'static str,
     kisgmm_version: &'static str,
     started_unix_secs: u64,
     config: &'a C,
@@ -38,6 +42,7 @@ pub fn write_run_record<C: Serialize, S: Serialize>(dir: &Path, config: &C, summ
     let record = RunRecord {
         command: std::env::args().collect(),
         git_commit: git_commit(),
+        binary_commit: BUILD_COMMIT,
         kisgmm_version: env!("CARGO_PKG_VERSION"),
         started_unix_secs: std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)

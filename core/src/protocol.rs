@@ -593,7 +593,11 @@ fn next_stage(
 pub struct Manifest {
     pub experiment: String,
     pub quick: bool,
+    /// The checkout's commit when the run started (`-dirty` with changes), and the commit the
+    /// binary was built from: where they differ, the binary ran older or newer code.
     pub git_commit: String,
+    #[serde(default)]
+    pub binary_commit: String,
     pub machine: String,
     pub seeds: Vec<u64>,
     pub eval_seed: u64,
@@ -618,6 +622,7 @@ pub struct Protocol<'a> {
     workers: usize,
     /// The caller's description of the machine and the code, for the manifest.
     pub git_commit: String,
+    pub binary_commit: String,
     pub machine: String,
 }
 
@@ -633,6 +638,7 @@ impl<'a> Protocol<'a> {
             work: out.join("work"),
             workers: 1,
             git_commit: String::new(),
+            binary_commit: String::new(),
             machine: String::new(),
         }
     }
@@ -1088,6 +1094,7 @@ impl<'a> Protocol<'a> {
         manifest.experiment = self.cfg.name.clone();
         manifest.quick = self.quick;
         manifest.git_commit = self.git_commit.clone();
+        manifest.binary_commit = self.binary_commit.clone();
         manifest.machine = self.machine.clone();
         manifest.seeds = self.cfg.seeds.clone();
         manifest.eval_seed = self.cfg.eval_seed;

@@ -680,7 +680,6 @@ mod tests {
                 // Marching along the ray in 0.2 mm steps: outside before the entry, inside
                 // just after it, never inside on a miss.
                 let step = 2e-4 / d.length();
-                let entry = ours.map_or(3.0, |(t, _, _)| t);
                 let first_inside = (0..(3.0 / step) as usize)
                     .map(|i| i as f32 * step)
                     .find(|t| inside(*solid, o + d * *t));
