@@ -84,7 +84,7 @@ pub struct SkillPreparation {
 const SKILL_PREPARATION: &str = "skill-preparation.json";
 
 impl SkillPreparation {
-    /// The record in a job folder (None where the skill was prepared before it was kept).
+    /// The record in a job folder (None where the skill was prepared before such records).
     pub fn load(dir: &Path) -> Result<Option<SkillPreparation>> {
         let path = dir.join(SKILL_PREPARATION);
         if !path.exists() {
@@ -1291,18 +1291,18 @@ impl<'a> Protocol<'a> {
                         ("scratch", JobKind::Scratch(scene.clone())),
                     ] {
                         let dir = self.job_dir(skill, seed, &kind);
-                        let (lead_episodes, lead_secs) = match kind {
-                            JobKind::Scratch(_) => {
-                                let prep = SkillPreparation::load(&dir)?;
-                                let encoder = self
-                                    .job_config(skill, seed, &kind)?
-                                    .map_or(0, |c| c.train.episodes_before_training());
-                                (
-                                    prep.map_or(0, |p| p.episodes) + encoder,
-                                    prep.map_or(0.0, |p| p.wall_secs),
-                                )
-                            }
-                            _ => (0, 0.0),
+                        let scratch = matches!(kind, JobKind::Scratch(_));
+                        let prep = if scratch { SkillPreparation::load(&dir)? } else { None };
+                        let (lead_episodes, lead_secs) = if scratch {
+                            let encoder = self
+                                .job_config(skill, seed, &kind)?
+                                .map_or(0, |c| c.train.episodes_before_training());
+                            (
+                                prep.map_or(0, |p| p.episodes) + encoder,
+                                prep.map_or(0.0, |p| p.wall_secs),
+                            )
+                        } else {
+                            (0, 0.0)
                         };
                         let curve = read_curve(&dir)?;
                         for p in &curve {
@@ -1318,8 +1318,13 @@ impl<'a> Protocol<'a> {
                         let counted: Vec<&CurvePoint> = curve.iter().filter(|p| p.key_ready).collect();
                         let first = counted.iter().find(|p| p.success_rate >= 0.9);
                         reached.push(first.map_or("none".to_string(), |p| p.episode.to_string()));
-                        if run == "scratch" {
-                            reached.push(first.map_or("none".to_string(), |p| (p.episode + lead_episodes).to_string()));
+                        if scratch {
+                            let all = first.map_or("none".to_string(), |p| (p.episode + lead_episodes).to_string());
+                            reached.push(if prep.is_none() {
+                                format!("{all} (demos and fit selection not recorded)")
+                            } else {
+                                all
+                            });
                         }
                         let name = format!("{run} in {scene}, seed {seed}");
                         by_episode.push(Series {
