@@ -20,13 +20,14 @@ fn main() {
     torch_rpath::main();
     let commit = git(&["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into());
     println!("cargo:rustc-env=KISGMM_BUILD_COMMIT={commit}");
-    // Built again after a commit or a checkout: HEAD, the branch it names, the packed refs.
+    // Built again after a commit or a checkout: HEAD, the branch it names, the packed refs
+    // (those that exist: cargo reruns a script that names a missing file on every build).
     if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
         let dir = Path::new(&dir);
-        println!("cargo:rerun-if-changed={}", dir.join("HEAD").display());
-        println!("cargo:rerun-if-changed={}", dir.join("packed-refs").display());
-        if let Some(branch) = git(&["symbolic-ref", "-q", "HEAD"]) {
-            println!("cargo:rerun-if-changed={}", dir.join(branch).display());
+        let branch = git(&["symbolic-ref", "-q", "HEAD"]);
+        let watched = [Some("HEAD".to_string()), Some("packed-refs".into()), branch];
+        for path in watched.iter().flatten().map(|p| dir.join(p)).filter(|p| p.exists()) {
+            println!("cargo:rerun-if-changed={}", path.display());
         }
     }
     println!("cargo:rerun-if-changed=build.rs");
