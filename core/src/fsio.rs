@@ -49,6 +49,12 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |w| w.write_all(bytes))
 }
 
+/// Writes `value` to `path` atomically as pretty JSON; `what` names it in the error.
+pub(crate) fn write_json_atomic<T: serde::Serialize>(path: &Path, what: &'static str, value: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::arg(what, e.to_string()))?;
+    write_bytes_atomic(path, text.as_bytes())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

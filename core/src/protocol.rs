@@ -219,8 +219,7 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
                 best = Some((skill, rate));
             }
         }
-        let text = serde_json::to_string_pretty(&tried).map_err(|e| Error::arg("fit selection", e.to_string()))?;
-        crate::fsio::write_bytes_atomic(&dir.join("skill-selection.json"), text.as_bytes())?;
+        crate::fsio::write_json_atomic(&dir.join("skill-selection.json"), "fit selection", &tried)?;
         best.map(|(s, _)| s)
             .ok_or_else(|| Error::arg("demos.fit_candidates", "no fit was made"))?
     };
@@ -229,8 +228,7 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
         episodes: data.demos.len() + selection_rollouts,
         wall_secs: started.elapsed().as_secs_f64(),
     };
-    let text = serde_json::to_string_pretty(&spent).map_err(|e| Error::arg("skill preparation", e.to_string()))?;
-    crate::fsio::write_bytes_atomic(&dir.join(SKILL_PREPARATION), text.as_bytes())?;
+    crate::fsio::write_json_atomic(&dir.join(SKILL_PREPARATION), "skill preparation", &spent)?;
     skill.save(&skill_path)?;
     Ok(skill)
 }
@@ -1101,8 +1099,7 @@ impl<'a> Protocol<'a> {
         manifest.last_run_secs = secs;
         manifest.total_secs += secs;
         manifest.runs += 1;
-        let text = serde_json::to_string_pretty(&manifest).map_err(|e| Error::arg("manifest", e.to_string()))?;
-        crate::fsio::write_bytes_atomic(&manifest_path, text.as_bytes())?;
+        crate::fsio::write_json_atomic(&manifest_path, "manifest", &manifest)?;
         result?;
         self.write_tables()?;
         self.write_curves()?;
@@ -1168,8 +1165,7 @@ impl<'a> Protocol<'a> {
                 if let Some(parent) = path.parent() {
                     std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
                 }
-                let text = serde_json::to_string_pretty(&c).map_err(|e| Error::arg("cell", e.to_string()))?;
-                crate::fsio::write_bytes_atomic(&path, text.as_bytes())?;
+                crate::fsio::write_json_atomic(&path, "cell", &c)?;
                 send(Ok(ProtocolEvent::Cell(c)));
             }
         }

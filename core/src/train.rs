@@ -782,7 +782,7 @@ impl TrainJob {
             store_labels: self.perception.key.is_some(),
             label_until_step: self.cfg.key.observe_until_step,
         };
-        for e in 0..self.cfg.encoder_episodes {
+        for e in 0..self.cfg.episodes_before_training() {
             let seed = train_seed(&self.cfg, usize::MAX - e);
             self.agent.run_episode(env, seed, &options, false, &mut collector)?;
         }
