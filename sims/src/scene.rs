@@ -90,6 +90,15 @@ impl Scene {
         // four do (measured: the same GMM success rates), at half the multibody solver's cost;
         // one iteration lets the gripper slip off the door handle in scene D.
         world.integration_parameters.num_solver_iterations = SOLVER_ITERATIONS;
+        // Every contact pair is recomputed every step. With rapier's contact recycling (on by
+        // default) a pair whose relative pose drifted less than 5 cm keeps its old points and
+        // normal: a hand that touched the drawer front's top edge coming in from above went on
+        // being pushed along that slanted normal while it moved straight down 1 cm clear of
+        // the front, and stopped short of the handle. Measured on the seed-0 drawer GMM at the
+        // ground truth, 100 trials at medium / hard displacement: 81 / 83% with recycling,
+        // 97 / 98% without; a physics substep costs 8% more (`kisgmm bench sim`: 47.8 against
+        // 51.9 us, two runs each).
+        world.integration_parameters.contact_recycling = false;
         let mut materials: Vec<Material> = Vec::new();
         let mut material = |m: Material| -> u128 {
             materials.push(m);

@@ -406,3 +406,43 @@ fn a_displaced_button_stays_within_the_arms_reach() {
         .collect();
     assert!(failed.is_empty(), "the scripted expert failed on seeds {failed:?}");
 }
+
+/// Regression: rapier recycles a contact pair's points while the pair's relative pose drifts
+/// less than its recycle distance (5 cm by default), so a contact made at the drawer front's
+/// top edge while the hand came in from above and behind kept its slanted normal as the hand
+/// went on straight down beside the front, 1 cm clear of it. Pushed along that stale normal,
+/// the hand stopped about 8 mm short of the gap behind the handle bar, twisted and slid off:
+/// most of the drawer's failures at the ground truth under a displaced desk (GMM at medium
+/// displacement 81%, 97% without recycling).
+#[test]
+fn the_hand_passes_the_drawer_front_without_a_stale_contact_stopping_it() {
+    let mut e = env("A", SkillKind::Drawer);
+    let opts = ResetOptions {
+        displacement: kisgmm_core::Displacement::from_level("medium").unwrap(),
+        ..ResetOptions::default()
+    };
+    let mut stopped = Vec::new();
+    for seed in [7, 13, 59] {
+        let mut pos = Vector3::from(e.reset(seed, &opts).unwrap().ee_pos_in_world);
+        let handle = e.ground_truth_ref_point();
+        // Into the gap between the handle bar and the drawer front the way the fitted skills
+        // come: down and toward the desk at once, then straight down.
+        let gap = handle + Vector3::new(0.0, 0.035, -0.015);
+        for (target, steps) in [(gap + Vector3::new(-0.01, -0.015, 0.065), 20), (gap, 25)] {
+            for _ in 0..steps {
+                let v = (target - pos) * 8.0;
+                let v = if v.norm() > 0.3 { v * (0.3 / v.norm()) } else { v };
+                let obs = e.step(&Action::velocity([v.x, v.y, v.z])).unwrap().observation;
+                pos = Vector3::from(obs.ee_pos_in_world);
+            }
+        }
+        let short_m = pos.z - gap.z;
+        if short_m > 0.003 {
+            stopped.push((seed, short_m));
+        }
+    }
+    assert!(
+        stopped.is_empty(),
+        "the hand stopped above the gap (seed, metres short): {stopped:?}"
+    );
+}
