@@ -153,8 +153,8 @@ fn a_malformed_layout_names_the_file_and_the_key() {
 }
 
 /// EM seeds a test's skill is chosen among, and its rollouts per candidate in A. One fit from
-/// 10 demos varies widely (the door with 7 components scored 8% in A from EM seed 0 and
-/// 67-70% with 8-9 components); the protocol too keeps the best of several fits.
+/// 10 demos varies widely (the door's from EM seed 0 scored 8% in A in 50 trials with 7
+/// components, 67 and 70% in 30 with 8 and 9); the protocol too keeps the best of several fits.
 const FIT_CANDIDATES: u64 = 4;
 const SELECT_TRIALS: usize = 20;
 
@@ -433,7 +433,8 @@ fn a_displaced_button_stays_within_the_arms_reach() {
 /// went on straight down beside the front, 1 cm clear of it. Pushed along that stale normal,
 /// the hand stopped about 8 mm short of the gap behind the handle bar, twisted and slid off:
 /// most of the drawer's failures at the ground truth under a displaced desk (GMM at medium
-/// displacement 81%, 97% without recycling).
+/// displacement 81%, 97% without recycling). With recycling this path stops 2.9 cm short on
+/// each of the three seeds.
 #[test]
 fn the_hand_passes_the_drawer_front_without_a_stale_contact_stopping_it() {
     let mut e = env("A", SkillKind::Drawer);
