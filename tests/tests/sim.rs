@@ -13,6 +13,14 @@ fn env(scene: &str, skill: SkillKind) -> SimEnv {
     SimEnv::new(SimConfig::new(Layout::load_scene(scene).unwrap(), skill)).unwrap()
 }
 
+/// Resets with the desk displaced at `level` (none, easy, medium or hard).
+fn displaced(level: &str) -> ResetOptions {
+    ResetOptions {
+        displacement: kisgmm_core::Displacement::from_level(level).unwrap(),
+        ..ResetOptions::default()
+    }
+}
+
 fn hold() -> Action {
     Action {
         ee_vel_in_world: [0.0, 0.0, 0.0],
@@ -295,10 +303,7 @@ fn every_displacement_level_resets_and_moves_the_desk_by_its_range() {
     for skill in [SkillKind::Drawer, SkillKind::Button, SkillKind::Door] {
         let mut e = env("A", skill);
         for (level, (lo, hi)) in [("medium", (0.10, 0.20)), ("hard", (0.20, 0.30))] {
-            let opts = ResetOptions {
-                displacement: kisgmm_core::Displacement::from_level(level).unwrap(),
-                ..ResetOptions::default()
-            };
+            let opts = displaced(level);
             for seed in 0..12 {
                 let home = Vector3::from(
                     e.reset(seed, &ResetOptions::default())
@@ -416,10 +421,7 @@ fn recording_into_a_dataset_twice_repeats_no_episode() {
 #[test]
 fn a_displaced_button_stays_within_the_arms_reach() {
     let mut e = env("A", SkillKind::Button);
-    let opts = ResetOptions {
-        displacement: kisgmm_core::Displacement::from_level("medium").unwrap(),
-        ..ResetOptions::default()
-    };
+    let opts = displaced("medium");
     let failed: Vec<u64> = [5, 8, 9, 12, 16, 26, 31, 33]
         .into_iter()
         .filter(|&seed| record_demo(&mut e, seed, &opts).unwrap().is_none())
@@ -438,10 +440,7 @@ fn a_displaced_button_stays_within_the_arms_reach() {
 #[test]
 fn the_hand_passes_the_drawer_front_without_a_stale_contact_stopping_it() {
     let mut e = env("A", SkillKind::Drawer);
-    let opts = ResetOptions {
-        displacement: kisgmm_core::Displacement::from_level("medium").unwrap(),
-        ..ResetOptions::default()
-    };
+    let opts = displaced("medium");
     let mut stopped = Vec::new();
     for seed in [7, 13, 59] {
         let mut pos = Vector3::from(e.reset(seed, &opts).unwrap().ee_pos_in_world);
