@@ -147,6 +147,12 @@ pub struct EvalArgs {
     /// none, easy, medium or hard.
     #[arg(long, default_value = "none")]
     displacement: String,
+    /// Standard deviation of the start position per axis (m).
+    #[arg(long, default_value_t = ResetOptions::default().start_noise_m)]
+    start_noise_m: f64,
+    /// Half-width of the uniform noise on the object's place on the desk per axis (m).
+    #[arg(long, default_value_t = ResetOptions::default().ref_point_noise_m)]
+    ref_point_noise_m: f64,
     #[arg(long)]
     json: bool,
 }
@@ -155,6 +161,8 @@ pub struct EvalArgs {
 pub fn eval(a: EvalArgs) -> Result<()> {
     let opts = ResetOptions {
         displacement: Displacement::from_level(&a.displacement)?,
+        start_noise_m: a.start_noise_m,
+        ref_point_noise_m: a.ref_point_noise_m,
         ..ResetOptions::default()
     };
     let (kind, report, grounded_at) = match a.policy.as_str() {

@@ -74,12 +74,15 @@ pub fn run(cmd: Command) -> Result<()> {
             let skill = kisgmm_core::prepare_skill(&kisgmm_sims::SimWorkbench, &cfg, &out)?;
             if let Ok(t) = std::fs::read_to_string(out.join("skill-selection.json")) {
                 let tried: Vec<kisgmm_core::FitCandidate> = serde_json::from_str(&t)?;
-                for c in tried {
+                let kept = kisgmm_core::select_fit(&tried);
+                for (i, c) in tried.iter().enumerate() {
                     println!(
-                        "fit seed {}: {:.0}% of {} rollouts",
+                        "fit seed {}: {:.0}% of {} rollouts, log-likelihood {}{}",
                         c.fit_seed,
                         c.success_rate * 100.0,
-                        cfg.demos.select_trials
+                        cfg.demos.select_trials,
+                        c.log_likelihood.map_or("-".to_string(), |l| format!("{l:.1}")),
+                        if kept == Some(i) { " (kept)" } else { "" }
                     );
                 }
             }

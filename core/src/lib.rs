@@ -57,8 +57,9 @@ pub use npy::{
 pub use plot::{Series, line_chart, line_chart_rgb, write_chart, write_png};
 pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
 pub use protocol::{
-    CellResult, DemoConfig, ExperimentConfig, FIT_SELECTION_SEED, FitCandidate, JobConfig, Manifest, Model, Protocol,
-    ProtocolEvent, QuickProfile, SkillPreparation, TargetRefineConfig, Workbench, best_checkpoint, prepare_skill,
+    CellResult, DemoConfig, ExperimentConfig, FIT_SELECTION_SEED, FitCandidate, JobConfig, LOG_LIKELIHOOD_TIE_NATS,
+    Manifest, Model, Protocol, ProtocolEvent, QuickProfile, SkillPreparation, TargetRefineConfig, Workbench,
+    best_checkpoint, prepare_skill, select_fit,
 };
 pub use refine::GmmDeltaConfig;
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};

@@ -44,7 +44,7 @@ pub struct DemoConfig {
     /// GMM fits tried, with EM seeds fit_seed, fit_seed + 1, ... With more than one, each is
     /// rolled out `select_trials` times in the job's scene, grounded at its ground truth (a
     /// source scene's, which the procedure may use), and the most successful is kept (ties:
-    /// the first). Measured: the fit from 10 scripted drawer demos succeeds 27-57% of the time
+    /// the one that explains the demos best, see [`select_fit`]). Measured: the fit from 10 scripted drawer demos succeeds 27-57% of the time
     /// over EM seeds and component counts for one demo seed, 95% for another.
     #[serde(default = "one")]
     pub fit_candidates: usize,
@@ -102,6 +102,42 @@ impl SkillPreparation {
 pub struct FitCandidate {
     pub fit_seed: u64,
     pub success_rate: f64,
+    /// The fit's log-likelihood of the demos (nats, summed over samples); absent in
+    /// selections written before it was recorded.
+    #[serde(default)]
+    pub log_likelihood: Option<f64>,
+}
+
+/// Fits whose log-likelihoods of the demos differ by less than this (nats, over the whole
+/// dataset) count as the same fit: EM seeds that reach the same optimum differ by hundredths
+/// of a nat (measured on table 1's drawer and door fits: 0.006-0.02).
+pub const LOG_LIKELIHOOD_TIE_NATS: f64 = 1.0;
+
+/// The fit [`prepare_skill`] keeps: the most successful in the selection rollouts; among
+/// equally successful ones the one that explains the demos best, by more than
+/// [`LOG_LIKELIHOOD_TIE_NATS`] (else the first). Undisplaced rollouts at the ground truth
+/// cannot tell apart fits that all succeed, but their fields differ off the demonstrated
+/// path. Measured on table 1's door, demo seed 1000: fits 7, 14, 16 and 18 all scored 100% in
+/// the 30 selection rollouts; their log-likelihoods are 10811 / 10864 / 10671 / 10811 and at
+/// the ground truth with the desk displaced hard they succeed 70 / 98 / 14 / 68% (50 trials);
+/// the first of them, kept before, scored 41% in table 2's KIS-GMM cell.
+pub fn select_fit(candidates: &[FitCandidate]) -> Option<usize> {
+    let ll = |c: &FitCandidate| c.log_likelihood.unwrap_or(f64::NEG_INFINITY);
+    let mut best: Option<usize> = None;
+    for (i, c) in candidates.iter().enumerate() {
+        let better = match best {
+            None => true,
+            Some(b) => {
+                let b = &candidates[b];
+                c.success_rate > b.success_rate
+                    || (c.success_rate == b.success_rate && ll(c) > ll(b) + LOG_LIKELIHOOD_TIE_NATS)
+            }
+        };
+        if better {
+            best = Some(i);
+        }
+    }
+    best
 }
 
 /// A training job's config file: the scene, the skill, its demos and the training.
@@ -197,7 +233,7 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
     } else {
         let mut env = bench.env(&cfg.scene, &cfg.skill)?;
         let gripper = bench.gripper(&cfg.skill)?;
-        let mut best: Option<(Skill, f64)> = None;
+        let mut fits = Vec::new();
         let mut tried = Vec::new();
         for i in 0..n {
             let skill = fit(i)?;
@@ -214,13 +250,13 @@ pub fn prepare_skill(bench: &dyn Workbench, cfg: &JobConfig, dir: &Path) -> Resu
             tried.push(FitCandidate {
                 fit_seed: cfg.demos.fit_seed + i,
                 success_rate: rate,
+                log_likelihood: Some(skill.stats().log_likelihood),
             });
-            if best.as_ref().is_none_or(|(_, b)| rate > *b) {
-                best = Some((skill, rate));
-            }
+            fits.push(skill);
         }
         crate::fsio::write_json_atomic(&dir.join("skill-selection.json"), "fit selection", &tried)?;
-        best.map(|(s, _)| s)
+        select_fit(&tried)
+            .map(|i| fits.swap_remove(i))
             .ok_or_else(|| Error::arg("demos.fit_candidates", "no fit was made"))?
     };
     let selection_rollouts = if n > 1 { n as usize * cfg.demos.select_trials } else { 0 };
@@ -1409,6 +1445,39 @@ fn read_curve(dir: &Path) -> Result<Vec<CurvePoint>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fit_kept_is_the_most_successful_and_among_ties_the_likeliest() {
+        let c = |fit_seed, success_rate, ll: Option<f64>| FitCandidate {
+            fit_seed,
+            success_rate,
+            log_likelihood: ll,
+        };
+        assert_eq!(select_fit(&[]), None);
+        // Success first, whatever the likelihood.
+        assert_eq!(select_fit(&[c(0, 0.9, Some(200.0)), c(1, 1.0, Some(100.0))]), Some(1));
+        // Equal success: the likelier fit (door seed 1000's fits 7 and 14).
+        let door = [
+            c(7, 1.0, Some(10811.18)),
+            c(8, 0.0, Some(10900.0)),
+            c(14, 1.0, Some(10864.13)),
+            c(16, 1.0, Some(10670.80)),
+            c(18, 1.0, Some(10811.19)),
+        ];
+        assert_eq!(select_fit(&door), Some(2));
+        // Within the tolerance the fits are the same optimum: the first stays (drawer 3, 6, 12).
+        let same = [
+            c(3, 1.0, Some(14963.089)),
+            c(6, 1.0, Some(14963.092)),
+            c(12, 1.0, Some(14963.095)),
+        ];
+        assert_eq!(select_fit(&same), Some(0));
+        // Selections recorded without likelihoods keep the first of the most successful.
+        assert_eq!(
+            select_fit(&[c(0, 0.5, None), c(1, 0.8, None), c(2, 0.8, None)]),
+            Some(1)
+        );
+    }
 
     #[test]
     fn a_stage_is_claimed_only_once_its_prerequisites_are_done_and_by_priority() {

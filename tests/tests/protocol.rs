@@ -296,8 +296,14 @@ fn the_skill_stage_keeps_the_fit_whose_rollouts_succeed_most() {
     let tried: Vec<kisgmm_core::FitCandidate> = serde_json::from_str(&read(&out.join("skill-selection.json"))).unwrap();
     assert_eq!(tried.iter().map(|c| c.fit_seed).collect::<Vec<_>>(), vec![0, 1, 2]);
     assert!(tried.iter().all(|c| (0.0..=1.0).contains(&c.success_rate)), "{tried:?}");
-    // The kept fit is the first of the most successful: rolled out again on the selection
-    // seeds it scores that best rate.
+    // Every candidate's likelihood of the demos is recorded, and the kept fit is the one
+    // `select_fit` names: rolled out again on the selection seeds it scores the best rate.
+    assert!(
+        tried.iter().all(|c| c.log_likelihood.is_some_and(f64::is_finite)),
+        "{tried:?}"
+    );
+    let kept = kisgmm_core::select_fit(&tried).unwrap();
+    assert_eq!(skill.stats().log_likelihood, tried[kept].log_likelihood.unwrap());
     let best = tried.iter().map(|c| c.success_rate).fold(f64::NEG_INFINITY, f64::max);
     let mut env = SimEnv::new(SimConfig::new(Layout::load_scene("A").unwrap(), SkillKind::Button)).unwrap();
     let mut policy = SkillPolicy::new(skill, RefPointSource::GroundTruth, skill_gripper(SkillKind::Button));

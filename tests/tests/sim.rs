@@ -167,7 +167,8 @@ const FIT_CANDIDATES: u64 = 4;
 const SELECT_TRIALS: usize = 20;
 
 /// Records 10 scripted demos in A, fits `FIT_CANDIDATES` skills and returns the one that
-/// succeeds most often in A at the ground truth.
+/// succeeds most often in A at the ground truth (ties: as the protocol breaks them,
+/// `select_fit`).
 fn fitted_skill(skill: SkillKind, k: usize) -> Skill {
     let dir = tempfile::tempdir().unwrap();
     let mut e = env("A", skill);
@@ -181,7 +182,8 @@ fn fitted_skill(skill: SkillKind, k: usize) -> Skill {
         assert!(seed < 30, "the scripted {skill} expert fails too often");
     }
     let data = DemoDataset::load(dir.path()).unwrap();
-    let mut best: Option<(Skill, f64)> = None;
+    let mut fits = Vec::new();
+    let mut tried = Vec::new();
     for seed in 0..FIT_CANDIDATES {
         let cfg = SkillFitConfig {
             components: Components::Fixed(k),
@@ -193,12 +195,14 @@ fn fitted_skill(skill: SkillKind, k: usize) -> Skill {
         let s = Skill::fit(skill.name(), &data.demos, data.info.control_hz, &cfg)
             .unwrap()
             .0;
-        let rate = success_rate("A", skill, &s, RefPointSource::GroundTruth, SELECT_TRIALS);
-        if best.as_ref().is_none_or(|(_, b)| rate > *b) {
-            best = Some((s, rate));
-        }
+        tried.push(kisgmm_core::FitCandidate {
+            fit_seed: seed,
+            success_rate: success_rate("A", skill, &s, RefPointSource::GroundTruth, SELECT_TRIALS),
+            log_likelihood: Some(s.stats().log_likelihood),
+        });
+        fits.push(s);
     }
-    best.unwrap().0
+    fits.swap_remove(kisgmm_core::select_fit(&tried).unwrap())
 }
 
 fn success_rate(scene: &str, skill: SkillKind, s: &Skill, ref_point: RefPointSource, trials: usize) -> f64 {
