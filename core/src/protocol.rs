@@ -956,7 +956,12 @@ impl<'a> Protocol<'a> {
         let gripper = self.bench.gripper(skill)?;
         let job = match kind {
             JobKind::Refine(_) => {
-                let source = best_checkpoint(&self.job_dir(skill, seed, &JobKind::Source(Method::KisGmm)))?;
+                let source_budget = self
+                    .source_job_config(skill, seed, Method::KisGmm, &self.cfg.source_scene)?
+                    .train
+                    .episodes;
+                let source_dir = self.job_dir(skill, seed, &JobKind::Source(Method::KisGmm));
+                let source = best_checkpoint_within(&source_dir, source_budget)?;
                 TrainJob::target(cfg.train.clone(), self.skill(skill, seed)?, gripper, &source, &dir)?
             }
             // Learning from scratch records and fits its own demos in its scene.
@@ -990,10 +995,11 @@ impl<'a> Protocol<'a> {
             // The target scene: no ground truth reaches the job; the probe only measures KEY.
             let (mut target, probe) = TargetEnv::new(env);
             job.set_ground_truth_probe(Some(probe));
-            job.run(&mut target, None, &mut forward)
+            job.run(&mut target, None, &mut forward)?;
         } else {
-            job.run(&mut env, None, &mut forward)
+            job.run(&mut env, None, &mut forward)?;
         }
+        keep_best_within(&self.job_dir(skill, seed, kind), cfg.train.episodes)
     }
 
     fn eval_cell(&self, skill: &str, seed: u64, model: Model, scene: &str, displacement: &str) -> Result<CellResult> {
@@ -1020,9 +1026,9 @@ impl<'a> Protocol<'a> {
                 (r.success_rate, r.ci95, None, None, None)
             }
             Some(kind) => {
-                let (mut job, _) = self.open_job(skill, seed, &kind)?;
+                let (mut job, cfg) = self.open_job(skill, seed, &kind)?;
                 let dir = self.job_dir(skill, seed, &kind);
-                job.load_checkpoint(&best_checkpoint(&dir)?)?;
+                job.load_checkpoint(&best_checkpoint_within(&dir, cfg.train.episodes)?)?;
                 let s = if model == Model::SacGmmGt {
                     // The baseline that is given the ground truth: the plain env.
                     let mut env = self.bench.env(scene, skill)?;
@@ -1432,6 +1438,66 @@ pub fn best_checkpoint(dir: &Path) -> Result<PathBuf> {
     Ok(root.join(p.checkpoint))
 }
 
+/// The pointer (and folder) name of a job's best checkpoint within its first `episodes`.
+fn best_within_name(episodes: usize) -> String {
+    format!("best-within-{episodes:06}")
+}
+
+/// Keeps a copy of a job's best checkpoint as its best within `episodes`, the budget it just
+/// finished, once. An experiment that runs the job further (figure 2 runs table 1's
+/// refinements on from 400 to 600 episodes) moves `best` past the first one's budget:
+/// measured, table 1 evaluated again afterwards scored drawer seed 1's refinement in B at
+/// episode 500's 97% instead of its own best's (episode 350) 95%.
+fn keep_best_within(dir: &Path, episodes: usize) -> Result<()> {
+    use crate::checkpoint::{read_pointer, write_pointer};
+    let root = dir.join(crate::train::CHECKPOINTS);
+    let name = best_within_name(episodes);
+    if read_pointer(&root, &name)?.is_some() {
+        return Ok(());
+    }
+    let Some(best) = read_pointer(&root, "best")? else {
+        return Ok(());
+    };
+    if best.episode > episodes {
+        // Run further before this was kept (folders of earlier versions): nothing to keep.
+        return Ok(());
+    }
+    let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let from = root.join(&best.checkpoint);
+    for entry in std::fs::read_dir(&from).map_err(|e| Error::io(&from, e))? {
+        let entry = entry.map_err(|e| Error::io(&from, e))?;
+        let to = tmp.join(entry.file_name());
+        std::fs::copy(entry.path(), &to).map_err(|e| Error::io(&to, e))?;
+    }
+    let dst = root.join(&name);
+    if dst.exists() {
+        std::fs::remove_dir_all(&dst).map_err(|e| Error::io(&dst, e))?;
+    }
+    std::fs::rename(&tmp, &dst).map_err(|e| Error::io(&dst, e))?;
+    write_pointer(
+        &root,
+        &name,
+        &crate::checkpoint::CheckpointPointer {
+            checkpoint: name.clone(),
+            ..best
+        },
+    )
+}
+
+/// A job folder's best checkpoint within its first `episodes` (an experiment's budget for
+/// it), where [`Protocol`] kept one; else its best ([`best_checkpoint`]).
+pub fn best_checkpoint_within(dir: &Path, episodes: usize) -> Result<PathBuf> {
+    let root = dir.join(crate::train::CHECKPOINTS);
+    match crate::checkpoint::read_pointer(&root, &best_within_name(episodes))? {
+        Some(p) => Ok(root.join(p.checkpoint)),
+        None => best_checkpoint(dir),
+    }
+}
+
 /// The learning curve in a job folder's latest checkpoint.
 fn read_curve(dir: &Path) -> Result<Vec<CurvePoint>> {
     let root = dir.join(crate::train::CHECKPOINTS);
@@ -1445,6 +1511,51 @@ fn read_curve(dir: &Path) -> Result<Vec<CurvePoint>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_job_run_past_an_experiments_budget_keeps_that_experiments_best() {
+        use crate::checkpoint::{CheckpointPointer, read_pointer, write_pointer};
+        let dir = std::env::temp_dir().join(format!("kisgmm-best-within-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let root = dir.join(crate::train::CHECKPOINTS);
+        let best_at = |episode: usize, rate: f64| {
+            std::fs::create_dir_all(root.join("best")).unwrap();
+            std::fs::write(root.join("best").join("state.json"), format!("{episode}")).unwrap();
+            let p = CheckpointPointer {
+                checkpoint: "best".into(),
+                episode,
+                success_rate: Some(rate),
+            };
+            write_pointer(&root, "best", &p).unwrap();
+        };
+        // Nothing kept yet: the best itself.
+        best_at(350, 0.96);
+        assert_eq!(best_checkpoint_within(&dir, 400).unwrap(), root.join("best"));
+        // The job finishes its 400 episodes; another experiment runs it on to 600, where a
+        // later evaluation is best.
+        keep_best_within(&dir, 400).unwrap();
+        best_at(500, 0.98);
+        keep_best_within(&dir, 600).unwrap();
+        let within_400 = best_checkpoint_within(&dir, 400).unwrap();
+        assert_eq!(std::fs::read_to_string(within_400.join("state.json")).unwrap(), "350");
+        assert_eq!(
+            read_pointer(&root, &best_within_name(400)).unwrap().unwrap().episode,
+            350
+        );
+        let within_600 = best_checkpoint_within(&dir, 600).unwrap();
+        assert_eq!(std::fs::read_to_string(within_600.join("state.json")).unwrap(), "500");
+        // Kept once: finishing 400 again (a resumed run) does not replace it with a later best.
+        keep_best_within(&dir, 400).unwrap();
+        assert_eq!(
+            read_pointer(&root, &best_within_name(400)).unwrap().unwrap().episode,
+            350
+        );
+        // A best already past the budget (a folder run further before this was kept) is not
+        // passed off as the best within it.
+        keep_best_within(&dir, 450).unwrap();
+        assert!(read_pointer(&root, &best_within_name(450)).unwrap().is_none());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn the_fit_kept_is_the_most_successful_and_among_ties_the_likeliest() {
