@@ -26,6 +26,36 @@ const PATH_STEP_M: f64 = 0.02;
 const PATH_TOLERANCE_M: f64 = 0.001;
 const PATH_TOLERANCE_RAD: f64 = 0.05;
 
+/// The IK seeds a start pose is solved from, as offsets (rad) of joints 1, 2 and 4 from the
+/// ready pose, in order: five first, then a grid over the three. Measured with the five
+/// alone: 21 of table 1's 100 drawer starts in scene C, and 5 of 100 at hard displacement in
+/// A, were reached only with the hand turned half a turn, its wrist camera facing the floor
+/// (KIS-GMM zero-shot in C, seeds 0 / 1 / 2: 77 / 73 / 69% against 94 / 92 / 88% with the
+/// grid; the GMM at the ground truth 92 / 86 / 86% against 89 / 84 / 84%).
+fn start_ik_seeds() -> impl Iterator<Item = (f64, f64, f64)> {
+    const FIRST: [(f64, f64, f64); 5] = [
+        (0.0, 0.0, 0.0),
+        (0.6, 0.0, 0.0),
+        (-0.6, 0.0, 0.0),
+        (0.0, 0.0, 0.5),
+        (0.0, 0.0, -0.5),
+    ];
+    let grid = [0.0, 0.3, -0.3, 0.6, -0.6, 1.0, -1.0].into_iter().flat_map(|j1| {
+        [0.0, 0.5, -0.5, 0.9]
+            .into_iter()
+            .flat_map(move |j4| [0.0, 0.4, -0.4].into_iter().map(move |j2| (j1, j2, j4)))
+    });
+    FIRST.into_iter().chain(grid.filter(|s| !FIRST.contains(s)))
+}
+
+/// A start pose: joint positions, the TCP orientation they reach (in the base frame) and
+/// whether that is the skill's start orientation turned half a turn about the tool axis.
+struct StartPose {
+    q: JointVector,
+    rot_in_base: UnitQuaternion<f64>,
+    half_turn: bool,
+}
+
 fn diverged() -> Error {
     Error::Scene("the episode's physics diverged (non-finite joint positions); reset the env".into())
 }
@@ -264,10 +294,12 @@ impl SimEnv {
         }
     }
 
-    /// Joint positions for a start pose and the TCP orientation they reach: IK from the ready
-    /// pose turned like the target, from a few other seeds, and for the target turned half a
-    /// turn about the tool axis (the hand is symmetric) if that fails.
-    fn start_joints(&self, target: &Isometry3<f64>) -> Result<(JointVector, UnitQuaternion<f64>)> {
+    /// Joint positions for a start pose, the TCP orientation they reach and whether that is
+    /// the target's turned half a turn about the tool axis: IK from the ready pose turned like
+    /// the target, then from `START_IK_SEEDS` (other shoulder, elbow and base angles), and
+    /// only then for the target turned half a turn (the hand is symmetric, but its wrist
+    /// camera then looks away from the object).
+    fn start_joints(&self, target: &Isometry3<f64>) -> Result<StartPose> {
         let mut last = None;
         for half_turn in [false, true] {
             let mut t = *target;
@@ -277,12 +309,19 @@ impl SimEnv {
                 t.rotation *= UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI);
                 seed[6] -= std::f64::consts::PI;
             }
-            for (j1, j4) in [(0.0, 0.0), (0.6, 0.0), (-0.6, 0.0), (0.0, 0.5), (0.0, -0.5)] {
+            for (j1, j2, j4) in start_ik_seeds() {
                 let mut s = seed;
                 s[0] += j1;
+                s[1] += j2;
                 s[3] += j4;
                 match self.model.inverse_kinematics(&t, &s, 1e-3, 0.01) {
-                    Ok(q) => return Ok((q, t.rotation)),
+                    Ok(q) => {
+                        return Ok(StartPose {
+                            q,
+                            rot_in_base: t.rotation,
+                            half_turn,
+                        });
+                    }
                     Err(e) => last = Some(e),
                 }
             }
@@ -397,17 +436,24 @@ impl SimEnv {
             match found {
                 // A desk displaced so far that the arm, from its start posture, cannot follow
                 // the task's path (the expert's waypoints: the button's top out of reach with
-                // the gripper pointing down, a door handle beyond the arm's reach) is displaced
-                // again: the study measures how a skill finds the displaced object, not where
-                // the arm ends.
-                Ok((q0, rot))
+                // the gripper pointing down, a door handle beyond the arm's reach), or can
+                // start only with its hand turned half a turn (the wrist camera facing away),
+                // is displaced again: the study measures how a skill finds the displaced
+                // object, not where the arm ends.
+                Ok(start)
                     if options.displacement.is_some()
                         && placement_attempt < MAX_PLACEMENTS
-                        && !self.task_path_reachable(&probe.robot.world_from_base, ref_point, &q0, &rot) =>
+                        && (start.half_turn
+                            || !self.task_path_reachable(
+                                &probe.robot.world_from_base,
+                                ref_point,
+                                &start.q,
+                                &start.rot_in_base,
+                            )) =>
                 {
                     placement_attempt += 1
                 }
-                Ok((q0, rot)) => break (placement, ref_point, q0, rot),
+                Ok(start) => break (placement, ref_point, start.q, start.rot_in_base),
                 Err(_) if options.displacement.is_some() && placement_attempt < MAX_PLACEMENTS => {
                     placement_attempt += 1
                 }

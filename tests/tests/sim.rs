@@ -470,3 +470,25 @@ fn the_hand_passes_the_drawer_front_without_a_stale_contact_stopping_it() {
         "the hand stopped above the gap (seed, metres short): {stopped:?}"
     );
 }
+
+/// Regression: the start pose's IK tried five seeds and then settled for the hand turned half
+/// a turn about the tool axis. The hand is symmetric, but its wrist camera then faces the
+/// floor: 21 of table 1's 100 drawer evaluation starts in scene C, and 5 of 100 with the desk
+/// displaced hard in A, started so, and KEY never saw the handle (KIS-GMM zero-shot in C
+/// 73% on average over three seeds, 91% once every start held the skill's orientation).
+#[test]
+fn every_drawer_start_holds_the_skills_orientation_not_a_half_turned_hand() {
+    let mut a = env("A", SkillKind::Drawer);
+    a.reset(0, &ResetOptions::default()).unwrap();
+    let start_rot = a.tcp_in_world().unwrap().rotation;
+    for (scene, level) in [("C", "none"), ("A", "hard")] {
+        let mut e = env(scene, SkillKind::Drawer);
+        let turned: Vec<u64> = (2_000_000..2_000_100u64)
+            .filter(|&seed| {
+                e.reset(seed, &displaced(level)).unwrap();
+                e.tcp_in_world().unwrap().rotation.angle_to(&start_rot) > 0.2
+            })
+            .collect();
+        assert!(turned.is_empty(), "{scene} {level}: starts {turned:?} turned away");
+    }
+}
