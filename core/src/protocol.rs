@@ -44,8 +44,9 @@ pub struct DemoConfig {
     /// GMM fits tried, with EM seeds fit_seed, fit_seed + 1, ... With more than one, each is
     /// rolled out `select_trials` times in the job's scene, grounded at its ground truth (a
     /// source scene's, which the procedure may use), and the most successful is kept (ties:
-    /// the one that explains the demos best, see [`select_fit`]). Measured: the fit from 10 scripted drawer demos succeeds 27-57% of the time
-    /// over EM seeds and component counts for one demo seed, 95% for another.
+    /// the one that explains the demos best, see [`select_fit`]). Measured: the fit from 10
+    /// scripted drawer demos succeeds 27-57% of the time over EM seeds and component counts
+    /// for one demo seed, 95% for another.
     #[serde(default = "one")]
     pub fit_candidates: usize,
     #[serde(default = "default_select_trials")]
@@ -1467,11 +1468,15 @@ fn keep_best_within(dir: &Path, episodes: usize) -> Result<()> {
         std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     }
     std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    // Hard links where the file system has them: a checkpoint's files are never rewritten in
+    // place (a new `best` is renamed over the old folder), so the kept copy stays as it was.
     let from = root.join(&best.checkpoint);
     for entry in std::fs::read_dir(&from).map_err(|e| Error::io(&from, e))? {
         let entry = entry.map_err(|e| Error::io(&from, e))?;
         let to = tmp.join(entry.file_name());
-        std::fs::copy(entry.path(), &to).map_err(|e| Error::io(&to, e))?;
+        if std::fs::hard_link(entry.path(), &to).is_err() {
+            std::fs::copy(entry.path(), &to).map_err(|e| Error::io(&to, e))?;
+        }
     }
     let dst = root.join(&name);
     if dst.exists() {
@@ -1518,9 +1523,14 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("kisgmm-best-within-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let root = dir.join(crate::train::CHECKPOINTS);
+        // A new best replaces the folder, as `write_checkpoint` does (a new folder renamed
+        // over the old), never its files in place.
         let best_at = |episode: usize, rate: f64| {
-            std::fs::create_dir_all(root.join("best")).unwrap();
-            std::fs::write(root.join("best").join("state.json"), format!("{episode}")).unwrap();
+            let tmp = root.join(".best.tmp");
+            std::fs::create_dir_all(&tmp).unwrap();
+            std::fs::write(tmp.join("state.json"), format!("{episode}")).unwrap();
+            let _ = std::fs::remove_dir_all(root.join("best"));
+            std::fs::rename(&tmp, root.join("best")).unwrap();
             let p = CheckpointPointer {
                 checkpoint: "best".into(),
                 episode,
