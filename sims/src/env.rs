@@ -296,7 +296,7 @@ impl SimEnv {
 
     /// Joint positions for a start pose, the TCP orientation they reach and whether that is
     /// the target's turned half a turn about the tool axis: IK from the ready pose turned like
-    /// the target, then from `START_IK_SEEDS` (other shoulder, elbow and base angles), and
+    /// the target, then from [`start_ik_seeds`] (other shoulder, elbow and base angles), and
     /// only then for the target turned half a turn (the hand is symmetric, but its wrist
     /// camera then looks away from the object).
     fn start_joints(&self, target: &Isometry3<f64>) -> Result<StartPose> {
