@@ -5,8 +5,8 @@ use std::time::Instant;
 use anyhow::{Result, bail};
 use clap::Subcommand;
 use kisgmm_core::{
-    Components, EmConfig, Gmr, LinearDemoConfig, fit_gmm, linear_system_demos, read_npy_matrix_f64, skill_samples,
-    write_npy_matrix_f64,
+    Components, EmConfig, Gmr, LinearDemoConfig, fit_gmm, linear_system_demos, median, read_npy_matrix_f64,
+    skill_samples, write_npy_matrix_f64,
 };
 
 #[derive(Subcommand)]
@@ -58,16 +58,6 @@ pub fn run(cmd: Command) -> Result<()> {
         } => bench_gmr(data, save_data, fits.max(1), json),
         Command::Sim { steps, scene, json } => bench_sim(&scene, steps.max(64), json),
         Command::Key { repeats, json } => bench_key(repeats.max(1), json),
-    }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
 
@@ -151,9 +141,8 @@ fn bench_gmr(data: Option<PathBuf>, save: Option<PathBuf>, fits: usize, json: bo
 fn run_steps(scene: &str, steps: usize, render: bool) -> Result<(f64, kisgmm_sims::StepTiming)> {
     use kisgmm_core::nalgebra::Vector3;
     use kisgmm_core::{Env, ResetOptions};
-    let layout = kisgmm_sims::Layout::load_scene(scene)?;
-    let skill = kisgmm_sims::SkillKind::Drawer;
-    let mut env = kisgmm_sims::SimEnv::new(kisgmm_sims::SimConfig::new(layout, skill))?;
+    let skill = kisgmm_core::SkillKind::Drawer;
+    let mut env = kisgmm_sims::SimWorkbench.sim_env(scene, skill)?;
     let opts = ResetOptions {
         render,
         ..ResetOptions::default()

@@ -1,10 +1,12 @@
-//! `kisgmm demos synth|show`.
+//! `kisgmm demos synth|record|show`.
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use clap::Subcommand;
-use indicatif::ProgressBar;
-use kisgmm_core::{DatasetWriter, DemoDataset, LinearDemoConfig, linear_system_demos};
+use clap::{Parser, Subcommand};
+use kisgmm_core::{DemoDataset, LinearDemoConfig, ResetOptions, SkillKind};
+use kisgmm_session::{DemoSource, JobOutcome, JobSpec, RecordSpec};
+
+use crate::follow::follow;
 
 #[derive(Subcommand)]
 pub enum Command {
@@ -20,9 +22,32 @@ pub enum Command {
         seed: u64,
     },
     /// Record scripted-expert demos in a simulated scene (wrist RGB-D included).
-    Record(crate::sim::RecordArgs),
+    Record(RecordArgs),
     /// Validate a dataset and summarise it.
     Show { dir: PathBuf },
+}
+
+#[derive(Parser)]
+pub struct RecordArgs {
+    #[arg(long, default_value = "A")]
+    scene: String,
+    #[arg(long)]
+    skill: SkillKind,
+    #[arg(long, default_value_t = 10)]
+    count: usize,
+    /// The first episode seed of a new dataset; appending goes on after the dataset's last
+    /// recorded episode (or from this seed if higher), so no episode is recorded twice.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Leave out the wrist RGB-D frames.
+    #[arg(long)]
+    no_images: bool,
+    /// Standard deviation (m, per axis) of the start positions around the skill's start;
+    /// evaluations use 0.03 (a job config's `demos.start_noise_m`).
+    #[arg(long, default_value_t = ResetOptions::default().start_noise_m)]
+    start_noise_m: f64,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 pub fn run(cmd: Command) -> Result<()> {
@@ -33,17 +58,11 @@ pub fn run(cmd: Command) -> Result<()> {
             steps,
             seed,
         } => {
-            let cfg = LinearDemoConfig {
-                count,
-                steps,
-                seed,
-                ..LinearDemoConfig::default()
-            };
-            let n = write_synthetic(&out, &cfg)?;
+            let n = synthesise(&out, count, steps, seed)?;
             println!("{} now holds {n} demos", out.display());
             Ok(())
         }
-        Command::Record(a) => crate::sim::record(a),
+        Command::Record(a) => record(a),
         Command::Show { dir } => {
             let d = DemoDataset::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
             let steps: Vec<usize> = d.demos.iter().map(|x| x.len()).collect();
@@ -67,15 +86,50 @@ pub fn run(cmd: Command) -> Result<()> {
     }
 }
 
-/// Appends synthetic demos to the dataset in `dir`; returns how many it now holds.
-pub fn write_synthetic(dir: &std::path::Path, cfg: &LinearDemoConfig) -> Result<usize> {
-    let mut writer = DatasetWriter::open_or_create(dir, cfg.dataset_info())?;
-    let demos = linear_system_demos(cfg);
-    let bar = ProgressBar::new(demos.len() as u64);
-    for d in &demos {
-        writer.append(d)?;
-        bar.inc(1);
+/// Appends `count` synthetic demos of `steps` steps to the dataset in `dir`; returns how many
+/// it now holds.
+pub fn synthesise(dir: &std::path::Path, count: usize, steps: usize, seed: u64) -> Result<usize> {
+    let spec = JobSpec::Record(RecordSpec {
+        source: DemoSource::Synthetic(LinearDemoConfig {
+            steps,
+            seed,
+            ..LinearDemoConfig::default()
+        }),
+        count,
+        out: dir.to_path_buf(),
+    });
+    match follow(spec, &mut |_, _| {})? {
+        JobOutcome::Recorded { summary, .. } => Ok(summary.in_dataset),
+        other => anyhow::bail!("unexpected outcome {other:?}"),
     }
-    bar.finish_and_clear();
-    Ok(writer.len())
+}
+
+/// `kisgmm demos record`: scripted expert demos, appended to a dataset.
+fn record(a: RecordArgs) -> Result<()> {
+    let spec = JobSpec::Record(RecordSpec {
+        source: DemoSource::Scripted {
+            scene: a.scene.clone(),
+            skill: a.skill,
+            seed: a.seed,
+            start_noise_m: a.start_noise_m,
+            images: !a.no_images,
+        },
+        count: a.count,
+        out: a.out.clone(),
+    });
+    let JobOutcome::Recorded { summary, .. } = follow(spec, &mut |_, _| {})? else {
+        anyhow::bail!("recording gave no dataset");
+    };
+    println!(
+        "{}: {} {} demos of scene {} from episode seeds {}..{} ({} expert failures skipped), {} in the dataset",
+        a.out.display(),
+        summary.recorded,
+        a.skill,
+        a.scene,
+        summary.first_seed,
+        summary.next_seed,
+        summary.failures,
+        summary.in_dataset
+    );
+    Ok(())
 }

@@ -1,9 +1,12 @@
-//! The kisgmm binary: command-line verbs, the desktop GUI and the SSH terminal UI over the engine.
+//! The kisgmm binary: command-line verbs, the desktop GUI and the SSH terminal UI over the session layer.
+//!
+//! Every verb that runs work parses its arguments into a session job, follows its events
+//! and prints them (`follow`); the engine runs behind the session.
 mod bench;
 mod demos;
+mod follow;
 mod quickstart;
 mod run;
-mod run_info;
 mod sim;
 mod skill;
 mod train;
@@ -37,8 +40,8 @@ enum Command {
     Bench(bench::Command),
     /// Success rate of a policy in a simulated scene.
     Eval(sim::EvalArgs),
-    /// Refine a skill with SAC-GMM in a simulated scene and print the learning curve.
-    Refine(sim::RefineArgs),
+    /// Refine a trained KIS-GMM run in a target scene, without its ground truth (KEY's pseudo-labels).
+    Refine(train::RefineArgs),
     /// Train a skill in its source scene from a config: demos, GMM, SAC-GMM (+ KEY) with checkpoints.
     Train(train::TrainArgs),
     /// Run an experiment of the paper's protocol (experiments/*.toml): train, refine, evaluate, tabulate.
@@ -58,7 +61,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(c) => bench::run(c),
         Command::Render(a) => sim::render(a),
         Command::Eval(a) => sim::eval(a),
-        Command::Refine(a) => sim::refine(a),
+        Command::Refine(a) => train::refine(a),
         Command::Train(a) => train::train(a),
         Command::Run(a) => run::run(a),
         Command::Info => info(),

@@ -6,14 +6,15 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use indicatif::{ProgressBar, ProgressStyle};
 use kisgmm_core::nalgebra::Vector3;
 use kisgmm_core::{
-    Components, ConvergenceConfig, DemoDataset, EmConfig, LinearDemoConfig, MANIFEST_FILE, Skill, SkillFitConfig,
+    Components, ConvergenceConfig, DemoDataset, EmConfig, LinearDemoConfig, RefPointSource, ResetOptions, Series,
+    Skill, SkillFitConfig, SkillKind, line_chart,
 };
+use kisgmm_session::{DemoSource, EvaluateSpec, FitSpec, JobEvent, JobOutcome, JobSpec, PolicySpec, RecordSpec};
 use serde::Serialize;
 
-use kisgmm_core::{Series, line_chart};
+use crate::follow::follow;
 
 #[derive(Parser, Serialize)]
 pub struct Args {
@@ -48,40 +49,36 @@ struct SimSummary {
 }
 
 /// The simulation part: scripted drawer demos in scene A, a GMM skill, and its success in
-/// A-D with each scene's reference point and with A's.
+/// A-D with each scene's reference point and with A's; each step a job of the session.
 fn simulate(args: &Args) -> Result<SimSummary> {
-    use kisgmm_core::{DatasetWriter, RefPointSource, ResetOptions, SkillPolicy, evaluate};
-    use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, skill_gripper};
     let skill_kind = SkillKind::Drawer;
     let (count, trials, components) = (10, 20, 6);
     let dir = args.out.join("sim-demos-A-drawer");
-    let mut env = SimEnv::new(SimConfig::new(Layout::load_scene("A")?, skill_kind))?;
-    if !dir.join(MANIFEST_FILE).exists() {
-        let mut w = DatasetWriter::open_or_create(&dir, dataset_info(&env, false))?;
-        let mut seed = args.seed;
-        let bar = ProgressBar::new(count as u64);
-        while w.len() < count && seed < args.seed + 10 * count as u64 {
-            if let Some(d) = record_demo(&mut env, seed, &ResetOptions::default())? {
-                w.append(&d)?;
-                bar.inc(1);
-            }
-            seed += 1;
-        }
-        bar.finish_and_clear();
+    if DemoDataset::summary(&dir)?.is_none() {
+        let spec = JobSpec::Record(RecordSpec {
+            source: DemoSource::Scripted {
+                scene: "A".into(),
+                skill: skill_kind,
+                seed: args.seed,
+                start_noise_m: ResetOptions::default().start_noise_m,
+                images: false,
+            },
+            count,
+            out: dir.clone(),
+        });
+        follow(spec, &mut |_, _| {})?;
     }
-    let data = DemoDataset::load(&dir)?;
-    let fit_cfg = SkillFitConfig {
+    let skill_file = args.out.join("sim-drawer-skill.json");
+    let spec = JobSpec::Fit(FitSpec {
+        demos: dir.clone(),
         components: Components::Fixed(components),
-        em: EmConfig {
-            seed: args.seed,
-            ..EmConfig::default()
-        },
-    };
-    let (skill, _) = Skill::fit(skill_kind.name(), &data.demos, data.info.control_hz, &fit_cfg)?;
-    skill.save(&args.out.join("sim-drawer-skill.json"))?;
+        restarts: EmConfig::default().restarts,
+        seed: args.seed,
+        out: skill_file.clone(),
+    });
+    follow(spec, &mut |_, _| {})?;
     println!(
-        "7. simulation: {} scripted drawer demos in scene A ({}), a {components}-component skill; success over {trials} trials:",
-        data.demos.len(),
+        "7. simulation: {count} scripted drawer demos in scene A ({}), a {components}-component skill; success over {trials} trials:",
         dir.display()
     );
     let mut summary = SimSummary {
@@ -92,22 +89,25 @@ fn simulate(args: &Args) -> Result<SimSummary> {
         source_ref_point: Vec::new(),
     };
     for scene in ["A", "B", "C", "D"] {
-        let mut env = SimEnv::new(SimConfig::new(Layout::load_scene(scene)?, skill_kind))?;
         let mut rates = [0.0; 2];
-        for (i, source) in [RefPointSource::GroundTruth, RefPointSource::Demo]
+        for (i, ref_point) in [RefPointSource::GroundTruth, RefPointSource::Demo]
             .into_iter()
             .enumerate()
         {
-            let mut policy = SkillPolicy::new(skill.clone(), source, skill_gripper(skill_kind));
-            rates[i] = evaluate(
-                &mut env,
-                &mut policy,
+            let spec = JobSpec::Evaluate(EvaluateSpec {
+                scene: scene.into(),
+                skill: Some(skill_kind),
+                policy: PolicySpec::Gmm {
+                    skill_file: skill_file.clone(),
+                    ref_point,
+                },
                 trials,
-                args.seed,
-                &ResetOptions::default(),
-                &mut |_| {},
-            )?
-            .success_rate;
+                seed: args.seed,
+                options: ResetOptions::default(),
+            });
+            if let JobOutcome::Evaluated { report, .. } = follow(spec, &mut |_, _| {})? {
+                rates[i] = report.success_rate;
+            }
         }
         println!(
             "   scene {scene}: {:.0}% anchored at the scene's reference point, {:.0}% anchored at A's",
@@ -136,14 +136,9 @@ struct Summary {
 
 pub fn run(args: Args) -> Result<()> {
     let demo_dir = args.out.join("demos");
-    let fresh = !demo_dir.join(MANIFEST_FILE).exists();
+    let fresh = DemoDataset::summary(&demo_dir)?.is_none();
     if fresh {
-        let cfg = LinearDemoConfig {
-            count: args.count,
-            seed: args.seed,
-            ..LinearDemoConfig::default()
-        };
-        let n = crate::demos::write_synthetic(&demo_dir, &cfg)?;
+        let n = crate::demos::synthesise(&demo_dir, args.count, LinearDemoConfig::default().steps, args.seed)?;
         println!(
             "1. demos: wrote {n} synthetic point-mass demos (noisy stable linear system) to {}",
             demo_dir.display()
@@ -157,7 +152,6 @@ pub fn run(args: Args) -> Result<()> {
             demo_dir.display()
         );
     }
-
     let cfg = SkillFitConfig {
         components: args.components,
         em: EmConfig {
@@ -165,28 +159,34 @@ pub fn run(args: Args) -> Result<()> {
             ..EmConfig::default()
         },
     };
-    let bar = ProgressBar::new_spinner().with_style(
-        ProgressStyle::with_template("{spinner} {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()),
-    );
-    bar.set_message(format!("fitting {} components", args.components));
-    let (skill, fit) = Skill::fit_with_progress(
-        &data.info.skill,
-        &data.demos,
-        data.info.control_hz,
-        &cfg,
-        &mut |k, b| {
-            bar.set_message(format!("K={k}: BIC {b:.1}"));
-        },
-    )?;
-    bar.finish_and_clear();
     let skill_path = args.out.join("skill.json");
-    skill.save(&skill_path)?;
+    let spec = JobSpec::Fit(FitSpec {
+        demos: demo_dir.clone(),
+        components: args.components,
+        restarts: cfg.em.restarts,
+        seed: args.seed,
+        out: skill_path.clone(),
+    });
+    let JobOutcome::Fitted {
+        em_iterations,
+        em_converged,
+        em_history,
+        ..
+    } = follow(spec, &mut |e, bar| {
+        if let JobEvent::Fitted { components, bic } = e {
+            bar.set_message(format!("K={components}: BIC {bic:.1}"));
+        }
+    })?
+    else {
+        anyhow::bail!("the fit gave no skill");
+    };
+    let skill = Skill::load(&skill_path)?;
     println!(
         "2. skill: {} components chosen by BIC over {} (EM: {} iterations, {}), saved to {}",
         skill.gmm().n_components(),
         args.components,
-        fit.iterations,
-        if fit.converged {
+        em_iterations,
+        if em_converged {
             "converged"
         } else {
             "hit the iteration cap"
@@ -280,7 +280,7 @@ pub fn run(args: Args) -> Result<()> {
     kisgmm_core::write_bytes_atomic(&args.out.join("rollouts.svg"), svg.as_bytes())?;
     let ll = Series {
         name: "penalised".into(),
-        points: fit.history.iter().enumerate().map(|(i, v)| (i as f64, *v)).collect(),
+        points: em_history.iter().enumerate().map(|(i, v)| (i as f64, *v)).collect(),
     };
     let svg = line_chart(
         "EM log-likelihood per sample",
@@ -293,8 +293,8 @@ pub fn run(args: Args) -> Result<()> {
 
     let summary = Summary {
         components: skill.gmm().n_components(),
-        mean_log_likelihood: fit.mean_log_likelihood,
-        bic: fit.bic,
+        mean_log_likelihood: skill.stats().mean_log_likelihood,
+        bic: skill.stats().bic,
         convergence_reached: report.reached,
         convergence_starts: report.starts(),
         convergence_median_m: report.median_final_dist_m(),
@@ -309,7 +309,7 @@ pub fn run(args: Args) -> Result<()> {
         args.out.join("em_loglik.svg").display()
     );
     let sim = simulate(&args)?;
-    crate::run_info::write_run_record(&args.out, &(&args, &cfg), &(&summary, &sim))?;
+    kisgmm_session::write_run_record(&args.out, &(&args, &cfg), &(&summary, &sim))?;
     println!(
         "8. wrote {} (skill.json, rollouts.svg, em_loglik.svg, the simulation's demos and skill, run.json)",
         args.out.display()

@@ -1,11 +1,13 @@
-//! `kisgmm run experiments/NAME.toml`: drives the engine's protocol runner and shows its
-//! progress; all protocol logic lives in `kisgmm_core::Protocol`.
+//! `kisgmm run experiments/NAME.toml`: runs an experiment through the session and shows its
+//! progress; all protocol logic lives in the engine's `Protocol`.
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Parser;
-use kisgmm_core::{ExperimentConfig, Protocol, ProtocolEvent, TrainEvent};
-use kisgmm_sims::SimWorkbench;
+use kisgmm_core::{ProtocolEvent, TrainEvent};
+use kisgmm_session::{ExperimentSpec, JobEvent, JobOutcome, JobSpec};
+
+use crate::follow::{follow, line};
 
 #[derive(Parser)]
 pub struct RunArgs {
@@ -31,97 +33,70 @@ pub struct RunArgs {
     jobs: Option<usize>,
 }
 
-/// A line about this machine for the manifest.
-fn machine() -> String {
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    let mem = std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("MemTotal"))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|k| k.parse::<f64>().ok()))
-        })
-        .map_or(String::new(), |kb| format!(", {:.0} GiB", kb / 1024.0 / 1024.0));
-    format!(
-        "{} {}, {cores} cores{mem}; {}",
-        std::env::consts::OS,
-        std::env::consts::ARCH,
-        kisgmm_core::torch_summary()
-    )
-}
-
 pub fn run(a: RunArgs) -> Result<()> {
-    let cfg = ExperimentConfig::load(&a.experiment)?;
-    let name = if a.quick { cfg.quick().name } else { cfg.name.clone() };
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&name));
-    let bench = SimWorkbench;
-    let mut protocol = Protocol::new(cfg, a.quick, &bench, &out);
-    if let Some(w) = &a.work {
-        protocol = protocol.with_work_dir(w);
-    }
-    let jobs = a
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    protocol = protocol.with_workers(jobs);
-    if jobs > 1 {
-        // One libtorch thread per worker: the workers fill the cores, not libtorch's pool.
-        kisgmm_core::tch::set_num_threads(1);
-    }
-    protocol.git_commit = crate::run_info::git_commit();
-    protocol.binary_commit = crate::run_info::BUILD_COMMIT.into();
-    protocol.machine = machine();
-    let bar = indicatif::ProgressBar::new(0).with_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} stages [{elapsed}] {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let mut skipped = 0;
-    protocol
-        .run(a.max_stages, &mut |e| match e {
-            ProtocolEvent::Stage { total, what, .. } => {
-                bar.set_length(*total as u64);
-                bar.set_message(what.clone());
-            }
-            ProtocolEvent::StageFinished { total, .. } => {
-                bar.set_length(*total as u64);
-                bar.inc(1);
-            }
-            ProtocolEvent::Skipped { total, .. } => {
-                bar.set_length(*total as u64);
-                bar.inc(1);
-                skipped += 1;
-            }
-            ProtocolEvent::Train { what, event } => match event {
-                TrainEvent::Episode { episode, .. } => bar.set_message(format!("{what}: episode {episode}")),
-                TrainEvent::Evaluated(p) => {
-                    bar.suspend(|| println!("{what}: episode {} success {:.0}%", p.episode, p.success_rate * 100.0))
-                }
-                TrainEvent::EncoderTrained { .. } => {}
+    let spec = JobSpec::Experiment(ExperimentSpec {
+        file: a.experiment,
+        quick: a.quick,
+        out: a.out,
+        work: a.work,
+        workers: a
+            .jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .max(1),
+        max_stages: a.max_stages,
+    });
+    let mut labels: Vec<String> = Vec::new();
+    let outcome = follow(spec, &mut |e, bar| {
+        let JobEvent::Protocol(p) = e else { return };
+        let label = |i: &usize| labels.get(*i).cloned().unwrap_or_default();
+        match p {
+            ProtocolEvent::Planned(stages) => labels = stages.iter().map(|s| s.label.clone()).collect(),
+            ProtocolEvent::StageStarted { index, .. } => bar.set_message(label(index)),
+            ProtocolEvent::Train { index, event, .. } => match event {
+                TrainEvent::Episode { episode, .. } => bar.set_message(format!("{}: episode {episode}", label(index))),
+                TrainEvent::Evaluated(p) => line(
+                    bar,
+                    format!(
+                        "{}: episode {} success {:.0}%",
+                        label(index),
+                        p.episode,
+                        p.success_rate * 100.0
+                    ),
+                ),
+                _ => {}
             },
-            ProtocolEvent::Cell(c) => bar.suspend(|| {
-                println!(
+            ProtocolEvent::Cell { cell: c, .. } => line(
+                bar,
+                format!(
                     "{} seed {} {} in {} ({}): {:.0}% of {}{}",
                     c.skill,
                     c.seed,
-                    c.model.name(),
+                    c.model,
                     c.scene,
                     c.displacement,
                     c.success_rate * 100.0,
                     c.trials,
                     c.key_error_m
                         .map_or(String::new(), |e| format!(", KEY error {:.1} cm", e * 100.0))
-                )
-            }),
-            ProtocolEvent::Finished { out, secs } => bar.suspend(|| {
-                println!(
-                    "finished in {secs:.0} s ({skipped} stages already done): {}",
-                    out.display()
-                )
-            }),
-        })
-        .with_context(|| format!("running {}", a.experiment.display()))?;
-    bar.finish_and_clear();
-    if let Ok(t) = std::fs::read_to_string(out.join("table.md")) {
-        println!("{t}");
-    }
+                ),
+            ),
+            _ => {}
+        }
+    })?;
+    let JobOutcome::Experiment {
+        out,
+        secs,
+        stages_skipped,
+        table,
+        ..
+    } = outcome
+    else {
+        anyhow::bail!("the experiment gave no results");
+    };
+    println!(
+        "finished in {secs:.0} s ({stages_skipped} stages already done): {}",
+        out.display()
+    );
+    println!("{table}");
     Ok(())
 }

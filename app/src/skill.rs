@@ -1,10 +1,12 @@
 //! `kisgmm skill fit|prepare|show`.
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Subcommand;
-use indicatif::{ProgressBar, ProgressStyle};
-use kisgmm_core::{Components, ConvergenceConfig, ConvergenceReport, DemoDataset, EmConfig, Skill, SkillFitConfig};
+use kisgmm_core::{Components, ConvergenceConfig, ConvergenceReport, EmConfig, JobConfig, Skill};
+use kisgmm_session::{FitSpec, JobEvent, JobOutcome, JobSpec, PrepareSpec};
+
+use crate::follow::{follow, line};
 
 #[derive(Subcommand)]
 pub enum Command {
@@ -53,42 +55,57 @@ pub fn run(cmd: Command) -> Result<()> {
             seed,
             out,
         } => {
-            let cfg = SkillFitConfig {
+            let spec = JobSpec::Fit(FitSpec {
+                demos,
                 components,
-                em: EmConfig {
-                    restarts,
-                    seed,
-                    ..EmConfig::default()
-                },
-            };
-            let skill = fit_from_dataset(&demos, &cfg)?;
-            crate::ensure_parent(&out)?;
-            skill.save(&out)?;
-            print_skill(&skill, &skill.check_convergence(&ConvergenceConfig::default()));
+                restarts,
+                seed,
+                out: out.clone(),
+            });
+            follow(spec, &mut |e, bar| match e {
+                JobEvent::Fitted { components, bic } => bar.set_message(format!("K={components}: BIC {bic:.1}")),
+                JobEvent::Log(l) => bar.set_message(l.clone()),
+                _ => {}
+            })?;
+            show_file(&out)?;
             println!("wrote {}", out.display());
             Ok(())
         }
         Command::Prepare { config, out } => {
-            let cfg = kisgmm_core::JobConfig::load(&config)?;
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let skill = kisgmm_core::prepare_skill(&kisgmm_sims::SimWorkbench, &cfg, &out)?;
-            if let Ok(t) = std::fs::read_to_string(out.join("skill-selection.json")) {
-                let tried: Vec<kisgmm_core::FitCandidate> = serde_json::from_str(&t)?;
-                let kept = kisgmm_core::select_fit(&tried);
-                for (i, c) in tried.iter().enumerate() {
-                    println!(
-                        "fit seed {}: {:.0}% of {} rollouts, log-likelihood {}{}",
-                        c.fit_seed,
-                        c.success_rate * 100.0,
-                        cfg.demos.select_trials,
-                        c.log_likelihood.map_or("-".to_string(), |l| format!("{l:.1}")),
-                        if kept == Some(i) { " (kept)" } else { "" }
+            let spec = JobSpec::Prepare(PrepareSpec {
+                config: JobConfig::load(&config)?,
+                out,
+            });
+            let JobOutcome::Prepared {
+                skill_file,
+                candidates,
+                kept,
+            } = follow(spec, &mut |e, bar| {
+                if let JobEvent::Prepare(kisgmm_core::PrepareEvent::Fit { index, of, candidate }) = e {
+                    line(
+                        bar,
+                        format!(
+                            "fit {} of {of} (EM seed {}): {:.0}% of the selection rollouts",
+                            index + 1,
+                            candidate.fit_seed,
+                            candidate.success_rate * 100.0
+                        ),
                     );
                 }
+            })?
+            else {
+                anyhow::bail!("the skill stage gave no skill");
+            };
+            for (i, c) in candidates.iter().flatten().enumerate() {
+                println!(
+                    "fit seed {}: {:.0}% of the rollouts, log-likelihood {}{}",
+                    c.fit_seed,
+                    c.success_rate * 100.0,
+                    c.log_likelihood.map_or("-".to_string(), |l| format!("{l:.1}")),
+                    if kept == Some(i) { " (kept)" } else { "" }
+                );
             }
-            print_skill(&skill, &skill.check_convergence(&ConvergenceConfig::default()));
-            println!("wrote {}", out.join("skill.json").display());
-            Ok(())
+            show_file(&skill_file)
         }
         Command::Show { file, json } => {
             let skill = Skill::load(&file)?;
@@ -111,31 +128,11 @@ pub fn run(cmd: Command) -> Result<()> {
     }
 }
 
-/// Loads a dataset and fits a skill to it, with a progress line per number of components.
-pub fn fit_from_dataset(dir: &std::path::Path, cfg: &SkillFitConfig) -> Result<Skill> {
-    let data = DemoDataset::load(dir).with_context(|| format!("loading demos from {}", dir.display()))?;
-    let bar = ProgressBar::new_spinner().with_style(
-        ProgressStyle::with_template("{spinner} {msg} [{elapsed}]")
-            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
-    );
-    bar.set_message(format!(
-        "fitting {} components to {} demos of `{}`",
-        cfg.components,
-        data.demos.len(),
-        data.info.skill
-    ));
-    bar.enable_steady_tick(std::time::Duration::from_millis(120));
-    let (skill, _) = Skill::fit_with_progress(
-        &data.info.skill,
-        &data.demos,
-        data.info.control_hz,
-        cfg,
-        &mut |k, bic| {
-            bar.set_message(format!("K={k}: BIC {bic:.1}"));
-        },
-    )?;
-    bar.finish_and_clear();
-    Ok(skill)
+/// Prints the skill in `path` with its convergence check.
+pub fn show_file(path: &std::path::Path) -> Result<()> {
+    let skill = Skill::load(path)?;
+    print_skill(&skill, &skill.check_convergence(&ConvergenceConfig::default()));
+    Ok(())
 }
 
 pub fn print_skill(skill: &Skill, report: &ConvergenceReport) {

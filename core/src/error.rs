@@ -23,6 +23,9 @@ pub enum Error {
     /// A numerical procedure failed (a covariance that is not positive definite, say).
     #[error("numerical failure: {0}")]
     Numerical(String),
+    /// The work was cancelled (what it finished stays on disk).
+    #[error("cancelled")]
+    Cancelled,
     /// libtorch reported an error.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),

@@ -1,77 +1,68 @@
 //! The KIS-GMM learning engine: Gaussian-mixture skills with GMR, SAC refinement, the keypoint detector, the environment contract and the demo datasets, depending on no other kisgmm crate.
 //!
-//! The surface is curated: modules are private and what callers use is re-exported here.
+//! The folders are layers, each using only those above it in this list:
+//!
+//! - `math`: linear algebra and statistics;
+//! - `env`: the environment contract, the target-scene wrapper, cameras, the workbench of
+//!   scenes, cancellation;
+//! - `data`: NumPy files, demo datasets, checkpoints, crash-safe writes, TOML configs;
+//! - `skill`: GMMs, GMR, the skill model, skill kinds, synthetic demos;
+//! - `nn`: the networks on tch (Adam, SAC, the image encoder, KEY);
+//! - `agent`: policies, evaluation trials, SAC-GMM;
+//! - `report`: charts;
+//! - `job`: training jobs, their configs and run folders, the skill stage, evaluation in a
+//!   scene;
+//! - `protocol`: experiments, their plan, scheduler, runner, events and tables.
+//!
+//! Modules are private; what callers use is re-exported here.
 
-mod adam;
-mod camera;
-mod checkpoint;
-mod dataset;
-mod encoder;
+mod agent;
+mod data;
 mod env;
 mod error;
-mod fsio;
-mod gmm;
-mod gmr;
-mod keypoint;
-mod linalg;
-mod npy;
-mod plot;
-mod policy;
+mod job;
+mod math;
+mod nn;
 mod protocol;
-mod refine;
-mod sac;
-mod sacgmm;
+mod report;
 mod skill;
-mod stats;
-mod synth;
-mod torch;
-mod train;
 
-pub use adam::Adam;
-pub use camera::CameraIntrinsics;
-pub use checkpoint::{
-    Checkpoint, CheckpointPointer, RngState, read_checkpoint, read_checkpoint_state, read_pointer, write_checkpoint,
-    write_pointer,
+pub use agent::{
+    EvalReport, GmmDeltaConfig, KeyAccuracy, NoPerception, Perception, Policy, RefPointSource, SacGmmAgent,
+    SacGmmConfig, SacGmmState, SkillPolicy, TrialResult, evaluate,
 };
-pub use dataset::{
-    ARRAYS, ArraySpec, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetWriter, Demo, DemoDataset, MANIFEST_FILE,
-    MIN_DEMO_STEPS, WristFrames,
+pub use data::{
+    ARRAYS, ArraySpec, Checkpoint, CheckpointPointer, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary,
+    DatasetWriter, Demo, DemoDataset, Dtype, MANIFEST_FILE, MIN_DEMO_STEPS, NpyArray, NpyData, RngState, WristFrames,
+    load_toml, read_checkpoint, read_checkpoint_state, read_npy, read_npy_matrix_f64, read_npz_file, read_pointer,
+    toml_error_key, write_atomic, write_bytes_atomic, write_checkpoint, write_npy, write_npy_matrix_f64,
+    write_npz_file, write_pointer,
 };
-pub use encoder::{EncoderConfig, ImageEncoder};
 pub use env::{
-    Action, CameraFrame, Displacement, Env, GripperCommand, GroundTruthProbe, Observation, ResetOptions, StepResult,
-    TargetEnv,
+    Action, CameraFrame, CameraIntrinsics, CancelToken, DemoRequest, Displacement, DisplacementLevel, Env,
+    GripperCommand, GroundTruthProbe, Observation, RecordSummary, ResetOptions, StepResult, TargetEnv, Workbench,
 };
 pub use error::{Error, Result};
-pub use fsio::{write_atomic, write_bytes_atomic};
-pub use gmm::{Components, EmConfig, Gmm, GmmFit, fit_gmm, fit_gmm_with_progress};
-pub use gmr::{Conditional, Gmr};
-pub use keypoint::{
-    KeypointAggregate, KeypointConfig, KeypointDetector, KeypointPrecision, KeypointPrediction, KeypointSample,
-    PseudoLabels, back_project, depth_under, soft_argmax,
+pub use job::{
+    CheckpointRef, CurvePoint, DemoConfig, Evaluee, FIT_SELECTION_SEED, FitCandidate, Grounding, JobConfig, JobState,
+    KeyTrainConfig, LOG_LIKELIHOOD_TIE_NATS, Method, PSEUDO_LABEL_WINDOW, PrepareEvent, RunDir, SkillPreparation,
+    TargetState, TrainConfig, TrainEvent, TrainJob, evaluate_in_scene, prepare_skill, read_fit_selection, select_fit,
 };
-pub use npy::{
-    Dtype, NpyArray, NpyData, read_npy, read_npy_matrix_f64, read_npz_file, write_npy, write_npy_matrix_f64,
-    write_npz_file,
+pub use math::{mean_std, median, wilson_interval};
+pub use nn::{
+    Adam, AlphaConfig, Batch, EncoderConfig, ImageEncoder, KeypointAggregate, KeypointConfig, KeypointDetector,
+    KeypointPrecision, KeypointPrediction, KeypointSample, PseudoLabels, ReplayBuffer, Sac, SacConfig, SacLosses,
+    back_project, compute_device, depth_under, soft_argmax, torch_summary,
 };
-pub use plot::{Series, line_chart, line_chart_rgb, write_chart, write_png};
-pub use policy::{EvalReport, Policy, RefPointSource, SkillPolicy, TrialResult, evaluate, wilson_interval};
 pub use protocol::{
-    CellResult, DemoConfig, ExperimentConfig, FIT_SELECTION_SEED, FitCandidate, JobConfig, LOG_LIKELIHOOD_TIE_NATS,
-    Manifest, Model, Protocol, ProtocolEvent, QuickProfile, SkillPreparation, TargetRefineConfig, Workbench,
-    best_checkpoint, prepare_skill, select_fit,
+    Cell, CellResult, ExperimentConfig, JobKind, Manifest, Model, PlannedStage, Protocol, ProtocolEvent, QuickProfile,
+    Stage, StageId, TargetRefineConfig,
 };
-pub use refine::GmmDeltaConfig;
-pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
-pub use sacgmm::{EpisodeResult, NoPerception, Perception, SacGmmAgent, SacGmmConfig, SacGmmState};
+pub use report::{Series, line_chart, line_chart_rgb, write_chart, write_png};
 pub use skill::{
-    ConvergenceConfig, ConvergenceReport, SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillStats, skill_samples,
-};
-pub use synth::{LinearDemoConfig, linear_system_demos};
-pub use torch::{compute_device, torch_summary};
-pub use train::{
-    CurvePoint, EvalSummary, Grounding, JobState, KeyTrainConfig, Method, PSEUDO_LABEL_WINDOW, TargetState,
-    TrainConfig, TrainEvent, TrainJob,
+    Components, Conditional, ConvergenceConfig, ConvergenceReport, EmConfig, Gmm, GmmFit, Gmr, LinearDemoConfig,
+    SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillKind, SkillStats, fit_gmm, fit_gmm_with_progress,
+    linear_system_demos, skill_samples,
 };
 
 /// Re-exported so callers use the same tch and nalgebra as the engine.

@@ -9,9 +9,10 @@ use rand_distr::StandardNormal;
 
 use crate::error::{Error, Result};
 use crate::expert::ScriptedExpert;
-use crate::layout::{Layout, SkillKind};
-use crate::render::{CameraModel, RenderState, render};
+use crate::layout::Layout;
+use crate::render::{CameraKind, CameraModel, RenderState, render};
 use crate::scene::{PHYSICS_HZ, Placement, Scene};
+use kisgmm_core::SkillKind;
 
 /// Success thresholds.
 pub const DRAWER_SUCCESS_M: f64 = 0.12;
@@ -83,13 +84,6 @@ impl SimConfig {
             controller: ControllerConfig::default(),
         }
     }
-}
-
-/// The gripper command each skill uses: every skill pushes or pulls with the fingers closed
-/// into one pad, so the handles can be short and a reference point a few centimetres off
-/// misses them.
-pub fn skill_gripper(_skill: SkillKind) -> GripperCommand {
-    GripperCommand::Close
 }
 
 /// A simulated scene behind the `Env` contract.
@@ -226,6 +220,22 @@ impl SimEnv {
             Vector3::from(s.look_at_in_world),
             s.far_m,
         )
+    }
+
+    /// The model of camera `kind` now.
+    pub fn camera(&self, kind: CameraKind) -> Result<CameraModel> {
+        match kind {
+            CameraKind::Wrist => self.wrist_camera(),
+            CameraKind::Static => Ok(self.static_camera()),
+        }
+    }
+
+    /// Renders camera `kind` now (the wrist camera without the arm it rides on).
+    pub fn render_view(&self, kind: CameraKind) -> Result<CameraFrame> {
+        match kind {
+            CameraKind::Wrist => self.render_wrist(),
+            CameraKind::Static => self.render_camera(&self.static_camera()),
+        }
     }
 
     /// Renders the static camera (everything, with the layout's shadows).
@@ -460,7 +470,7 @@ impl SimEnv {
                 Err(e) => return Err(e),
             }
         };
-        self.gripper = skill_gripper(self.cfg.skill);
+        self.gripper = self.cfg.skill.gripper();
         let width = self.finger_target(self.gripper) * 2.0;
         let mut scene = Scene::build(&self.cfg.layout, &placement, &q0, width)?;
         // One settling step so the query pipeline sees every collider.

@@ -3,8 +3,9 @@
 use kisgmm_core::nalgebra::{Rotation3, Vector3};
 use kisgmm_core::{Action, GripperCommand};
 
-use crate::env::skill_gripper;
-use crate::layout::{Layout, SkillKind};
+use kisgmm_core::SkillKind;
+
+use crate::layout::Layout;
 
 /// Steps a door demo goes on for after the door opened (see [`ScriptedExpert::steps_after_success`]).
 const DOOR_STEPS_AFTER_SUCCESS: usize = 20;
@@ -90,7 +91,7 @@ impl ScriptedExpert {
             tolerances,
             precise,
             next: 0,
-            gripper: skill_gripper(skill),
+            gripper: skill.gripper(),
             steps_after_success: if skill == SkillKind::Door {
                 DOOR_STEPS_AFTER_SUCCESS
             } else {

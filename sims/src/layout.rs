@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use kisgmm_core::SkillKind;
 
 /// Procedural surface patterns the renderer knows.
 pub const TEXTURES: &[&str] = &["plain", "wood", "dark-wood", "light-wood", "marble", "checker"];
@@ -199,43 +200,6 @@ pub fn layouts_dir() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../layouts"))
 }
 
-/// The skills a scene offers.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum SkillKind {
-    Drawer,
-    Button,
-    Door,
-}
-
-impl SkillKind {
-    pub const ALL: [SkillKind; 3] = [SkillKind::Drawer, SkillKind::Button, SkillKind::Door];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            SkillKind::Drawer => "drawer",
-            SkillKind::Button => "button",
-            SkillKind::Door => "door",
-        }
-    }
-}
-
-impl std::str::FromStr for SkillKind {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        SkillKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| Error::Scene(format!("unknown skill `{s}` (drawer, button or door)")))
-    }
-}
-
-impl std::fmt::Display for SkillKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
 impl Layout {
     /// Reads and validates a layout file.
     pub fn load(path: &Path) -> Result<Layout> {
@@ -250,7 +214,7 @@ impl Layout {
     pub fn parse(text: &str, path: &Path) -> Result<Layout> {
         let layout: Layout = toml::from_str(text).map_err(|e| Error::Layout {
             path: path.to_path_buf(),
-            key: key_of_toml_error(text, &e),
+            key: kisgmm_core::toml_error_key(text, &e),
             problem: e.message().to_string(),
         })?;
         layout.validate(path)?;
@@ -414,53 +378,5 @@ impl Layout {
             finite(&format!("skills.{kind}.start_offset_m"), &sk.start_offset_m)?;
         }
         Ok(())
-    }
-}
-
-/// The dotted key a TOML error points at, from its span.
-fn key_of_toml_error(text: &str, e: &toml::de::Error) -> String {
-    let msg = e.message();
-    // serde's messages name the offending field: "missing field `x`", "unknown field `x`".
-    for marker in ["missing field `", "unknown field `", "duplicate field `"] {
-        if let Some(rest) = msg.split(marker).nth(1) {
-            if let Some(name) = rest.split('`').next() {
-                return with_table(text, e, name);
-            }
-        }
-    }
-    match e
-        .span()
-        .and_then(|s| text.get(s.start..))
-        .and_then(|t| t.lines().next())
-    {
-        Some(line) => {
-            let key = line
-                .split('=')
-                .next()
-                .unwrap_or(line)
-                .trim()
-                .trim_matches(|c| c == '[' || c == ']');
-            with_table(text, e, key)
-        }
-        None => "layout".into(),
-    }
-}
-
-/// Prefixes `key` with the [table] the error's span lies in (or starts with: a missing
-/// field's span is its whole table).
-fn with_table(text: &str, e: &toml::de::Error, key: &str) -> String {
-    let Some(span) = e.span() else { return key.to_string() };
-    let header = |l: &str| {
-        let l = l.trim();
-        (l.starts_with('[') && l.ends_with(']')).then(|| l.trim_matches(|c| c == '[' || c == ']').to_string())
-    };
-    let inside = text
-        .get(span.start..span.end)
-        .and_then(|t| t.lines().next())
-        .and_then(header);
-    let table = inside.or_else(|| text.get(..span.start).unwrap_or("").lines().rev().find_map(header));
-    match table {
-        Some(t) if t != key && !key.starts_with(&format!("{t}.")) => format!("{t}.{key}"),
-        _ => key.to_string(),
     }
 }

@@ -1,6 +1,9 @@
 //! Recording scripted demonstrations into the dataset format.
 use kisgmm_core::nalgebra::Vector3;
-use kisgmm_core::{CameraIntrinsics, DatasetInfo, DatasetWriter, Demo, Env, Observation, ResetOptions, WristFrames};
+use kisgmm_core::{
+    CameraIntrinsics, CancelToken, DatasetInfo, DatasetWriter, Demo, Env, Observation, RecordSummary, ResetOptions,
+    WristFrames,
+};
 
 use crate::env::SimEnv;
 use crate::error::{Error, Result};
@@ -74,18 +77,6 @@ pub fn record_demo(env: &mut SimEnv, seed: u64, options: &ResetOptions) -> Resul
     }))
 }
 
-/// What [`record_until`] did.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct RecordSummary {
-    /// Demos appended to the dataset.
-    pub recorded: usize,
-    /// Episodes the expert failed (not recorded).
-    pub expert_failures: usize,
-    /// The episode seeds tried: `first_seed..next_seed`.
-    pub first_seed: u64,
-    pub next_seed: u64,
-}
-
 /// The first episode seed [`record_until`] records into `writer` from: `base_seed` for a new
 /// dataset; for one recorded before, one past its last episode (or `base_seed` if that is
 /// higher), so that appending never records an episode twice. A dataset that keeps no
@@ -101,41 +92,47 @@ pub fn first_episode_seed(writer: &DatasetWriter, base_seed: u64) -> u64 {
 /// episodes the expert fails. Episode seeds go up from [`first_episode_seed`]`(writer,
 /// base_seed)`; each demo's is kept in the dataset. `on_demo` is called after each demo
 /// written (a progress bar, say). More than ten failures per missing demo (at least ten) end
-/// it with an error; the demos written until then stay in the dataset.
+/// it with an error, and a raised `cancel` with `Cancelled` before the next episode; the
+/// demos written until then stay in the dataset.
 pub fn record_until(
     env: &mut SimEnv,
     writer: &mut DatasetWriter,
     target: usize,
     base_seed: u64,
     options: &ResetOptions,
-    on_demo: &mut dyn FnMut(),
+    cancel: &CancelToken,
+    on_demo: &mut dyn FnMut(&RecordSummary),
 ) -> Result<RecordSummary> {
     let max_failures = 10 * target.saturating_sub(writer.len()).max(1);
     let first_seed = first_episode_seed(writer, base_seed);
     let mut summary = RecordSummary {
         recorded: 0,
-        expert_failures: 0,
+        failures: 0,
         first_seed,
         next_seed: first_seed,
+        in_dataset: writer.len(),
     };
     while writer.len() < target {
-        if summary.expert_failures > max_failures {
+        cancel.check()?;
+        if summary.failures > max_failures {
             let cfg = env.config();
             return Err(Error::Scene(format!(
                 "the scripted {} expert failed {} times in scene {}; is the layout reachable?",
-                cfg.skill, summary.expert_failures, cfg.layout.name
+                cfg.skill, summary.failures, cfg.layout.name
             )));
         }
         let seed = summary.next_seed;
-        match record_demo(env, seed, options)? {
+        let demo = record_demo(env, seed, options)?;
+        summary.next_seed = seed + 1;
+        match demo {
             Some(demo) => {
                 writer.append_episode(&demo, seed)?;
                 summary.recorded += 1;
-                on_demo();
+                summary.in_dataset = writer.len();
+                on_demo(&summary);
             }
-            None => summary.expert_failures += 1,
+            None => summary.failures += 1,
         }
-        summary.next_seed = seed + 1;
     }
     Ok(summary)
 }

@@ -15,6 +15,43 @@ use rapier3d::prelude::*;
 use crate::convert::{pose_to_rapier, vec_to_rapier};
 use crate::scene::{Material, Scene};
 
+/// The cameras of a simulated scene.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum CameraKind {
+    /// On the hand, looking down past the fingers (the agents' camera).
+    Wrist,
+    /// Fixed in the world, looking at the desk.
+    Static,
+}
+
+impl CameraKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            CameraKind::Wrist => "wrist",
+            CameraKind::Static => "static",
+        }
+    }
+}
+
+impl std::str::FromStr for CameraKind {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> crate::Result<Self> {
+        match s {
+            "wrist" => Ok(CameraKind::Wrist),
+            "static" => Ok(CameraKind::Static),
+            other => Err(crate::Error::Scene(format!(
+                "camera `{other}`: expected wrist or static"
+            ))),
+        }
+    }
+}
+
+impl std::fmt::Display for CameraKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// A camera placed in the world.
 #[derive(Clone, Debug)]
 pub struct CameraModel {

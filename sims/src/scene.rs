@@ -14,7 +14,9 @@ use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
 use crate::convert::vec_from_rapier;
 use crate::convert::{pose_to_rapier, vec_to_rapier};
 use crate::error::{Error, Result};
-use crate::layout::{Layout, SkillKind, Surface};
+use kisgmm_core::SkillKind;
+
+use crate::layout::{Layout, Surface};
 
 pub(crate) const PHYSICS_HZ: f64 = 240.0;
 const SOLVER_ITERATIONS: usize = 2;

@@ -1,43 +1,53 @@
-//! The simulated scenes as the protocol's workbench: envs by scene and skill name, scripted
-//! demos, the skills' gripper commands.
+//! The simulated scenes as the engine's workbench: envs by scene and skill, scripted demos.
 use std::path::Path;
 
-use kisgmm_core::{DatasetWriter, DemoConfig, Env, GripperCommand, ResetOptions, Workbench};
+use kisgmm_core::{CancelToken, DatasetWriter, DemoRequest, Env, RecordSummary, ResetOptions, SkillKind, Workbench};
 
-use crate::env::{SimConfig, SimEnv, skill_gripper};
-use crate::layout::{Layout, SkillKind};
+use crate::env::{SimConfig, SimEnv};
+use crate::layout::Layout;
 use crate::record::{dataset_info, record_until};
 
-/// Scenes from `layouts/` (or layout files), skills by name.
+/// Scenes from `layouts/` (or layout files).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct SimWorkbench;
 
-fn kind(skill: &str) -> crate::Result<SkillKind> {
-    skill.parse::<SkillKind>().map_err(Into::into)
-}
-
-fn sim(scene: &str, skill: &str) -> crate::Result<SimEnv> {
-    SimEnv::new(SimConfig::new(Layout::load_scene(scene)?, kind(skill)?))
+impl SimWorkbench {
+    /// The simulated env of `skill` in `scene` (a layout name or file): the one place a
+    /// scene is built from its layout.
+    pub fn sim_env(&self, scene: &str, skill: SkillKind) -> crate::Result<SimEnv> {
+        SimEnv::new(SimConfig::new(Layout::load_scene(scene)?, skill))
+    }
 }
 
 impl Workbench for SimWorkbench {
-    fn env(&self, scene: &str, skill: &str) -> kisgmm_core::Result<Box<dyn Env>> {
-        Ok(Box::new(sim(scene, skill)?))
+    fn env(&self, scene: &str, skill: SkillKind) -> kisgmm_core::Result<Box<dyn Env>> {
+        Ok(Box::new(self.sim_env(scene, skill)?))
     }
 
-    fn record_demos(&self, scene: &str, skill: &str, demos: &DemoConfig, dir: &Path) -> kisgmm_core::Result<()> {
-        let count = demos.count;
+    fn record_demos(
+        &self,
+        scene: &str,
+        skill: SkillKind,
+        demos: &DemoRequest,
+        dir: &Path,
+        cancel: &CancelToken,
+        on_demo: &mut dyn FnMut(&RecordSummary),
+    ) -> kisgmm_core::Result<RecordSummary> {
         let options = ResetOptions {
             start_noise_m: demos.start_noise_m,
+            render: demos.images,
             ..ResetOptions::default()
         };
-        let mut env = sim(scene, skill)?;
-        let mut writer = DatasetWriter::open_or_create(dir, dataset_info(&env, false))?;
-        record_until(&mut env, &mut writer, count, demos.seed, &options, &mut || {})?;
-        Ok(())
-    }
-
-    fn gripper(&self, skill: &str) -> kisgmm_core::Result<GripperCommand> {
-        Ok(skill_gripper(kind(skill)?))
+        let mut env = self.sim_env(scene, skill)?;
+        let mut writer = DatasetWriter::open_or_create(dir, dataset_info(&env, demos.images))?;
+        Ok(record_until(
+            &mut env,
+            &mut writer,
+            demos.count,
+            demos.seed,
+            &options,
+            cancel,
+            on_demo,
+        )?)
     }
 }

@@ -1,7 +1,7 @@
 //! Cross-crate integration tests for kisgmm.
 //!
 //! Shared fixtures for the tests in `tests/tests/`.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use kisgmm_core::{CameraIntrinsics, DatasetInfo, Demo, LinearDemoConfig, WristFrames, linear_system_demos};
@@ -71,4 +71,75 @@ pub fn python_with_numpy() -> (PathBuf, Option<String>) {
         }
     }
     panic!("no python3 with numpy found: run the tests with ./dev test, which installs it");
+}
+
+/// A small but complete KIS-GMM source job for the button.
+pub fn job_config_text() -> &'static str {
+    r#"
+scene = "A"
+skill = "button"
+
+[demos]
+count = 3
+seed = 0
+components = "2"
+
+[train]
+method = "kis-gmm"
+episodes = 4
+eval_every = 2
+eval_trials = 2
+checkpoint_every = 2
+encoder_episodes = 1
+
+[train.encoder]
+train_steps = 3
+batch_size = 4
+
+[train.key]
+batch_size = 4
+frame_capacity = 10
+steps_per_episode = 1
+
+[train.key.detector]
+channels = [8, 8]
+
+[train.sacgmm]
+warmup_decisions = 4
+
+[train.sacgmm.sac]
+hidden = [16]
+batch_size = 4
+"#
+}
+
+/// A tiny experiment over that job: every model of the paper in A and B, and the curves in
+/// B, with two target episodes; written into `dir` with its config.
+pub fn tiny_experiment(dir: &Path) -> PathBuf {
+    let configs = dir.join("configs");
+    std::fs::create_dir_all(&configs).unwrap();
+    std::fs::write(configs.join("button.toml"), job_config_text()).unwrap();
+    let p = dir.join("tiny.toml");
+    std::fs::write(
+        &p,
+        r#"
+name = "tiny"
+skills = ["button"]
+seeds = [0]
+trials = 3
+source_scene = "A"
+scenes = ["A", "B"]
+models = ["gmm", "sac-gmm-gt", "sac-gmm", "key-gmm", "kis-gmm-zero-shot", "kis-gmm-refined", "scratch"]
+curves = ["B"]
+source_configs = "configs"
+
+[target]
+episodes = 2
+eval_every = 1
+eval_trials = 2
+checkpoint_every = 1
+"#,
+    )
+    .unwrap();
+    p
 }

@@ -2,11 +2,14 @@
 //! resumes a half-finished run to the same table; the quick profile runs end to end.
 use std::path::{Path, PathBuf};
 
+use std::sync::Arc;
+
 use kisgmm_core::{
-    Env, ExperimentConfig, Grounding, Policy, Protocol, ProtocolEvent, RefPointSource, ResetOptions, SkillPolicy,
-    TargetEnv, TrainConfig, TrainJob,
+    CancelToken, Env, ExperimentConfig, Grounding, Policy, Protocol, ProtocolEvent, RefPointSource, ResetOptions,
+    RunDir, SkillKind, SkillPolicy, TargetEnv, TrainConfig, TrainJob,
 };
-use kisgmm_sims::{Layout, SimConfig, SimEnv, SimWorkbench, SkillKind, skill_gripper};
+use kisgmm_sims::SimWorkbench;
+use kisgmm_tests::{job_config_text, tiny_experiment};
 
 fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("kisgmm-protocol-{name}-{}", std::process::id()));
@@ -17,7 +20,7 @@ fn scratch(name: &str) -> PathBuf {
 
 #[test]
 fn a_target_env_gives_agents_no_ground_truth() {
-    let sim = || SimEnv::new(SimConfig::new(Layout::load_scene("B").unwrap(), SkillKind::Drawer)).unwrap();
+    let sim = || SimWorkbench.sim_env("B", SkillKind::Drawer).unwrap();
     let mut plain = sim();
     plain.reset(0, &ResetOptions::default()).unwrap();
     let truth = plain.ground_truth_ref_point();
@@ -31,11 +34,7 @@ fn a_target_env_gives_agents_no_ground_truth() {
     assert!((kisgmm_core::nalgebra::Vector3::from(p) - truth).norm() < 1e-9);
     // A skill that asks for the ground truth is refused.
     let skill = tiny_skill(&scratch("gt-skill"));
-    let mut policy = SkillPolicy::new(
-        skill.clone(),
-        RefPointSource::GroundTruth,
-        skill_gripper(SkillKind::Button),
-    );
+    let mut policy = SkillPolicy::new(skill.clone(), RefPointSource::GroundTruth, SkillKind::Button.gripper());
     let e = policy.reset(&first).unwrap_err().to_string();
     assert!(e.contains("no ground truth"), "{e}");
     // So is a trained job evaluated at the ground truth.
@@ -46,12 +45,20 @@ fn a_target_env_gives_agents_no_ground_truth() {
             ..TrainConfig::default()
         },
         skill,
-        skill_gripper(SkillKind::Button),
+        SkillKind::Button.gripper(),
         &dir,
     )
     .unwrap();
     let e = job
-        .evaluate_grounded(&mut target, 1, 0, &ResetOptions::default(), Grounding::GroundTruth)
+        .evaluate(
+            &mut target,
+            1,
+            0,
+            &ResetOptions::default(),
+            Grounding::GroundTruth,
+            &CancelToken::new(),
+            &mut |_| {},
+        )
         .unwrap_err()
         .to_string();
     assert!(e.contains("no ground truth"), "{e}");
@@ -59,7 +66,12 @@ fn a_target_env_gives_agents_no_ground_truth() {
 
 fn tiny_skill(dir: &Path) -> kisgmm_core::Skill {
     let job = toml_job();
-    kisgmm_core::prepare_skill(&SimWorkbench, &job, dir).unwrap()
+    prepare(&job, dir)
+}
+
+/// The job's skill stage in `dir`.
+fn prepare(job: &kisgmm_core::JobConfig, dir: &Path) -> kisgmm_core::Skill {
+    kisgmm_core::prepare_skill(&SimWorkbench, job, &RunDir::new(dir), &CancelToken::new(), &mut |_| {}).unwrap()
 }
 
 fn toml_job() -> kisgmm_core::JobConfig {
@@ -69,89 +81,19 @@ fn toml_job() -> kisgmm_core::JobConfig {
     kisgmm_core::JobConfig::load(&p).unwrap()
 }
 
-/// A small but complete KIS-GMM source job for the button.
-fn job_config_text() -> &'static str {
-    r#"
-scene = "A"
-skill = "button"
-
-[demos]
-count = 3
-seed = 0
-components = "2"
-
-[train]
-method = "kis-gmm"
-episodes = 4
-eval_every = 2
-eval_trials = 2
-checkpoint_every = 2
-encoder_episodes = 1
-
-[train.encoder]
-train_steps = 3
-batch_size = 4
-
-[train.key]
-batch_size = 4
-frame_capacity = 10
-steps_per_episode = 1
-
-[train.key.detector]
-channels = [8, 8]
-
-[train.sacgmm]
-warmup_decisions = 4
-
-[train.sacgmm.sac]
-hidden = [16]
-batch_size = 4
-"#
-}
-
-fn tiny_experiment(dir: &Path) -> PathBuf {
-    let configs = dir.join("configs");
-    std::fs::create_dir_all(&configs).unwrap();
-    std::fs::write(configs.join("button.toml"), job_config_text()).unwrap();
-    let p = dir.join("tiny.toml");
-    std::fs::write(
-        &p,
-        r#"
-name = "tiny"
-skills = ["button"]
-seeds = [0]
-trials = 3
-source_scene = "A"
-scenes = ["A", "B"]
-models = ["gmm", "sac-gmm-gt", "sac-gmm", "key-gmm", "kis-gmm-zero-shot", "kis-gmm-refined", "scratch"]
-curves = ["B"]
-source_configs = "configs"
-
-[target]
-episodes = 2
-eval_every = 1
-eval_trials = 2
-checkpoint_every = 1
-"#,
-    )
-    .unwrap();
-    p
-}
-
 fn run(exp: &Path, out: &Path, quick: bool, max_stages: Option<usize>) -> (usize, usize) {
     run_with_workers(exp, out, quick, max_stages, 1)
 }
 
 fn run_with_workers(exp: &Path, out: &Path, quick: bool, max_stages: Option<usize>, workers: usize) -> (usize, usize) {
     let cfg = ExperimentConfig::load(exp).unwrap();
-    let bench = SimWorkbench;
-    let protocol = Protocol::new(cfg, quick, &bench, out).with_workers(workers);
+    let protocol = Protocol::new(cfg, quick, Arc::new(SimWorkbench), out).with_workers(workers);
     let (mut ran, mut finished, mut skipped) = (0, 0, 0);
     protocol
-        .run(max_stages, &mut |e| match e {
-            ProtocolEvent::Stage { .. } => ran += 1,
+        .run(max_stages, &CancelToken::new(), &mut |e| match e {
+            ProtocolEvent::StageStarted { .. } => ran += 1,
             ProtocolEvent::StageFinished { .. } => finished += 1,
-            ProtocolEvent::Skipped { .. } => skipped += 1,
+            ProtocolEvent::StageSkipped { .. } => skipped += 1,
             _ => {}
         })
         .unwrap();
@@ -245,7 +187,7 @@ fn the_runner_resumes_a_half_finished_experiment_to_the_same_table() {
     // Learning from scratch is evaluated on the target's cadence (every episode, not the
     // source's every 2), and its curve comes after the episodes it spent in B before
     // training: 3 demos (one fit, no selection rollouts) and 1 encoder rollout.
-    let prep = kisgmm_core::SkillPreparation::load(&whole.join("work/button/seed-0/scratch-B"))
+    let prep = kisgmm_core::SkillPreparation::load(&RunDir::new(whole.join("work/button/seed-0/scratch-B")))
         .unwrap()
         .expect("the scratch job records what preparing its skill cost");
     assert_eq!(prep.episodes, 3);
@@ -292,7 +234,7 @@ fn the_skill_stage_keeps_the_fit_whose_rollouts_succeed_most() {
     std::fs::write(&p, &text).unwrap();
     let job = kisgmm_core::JobConfig::load(&p).unwrap();
     let out = dir.join("skill");
-    let skill = kisgmm_core::prepare_skill(&SimWorkbench, &job, &out).unwrap();
+    let skill = prepare(&job, &out);
     let tried: Vec<kisgmm_core::FitCandidate> = serde_json::from_str(&read(&out.join("skill-selection.json"))).unwrap();
     assert_eq!(tried.iter().map(|c| c.fit_seed).collect::<Vec<_>>(), vec![0, 1, 2]);
     assert!(tried.iter().all(|c| (0.0..=1.0).contains(&c.success_rate)), "{tried:?}");
@@ -305,14 +247,15 @@ fn the_skill_stage_keeps_the_fit_whose_rollouts_succeed_most() {
     let kept = kisgmm_core::select_fit(&tried).unwrap();
     assert_eq!(skill.stats().log_likelihood, tried[kept].log_likelihood.unwrap());
     let best = tried.iter().map(|c| c.success_rate).fold(f64::NEG_INFINITY, f64::max);
-    let mut env = SimEnv::new(SimConfig::new(Layout::load_scene("A").unwrap(), SkillKind::Button)).unwrap();
-    let mut policy = SkillPolicy::new(skill, RefPointSource::GroundTruth, skill_gripper(SkillKind::Button));
+    let mut env = SimWorkbench.sim_env("A", SkillKind::Button).unwrap();
+    let mut policy = SkillPolicy::new(skill, RefPointSource::GroundTruth, SkillKind::Button.gripper());
     let again = kisgmm_core::evaluate(
         &mut env,
         &mut policy,
         4,
         kisgmm_core::FIT_SELECTION_SEED,
         &ResetOptions::default(),
+        &CancelToken::new(),
         &mut |_| {},
     )
     .unwrap();
@@ -335,7 +278,14 @@ fn demos_start_as_far_around_the_skill_start_as_the_config_says() {
         let out = dir.join(format!("demos-{noise}"));
         let _ = std::fs::remove_dir_all(&out);
         SimWorkbench
-            .record_demos(&job.scene, &job.skill, &job.demos, &out)
+            .record_demos(
+                &job.scene,
+                job.skill,
+                &job.demos.request(),
+                &out,
+                &CancelToken::new(),
+                &mut |_| {},
+            )
             .unwrap();
         let data = kisgmm_core::DemoDataset::load(&out).unwrap();
         assert_eq!(data.demos.len(), 3);

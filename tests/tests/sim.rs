@@ -2,21 +2,19 @@
 //! fitted on scripted demos in A, evaluated in A-D.
 use kisgmm_core::nalgebra::Vector3;
 use kisgmm_core::{
-    Action, Components, DatasetWriter, DemoDataset, EmConfig, Env, GripperCommand, RefPointSource, ResetOptions, Skill,
-    SkillFitConfig, SkillPolicy, evaluate,
+    Action, CancelToken, Components, DatasetWriter, DemoDataset, DisplacementLevel, EmConfig, Env, GripperCommand,
+    RefPointSource, ResetOptions, Skill, SkillFitConfig, SkillKind, SkillPolicy, evaluate,
 };
-use kisgmm_sims::{
-    Layout, SimConfig, SimEnv, SkillKind, dataset_info, first_episode_seed, record_demo, record_until, skill_gripper,
-};
+use kisgmm_sims::{Layout, SimConfig, SimEnv, dataset_info, first_episode_seed, record_demo, record_until};
 
 fn env(scene: &str, skill: SkillKind) -> SimEnv {
-    SimEnv::new(SimConfig::new(Layout::load_scene(scene).unwrap(), skill)).unwrap()
+    kisgmm_sims::SimWorkbench.sim_env(scene, skill).unwrap()
 }
 
 /// Resets with the desk displaced at `level` (none, easy, medium or hard).
 fn displaced(level: &str) -> ResetOptions {
     ResetOptions {
-        displacement: kisgmm_core::Displacement::from_level(level).unwrap(),
+        displacement: level.parse::<DisplacementLevel>().unwrap().range(),
         ..ResetOptions::default()
     }
 }
@@ -207,10 +205,18 @@ fn fitted_skill(skill: SkillKind, k: usize) -> Skill {
 
 fn success_rate(scene: &str, skill: SkillKind, s: &Skill, ref_point: RefPointSource, trials: usize) -> f64 {
     let mut e = env(scene, skill);
-    let mut p = SkillPolicy::new(s.clone(), ref_point, skill_gripper(skill));
-    evaluate(&mut e, &mut p, trials, 0, &ResetOptions::default(), &mut |_| {})
-        .unwrap()
-        .success_rate
+    let mut p = SkillPolicy::new(s.clone(), ref_point, skill.gripper());
+    evaluate(
+        &mut e,
+        &mut p,
+        trials,
+        0,
+        &ResetOptions::default(),
+        &CancelToken::new(),
+        &mut |_| {},
+    )
+    .unwrap()
+    .success_rate
 }
 
 /// A in 50 trials at least `min_a`; B-D with their ground truth within 20 points of A; B-D
@@ -255,21 +261,28 @@ fn sac_gmm_with_a_zero_change_range_runs_the_unrefined_skill() {
     let s = fitted_skill(SkillKind::Button, 3);
     let mut e = env("A", SkillKind::Button);
     let plain: Vec<bool> = {
-        let mut p = SkillPolicy::new(s.clone(), RefPointSource::GroundTruth, skill_gripper(SkillKind::Button));
-        evaluate(&mut e, &mut p, 6, 40, &ResetOptions::default(), &mut |_| {})
-            .unwrap()
-            .trials
-            .iter()
-            .map(|t| t.success)
-            .collect()
+        let mut p = SkillPolicy::new(s.clone(), RefPointSource::GroundTruth, SkillKind::Button.gripper());
+        evaluate(
+            &mut e,
+            &mut p,
+            6,
+            40,
+            &ResetOptions::default(),
+            &CancelToken::new(),
+            &mut |_| {},
+        )
+        .unwrap()
+        .trials
+        .iter()
+        .map(|t| t.success)
+        .collect()
     };
     let mut cfg = kisgmm_core::SacGmmConfig::default();
     cfg.delta.mean_range = 0.0;
     cfg.sac.hidden = vec![16];
     cfg.warmup_decisions = 4;
     let mut agent =
-        kisgmm_core::SacGmmAgent::new(s, RefPointSource::GroundTruth, skill_gripper(SkillKind::Button), cfg, 0)
-            .unwrap();
+        kisgmm_core::SacGmmAgent::new(s, RefPointSource::GroundTruth, SkillKind::Button.gripper(), cfg, 0).unwrap();
     let refined: Vec<bool> = (0..6)
         .map(|t| {
             agent
@@ -358,21 +371,29 @@ fn record_until_tops_a_dataset_up_to_its_target_and_gives_up_on_an_expert_that_a
     let mut e = env("A", SkillKind::Button);
     let mut w = DatasetWriter::open_or_create(dir.path(), dataset_info(&e, false)).unwrap();
     let mut calls = 0;
-    let s = record_until(&mut e, &mut w, 2, 0, &opts, &mut || calls += 1).unwrap();
+    let s = record_until(&mut e, &mut w, 2, 0, &opts, &CancelToken::new(), &mut |_| calls += 1).unwrap();
     assert_eq!((s.recorded, w.len(), calls), (2, 2, 2), "{s:?}");
     // Already at the target: nothing recorded.
-    let s = record_until(&mut e, &mut w, 2, 2, &opts, &mut || {}).unwrap();
+    let s = record_until(&mut e, &mut w, 2, 2, &opts, &CancelToken::new(), &mut |_| {}).unwrap();
     assert_eq!((s.recorded, w.len()), (0, 2));
     // An episode of one step: the expert never succeeds, so it gives up after its failure
     // bound, naming the skill and scene, and the demos already written stay.
     let mut cfg = SimConfig::new(Layout::load_scene("A").unwrap(), SkillKind::Button);
     cfg.max_steps = 1;
     let mut short = SimEnv::new(cfg).unwrap();
-    let err = record_until(&mut short, &mut w, 3, 10, &opts, &mut || {})
+    let err = record_until(&mut short, &mut w, 3, 10, &opts, &CancelToken::new(), &mut |_| {})
         .unwrap_err()
         .to_string();
     assert!(
         err.contains("button") && err.contains("scene A") && err.contains("11 times"),
+        "{err}"
+    );
+    // A raised cancel stops it before the next episode, the dataset as it was.
+    let cancel = CancelToken::new();
+    cancel.cancel();
+    let err = record_until(&mut e, &mut w, 3, 0, &opts, &cancel, &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(err, kisgmm_sims::Error::Core(kisgmm_core::Error::Cancelled)),
         "{err}"
     );
     drop(w);
@@ -388,12 +409,12 @@ fn recording_into_a_dataset_twice_repeats_no_episode() {
     let mut e = env("A", SkillKind::Button);
     let info = dataset_info(&e, false);
     let mut w = DatasetWriter::open_or_create(dir.path(), info.clone()).unwrap();
-    let s = record_until(&mut e, &mut w, 2, 0, &opts, &mut || {}).unwrap();
+    let s = record_until(&mut e, &mut w, 2, 0, &opts, &CancelToken::new(), &mut |_| {}).unwrap();
     assert_eq!((s.first_seed, s.next_seed, w.next_episode_seed()), (0, 2, Some(2)));
     drop(w);
     // A second call with the same base seed, as `demos record --seed 0` twice.
     let mut w = DatasetWriter::open_or_create(dir.path(), info.clone()).unwrap();
-    let s = record_until(&mut e, &mut w, 4, 0, &opts, &mut || {}).unwrap();
+    let s = record_until(&mut e, &mut w, 4, 0, &opts, &CancelToken::new(), &mut |_| {}).unwrap();
     assert_eq!((s.recorded, s.first_seed, s.next_seed), (2, 2, 4));
     drop(w);
     let starts: Vec<[f64; 3]> = DemoDataset::load(dir.path())

@@ -3,13 +3,17 @@
 use std::path::PathBuf;
 
 use kisgmm_core::{
-    Components, DatasetWriter, DemoDataset, Method, ResetOptions, Skill, SkillFitConfig, TargetEnv, TrainConfig,
-    TrainEvent, TrainJob, best_checkpoint,
+    CancelToken, CheckpointRef, Components, DatasetWriter, DemoDataset, Grounding, Method, ResetOptions, RunDir, Skill,
+    SkillFitConfig, SkillKind, TargetEnv, TrainConfig, TrainEvent, TrainJob,
 };
-use kisgmm_sims::{Layout, SimConfig, SimEnv, SkillKind, dataset_info, record_demo, skill_gripper};
+use kisgmm_sims::{SimEnv, SimWorkbench, dataset_info, record_demo};
 
 fn env() -> SimEnv {
-    SimEnv::new(SimConfig::new(Layout::load_scene("A").unwrap(), SkillKind::Button)).unwrap()
+    SimWorkbench.sim_env("A", SkillKind::Button).unwrap()
+}
+
+fn never() -> CancelToken {
+    CancelToken::new()
 }
 
 fn skill(dir: &PathBuf) -> Skill {
@@ -71,21 +75,21 @@ fn probe_actions(job: &TrainJob) -> Vec<f32> {
 fn interrupted_then_resumed_run_matches_an_uninterrupted_one_and_checkpoints_restore_actions() {
     let root = scratch("resume");
     let s = skill(&root);
-    let gripper = skill_gripper(SkillKind::Button);
+    let gripper = SkillKind::Button.gripper();
 
     let whole = root.join("whole");
     let mut a = TrainJob::new(config(), s.clone(), gripper, &whole).unwrap();
-    a.run(&mut env(), None, &mut |_| {}).unwrap();
+    a.run(&mut env(), None, &never(), &mut |_| {}).unwrap();
 
     let split = root.join("split");
     let mut b = TrainJob::new(config(), s.clone(), gripper, &split).unwrap();
-    b.run(&mut env(), Some(4), &mut |_| {}).unwrap();
+    b.run(&mut env(), Some(4), &never(), &mut |_| {}).unwrap();
     assert_eq!(b.state().episode, 4);
     drop(b);
     // A fresh process would see only the folder: a new job, a new env.
     let mut c = TrainJob::resume(config(), s.clone(), gripper, &split).unwrap();
     assert_eq!(c.state().episode, 4);
-    c.run(&mut env(), None, &mut |_| {}).unwrap();
+    c.run(&mut env(), None, &never(), &mut |_| {}).unwrap();
 
     assert_eq!(c.state().episode, a.state().episode);
     let rates = |j: &TrainJob| {
@@ -105,7 +109,65 @@ fn interrupted_then_resumed_run_matches_an_uninterrupted_one_and_checkpoints_res
     let _ = std::fs::remove_dir_all(&root);
 }
 
-/// Regression (session 11's Table 1): every evaluation put the pseudo-labels back to the last
+/// A cancel in the middle of an evaluation leaves a checkpoint of every finished episode,
+/// and the resumed job makes that evaluation first: it ends as a run never cancelled, and
+/// its run folder holds the curve files.
+#[test]
+fn a_run_cancelled_mid_evaluation_resumes_to_the_same_curve_as_an_uninterrupted_one() {
+    let root = scratch("cancel");
+    let s = skill(&root);
+    let gripper = SkillKind::Button.gripper();
+    let whole = root.join("whole");
+    let mut a = TrainJob::new(config(), s.clone(), gripper, &whole).unwrap();
+    a.run(&mut env(), None, &never(), &mut |_| {}).unwrap();
+
+    let split = root.join("split");
+    let cancel = CancelToken::new();
+    let mut b = TrainJob::new(config(), s.clone(), gripper, &split).unwrap();
+    let mut seen = Vec::new();
+    let e = b
+        .run(&mut env(), None, &cancel, &mut |e| {
+            // The second trial of the evaluation after episode 3.
+            if let TrainEvent::Trial { trial: 1, .. } = e {
+                if seen.iter().any(|p: &usize| *p == 3) {
+                    cancel.cancel();
+                }
+            }
+            if let TrainEvent::Episode { episode, .. } = e {
+                seen.push(*episode);
+            }
+        })
+        .unwrap_err();
+    assert!(matches!(e, kisgmm_core::Error::Cancelled), "{e}");
+    assert_eq!(b.state().episode, 3);
+    assert_eq!(b.state().curve.len(), 1, "only episode 0's point");
+    drop(b);
+    let latest = RunDir::new(&split).latest().unwrap().unwrap();
+    assert_eq!(
+        latest.episode, 3,
+        "the cancelled job checkpointed its finished episodes"
+    );
+    let mut c = TrainJob::resume(config(), s, gripper, &split).unwrap();
+    c.run(&mut env(), None, &never(), &mut |_| {}).unwrap();
+    let rates = |j: &TrainJob| {
+        j.state()
+            .curve
+            .iter()
+            .map(|p| (p.episode, p.success_rate, p.train_success_rate))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(rates(&c), rates(&a));
+    assert_eq!(c.state().agent, a.state().agent);
+    assert_eq!(probe_actions(&c), probe_actions(&a));
+    let csv = std::fs::read_to_string(RunDir::new(&split).curve_csv_path()).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3, "{csv}");
+    for f in ["curve.svg", "curve.png"] {
+        assert!(split.join(f).exists(), "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// Regression: every evaluation put the pseudo-labels back to the last
 /// checkpoint's, so with checkpoints only at evaluations a target job saved none. Its
 /// checkpoints then evaluated 20-25 points below the live job in drawer C (the first segment,
 /// before KEY is confident, fell back to the source's reference point, not the label).
@@ -113,7 +175,7 @@ fn interrupted_then_resumed_run_matches_an_uninterrupted_one_and_checkpoints_res
 fn a_target_checkpoint_keeps_the_pseudo_labels_an_evaluation_saw() {
     let root = scratch("pseudo");
     let s = skill(&root);
-    let gripper = skill_gripper(SkillKind::Button);
+    let gripper = SkillKind::Button.gripper();
     // A source run long enough for KEY to find the button, so target episodes grounded at
     // it succeed.
     let mut cfg = config();
@@ -123,7 +185,7 @@ fn a_target_checkpoint_keeps_the_pseudo_labels_an_evaluation_saw() {
     let source = root.join("source");
     TrainJob::new(cfg.clone(), s.clone(), gripper, &source)
         .unwrap()
-        .run(&mut env(), None, &mut |_| {})
+        .run(&mut env(), None, &never(), &mut |_| {})
         .unwrap();
     // Every prediction counts (threshold 0), so each successful episode adds a label.
     cfg.episodes = 4;
@@ -131,11 +193,11 @@ fn a_target_checkpoint_keeps_the_pseudo_labels_an_evaluation_saw() {
     cfg.checkpoint_every = 2;
     cfg.key.detector.presence_threshold = 0.0;
     let target = root.join("target");
-    let ck = best_checkpoint(&source).unwrap();
+    let ck = RunDir::new(&source).checkpoint(&CheckpointRef::Best).unwrap();
     let mut job = TrainJob::target(cfg.clone(), s.clone(), gripper, &ck, &target).unwrap();
     let (mut env_b, _) = TargetEnv::new(env());
     let mut successes = 0;
-    job.run(&mut env_b, None, &mut |e| {
+    job.run(&mut env_b, None, &never(), &mut |e| {
         if let TrainEvent::Episode { success: true, .. } = e {
             successes += 1;
         }
@@ -157,7 +219,15 @@ fn a_target_checkpoint_keeps_the_pseudo_labels_an_evaluation_saw() {
     let live = job.state().curve.last().unwrap().success_rate;
     let (mut env_c, _) = TargetEnv::new(env());
     let reloaded = again
-        .evaluate(&mut env_c, cfg.eval_trials, cfg.eval_seed, &ResetOptions::default())
+        .evaluate(
+            &mut env_c,
+            cfg.eval_trials,
+            cfg.eval_seed,
+            &ResetOptions::default(),
+            cfg.method.grounding(),
+            &never(),
+            &mut |_| {},
+        )
         .unwrap();
     assert_eq!(reloaded.success_rate, live);
     let _ = std::fs::remove_dir_all(&root);
@@ -167,10 +237,10 @@ fn a_target_checkpoint_keeps_the_pseudo_labels_an_evaluation_saw() {
 fn damaged_checkpoints_give_errors_that_name_the_file() {
     let root = scratch("damage");
     let s = skill(&root);
-    let gripper = skill_gripper(SkillKind::Button);
+    let gripper = SkillKind::Button.gripper();
     let out = root.join("run");
     let mut job = TrainJob::new(config(), s.clone(), gripper, &out).unwrap();
-    job.run(&mut env(), Some(1), &mut |_| {}).unwrap();
+    job.run(&mut env(), Some(1), &never(), &mut |_| {}).unwrap();
     let ckpt = out.join("checkpoints").join("ep-000001");
     let tensors = ckpt.join("tensors.safetensors");
     let bytes = std::fs::read(&tensors).unwrap();
@@ -245,16 +315,24 @@ fn key_observes_every_other_step_of_the_approach_and_then_only_at_decisions() {
     cfg.image_features = false;
     cfg.key.observe_every_steps = 2;
     cfg.key.observe_until_step = 16;
-    let mut job = TrainJob::new(cfg, skill(&dir), skill_gripper(SkillKind::Button), &dir).unwrap();
+    let mut job = TrainJob::new(cfg, skill(&dir), SkillKind::Button.gripper(), &dir).unwrap();
     let mut env = CountingEnv {
         inner: env(),
         step: 0,
         frames_at: Vec::new(),
     };
     let s = job
-        .evaluate_grounded(&mut env, 1, 7, &ResetOptions::default(), kisgmm_core::Grounding::Key)
+        .evaluate(
+            &mut env,
+            1,
+            7,
+            &ResetOptions::default(),
+            Grounding::Key,
+            &never(),
+            &mut |_| {},
+        )
         .unwrap();
-    let steps = s.results[0].steps;
+    let steps = s.trials[0].steps;
     // Frames at steps 0, 2, ..., 14 (the approach), then only at the decisions (16, 32, 48)
     // for SAC's features, all while the episode lasts.
     let mut want: Vec<usize> = (0..16).step_by(2).filter(|&t| t < steps.max(1)).collect();

@@ -1,0 +1,164 @@
+//! Evaluating a skill file or a trained run's checkpoint in a scene over seeded trials.
+//! Whatever is not given the ground truth meets the scene as a target (the engine's
+//! `evaluate_in_scene`), its ground truth kept aside only to measure KEY.
+use std::path::PathBuf;
+
+use kisgmm_core::{
+    CheckpointRef, Evaluee, Grounding, Method, RefPointSource, ResetOptions, RunDir, Skill, SkillKind, TrainJob,
+    evaluate_in_scene,
+};
+
+use crate::error::{Error, Result};
+use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
+use crate::jobs::{check_distance, check_positive};
+
+/// What is evaluated.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PolicySpec {
+    /// A GMM skill file, anchored at the scene's ground truth or its demos' reference point.
+    Gmm {
+        skill_file: PathBuf,
+        ref_point: RefPointSource,
+    },
+    /// A trained run's checkpoint. `method` must be the run's. SAC-GMM is anchored at the
+    /// ground truth or the demos' reference point (`ref_point`); KIS-GMM and KEY-GMM at KEY.
+    Run {
+        run: PathBuf,
+        checkpoint: CheckpointRef,
+        method: Method,
+        ref_point: RefPointSource,
+    },
+}
+
+impl PolicySpec {
+    /// Where the evaluated skill is anchored.
+    pub fn grounding(&self) -> Grounding {
+        let at = |r: &RefPointSource| match r {
+            RefPointSource::GroundTruth => Grounding::GroundTruth,
+            RefPointSource::Demo => Grounding::Demo,
+        };
+        match self {
+            PolicySpec::Gmm { ref_point, .. } => at(ref_point),
+            PolicySpec::Run {
+                method: Method::SacGmm,
+                ref_point,
+                ..
+            } => at(ref_point),
+            PolicySpec::Run { .. } => Grounding::Key,
+        }
+    }
+
+    /// `gmm`, or the run's method.
+    pub fn name(&self) -> &'static str {
+        match self {
+            PolicySpec::Gmm { .. } => "gmm",
+            PolicySpec::Run { method, .. } => method.name(),
+        }
+    }
+}
+
+/// Evaluate `policy` for `skill` in `scene` over `trials` trials from episode seed `seed`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvaluateSpec {
+    pub scene: String,
+    /// The skill; None: the skill file's or the run's. Given, it must agree with them.
+    pub skill: Option<SkillKind>,
+    pub policy: PolicySpec,
+    pub trials: usize,
+    pub seed: u64,
+    pub options: ResetOptions,
+}
+
+impl EvaluateSpec {
+    pub(crate) fn title(&self) -> String {
+        format!(
+            "evaluate {} in {} over {} trials",
+            self.policy.name(),
+            self.scene,
+            self.trials
+        )
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        check_positive("trials", self.trials)?;
+        check_distance("start_noise_m", self.options.start_noise_m)?;
+        check_distance("ref_point_noise_m", self.options.ref_point_noise_m)
+    }
+
+    /// The skill the policy is for, checked against the one asked for.
+    fn skill_of(&self, found: SkillKind, source: &std::path::Path) -> Result<SkillKind> {
+        match self.skill {
+            Some(asked) if asked != found => Err(Error::invalid(
+                "skill",
+                format!("{} is a {found} skill, not a {asked} one", source.display()),
+            )),
+            _ => Ok(found),
+        }
+    }
+}
+
+pub(crate) fn run(spec: &EvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
+    spec.validate()?;
+    let grounding = spec.policy.grounding();
+    let trials = spec.trials;
+    ctx.progress(0, trials, Unit::Trials);
+    let mut trial = 0;
+    let mut on_trial = |r: &kisgmm_core::TrialResult| {
+        trial += 1;
+        ctx.emit(JobEvent::Trial {
+            trial,
+            trials,
+            result: r.clone(),
+        });
+        ctx.progress(trial, trials, Unit::Trials);
+    };
+    let (skill, report) = match &spec.policy {
+        PolicySpec::Gmm { skill_file, ref_point } => {
+            let s = Skill::load(skill_file)?;
+            let kind: SkillKind = s
+                .name()
+                .parse()
+                .map_err(|e: kisgmm_core::Error| Error::invalid(format!("{}", skill_file.display()), e.to_string()))?;
+            let kind = spec.skill_of(kind, skill_file)?;
+            let env = ctx.bench.env(&spec.scene, kind)?;
+            let what = Evaluee::Skill {
+                skill: &s,
+                ref_point: *ref_point,
+                gripper: kind.gripper(),
+            };
+            (
+                kind,
+                evaluate_in_scene(env, what, trials, spec.seed, &spec.options, &ctx.cancel, &mut on_trial)?,
+            )
+        }
+        PolicySpec::Run {
+            run,
+            checkpoint,
+            method,
+            ..
+        } => {
+            let (mut job, cfg) = TrainJob::open(&RunDir::new(run), checkpoint)?;
+            if cfg.train.method != *method {
+                return Err(Error::invalid(
+                    "policy",
+                    format!("{} trained {}, not {method}", run.display(), cfg.train.method),
+                ));
+            }
+            let kind = spec.skill_of(cfg.skill, run)?;
+            let env = ctx.bench.env(&spec.scene, kind)?;
+            let what = Evaluee::Job {
+                job: &mut job,
+                grounding,
+            };
+            (
+                kind,
+                evaluate_in_scene(env, what, trials, spec.seed, &spec.options, &ctx.cancel, &mut on_trial)?,
+            )
+        }
+    };
+    Ok(JobOutcome::Evaluated {
+        skill,
+        grounding,
+        report,
+    })
+}

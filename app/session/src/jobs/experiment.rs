@@ -1,0 +1,74 @@
+//! Running an experiment of the paper's protocol: its plan, stages on several workers, the
+//! tables and curves.
+use std::path::PathBuf;
+
+use kisgmm_core::{ExperimentConfig, Protocol, ProtocolEvent};
+
+use crate::error::{Error, Result};
+use crate::job::{JobCtx, JobEvent, JobOutcome};
+
+/// Run the experiment file `file`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExperimentSpec {
+    pub file: PathBuf,
+    /// The smoke profile (the experiment's `[quick]`).
+    pub quick: bool,
+    /// The results folder (None: `results/<name>`, `results/<name>-quick` with `quick`).
+    pub out: Option<PathBuf>,
+    /// Where skills and training jobs live (None: `<out>/work`).
+    pub work: Option<PathBuf>,
+    /// Stages run at once; above one, libtorch runs one thread per operation.
+    pub workers: usize,
+    /// Stop after this many stages (the run stays resumable).
+    pub max_stages: Option<usize>,
+}
+
+impl ExperimentSpec {
+    /// The results folder the run writes.
+    pub fn out_dir(&self, cfg: &ExperimentConfig) -> PathBuf {
+        self.out.clone().unwrap_or_else(|| {
+            let name = if self.quick { cfg.quick().name } else { cfg.name.clone() };
+            PathBuf::from("results").join(name)
+        })
+    }
+}
+
+pub(crate) fn run(spec: &ExperimentSpec, ctx: &JobCtx) -> Result<JobOutcome> {
+    let cfg = ExperimentConfig::load(&spec.file)?;
+    let out = spec.out_dir(&cfg);
+    let mut protocol = Protocol::new(cfg, spec.quick, ctx.bench.clone(), &out).with_workers(spec.workers);
+    if let Some(w) = &spec.work {
+        protocol = protocol.with_work_dir(w);
+    }
+    if spec.workers > 1 {
+        // One libtorch thread per worker: the workers fill the cores, not libtorch's pool.
+        kisgmm_core::tch::set_num_threads(1);
+    }
+    protocol.git_commit = crate::provenance::git_commit();
+    protocol.binary_commit = crate::provenance::BUILD_COMMIT.into();
+    protocol.machine = crate::provenance::machine();
+    let mut skipped = 0;
+    let mut finished_secs = 0.0;
+    protocol
+        .run(spec.max_stages, &ctx.cancel, &mut |e| {
+            match e {
+                ProtocolEvent::StageSkipped { .. } => skipped += 1,
+                ProtocolEvent::Finished { secs, .. } => finished_secs = *secs,
+                _ => {}
+            }
+            ctx.emit(JobEvent::Protocol(e.clone()));
+        })
+        .map_err(|e| match e {
+            kisgmm_core::Error::Cancelled => Error::Engine(e),
+            e => Error::invalid(format!("running {}", spec.file.display()), e.to_string()),
+        })?;
+    let table_path = out.join("table.md");
+    let table = std::fs::read_to_string(&table_path).map_err(|e| Error::io(&table_path, e))?;
+    Ok(JobOutcome::Experiment {
+        cells: protocol.cells()?,
+        out,
+        secs: finished_secs,
+        stages_skipped: skipped,
+        table,
+    })
+}

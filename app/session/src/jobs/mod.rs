@@ -1,0 +1,51 @@
+//! The job kinds: each a spec (what a front-end asks for, validated) and the code that runs
+//! it on the engine, reporting through its [`JobCtx`](crate::job::JobCtx).
+mod evaluate;
+mod experiment;
+mod fit;
+mod record;
+mod refine;
+mod train;
+
+pub use evaluate::{EvaluateSpec, PolicySpec};
+pub use experiment::ExperimentSpec;
+pub use fit::{FitSpec, PrepareSpec};
+pub use record::{DemoSource, RecordSpec};
+pub use refine::RefineSpec;
+pub use train::TrainSpec;
+
+use crate::error::Result;
+use crate::job::{JobCtx, JobOutcome, JobSpec};
+
+pub(crate) fn run(spec: &JobSpec, ctx: &JobCtx) -> Result<JobOutcome> {
+    match spec {
+        JobSpec::Record(s) => record::run(s, ctx),
+        JobSpec::Fit(s) => fit::run(s, ctx),
+        JobSpec::Prepare(s) => fit::prepare(s, ctx),
+        JobSpec::Train(s) => train::run(s, ctx),
+        JobSpec::Refine(s) => refine::run(s, ctx),
+        JobSpec::Evaluate(s) => evaluate::run(s, ctx),
+        JobSpec::Experiment(s) => experiment::run(s, ctx),
+    }
+}
+
+/// A distance argument: finite and not negative.
+pub(crate) fn check_distance(what: &str, v: f64) -> Result<()> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(crate::error::Error::invalid(
+            what,
+            format!("{v}: must be a finite distance >= 0 (m)"),
+        ))
+    }
+}
+
+/// A count argument: at least one.
+pub(crate) fn check_positive(what: &str, v: usize) -> Result<()> {
+    if v > 0 {
+        Ok(())
+    } else {
+        Err(crate::error::Error::invalid(what, "must be at least 1"))
+    }
+}

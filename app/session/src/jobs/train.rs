@@ -1,0 +1,129 @@
+//! Training in the source scene from a job config: the skill stage (demos, the GMM), then
+//! SAC-GMM (+ KEY) with evaluations, checkpoints and the curve files; a new run or one
+//! resumed from its latest checkpoint.
+use std::path::PathBuf;
+
+use kisgmm_core::{JobConfig, RunDir, TrainEvent, TrainJob, prepare_skill};
+
+use crate::error::{Error, Result};
+use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
+
+/// A training run: a new one in `out` from `config`, or `out` resumed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainSpec {
+    /// The config of a new run (None: resume the run in `out` with its saved config).
+    pub config: Option<JobConfig>,
+    pub out: PathBuf,
+    /// Stop after this many more training episodes (the run stays resumable).
+    pub stop_after: Option<usize>,
+}
+
+impl TrainSpec {
+    /// A new run of the config file `config` in `out`; refuses a folder that holds a run.
+    pub fn new_run(config: &std::path::Path, out: PathBuf) -> Result<TrainSpec> {
+        let run = RunDir::new(&out);
+        if run.holds_run() {
+            return Err(Error::invalid(
+                "out",
+                format!(
+                    "{} already holds a run; resume it or pick another folder",
+                    out.display()
+                ),
+            ));
+        }
+        Ok(TrainSpec {
+            config: Some(JobConfig::load(config)?),
+            out,
+            stop_after: None,
+        })
+    }
+
+    /// The run in `out` continued from its latest checkpoint.
+    pub fn resume(out: PathBuf) -> Result<TrainSpec> {
+        let run = RunDir::new(&out);
+        if !run.holds_run() {
+            return Err(Error::invalid(
+                "resume",
+                format!("{} holds no run (no {})", out.display(), RunDir::CONFIG),
+            ));
+        }
+        Ok(TrainSpec {
+            config: None,
+            out,
+            stop_after: None,
+        })
+    }
+
+    pub(crate) fn title(&self) -> String {
+        match &self.config {
+            Some(c) => format!(
+                "train {} {} in {} -> {}",
+                c.train.method,
+                c.skill,
+                c.scene,
+                self.out.display()
+            ),
+            None => format!("resume {}", self.out.display()),
+        }
+    }
+}
+
+pub(crate) fn run(spec: &TrainSpec, ctx: &JobCtx) -> Result<JobOutcome> {
+    let run = RunDir::new(&spec.out);
+    let cfg = match &spec.config {
+        Some(cfg) => {
+            run.create()?;
+            cfg.save(&run.config_path())?;
+            crate::provenance::write_run_record(run.path(), cfg, &serde_json::json!({ "seed": cfg.train.seed }))?;
+            cfg.clone()
+        }
+        None => JobConfig::load(&run.config_path())?,
+    };
+    train_run(&cfg, &run, spec.stop_after, None, ctx)
+}
+
+/// Prepares the skill and runs (or continues) the job in `run`; with `target`, a
+/// refinement from that source checkpoint in a scene that withholds its ground truth.
+pub(crate) fn train_run(
+    cfg: &JobConfig,
+    run: &RunDir,
+    stop_after: Option<usize>,
+    target: Option<(&kisgmm_core::Skill, &std::path::Path)>,
+    ctx: &JobCtx,
+) -> Result<JobOutcome> {
+    let gripper = cfg.skill.gripper();
+    let env = ctx.bench.env(&cfg.scene, cfg.skill)?;
+    let mut job = match target {
+        None => {
+            let skill = prepare_skill(&*ctx.bench, cfg, run, &ctx.cancel, &mut |e| {
+                ctx.emit(JobEvent::Prepare(e.clone()))
+            })?;
+            TrainJob::resume(cfg.train.clone(), skill, gripper, run.path())?
+        }
+        Some((skill, source)) => TrainJob::target(cfg.train.clone(), skill.clone(), gripper, source, run.path())?,
+    };
+    let total = cfg.train.episodes;
+    ctx.progress(job.state().episode, total, Unit::Episodes);
+    let mut on_event = |e: &TrainEvent| {
+        ctx.emit(JobEvent::Train(e.clone()));
+        if let TrainEvent::Episode { episode, .. } = e {
+            ctx.progress(*episode, total, Unit::Episodes);
+        }
+    };
+    if target.is_some() {
+        // The target scene: no ground truth reaches the job; the probe only measures KEY.
+        let (mut env, probe) = kisgmm_core::TargetEnv::new(env);
+        job.set_ground_truth_probe(Some(probe));
+        job.run(&mut env, stop_after, &ctx.cancel, &mut on_event)?;
+    } else {
+        let mut env = env;
+        job.run(&mut env, stop_after, &ctx.cancel, &mut on_event)?;
+    }
+    let s = job.state();
+    Ok(JobOutcome::Trained {
+        run: run.path().to_path_buf(),
+        episodes: s.episode,
+        wall_secs: s.wall_secs,
+        best: s.best,
+    })
+}

@@ -1,0 +1,24 @@
+//! The kisgmm session layer every front-end drives: a workspace of datasets, skills, runs and results, and background jobs (record, fit, train, refine, evaluate, experiment) with progress, typed events, a view built from them, and cancel.
+//!
+//! A front-end (the command line, the desktop app, the terminal UI) builds a [`JobSpec`],
+//! starts it with [`Session::start`] (or [`JobHandle::start`]), and shows its
+//! [`JobEvent`]s or its [`JobView`]; it calls nothing else of the engine to run work. A
+//! cancelled job leaves its run resumable: the same spec started again continues it.
+//! This crate owns no UI library.
+mod error;
+mod job;
+mod jobs;
+mod provenance;
+mod session;
+mod view;
+mod workspace;
+
+pub use error::{Error, Result};
+pub use job::{JobEvent, JobHandle, JobId, JobKind, JobOutcome, JobSpec, Unit};
+pub use jobs::{
+    DemoSource, EvaluateSpec, ExperimentSpec, FitSpec, PolicySpec, PrepareSpec, RecordSpec, RefineSpec, TrainSpec,
+};
+pub use provenance::{BUILD_COMMIT, git_commit, machine, write_run_record};
+pub use session::Session;
+pub use view::{JobStatus, JobView, StageStatus, StageView, TrialTally};
+pub use workspace::{DatasetEntry, ResultsEntry, RunEntry, SkillEntry, Workspace};

@@ -1,0 +1,16 @@
+//! The environment contract a simulated scene and the real robot both offer a skill, the
+//! target-scene wrapper that withholds the ground truth, the pinhole camera model, the
+//! workbench of scenes, and cancellation of long work.
+pub(crate) mod camera;
+pub(crate) mod cancel;
+pub(crate) mod contract;
+pub(crate) mod target;
+pub(crate) mod workbench;
+
+pub use camera::CameraIntrinsics;
+pub use cancel::CancelToken;
+pub use contract::{
+    Action, CameraFrame, Displacement, DisplacementLevel, Env, GripperCommand, Observation, ResetOptions, StepResult,
+};
+pub use target::{GroundTruthProbe, TargetEnv};
+pub use workbench::{DemoRequest, RecordSummary, Workbench};

@@ -1,0 +1,180 @@
+//! Adam with its state in plain named tensors, so a checkpoint can save and restore it
+//! exactly (libtorch's optimiser state is not reachable through tch).
+use std::collections::BTreeMap;
+
+use tch::{Kind, Tensor, nn};
+
+use crate::data::checkpoint::tensor;
+use crate::error::{Error, Result};
+
+/// Adam over the trainable variables of one variable store.
+pub struct Adam {
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    /// Trainable variables by name, in name order.
+    vars: Vec<(String, Tensor)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    steps: i64,
+}
+
+impl Adam {
+    /// Adam (betas 0.9, 0.999, eps 1e-8) over every trainable variable of `vs`.
+    pub fn new(vs: &nn::VarStore, lr: f64) -> Adam {
+        let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        let vars: Vec<(String, Tensor)> = vars.into_iter().collect();
+        let zeros = |t: &Tensor| t.zeros_like().detach();
+        let m = vars.iter().map(|(_, t)| zeros(t)).collect();
+        let v = vars.iter().map(|(_, t)| zeros(t)).collect();
+        Adam {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            vars,
+            m,
+            v,
+            steps: 0,
+        }
+    }
+
+    /// Zeroes the gradients, back-propagates `loss` and takes one step; libtorch's errors
+    /// are returned.
+    pub fn backward_step(&mut self, loss: &Tensor) -> Result<()> {
+        for (_, t) in &mut self.vars {
+            let mut g = t.grad();
+            if g.defined() {
+                g.f_zero_().map(drop)?;
+            }
+        }
+        loss.f_backward()?;
+        self.steps += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let c1 = 1.0 - b1.powi(self.steps as i32);
+        let c2 = 1.0 - b2.powi(self.steps as i32);
+        tch::no_grad(|| -> Result<()> {
+            for ((_, t), (m, v)) in self.vars.iter_mut().zip(self.m.iter_mut().zip(self.v.iter_mut())) {
+                let g = t.grad();
+                if !g.defined() {
+                    continue;
+                }
+                m.f_copy_(&(&*m * b1 + &g * (1.0 - b1)))?;
+                v.f_copy_(&(&*v * b2 + g.square() * (1.0 - b2)))?;
+                let step = (&*m / c1) / ((&*v / c2).sqrt() + self.eps) * self.lr;
+                t.f_sub_(&step).map(drop)?;
+            }
+            Ok(())
+        })
+    }
+
+    /// The state as named tensors (`{prefix}.m.{var}`, `{prefix}.v.{var}`, `{prefix}.steps`).
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut out = Vec::with_capacity(2 * self.vars.len() + 1);
+        for ((name, _), (m, v)) in self.vars.iter().zip(self.m.iter().zip(&self.v)) {
+            out.push((format!("{prefix}.m.{name}"), m.shallow_clone()));
+            out.push((format!("{prefix}.v.{name}"), v.shallow_clone()));
+        }
+        out.push((format!("{prefix}.steps"), Tensor::from_slice(&[self.steps])));
+        out
+    }
+
+    /// Restores the state written by `state_tensors`; every entry must be there with the
+    /// right shape.
+    pub fn load_state_tensors(&mut self, prefix: &str, tensors: &BTreeMap<String, Tensor>) -> Result<()> {
+        let mut ms = Vec::with_capacity(self.vars.len());
+        let mut vs = Vec::with_capacity(self.vars.len());
+        for ((name, _), (m, v)) in self.vars.iter().zip(self.m.iter().zip(&self.v)) {
+            ms.push(tensor_like(tensors, &format!("{prefix}.m.{name}"), m)?);
+            vs.push(tensor_like(tensors, &format!("{prefix}.v.{name}"), v)?);
+        }
+        let steps = tensor(tensors, &format!("{prefix}.steps"))?
+            .to_kind(Kind::Int64)
+            .int64_value(&[0]);
+        tch::no_grad(|| {
+            for (dst, src) in self.m.iter_mut().zip(&ms).chain(self.v.iter_mut().zip(&vs)) {
+                dst.copy_(src);
+            }
+        });
+        self.steps = steps;
+        Ok(())
+    }
+}
+
+/// The tensor `key`, which must have the shape of `like`, in `like`'s kind and device.
+fn tensor_like(tensors: &BTreeMap<String, Tensor>, key: &str, like: &Tensor) -> Result<Tensor> {
+    let t = tensor(tensors, key)?;
+    if t.size() != like.size() {
+        return Err(Error::arg(
+            "checkpoint",
+            format!("tensor {key} has shape {:?}, expected {:?}", t.size(), like.size()),
+        ));
+    }
+    Ok(t.to_kind(like.kind()).to_device(like.device()))
+}
+
+/// The variables of `vs` as named tensors under `prefix`.
+pub fn var_tensors(prefix: &str, vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+    let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
+    vars.into_iter()
+        .map(|(k, t)| (format!("{prefix}.{k}"), t.detach().shallow_clone()))
+        .collect()
+}
+
+/// Copies the tensors saved by `var_tensors` back into `vs`; every variable must be there
+/// with its shape.
+pub fn load_var_tensors(prefix: &str, vs: &nn::VarStore, tensors: &BTreeMap<String, Tensor>) -> Result<()> {
+    let mut pairs = Vec::new();
+    for (name, t) in vs.variables() {
+        let src = tensor_like(tensors, &format!("{prefix}.{name}"), &t)?;
+        pairs.push((t, src));
+    }
+    tch::no_grad(|| {
+        for (mut dst, src) in pairs {
+            dst.copy_(&src);
+        }
+    });
+    Ok(())
+}
+
+/// A network's weights (`{prefix}.net.*`) and its optimiser's state (`{prefix}.opt.*`).
+pub fn net_state_tensors(prefix: &str, vs: &nn::VarStore, opt: &Adam) -> Vec<(String, Tensor)> {
+    let mut out = var_tensors(&format!("{prefix}.net"), vs);
+    out.extend(opt.state_tensors(&format!("{prefix}.opt")));
+    out
+}
+
+/// Restores what `net_state_tensors` saved.
+pub fn load_net_state(prefix: &str, vs: &nn::VarStore, opt: &mut Adam, t: &BTreeMap<String, Tensor>) -> Result<()> {
+    load_var_tensors(&format!("{prefix}.net"), vs, t)?;
+    opt.load_state_tensors(&format!("{prefix}.opt"), t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn adam_minimises_a_quadratic_and_its_state_round_trips() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let x = vs.root().var("x", &[2], nn::Init::Const(3.0));
+        let mut opt = Adam::new(&vs, 0.1);
+        for _ in 0..300 {
+            let loss = (&x - Tensor::from_slice(&[1.0f32, -2.0])).square().sum(Kind::Float);
+            opt.backward_step(&loss).unwrap();
+        }
+        let got: Vec<f32> = Vec::try_from(x.detach()).unwrap();
+        assert!((got[0] - 1.0).abs() < 1e-2 && (got[1] + 2.0).abs() < 1e-2, "{got:?}");
+
+        let saved: BTreeMap<String, Tensor> = opt.state_tensors("opt").into_iter().collect();
+        let vs2 = nn::VarStore::new(Device::Cpu);
+        let _x2 = vs2.root().var("x", &[2], nn::Init::Const(0.0));
+        let mut opt2 = Adam::new(&vs2, 0.1);
+        opt2.load_state_tensors("opt", &saved).unwrap();
+        assert_eq!(opt2.steps, 300);
+        assert!(opt2.m[0].equal(&opt.m[0]) && opt2.v[0].equal(&opt.v[0]));
+        assert!(opt2.load_state_tensors("other", &saved).is_err());
+    }
+}

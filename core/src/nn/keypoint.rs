@@ -1,0 +1,866 @@
+//! The KEY agent: a keypoint detector that finds a skill's reference point in the wrist RGB-D
+//! frame. A CNN gives heatmap logits; a spatial soft-argmax gives the pixel (u, v); the depth
+//! image read under the heatmap gives z; the frame's intrinsics back-project the point into the
+//! camera frame and its `world_from_camera` into the world; a second head gives the probability
+//! that the point is in view.
+use nalgebra::{Matrix4, Vector3, Vector4};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+
+use crate::data::checkpoint::RngState;
+use crate::env::camera::CameraIntrinsics;
+use crate::env::contract::CameraFrame;
+use crate::error::{Error, Result};
+use crate::nn::adam::{Adam, load_net_state, net_state_tensors};
+
+/// The heatmap is this many times coarser than the image.
+const STRIDE: i64 = 4;
+
+/// Padding of the trunk's 3x3 convolutions (their output keeps the input's size per stride).
+const TRUNK_PADDING: i64 = 1;
+
+/// Settings of the detector.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KeypointConfig {
+    /// Input image size (square images of this side; 84 for the wrist camera).
+    pub image_size: usize,
+    pub channels: Vec<usize>,
+    pub lr: f64,
+    /// Weight of the presence cross-entropy against the mean Euclidean distance (m).
+    pub presence_weight: f64,
+    /// Predictions below this presence are ignored by the running average.
+    pub presence_threshold: f64,
+    /// Predictions nearer the camera than this (m, predicted depth) are left out of the
+    /// running average: measured on the drawer, views closer than 10 cm (the gripper at the
+    /// handle) err by 10 px against 0.5-0.7 px from 15-30 cm.
+    pub min_depth_m: f64,
+    /// How the episode's confident predictions make the estimate.
+    pub aggregate: KeypointAggregate,
+    /// Occlusion augmentation: noise replaces the image beyond a border this many pixels
+    /// (range) from the keypoint, on one random side.
+    pub occlusion_border_px: [usize; 2],
+    pub occlusion_prob: f64,
+    /// Colour augmentation: each training image's RGB is scaled by a random brightness in
+    /// [1 - j, 1 + j] and each channel by a gain in [1 - j/2, 1 + j/2] (0: off), so the
+    /// detector keys on shape and depth more than on the source scene's colours.
+    pub color_jitter: f64,
+    /// Probability that a training image's RGB channels are also permuted at random, so a
+    /// blue door in the source also looks like a red or green one.
+    pub channel_shuffle_prob: f64,
+    /// The number format of the convolutional trunk (weights stay f32 either way).
+    pub precision: KeypointPrecision,
+    pub seed: u64,
+}
+
+impl Default for KeypointConfig {
+    fn default() -> Self {
+        KeypointConfig {
+            image_size: 84,
+            channels: vec![32, 32, 32],
+            lr: 1e-3,
+            presence_weight: 0.1,
+            presence_threshold: 0.5,
+            min_depth_m: 0.0,
+            aggregate: KeypointAggregate::Mean,
+            occlusion_border_px: [10, 20],
+            occlusion_prob: 0.5,
+            color_jitter: 0.3,
+            channel_shuffle_prob: 0.0,
+            precision: KeypointPrecision::F32,
+            seed: 0,
+        }
+    }
+}
+
+/// The number format KEY's convolutions compute in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KeypointPrecision {
+    /// 32-bit floats throughout.
+    #[default]
+    F32,
+    /// The trunk's convolutions in bfloat16 on f32 copies of the weights (so the optimiser
+    /// keeps f32 weights); the heatmap head, soft-argmax, depth and losses stay f32. On a
+    /// 2-core Xeon with AMX, libtorch (oneDNN) ran a training step 2.1x as fast as in f32
+    /// (`kisgmm bench key`); a CPU without bfloat16 instructions emulates them, so check
+    /// `kisgmm bench key` there first.
+    Bf16,
+}
+
+/// How KEY's confident predictions over an episode make one estimate of the point.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KeypointAggregate {
+    /// Their mean (the paper's running average).
+    #[default]
+    Mean,
+    /// Their per-axis median: one view whose depth was read off the background (measured:
+    /// 4-8 cm off on the drawer's first, distant view) no longer drags the estimate away.
+    Median,
+}
+
+/// One prediction.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KeypointPrediction {
+    pub uv_px: [f64; 2],
+    pub pos_in_camera: [f64; 3],
+    pub pos_in_world: [f64; 3],
+    pub presence: f64,
+}
+
+/// Pixel coordinate of the centre of heatmap cell `i` (pixel 0's centre is at 0).
+fn cell_center_px(i: i64) -> f64 {
+    (i * STRIDE) as f64 + (STRIDE as f64 - 1.0) / 2.0
+}
+
+/// Spatial soft-argmax of heatmap logits [B, H, W]: returns the probabilities [B, H, W] and
+/// the expected pixel coordinates u [B] and v [B] in image pixels.
+pub fn soft_argmax(logits: &Tensor) -> (Tensor, Tensor, Tensor) {
+    let (b, h, w) = logits.size3().unwrap_or((0, 0, 0));
+    let probs = logits.view([b, h * w]).softmax(-1, Kind::Float).view([b, h, w]);
+    let device = logits.device();
+    let us = Tensor::from_slice(&(0..w).map(|i| cell_center_px(i) as f32).collect::<Vec<_>>()).to_device(device);
+    let vs = Tensor::from_slice(&(0..h).map(|i| cell_center_px(i) as f32).collect::<Vec<_>>()).to_device(device);
+    let u = (probs.sum_dim_intlist(1, false, Kind::Float) * us.view([1, w])).sum_dim_intlist(-1, false, Kind::Float);
+    let v = (probs.sum_dim_intlist(2, false, Kind::Float) * vs.view([1, h])).sum_dim_intlist(-1, false, Kind::Float);
+    (probs, u, v)
+}
+
+/// z [B] read under the heatmap: the probability-weighted mean of `depth` [B, H, W].
+pub fn depth_under(probs: &Tensor, depth: &Tensor) -> Tensor {
+    (probs * depth).sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float)
+}
+
+/// Camera-frame points [B, 3] from pixels and depths (pinhole back-projection).
+pub fn back_project(u: &Tensor, v: &Tensor, z: &Tensor, k: &CameraIntrinsics) -> Tensor {
+    let x = (u - k.cx) / k.fx * z;
+    let y = (v - k.cy) / k.fy * z;
+    Tensor::stack(&[x, y, z.shallow_clone()], -1)
+}
+
+/// A frame as a [4, S, S] tensor: RGB in [0, 1] and depth in metres.
+pub(crate) fn frame_tensor(frame: &CameraFrame) -> Result<Tensor> {
+    let (w, h) = (frame.intrinsics.width as i64, frame.intrinsics.height as i64);
+    if frame.rgb.len() as i64 != w * h * 3 || frame.depth_m.len() as i64 != w * h {
+        return Err(Error::arg(
+            "camera frame",
+            "rgb or depth does not match the intrinsics' size",
+        ));
+    }
+    let rgb = Tensor::from_slice(&frame.rgb)
+        .view([h, w, 3])
+        .permute([2, 0, 1])
+        .to_kind(Kind::Float)
+        / 255.0;
+    let depth = Tensor::from_slice(&frame.depth_m).view([1, h, w]);
+    Ok(Tensor::cat(&[rgb, depth], 0))
+}
+
+/// Frames as one [B, 4, S, S] batch on `device`, stored channels-last (see `channels_last`).
+pub(crate) fn frames_batch(frames: &[&CameraFrame], device: Device) -> Result<Tensor> {
+    let ts: Vec<Tensor> = frames.iter().map(|f| frame_tensor(f)).collect::<Result<_>>()?;
+    Ok(channels_last(&Tensor::stack(&ts, 0).to_device(device)))
+}
+
+/// The same [B, C, H, W] values stored channels-last (strides B: HWC, C: 1, H: WC, W: C).
+/// libtorch's CPU convolutions run on that layout without reordering: measured on one
+/// thread (`kisgmm bench key`), a KEY training step on 32 frames took 75 ms from the
+/// default layout.
+pub(crate) fn channels_last(x: &Tensor) -> Tensor {
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+fn row_major_to_matrix(m: &[f64; 16]) -> Matrix4<f64> {
+    Matrix4::from_row_slice(m)
+}
+
+/// Labelled frames for training: the reference point's ground truth (or pseudo-label) in the
+/// world per frame.
+pub struct KeypointSample<'a> {
+    pub frame: &'a CameraFrame,
+    pub target_in_world: [f64; 3],
+}
+
+/// The detector.
+pub struct KeypointDetector {
+    cfg: KeypointConfig,
+    device: Device,
+    vs: nn::VarStore,
+    /// Convolutions (each followed by a ReLU) and their strides.
+    trunk: Vec<(nn::Conv2D, i64)>,
+    heatmap: nn::Conv2D,
+    presence: nn::Linear,
+    opt: Adam,
+    rng: ChaCha8Rng,
+    /// This episode's confident predictions (world frame).
+    accepted: Vec<Vector3<f64>>,
+}
+
+impl KeypointDetector {
+    pub fn new(cfg: KeypointConfig, device: Device) -> Result<Self> {
+        if cfg.image_size % STRIDE as usize != 0 || cfg.channels.len() < 2 {
+            return Err(Error::arg(
+                "keypoint config",
+                "image_size must be a multiple of 4 and two or more conv layers",
+            ));
+        }
+        let (vs, trunk, heatmap, presence) = crate::nn::torch::with_torch_seed(cfg.seed, || {
+            let vs = nn::VarStore::new(device);
+            let p = vs.root();
+            let mut trunk = Vec::with_capacity(cfg.channels.len());
+            let mut last = 4i64;
+            for (i, &c) in cfg.channels.iter().enumerate() {
+                // The first two layers halve the resolution each: a stride-4 heatmap.
+                let stride = if i < 2 { 2 } else { 1 };
+                let conv = nn::conv2d(
+                    &p / format!("conv{i}"),
+                    last,
+                    c as i64,
+                    3,
+                    nn::ConvConfig {
+                        stride,
+                        padding: TRUNK_PADDING,
+                        ..Default::default()
+                    },
+                );
+                trunk.push((conv, stride));
+                last = c as i64;
+            }
+            let heatmap = nn::conv2d(&p / "heatmap", last, 1, 1, Default::default());
+            let presence = nn::linear(&p / "presence", 2 * last + 2, 1, Default::default());
+            (vs, trunk, heatmap, presence)
+        });
+        let opt = Adam::new(&vs, cfg.lr);
+        let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6e7);
+        Ok(KeypointDetector {
+            cfg,
+            device,
+            vs,
+            trunk,
+            heatmap,
+            presence,
+            opt,
+            rng,
+            accepted: Vec::new(),
+        })
+    }
+
+    pub fn config(&self) -> &KeypointConfig {
+        &self.cfg
+    }
+
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
+    /// The trunk's features [B, C, S/4, S/4] (f32) of images [B, 4, S, S].
+    fn features(&self, x: &Tensor) -> Tensor {
+        match self.cfg.precision {
+            KeypointPrecision::F32 => self
+                .trunk
+                .iter()
+                .fold(x.shallow_clone(), |h, (conv, _)| h.apply(conv).relu()),
+            KeypointPrecision::Bf16 => {
+                let bf = Kind::BFloat16;
+                self.trunk
+                    .iter()
+                    .fold(x.to_kind(bf), |h, (conv, stride)| {
+                        let bias = conv.bs.as_ref().map(|b| b.to_kind(bf));
+                        let pad = [TRUNK_PADDING, TRUNK_PADDING];
+                        h.conv2d(&conv.ws.to_kind(bf), bias, [*stride, *stride], pad, [1, 1], 1)
+                            .relu()
+                    })
+                    .to_kind(Kind::Float)
+            }
+        }
+    }
+
+    /// Camera-frame points [B, 3], presence logits [B] and pixels u [B], v [B] for images
+    /// [B, 4, S, S]. Presence sees the trunk's features pooled by mean and by max, and how far
+    /// the soft-argmax lies from the image centre (a point the heatmap puts at the border is
+    /// often just outside it).
+    fn predict_camera(&self, x: &Tensor, k: &CameraIntrinsics) -> (Tensor, Tensor, Tensor, Tensor) {
+        let f = self.features(x);
+        let logits = self.heatmap.forward(&f).squeeze_dim(1);
+        let (probs, u, v) = soft_argmax(&logits);
+        let s = self.cfg.image_size as f64;
+        let off_centre = Tensor::stack(&[(&u / s - 0.5).abs(), (&v / s - 0.5).abs()], -1).detach();
+        let pooled = Tensor::cat(
+            &[
+                f.mean_dim([2i64, 3].as_slice(), false, Kind::Float),
+                f.amax([2i64, 3].as_slice(), false),
+                off_centre,
+            ],
+            -1,
+        );
+        let presence = self.presence.forward(&pooled).squeeze_dim(-1);
+        let depth = x
+            .narrow(1, 3, 1)
+            .avg_pool2d([STRIDE, STRIDE], [STRIDE, STRIDE], [0, 0], false, true, None::<i64>)
+            .squeeze_dim(1);
+        let z = depth_under(&probs, &depth);
+        (back_project(&u, &v, &z, k), presence, u, v)
+    }
+
+    /// Predicts the keypoint in each frame.
+    pub fn predict(&self, frames: &[&CameraFrame]) -> Result<Vec<KeypointPrediction>> {
+        let Some(first) = frames.first() else {
+            return Ok(Vec::new());
+        };
+        let k = first.intrinsics;
+        let x = frames_batch(frames, self.device)?;
+        let (p, presence, u, v) = tch::no_grad(|| self.predict_camera(&x, &k));
+        let p: Vec<f32> = Vec::try_from(p.to_device(Device::Cpu).flatten(0, -1))?;
+        let pr: Vec<f32> = Vec::try_from(presence.sigmoid().to_device(Device::Cpu))?;
+        let u: Vec<f32> = Vec::try_from(u.to_device(Device::Cpu))?;
+        let v: Vec<f32> = Vec::try_from(v.to_device(Device::Cpu))?;
+        Ok(frames
+            .iter()
+            .enumerate()
+            .map(|(i, f)| {
+                let c = Vector4::new(p[3 * i] as f64, p[3 * i + 1] as f64, p[3 * i + 2] as f64, 1.0);
+                let w = row_major_to_matrix(&f.world_from_camera) * c;
+                KeypointPrediction {
+                    uv_px: [u[i] as f64, v[i] as f64],
+                    pos_in_camera: [c.x, c.y, c.z],
+                    pos_in_world: [w.x, w.y, w.z],
+                    presence: pr[i] as f64,
+                }
+            })
+            .collect())
+    }
+
+    /// Whether a world point projects into the frame with at least `margin_px` to spare, and
+    /// its camera-frame position.
+    pub(crate) fn in_view(frame: &CameraFrame, p_in_world: &[f64; 3], margin_px: f64) -> (bool, Vector3<f64>) {
+        let inv = row_major_to_matrix(&frame.world_from_camera)
+            .try_inverse()
+            .unwrap_or_else(Matrix4::identity);
+        let c = inv * Vector4::new(p_in_world[0], p_in_world[1], p_in_world[2], 1.0);
+        let p = Vector3::new(c.x, c.y, c.z);
+        let k = frame.intrinsics;
+        let visible = k.project([p.x, p.y, p.z]).is_some_and(|(uv, _)| {
+            uv[0] >= margin_px
+                && uv[1] >= margin_px
+                && uv[0] <= k.width as f64 - 1.0 - margin_px
+                && uv[1] <= k.height as f64 - 1.0 - margin_px
+        });
+        (visible, p)
+    }
+
+    /// Occlusion augmentation: beyond a border 10-20 px from the keypoint on one side, the
+    /// image becomes uniform noise (the keypoint stays visible).
+    fn occlude(&mut self, x: &mut Tensor, uv: Option<[f64; 2]>) {
+        let Some(uv) = uv else { return };
+        if self.rng.r#gen::<f64>() >= self.cfg.occlusion_prob {
+            return;
+        }
+        let s = self.cfg.image_size as i64;
+        let border = self
+            .rng
+            .gen_range(self.cfg.occlusion_border_px[0]..=self.cfg.occlusion_border_px[1]) as i64;
+        let side = self.rng.gen_range(0..4);
+        let (u, v) = (uv[0].round() as i64, uv[1].round() as i64);
+        let (axis, start, len) = match side {
+            0 => (2, (v + border + 1).clamp(0, s), s - (v + border + 1).clamp(0, s)),
+            1 => (2, 0, (v - border).clamp(0, s)),
+            2 => (3, (u + border + 1).clamp(0, s), s - (u + border + 1).clamp(0, s)),
+            _ => (3, 0, (u - border).clamp(0, s)),
+        };
+        if len <= 0 {
+            return;
+        }
+        let mut region = x.narrow(axis, start, len);
+        let noise: Vec<f32> = (0..region.numel()).map(|_| self.rng.r#gen::<f32>()).collect();
+        let noise = Tensor::from_slice(&noise)
+            .view(region.size().as_slice())
+            .to_device(region.device());
+        tch::no_grad(|| region.copy_(&noise));
+    }
+
+    /// Colour augmentation of one image [1, 4, S, S] (RGB only; depth is left alone).
+    fn jitter_colour(&mut self, x: &mut Tensor) {
+        let j = self.cfg.color_jitter as f32;
+        if j <= 0.0 {
+            return;
+        }
+        let brightness = 1.0 + self.rng.gen_range(-j..=j);
+        let gains: Vec<f32> = (0..3)
+            .map(|_| brightness * (1.0 + self.rng.gen_range(-j / 2.0..=j / 2.0)))
+            .collect();
+        let gains = Tensor::from_slice(&gains).view([1, 3, 1, 1]).to_device(x.device());
+        let mut rgb = x.narrow(1, 0, 3);
+        // Only a shuffled image pays for the channel gather.
+        let shuffled = (self.cfg.channel_shuffle_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.channel_shuffle_prob)
+            .then(|| {
+                let mut order = [0i64, 1, 2];
+                order.shuffle(&mut self.rng);
+                Tensor::from_slice(&order).to_device(x.device())
+            });
+        tch::no_grad(|| {
+            let scaled = match &shuffled {
+                Some(order) => rgb.index_select(1, order) * gains,
+                None => &rgb * gains,
+            }
+            .clamp(0.0, 1.0);
+            rgb.copy_(&scaled);
+        });
+    }
+
+    /// One gradient step: mean Euclidean distance (m, camera frame) over the frames where the
+    /// point is in view (5 px margin), plus the presence cross-entropy. Returns the loss.
+    pub fn train_step(&mut self, samples: &[KeypointSample<'_>], augment: bool) -> Result<f64> {
+        let Some(first) = samples.first() else {
+            return Err(Error::arg("keypoint batch", "is empty"));
+        };
+        let k = first.frame.intrinsics;
+        let mut xs = Vec::with_capacity(samples.len());
+        let (mut targets, mut visible) = (Vec::new(), Vec::new());
+        for s in samples {
+            let (vis, p) = Self::in_view(s.frame, &s.target_in_world, 5.0);
+            let mut x = frame_tensor(s.frame)?;
+            if augment {
+                let uv = k.project([p.x, p.y, p.z]).map(|(uv, _)| uv).filter(|_| vis);
+                x = x.unsqueeze(0);
+                self.jitter_colour(&mut x);
+                self.occlude(&mut x, uv);
+                x = x.squeeze_dim(0);
+            }
+            xs.push(x);
+            targets.extend_from_slice(&[p.x as f32, p.y as f32, p.z as f32]);
+            visible.push(if vis { 1.0f32 } else { 0.0 });
+        }
+        let x = channels_last(&Tensor::stack(&xs, 0).to_device(self.device));
+        let n = samples.len() as i64;
+        let target = Tensor::from_slice(&targets).view([n, 3]).to_device(self.device);
+        let vis = Tensor::from_slice(&visible).to_device(self.device);
+        let (p, presence, _, _) = self.predict_camera(&x, &k);
+        let dist = ((p - target).square().sum_dim_intlist(-1, false, Kind::Float) + 1e-12).sqrt();
+        let n_vis = vis.sum(Kind::Float).clamp_min(1.0);
+        let ed = (dist * &vis).sum(Kind::Float) / n_vis;
+        let bce = presence.binary_cross_entropy_with_logits::<Tensor>(&vis, None, None, tch::Reduction::Mean);
+        let loss = ed + bce * self.cfg.presence_weight;
+        self.opt.backward_step(&loss)?;
+        Ok(loss.double_value(&[]))
+    }
+
+    /// Adds a prediction to the running average if its presence clears the threshold, and
+    /// returns the current average (None until one has).
+    pub fn observe(&mut self, p: &KeypointPrediction) -> Option<Vector3<f64>> {
+        let x = Vector3::from(p.pos_in_world);
+        if p.presence >= self.cfg.presence_threshold
+            && p.pos_in_camera[2] >= self.cfg.min_depth_m
+            && x.iter().all(|c| c.is_finite())
+        {
+            self.accepted.push(x);
+        }
+        self.running_average()
+    }
+
+    /// The estimate from this episode's confident predictions (their mean or median).
+    pub fn running_average(&self) -> Option<Vector3<f64>> {
+        let n = self.accepted.len();
+        if n == 0 {
+            return None;
+        }
+        Some(match self.cfg.aggregate {
+            KeypointAggregate::Mean => self.accepted.iter().sum::<Vector3<f64>>() / n as f64,
+            KeypointAggregate::Median => Vector3::from_fn(|i, _| {
+                let mut v: Vec<f64> = self.accepted.iter().map(|p| p[i]).collect();
+                v.sort_by(f64::total_cmp);
+                if n % 2 == 1 {
+                    v[n / 2]
+                } else {
+                    (v[n / 2 - 1] + v[n / 2]) / 2.0
+                }
+            }),
+        })
+    }
+
+    /// The weights and optimiser state as named tensors under `prefix`, for checkpoints.
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        net_state_tensors(prefix, &self.vs, &self.opt)
+    }
+
+    /// Restores what `state_tensors` saved.
+    pub fn load_state_tensors(&mut self, prefix: &str, t: &BTreeMap<String, Tensor>) -> Result<()> {
+        load_net_state(prefix, &self.vs, &mut self.opt, t)
+    }
+
+    pub fn rng_state(&self) -> RngState {
+        RngState::of(&self.rng)
+    }
+
+    pub fn set_rng_state(&mut self, s: &RngState) {
+        self.rng = s.restore();
+    }
+
+    /// Forgets the running average (at the start of an episode).
+    pub fn reset_average(&mut self) {
+        self.accepted.clear();
+    }
+}
+
+/// KEY's label in a target scene, which has no ground truth: the mean of the detector's
+/// per-episode running averages over the last `window` successful episodes (a success says
+/// the skill was grounded well enough, so its estimate is a trustworthy label).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PseudoLabels {
+    window: usize,
+    /// Oldest first.
+    recent: std::collections::VecDeque<[f64; 3]>,
+}
+
+impl PseudoLabels {
+    pub fn new(window: usize) -> Self {
+        PseudoLabels {
+            window: window.max(1),
+            recent: Default::default(),
+        }
+    }
+
+    /// Records an episode's outcome with the detector's running average at its end, and
+    /// returns the label now in force (None until a successful episode had an estimate).
+    pub fn end_episode(&mut self, success: bool, average: Option<Vector3<f64>>) -> Option<Vector3<f64>> {
+        if let (true, Some(a)) = (success, average) {
+            if self.recent.len() == self.window {
+                self.recent.pop_front();
+            }
+            self.recent.push_back([a.x, a.y, a.z]);
+        }
+        self.label()
+    }
+
+    pub fn label(&self) -> Option<Vector3<f64>> {
+        if self.recent.is_empty() {
+            return None;
+        }
+        let sum = self.recent.iter().fold(Vector3::zeros(), |s, p| s + Vector3::from(*p));
+        Some(sum / self.recent.len() as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pseudo_labels_average_the_last_three_successful_episodes() {
+        let mut p = PseudoLabels::new(3);
+        let v = |x: f64| Some(Vector3::new(x, 2.0 * x, -x));
+        // Failures and successes without an estimate give no label.
+        assert_eq!(p.end_episode(false, v(1.0)), None);
+        assert_eq!(p.end_episode(true, None), None);
+        assert_eq!(p.end_episode(true, v(1.0)), v(1.0));
+        // A failure changes nothing.
+        assert_eq!(p.end_episode(false, v(100.0)), v(1.0));
+        assert_eq!(p.end_episode(true, v(3.0)), v(2.0));
+        assert_eq!(p.end_episode(true, v(5.0)), v(3.0));
+        // The fourth success pushes the first out: mean of 3, 5, 8.
+        assert_eq!(
+            p.end_episode(true, v(8.0)),
+            Some(Vector3::new(16.0 / 3.0, 32.0 / 3.0, -16.0 / 3.0))
+        );
+        assert_eq!(p.end_episode(false, None), p.label());
+        let json = serde_json::to_string(&p).unwrap();
+        assert_eq!(serde_json::from_str::<PseudoLabels>(&json).unwrap(), p);
+    }
+
+    #[test]
+    fn soft_argmax_and_back_projection_give_the_exact_point() {
+        // A heatmap peaked at cell (row 5, col 12) of 21 x 21, a constant depth of 0.6 m.
+        let mut logits = vec![-1e4f32; 21 * 21];
+        logits[5 * 21 + 12] = 0.0;
+        let logits = Tensor::from_slice(&logits).view([1, 21, 21]);
+        let (probs, u, v) = soft_argmax(&logits);
+        let (u, v) = (u.double_value(&[0]), v.double_value(&[0]));
+        assert!(
+            (u - cell_center_px(12)).abs() < 1e-4 && (v - cell_center_px(5)).abs() < 1e-4,
+            "{u} {v}"
+        );
+        let depth = Tensor::full([1, 21, 21], 0.6, (Kind::Float, Device::Cpu));
+        let z = depth_under(&probs, &depth);
+        let k = CameraIntrinsics::from_fov(84, 84, 75.0);
+        let p = back_project(
+            &Tensor::from_slice(&[u as f32]),
+            &Tensor::from_slice(&[v as f32]),
+            &z,
+            &k,
+        );
+        let p: Vec<f32> = Vec::try_from(p.flatten(0, -1)).unwrap();
+        let want = k.back_project([u, v], 0.6);
+        for i in 0..3 {
+            assert!((p[i] as f64 - want[i]).abs() < 1e-5, "{p:?} vs {want:?}");
+        }
+        // Two equal peaks: the soft-argmax is their midpoint, z the mean of their depths.
+        let mut logits = vec![-1e4f32; 21 * 21];
+        logits[3 * 21 + 4] = 0.0;
+        logits[3 * 21 + 10] = 0.0;
+        let (probs, u, _) = soft_argmax(&Tensor::from_slice(&logits).view([1, 21, 21]));
+        assert!((u.double_value(&[0]) - cell_center_px(7)).abs() < 1e-4);
+        let mut d = vec![1.0f32; 21 * 21];
+        d[3 * 21 + 4] = 0.4;
+        d[3 * 21 + 10] = 0.8;
+        let z = depth_under(&probs, &Tensor::from_slice(&d).view([1, 21, 21]));
+        assert!((z.double_value(&[0]) - 0.6).abs() < 1e-5);
+    }
+
+    /// Frames of a bright square on a dark, flat scene 0.5 m away; the keypoint is the square's
+    /// centre.
+    fn synthetic(n: usize, seed: u64) -> (Vec<CameraFrame>, Vec<[f64; 3]>) {
+        let k = CameraIntrinsics::from_fov(84, 84, 75.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut frames = Vec::new();
+        let mut targets = Vec::new();
+        for _ in 0..n {
+            let (cu, cv) = (rng.gen_range(15..69) as usize, rng.gen_range(15..69) as usize);
+            let mut rgb = vec![20u8; 84 * 84 * 3];
+            for v in cv - 3..=cv + 3 {
+                for u in cu - 3..=cu + 3 {
+                    for c in 0..3 {
+                        rgb[(v * 84 + u) * 3 + c] = 230;
+                    }
+                }
+            }
+            frames.push(CameraFrame {
+                intrinsics: k,
+                world_from_camera: [
+                    1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+                ],
+                rgb,
+                depth_m: vec![0.5; 84 * 84],
+            });
+            targets.push(k.back_project([cu as f64, cv as f64], 0.5));
+        }
+        (frames, targets)
+    }
+
+    #[test]
+    fn key_loss_falls_on_a_fixed_batch() {
+        loss_falls_on_a_fixed_batch(KeypointPrecision::F32);
+    }
+
+    #[test]
+    fn key_loss_falls_on_a_fixed_batch_with_a_bf16_trunk() {
+        loss_falls_on_a_fixed_batch(KeypointPrecision::Bf16);
+    }
+
+    #[test]
+    fn a_bf16_trunk_predicts_what_the_f32_trunk_does_with_the_same_weights() {
+        let (frames, targets) = synthetic(16, 5);
+        let cfg = KeypointConfig {
+            channels: vec![16, 16, 16],
+            lr: 3e-3,
+            ..KeypointConfig::default()
+        };
+        let mut f32_key = KeypointDetector::new(cfg.clone(), Device::Cpu).unwrap();
+        let samples = labelled(&frames, &targets);
+        for _ in 0..100 {
+            f32_key.train_step(&samples, false).unwrap();
+        }
+        let mut bf16_key = KeypointDetector::new(
+            KeypointConfig {
+                precision: KeypointPrecision::Bf16,
+                ..cfg
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let saved: BTreeMap<String, Tensor> = f32_key.state_tensors("key").into_iter().collect();
+        bf16_key.load_state_tensors("key", &saved).unwrap();
+        let refs: Vec<&CameraFrame> = frames.iter().collect();
+        let (a, b) = (f32_key.predict(&refs).unwrap(), bf16_key.predict(&refs).unwrap());
+        for (a, b) in a.iter().zip(&b) {
+            let du = (a.uv_px[0] - b.uv_px[0]).hypot(a.uv_px[1] - b.uv_px[1]);
+            assert!(du < 0.5, "f32 {:?} against bf16 {:?}", a.uv_px, b.uv_px);
+            assert!(
+                (a.presence - b.presence).abs() < 0.05,
+                "presence {} against {}",
+                a.presence,
+                b.presence
+            );
+        }
+    }
+
+    /// Each frame with its keypoint, as a training batch.
+    fn labelled<'a>(frames: &'a [CameraFrame], targets: &[[f64; 3]]) -> Vec<KeypointSample<'a>> {
+        frames
+            .iter()
+            .zip(targets)
+            .map(|(frame, t)| KeypointSample {
+                frame,
+                target_in_world: *t,
+            })
+            .collect()
+    }
+
+    fn loss_falls_on_a_fixed_batch(precision: KeypointPrecision) {
+        let (frames, targets) = synthetic(16, 3);
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![16, 16, 16],
+                lr: 3e-3,
+                precision,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let samples = labelled(&frames, &targets);
+        let first = key.train_step(&samples, false).unwrap();
+        let mut last = first;
+        for _ in 0..150 {
+            last = key.train_step(&samples, false).unwrap();
+        }
+        assert!(last < 0.4 * first, "loss {first} -> {last}");
+        let preds = key.predict(&frames.iter().collect::<Vec<_>>()).unwrap();
+        let err: f64 = preds
+            .iter()
+            .zip(&targets)
+            .map(|(p, t)| (Vector3::from(p.pos_in_world) - Vector3::from(*t)).norm())
+            .sum::<f64>()
+            / preds.len() as f64;
+        assert!(err < 0.02, "mean 3-D error {err} m on the training frames");
+    }
+
+    #[test]
+    fn channel_shuffle_permutes_rgb_and_leaves_depth_alone() {
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                color_jitter: 1e-6,
+                channel_shuffle_prob: 1.0,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let mut seen = std::collections::HashSet::new();
+        for _ in 0..40 {
+            // Channel c holds 0.1 * (c + 1); depth 0.7.
+            let x = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.7])
+                .view([1, 4, 1, 1])
+                .repeat([1, 1, 2, 2]);
+            let mut x = x.copy();
+            key.jitter_colour(&mut x);
+            let v: Vec<f32> = (0..4).map(|c| x.double_value(&[0, c, 1, 1]) as f32).collect();
+            assert!((v[3] - 0.7).abs() < 1e-6, "depth changed: {v:?}");
+            let mut rgb: Vec<i32> = v[..3].iter().map(|a| (a * 10.0).round() as i32).collect();
+            seen.insert(rgb.clone());
+            rgb.sort();
+            assert_eq!(rgb, vec![1, 2, 3], "not a permutation: {v:?}");
+        }
+        assert!(seen.len() >= 4, "only {} orders in 40 draws", seen.len());
+    }
+
+    #[test]
+    fn occlusion_keeps_the_keypoint_and_noises_one_side() {
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                occlusion_prob: 1.0,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        for _ in 0..20 {
+            let mut x = Tensor::zeros([1, 4, 84, 84], (Kind::Float, Device::Cpu));
+            key.occlude(&mut x, Some([40.0, 44.0]));
+            // Nothing within 10 px of the keypoint changes; something beyond does.
+            let near = x
+                .narrow(2, 44 - 10, 21)
+                .narrow(3, 40 - 10, 21)
+                .abs()
+                .sum(Kind::Float)
+                .double_value(&[]);
+            assert_eq!(near, 0.0);
+            assert!(x.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+        }
+        // Without a visible keypoint nothing is occluded.
+        let mut x = Tensor::zeros([1, 4, 84, 84], (Kind::Float, Device::Cpu));
+        key.occlude(&mut x, None);
+        assert_eq!(x.abs().sum(Kind::Float).double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn running_average_ignores_absent_predictions() {
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let p = |x: f64, presence: f64| KeypointPrediction {
+            uv_px: [0.0; 2],
+            pos_in_camera: [0.0; 3],
+            pos_in_world: [x, 0.0, 0.0],
+            presence,
+        };
+        assert_eq!(key.observe(&p(5.0, 0.1)), None);
+        assert_eq!(key.observe(&p(1.0, 0.9)).unwrap().x, 1.0);
+        assert_eq!(key.observe(&p(3.0, 0.8)).unwrap().x, 2.0);
+        assert_eq!(key.observe(&p(100.0, 0.2)).unwrap().x, 2.0);
+        key.reset_average();
+        assert_eq!(key.observe(&p(7.0, 0.2)), None);
+    }
+
+    #[test]
+    fn running_average_leaves_out_close_and_non_finite_predictions() {
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                min_depth_m: 0.12,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let p = |x: f64, z: f64| KeypointPrediction {
+            uv_px: [0.0; 2],
+            pos_in_camera: [0.0, 0.0, z],
+            pos_in_world: [x, 0.0, 0.0],
+            presence: 0.9,
+        };
+        assert_eq!(key.observe(&p(1.0, 0.08)), None);
+        assert_eq!(key.observe(&p(2.0, 0.2)).unwrap().x, 2.0);
+        assert_eq!(key.observe(&p(50.0, 0.11)).unwrap().x, 2.0);
+        assert_eq!(key.observe(&p(f64::NAN, 0.2)).unwrap().x, 2.0);
+        assert_eq!(key.observe(&p(4.0, 0.3)).unwrap().x, 3.0);
+    }
+
+    #[test]
+    fn the_median_aggregate_ignores_one_outlying_view() {
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                aggregate: KeypointAggregate::Median,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let p = |x: f64, y: f64| KeypointPrediction {
+            uv_px: [0.0; 2],
+            pos_in_camera: [0.0, 0.0, 0.2],
+            pos_in_world: [x, y, 0.0],
+            presence: 0.9,
+        };
+        key.observe(&p(0.08, 1.0));
+        key.observe(&p(0.0, 2.0));
+        let m = key.observe(&p(0.002, 3.0)).unwrap();
+        assert_eq!((m.x, m.y), (0.002, 2.0));
+        // An even count takes the middle two's mean.
+        let m = key.observe(&p(0.004, 4.0)).unwrap();
+        assert_eq!((m.x, m.y), (0.003, 2.5));
+    }
+}

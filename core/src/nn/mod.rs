@@ -1,0 +1,16 @@
+//! The neural networks, on tch: where they run, Adam with saveable state, Soft Actor-Critic
+//! with its replay buffer, the image encoder and the KEY keypoint detector.
+pub(crate) mod adam;
+pub(crate) mod encoder;
+pub(crate) mod keypoint;
+pub(crate) mod sac;
+pub(crate) mod torch;
+
+pub use adam::Adam;
+pub use encoder::{EncoderConfig, ImageEncoder};
+pub use keypoint::{
+    KeypointAggregate, KeypointConfig, KeypointDetector, KeypointPrecision, KeypointPrediction, KeypointSample,
+    PseudoLabels, back_project, depth_under, soft_argmax,
+};
+pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
+pub use torch::{compute_device, torch_summary};

@@ -1,0 +1,252 @@
+//! The protocol's products: one JSON file per evaluated cell, the run's manifest, and the
+//! tables and refine-vs-scratch curves built from the cells and the jobs' curves.
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::data::fsio::read_json_if_exists;
+use crate::data::write_bytes_atomic;
+use crate::env::DisplacementLevel;
+use crate::error::Result;
+use crate::job::{CurvePoint, SkillPreparation};
+use crate::math::mean_std;
+use crate::protocol::config::Model;
+use crate::protocol::plan::{self, JobKind, Stage};
+use crate::protocol::runner::Protocol;
+use crate::report::{Series, write_chart};
+use crate::skill::SkillKind;
+
+/// One evaluated cell.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CellResult {
+    pub skill: SkillKind,
+    pub seed: u64,
+    pub model: Model,
+    pub scene: String,
+    pub displacement: DisplacementLevel,
+    pub trials: usize,
+    pub success_rate: f64,
+    pub ci95: [f64; 2],
+    /// KEY's mean 3-D error on the frames with the point in view (measured against the
+    /// ground truth the target env withheld from the agent).
+    pub key_error_m: Option<f64>,
+    pub key_presence_accuracy: Option<f64>,
+    /// The error of the running average that grounded the skill.
+    #[serde(default)]
+    pub key_anchor_error_m: Option<f64>,
+    pub eval_secs: f64,
+}
+
+/// Timings and facts of a run, beside its results.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Manifest {
+    pub experiment: String,
+    pub quick: bool,
+    /// The checkout's commit when the run started (`-dirty` with changes), and the commit the
+    /// binary was built from: where they differ, the binary ran older or newer code.
+    pub git_commit: String,
+    #[serde(default)]
+    pub binary_commit: String,
+    pub machine: String,
+    pub seeds: Vec<u64>,
+    pub eval_seed: u64,
+    /// Wall seconds of every stage run (not of skipped ones), by stage id.
+    pub stage_secs: BTreeMap<String, f64>,
+    /// Wall seconds of the last run, and summed over runs.
+    pub last_run_secs: f64,
+    pub total_secs: f64,
+    pub runs: usize,
+}
+
+impl Manifest {
+    /// The manifest at `path`, or a new one where there is none yet; an unreadable or
+    /// malformed one is an error (never silently replaced).
+    pub fn load_or_default(path: &Path) -> Result<Manifest> {
+        Ok(read_json_if_exists(path)?.unwrap_or_default())
+    }
+}
+
+impl Protocol {
+    /// The finished cells on disk.
+    pub fn cells(&self) -> Result<Vec<CellResult>> {
+        let mut out = Vec::new();
+        for stage in plan::plan(&self.cfg) {
+            if let Stage::Cell(c) = stage {
+                out.extend(read_json_if_exists::<CellResult>(&self.cell_path(&c))?);
+            }
+        }
+        Ok(out)
+    }
+
+    /// `table.md` and `table.csv`: per skill, models by rows, scene (and displacement) by
+    /// columns, the mean success over seeds with its standard deviation.
+    pub fn write_tables(&self) -> Result<()> {
+        let cells = self.cells()?;
+        let columns: Vec<(String, DisplacementLevel)> = self
+            .cfg
+            .scenes
+            .iter()
+            .flat_map(|s| self.cfg.displacements.iter().map(move |d| (s.clone(), *d)))
+            .collect();
+        let column_label = |(s, d): &(String, DisplacementLevel)| {
+            if *d == DisplacementLevel::None {
+                s.clone()
+            } else {
+                format!("{s} {d}")
+            }
+        };
+        let mut md = format!("# {}\n\n{}\n\n", self.cfg.name, self.cfg.description.trim());
+        md.push_str(&format!(
+            "Success rate in % (mean ± standard deviation over seeds {:?}; {} trials per cell).\n",
+            self.cfg.seeds, self.cfg.trials
+        ));
+        let mut csv = String::from("skill,model,scene,displacement,mean,std,seeds,values\n");
+        for skill in &self.cfg.skills {
+            md.push_str(&format!("\n## {skill}\n\n| model |"));
+            for c in &columns {
+                md.push_str(&format!(" {} |", column_label(c)));
+            }
+            md.push_str("\n|---|");
+            md.push_str(&"---|".repeat(columns.len()));
+            md.push('\n');
+            for &model in &self.cfg.models {
+                md.push_str(&format!("| {} |", model.label()));
+                for (scene, d) in &columns {
+                    let values: Vec<f64> = cells
+                        .iter()
+                        .filter(|c| c.skill == *skill && c.model == model && &c.scene == scene && c.displacement == *d)
+                        .map(|c| c.success_rate)
+                        .collect();
+                    let (mean, std) = mean_std(&values);
+                    if values.is_empty() {
+                        md.push_str(" - |");
+                    } else {
+                        md.push_str(&format!(" {:.0} ± {:.0} |", mean * 100.0, std * 100.0));
+                    }
+                    csv.push_str(&format!(
+                        "{skill},{},{scene},{d},{mean:.4},{std:.4},{},{}\n",
+                        model.name(),
+                        values.len(),
+                        values.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(";")
+                    ));
+                }
+                md.push('\n');
+            }
+        }
+        write_bytes_atomic(&self.out.join("table.md"), md.as_bytes())?;
+        write_bytes_atomic(&self.out.join("table.csv"), csv.as_bytes())
+    }
+
+    /// The learning curves of target refinement and of learning from scratch (Figure 2):
+    /// success against episodes and against wall time, per skill, as PNG, SVG and CSV, plus
+    /// the episodes each needed to first reach 90%.
+    ///
+    /// Learning from scratch spends episodes in the scene before it trains (its demos, the
+    /// rollouts that choose its GMM, its encoder's rollouts); the curves put its points after
+    /// them, and the table gives both counts. Its points from before its KEY detector is
+    /// accurate (the source's rule for a best checkpoint) are left out: there the skill
+    /// rides on its demos' reference point, which in its own scene is the ground truth.
+    pub fn write_curves(&self) -> Result<()> {
+        if self.cfg.curves.is_empty() {
+            return Ok(());
+        }
+        let mut csv = String::from("skill,seed,scene,run,episode,episodes_in_scene,wall_secs,success_rate,key_ready\n");
+        let mut md = String::from(
+            "# Refinement vs learning from scratch\n\n\
+             First evaluated episode at >= 90% success (none: never). Learning from scratch \
+             counts its training episodes, then every episode it spent in the scene: its \
+             demos, the rollouts choosing its GMM and its encoder's rollouts come first. \
+             Its points before its KEY detector is accurate do not count (the skill is then \
+             grounded at its demos' reference point, its own scene's ground truth).\n\n\
+             | skill | seed | scene | refine | scratch | scratch, all episodes in the scene |\n|---|---|---|---|---|---|\n",
+        );
+        for &skill in &self.cfg.skills {
+            let (mut by_episode, mut by_time) = (Vec::new(), Vec::new());
+            for &seed in &self.cfg.seeds {
+                for scene in &self.cfg.curves {
+                    let mut reached = Vec::new();
+                    for (run, kind) in [
+                        ("refine", JobKind::Refine(scene.clone())),
+                        ("scratch", JobKind::Scratch(scene.clone())),
+                    ] {
+                        let dir = self.job_dir(skill, seed, &kind);
+                        let scratch = matches!(kind, JobKind::Scratch(_));
+                        let prep = if scratch { SkillPreparation::load(&dir)? } else { None };
+                        let (lead_episodes, lead_secs) = if scratch {
+                            let encoder = self
+                                .job_config(skill, seed, &kind)?
+                                .map_or(0, |c| c.train.episodes_before_training());
+                            (
+                                prep.map_or(0, |p| p.episodes) + encoder,
+                                prep.map_or(0.0, |p| p.wall_secs),
+                            )
+                        } else {
+                            (0, 0.0)
+                        };
+                        let curve = dir.read_curve()?;
+                        for p in &curve {
+                            csv.push_str(&format!(
+                                "{skill},{seed},{scene},{run},{},{},{:.2},{:.4},{}\n",
+                                p.episode,
+                                p.episode + lead_episodes,
+                                p.wall_secs + lead_secs,
+                                p.success_rate,
+                                p.key_ready
+                            ));
+                        }
+                        let counted: Vec<&CurvePoint> = curve.iter().filter(|p| p.key_ready).collect();
+                        let first = counted.iter().find(|p| p.success_rate >= 0.9);
+                        reached.push(first.map_or("none".to_string(), |p| p.episode.to_string()));
+                        if scratch {
+                            let all = first.map_or("none".to_string(), |p| (p.episode + lead_episodes).to_string());
+                            reached.push(if prep.is_none() {
+                                format!("{all} (demos and fit selection not recorded)")
+                            } else {
+                                all
+                            });
+                        }
+                        let name = format!("{run} in {scene}, seed {seed}");
+                        by_episode.push(Series {
+                            name: name.clone(),
+                            points: counted
+                                .iter()
+                                .map(|p| ((p.episode + lead_episodes) as f64, p.success_rate))
+                                .collect(),
+                        });
+                        by_time.push(Series {
+                            name,
+                            points: counted
+                                .iter()
+                                .map(|p| (p.wall_secs + lead_secs, p.success_rate))
+                                .collect(),
+                        });
+                    }
+                    md.push_str(&format!(
+                        "| {skill} | {seed} | {scene} | {} | {} | {} |\n",
+                        reached[0], reached[1], reached[2]
+                    ));
+                }
+            }
+            let title = format!("{skill}: target refinement vs learning from scratch");
+            write_chart(
+                &self.out,
+                &format!("curves-{skill}-episodes"),
+                &title,
+                "episodes in the scene",
+                "success rate",
+                &by_episode,
+            )?;
+            write_chart(
+                &self.out,
+                &format!("curves-{skill}-time"),
+                &title,
+                "wall time in the scene (s)",
+                "success rate",
+                &by_time,
+            )?;
+        }
+        write_bytes_atomic(&self.out.join("curves.csv"), csv.as_bytes())?;
+        write_bytes_atomic(&self.out.join("curves.md"), md.as_bytes())
+    }
+}
