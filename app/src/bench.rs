@@ -35,6 +35,18 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The desktop workbench's scene view, headless: a frame's time (egui's whole frame with
+    /// the orbit view ray-cast at up to 640x480 as the hand moves) on the main thread while a
+    /// training job runs on another core.
+    Gui {
+        #[arg(long, default_value_t = 120)]
+        frames: usize,
+        /// Time the frames with no training job beside them.
+        #[arg(long)]
+        alone: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// Simulation speed on one thread: env steps per second with and without the 84x84 wrist
     /// RGB-D render, one physics substep, one wrist render (scripted drawer episodes in A).
     Sim {
@@ -58,6 +70,7 @@ pub fn run(cmd: Command) -> Result<()> {
         } => bench_gmr(data, save_data, fits.max(1), json),
         Command::Sim { steps, scene, json } => bench_sim(&scene, steps.max(64), json),
         Command::Key { repeats, json } => bench_key(repeats.max(1), json),
+        Command::Gui { frames, alone, json } => bench_gui(frames.max(10), alone, json),
     }
 }
 
@@ -272,6 +285,77 @@ fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize
         println!("KEY ({name}) inference, one 84x84 RGB-D frame, one thread: median {infer:.3} ms");
         println!(
             "KEY ({name}) training step, {BATCH} frames: median {train_aug:.2} ms augmented, {train_plain:.2} ms without augmentation"
+        );
+    }
+    Ok(())
+}
+
+fn percentile(v: &[f64], p: f64) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+fn bench_gui(frames: usize, alone: bool, json: bool) -> Result<()> {
+    use kisgmm_session::{JobSpec, Session, TrainSpec};
+    let tmp = std::env::temp_dir().join(format!("kisgmm-bench-gui-{}", std::process::id()));
+    let project = crate::gui::project_dir();
+    // The job beside the window: a KIS-GMM drawer training on one libtorch thread.
+    kisgmm_core::tch::set_num_threads(1);
+    let mut session = Session::simulated();
+    let mut job = if alone {
+        None
+    } else {
+        let mut spec = TrainSpec::new_run(&project.join("configs/drawer.toml"), tmp.join("run"))?;
+        if let Some(c) = &mut spec.config {
+            c.demos.fit_candidates = 1;
+            c.train.episodes = 100_000;
+        }
+        let mut j = session.start_detached(JobSpec::Train(spec))?;
+        // Past its demos and skill, into training episodes, before timing.
+        let t = std::time::Instant::now();
+        while !j.is_over() && t.elapsed().as_secs() < 300 {
+            if let Some(kisgmm_session::JobEvent::Train(kisgmm_core::TrainEvent::Episode { .. })) =
+                j.next_event(std::time::Duration::from_millis(200))
+            {
+                break;
+            }
+        }
+        Some(j)
+    };
+    let times = kisgmm_gui::bench::scene_view(&tmp.join("ws"), &project, frames)?;
+    let episodes_during = job.as_mut().and_then(|j| {
+        j.poll();
+        j.view().progress.map(|p| p.0)
+    });
+    if let Some(j) = &job {
+        j.cancel();
+    }
+    drop(job);
+    let _ = std::fs::remove_dir_all(&tmp);
+    let (med, p95) = (median(times.frame_ms.clone()), percentile(&times.frame_ms, 0.95));
+    let render = median(times.render_ms.clone());
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "bench": "gui", "frames": frames, "view_px": times.view_size,
+                "scene_view_ms": med, "scene_view_p95_ms": p95, "orbit_render_ms": render,
+                "fps_median": 1000.0 / med, "training_beside": !alone,
+                "training_episodes_reached": episodes_during,
+            })
+        );
+    } else {
+        println!(
+            "scene view {}x{}: median {med:.1} ms ({:.0} fps), p95 {p95:.1} ms; orbit render median {render:.1} ms{}",
+            times.view_size[0],
+            times.view_size[1],
+            1000.0 / med,
+            if alone {
+                ""
+            } else {
+                ", a training job on the other core"
+            }
         );
     }
     Ok(())

@@ -5,6 +5,7 @@
 mod bench;
 mod demos;
 mod follow;
+mod gui;
 mod quickstart;
 mod run;
 mod sim;
@@ -18,11 +19,12 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "kisgmm",
     version,
-    about = "Robot skill learning with KIS-GMM: demos -> skill -> refinement -> transfer"
+    about = "Robot skill learning with KIS-GMM: demos -> skill -> refinement -> transfer",
+    long_about = "Robot skill learning with KIS-GMM: demos -> skill -> refinement -> transfer.\n\nWithout a verb, kisgmm opens the desktop workbench where a display is available (DISPLAY or WAYLAND_DISPLAY set), and otherwise says what it needs; the verbs below are the scripted headless mode."
 )]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
@@ -50,11 +52,16 @@ enum Command {
     Render(sim::RenderArgs),
     /// What this build links and where networks run.
     Info,
+    /// The desktop workbench (egui): record, mark, fit, refine and transfer in a window.
+    Gui(gui::GuiArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
+    let Some(command) = cli.command else {
+        return finish(gui::open_default());
+    };
+    let result = match command {
         Command::Quickstart(a) => quickstart::run(a),
         Command::Skill(c) => skill::run(c),
         Command::Demos(c) => demos::run(c),
@@ -65,7 +72,12 @@ fn main() -> std::process::ExitCode {
         Command::Train(a) => train::train(a),
         Command::Run(a) => run::run(a),
         Command::Info => info(),
+        Command::Gui(a) => gui::run(a),
     };
+    finish(result)
+}
+
+fn finish(result: Result<()>) -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -104,6 +104,7 @@ fn simulate(args: &Args) -> Result<SimSummary> {
                 trials,
                 seed: args.seed,
                 options: ResetOptions::default(),
+                watch: None,
             });
             if let JobOutcome::Evaluated { report, .. } = follow(spec, &mut |_, _| {})? {
                 rates[i] = report.success_rate;

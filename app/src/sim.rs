@@ -151,6 +151,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             ref_point_noise_m: a.ref_point_noise_m,
             ..ResetOptions::default()
         },
+        watch: None,
     });
     let mut ok = 0;
     let JobOutcome::Evaluated {

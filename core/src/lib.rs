@@ -33,10 +33,10 @@ pub use agent::{
 };
 pub use data::{
     ARRAYS, ArraySpec, Checkpoint, CheckpointPointer, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary,
-    DatasetWriter, Demo, DemoDataset, Dtype, MANIFEST_FILE, MIN_DEMO_STEPS, NpyArray, NpyData, RngState, WristFrames,
-    load_toml, read_checkpoint, read_checkpoint_state, read_npy, read_npy_matrix_f64, read_npz_file, read_pointer,
-    toml_error_key, write_atomic, write_bytes_atomic, write_checkpoint, write_npy, write_npy_matrix_f64,
-    write_npz_file, write_pointer,
+    DatasetWriter, Demo, DemoDataset, Dtype, MANIFEST_FILE, MIN_DEMO_STEPS, MarkedRefPoint, NpyArray, NpyData,
+    RngState, TrashedDemo, WristFrames, load_toml, read_checkpoint, read_checkpoint_state, read_npy,
+    read_npy_matrix_f64, read_npz_file, read_pointer, toml_error_key, write_atomic, write_bytes_atomic,
+    write_checkpoint, write_npy, write_npy_matrix_f64, write_npz_file, write_pointer,
 };
 pub use env::{
     Action, CameraFrame, CameraIntrinsics, CancelToken, DemoRequest, Displacement, DisplacementLevel, Env,
@@ -45,14 +45,15 @@ pub use env::{
 pub use error::{Error, Result};
 pub use job::{
     CheckpointRef, CurvePoint, DemoConfig, Evaluee, FIT_SELECTION_SEED, FitCandidate, Grounding, JobConfig, JobState,
-    KeyTrainConfig, LOG_LIKELIHOOD_TIE_NATS, Method, PSEUDO_LABEL_WINDOW, PrepareEvent, RunDir, SkillPreparation,
-    TargetState, TrainConfig, TrainEvent, TrainJob, evaluate_in_scene, prepare_skill, read_fit_selection, select_fit,
+    KeyTrainConfig, KeyView, KeyWatch, LOG_LIKELIHOOD_TIE_NATS, Method, PSEUDO_LABEL_WINDOW, PrepareEvent, RunDir,
+    SkillPreparation, TargetState, TrainConfig, TrainEvent, TrainJob, evaluate_in_scene, prepare_skill,
+    read_fit_selection, select_fit,
 };
 pub use math::{mean_std, median, wilson_interval};
 pub use nn::{
-    Adam, AlphaConfig, Batch, EncoderConfig, ImageEncoder, KeypointAggregate, KeypointConfig, KeypointDetector,
-    KeypointPrecision, KeypointPrediction, KeypointSample, PseudoLabels, ReplayBuffer, Sac, SacConfig, SacLosses,
-    back_project, compute_device, depth_under, soft_argmax, torch_summary,
+    Adam, AlphaConfig, Batch, EncoderConfig, Heatmap, ImageEncoder, KeypointAggregate, KeypointConfig,
+    KeypointDetector, KeypointPrecision, KeypointPrediction, KeypointSample, PseudoLabels, ReplayBuffer, Sac,
+    SacConfig, SacLosses, back_project, compute_device, depth_under, soft_argmax, torch_summary,
 };
 pub use protocol::{
     Cell, CellResult, ExperimentConfig, JobKind, Manifest, Model, PlannedStage, Protocol, ProtocolEvent, QuickProfile,

@@ -61,6 +61,9 @@ fn diverged() -> Error {
     Error::Scene("the episode's physics diverged (non-finite joint positions); reset the env".into())
 }
 
+/// Control steps of an episode (about 2.1 s at 30 Hz).
+pub const EPISODE_STEPS: usize = 64;
+
 /// Settings of a simulated environment.
 #[derive(Clone, Debug)]
 pub struct SimConfig {
@@ -80,7 +83,7 @@ impl SimConfig {
             skill,
             control_hz: PHYSICS_HZ / 8.0,
             substeps: 8,
-            max_steps: 64,
+            max_steps: EPISODE_STEPS,
             controller: ControllerConfig::default(),
         }
     }
@@ -106,6 +109,8 @@ pub struct SimEnv {
     diverged: bool,
     /// The observation the last step returned (what a diverged step returns again).
     last_obs: Option<Observation>,
+    /// Where the desk was moved this episode.
+    desk_offset: Option<Vector3<f64>>,
 }
 
 /// Where the time of the steps so far went (one thread).
@@ -143,6 +148,7 @@ impl SimEnv {
             timing: StepTiming::default(),
             diverged: false,
             last_obs: None,
+            desk_offset: None,
         })
     }
 
@@ -222,6 +228,46 @@ impl SimEnv {
         )
     }
 
+    /// Each arm joint's (lower, upper) limit in rad, from the URDF.
+    pub fn joint_limits_rad(&self) -> Vec<(f64, f64)> {
+        self.model
+            .lower_rad
+            .iter()
+            .copied()
+            .zip(self.model.upper_rad.iter().copied())
+            .collect()
+    }
+
+    /// The desk's offset from the layout's place this episode (x, y in the world, m).
+    pub fn desk_offset_m(&self) -> [f64; 2] {
+        self.desk_offset.map_or([0.0, 0.0], |o| [o.x, o.y])
+    }
+
+    /// The observation the last reset or step returned.
+    pub fn last_observation(&self) -> Option<&Observation> {
+        self.last_obs.as_ref()
+    }
+
+    /// The point of the part a camera ray hits (see the renderer's `part_point`): the ray
+    /// from `origin_in_world` along `dir_in_world`, up to `max_m`, passing the arm's links
+    /// with `through_arm` (as the wrist camera, which does not see them).
+    pub fn part_point(
+        &self,
+        origin_in_world: [f64; 3],
+        dir_in_world: [f64; 3],
+        max_m: f64,
+        through_arm: bool,
+    ) -> Result<Option<[f64; 3]>> {
+        Ok(crate::render::part_point(
+            self.scene()?,
+            &Vector3::from(origin_in_world),
+            &Vector3::from(dir_in_world),
+            max_m,
+            through_arm,
+        )
+        .map(|p| [p.x, p.y, p.z]))
+    }
+
     /// The model of camera `kind` now.
     pub fn camera(&self, kind: CameraKind) -> Result<CameraModel> {
         match kind {
@@ -236,6 +282,12 @@ impl SimEnv {
             CameraKind::Wrist => self.render_wrist(),
             CameraKind::Static => self.render_camera(&self.static_camera()),
         }
+    }
+
+    /// Renders any camera in the world (a viewer's), arm included, with shadows or without
+    /// (about half the time at 640x480).
+    pub fn render_view_from(&self, cam: &CameraModel, shadows: bool) -> Result<CameraFrame> {
+        self.render_with(cam, shadows, false)
     }
 
     /// Renders the static camera (everything, with the layout's shadows).
@@ -398,21 +450,32 @@ impl SimEnv {
         // moving it 30 cm away, say): then the desk is displaced again, by a new distance
         // in the level's range and a new direction.
         let mut placement_attempt = 0;
+        // Only a random displacement is drawn again; an exact offset is taken as asked.
+        let random = options.desk_offset_m.is_none() && options.displacement.is_some();
         let (placement, ref_point, q0, start_rot_in_base) = loop {
-            let desk_offset = match options.displacement {
-                Some(d) => {
+            let desk_offset = match (options.desk_offset_m, options.displacement) {
+                (Some([x, y]), _) => {
+                    if !(x.is_finite() && y.is_finite()) {
+                        return Err(Error::Scene(format!("desk offset ({x}, {y}) m is not finite")));
+                    }
+                    let offset = Vector3::new(x, y, 0.0);
+                    if !self.desk_clears_base(&offset) {
+                        return Err(Error::Scene(format!(
+                            "a desk moved by ({x:.2}, {y:.2}) m comes within {BASE_CLEARANCE_M} m of the robot's base"
+                        )));
+                    }
+                    offset
+                }
+                (None, Some(d)) => {
                     let dist = rng.gen_range(d.min_m..=d.max_m);
                     let angle = rng.gen_range(0.0..std::f64::consts::TAU);
                     Vector3::new(dist * angle.cos(), dist * angle.sin(), 0.0)
                 }
-                None => Vector3::zeros(),
+                (None, None) => Vector3::zeros(),
             };
             // A desk pushed into the robot's base would make the physics blow up: displace
             // it again (the base stands clear of the desk in every layout).
-            if options.displacement.is_some()
-                && placement_attempt < MAX_PLACEMENTS
-                && !self.desk_clears_base(&desk_offset)
-            {
+            if random && placement_attempt < MAX_PLACEMENTS && !self.desk_clears_base(&desk_offset) {
                 placement_attempt += 1;
                 continue;
             }
@@ -451,7 +514,7 @@ impl SimEnv {
                 // is displaced again: the study measures how a skill finds the displaced
                 // object, not where the arm ends.
                 Ok(start)
-                    if options.displacement.is_some()
+                    if random
                         && placement_attempt < MAX_PLACEMENTS
                         && (start.half_turn
                             || !self.task_path_reachable(
@@ -464,9 +527,7 @@ impl SimEnv {
                     placement_attempt += 1
                 }
                 Ok(start) => break (placement, ref_point, start.q, start.rot_in_base),
-                Err(_) if options.displacement.is_some() && placement_attempt < MAX_PLACEMENTS => {
-                    placement_attempt += 1
-                }
+                Err(_) if random && placement_attempt < MAX_PLACEMENTS => placement_attempt += 1,
                 Err(e) => return Err(e),
             }
         };
@@ -484,6 +545,7 @@ impl SimEnv {
         self.prev_button_depth = 0.0;
         self.success = false;
         self.ref_point = ref_point;
+        self.desk_offset = Some(placement.desk_offset);
         self.diverged = false;
         let obs = self.observe()?;
         self.last_obs = Some(obs.clone());

@@ -9,11 +9,11 @@ mod render;
 mod scene;
 mod workbench;
 
-pub use env::{DOOR_SUCCESS_RAD, DRAWER_SUCCESS_M, SimConfig, SimEnv, StepTiming};
+pub use env::{DOOR_SUCCESS_RAD, DRAWER_SUCCESS_M, EPISODE_STEPS, SimConfig, SimEnv, StepTiming};
 pub use error::{Error, Result};
 pub use expert::ScriptedExpert;
 pub use kisgmm_core::write_png;
 pub use layout::{Layout, TEXTURES, layouts_dir};
-pub use record::{dataset_info, first_episode_seed, record_demo, record_until};
+pub use record::{dataset_info, demo_from_observations, first_episode_seed, record_demo, record_until};
 pub use render::{CameraKind, CameraModel, depth_to_rgb};
 pub use workbench::SimWorkbench;

@@ -47,34 +47,39 @@ pub fn record_demo(env: &mut SimEnv, seed: u64, options: &ResetOptions) -> Resul
     if succeeded_at.is_none() {
         return Ok(None);
     }
+    let r = env.ground_truth_ref_point();
+    Ok(Some(demo_from_observations(&observations, dt, [r.x, r.y, r.z])))
+}
+
+/// The demo of an episode's observations (with the wrist frames where they carry them),
+/// anchored at `ref_point_in_world`.
+pub fn demo_from_observations(observations: &[Observation], dt_secs: f64, ref_point_in_world: [f64; 3]) -> Demo {
     let n = observations.len();
-    let ref_point = env.ground_truth_ref_point();
-    let wrist = if options.render {
-        let frames: Vec<_> = observations.iter().filter_map(|o| o.wrist.as_ref()).collect();
-        let k = frames.first().map(|f| f.intrinsics);
-        k.map(|k| WristFrames {
+    let frames: Vec<_> = observations.iter().filter_map(|o| o.wrist.as_ref()).collect();
+    // Frames only where every step has one (the dataset's arrays are per step).
+    let wrist = (frames.len() == n && n > 0).then(|| {
+        let k = frames[0].intrinsics;
+        WristFrames {
             height: k.height as usize,
             width: k.width as usize,
             rgb: frames.iter().flat_map(|f| f.rgb.iter().copied()).collect(),
             depth_m: frames.iter().flat_map(|f| f.depth_m.iter().copied()).collect(),
             world_from_camera: frames.iter().map(|f| f.world_from_camera).collect(),
-        })
-    } else {
-        None
-    };
-    Ok(Some(Demo {
-        t_secs: (0..n).map(|i| i as f64 * dt).collect(),
+        }
+    });
+    Demo {
+        t_secs: (0..n).map(|i| i as f64 * dt_secs).collect(),
         ee_pos_in_world: observations.iter().map(|o| o.ee_pos_in_world).collect(),
         ee_quat_in_world: observations.iter().map(|o| o.ee_quat_in_world).collect(),
         gripper_width_m: observations.iter().map(|o| o.gripper_width_m).collect(),
-        n_joints: 7,
+        n_joints: observations.first().map_or(7, |o| o.joint_pos_rad.len()),
         joint_pos_rad: observations
             .iter()
             .flat_map(|o| o.joint_pos_rad.iter().copied())
             .collect(),
-        ref_point_in_world: [ref_point.x, ref_point.y, ref_point.z],
+        ref_point_in_world,
         wrist,
-    }))
+    }
 }
 
 /// The first episode seed [`record_until`] records into `writer` from: `base_seed` for a new

@@ -514,6 +514,60 @@ pub(crate) fn camera_filter(hide_arm: bool) -> QueryFilter<'static> {
     }
 }
 
+/// Half the thickness below which a long box counts as a bar (a handle) for picking.
+const BAR_MAX_HALF_THICKNESS_M: f32 = 0.025;
+
+/// Where an operator means when they click on a part: the ray from `origin` along `dir` hits
+/// the visible surface; on a bar (the handles) or a cylinder (the button) the point is taken to
+/// its axis, on a ball to its centre, since a reference point sits on the part's centre and a
+/// camera sees only its surface (the handles are 12 mm thick on each side of their axis). Elsewhere it is the surface point.
+/// None where the ray hits nothing within `max_m`.
+pub(crate) fn part_point(
+    scene: &Scene,
+    origin: &Vector3<f64>,
+    dir: &Vector3<f64>,
+    max_m: f64,
+    hide_arm: bool,
+) -> Option<Vector3<f64>> {
+    let dir = dir.try_normalize(1e-12)?;
+    let qp = scene.world.query_pipeline_with_filter(camera_filter(hide_arm));
+    let ray = Ray::new(
+        crate::convert::vec_to_rapier(origin),
+        crate::convert::vec_to_rapier(&dir),
+    );
+    let (handle, toi) = qp.cast_ray(&ray, max_m as f32, true)?;
+    let hit = origin + dir * toi as f64;
+    let collider = scene.world.colliders.get(handle)?;
+    let pose = collider.position();
+    let centre = Vector3::new(
+        pose.translation.x as f64,
+        pose.translation.y as f64,
+        pose.translation.z as f64,
+    );
+    // The closest point to `hit` on the segment through the centre along local `axis`.
+    let on_axis = |local: Vector, half: f32| {
+        let a = pose.rotation * local;
+        let axis = Vector3::new(a.x as f64, a.y as f64, a.z as f64);
+        centre + axis * (hit - centre).dot(&axis).clamp(-half as f64, half as f64)
+    };
+    Some(match Solid::of(collider.shape()) {
+        Solid::Cylinder { half_height, .. } => on_axis(Vector::Y, half_height),
+        // A bar (a handle: long along one axis, a few centimetres across): its axis.
+        Solid::Cuboid { half } => {
+            let e = [half.x, half.y, half.z];
+            let long = (0..3).max_by(|&i, &j| e[i].total_cmp(&e[j])).unwrap_or(0);
+            let across = (0..3).filter(|&i| i != long).map(|i| e[i]).fold(0.0f32, f32::max);
+            if e[long] > 2.0 * across && across < BAR_MAX_HALF_THICKNESS_M {
+                on_axis([Vector::X, Vector::Y, Vector::Z][long], e[long])
+            } else {
+                hit
+            }
+        }
+        Solid::Ball { .. } => centre,
+        Solid::Other => hit,
+    })
+}
+
 /// Renders an RGB-D frame of the scene. Visibility is a depth buffer filled collider by
 /// collider, each ray tested only against the colliders whose image rectangle holds its pixel
 /// (boxes in closed form, other shapes through parry); shadow rays go through rapier's query

@@ -17,6 +17,14 @@ impl SimWorkbench {
     pub fn sim_env(&self, scene: &str, skill: SkillKind) -> crate::Result<SimEnv> {
         SimEnv::new(SimConfig::new(Layout::load_scene(scene)?, skill))
     }
+
+    /// The env for a person driving the arm live (teleop, a skill played in a window):
+    /// episodes end at success or after `max_steps`.
+    pub fn live_env(&self, scene: &str, skill: SkillKind, max_steps: usize) -> crate::Result<SimEnv> {
+        let mut cfg = SimConfig::new(Layout::load_scene(scene)?, skill);
+        cfg.max_steps = max_steps;
+        SimEnv::new(cfg)
+    }
 }
 
 impl Workbench for SimWorkbench {

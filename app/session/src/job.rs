@@ -148,6 +148,8 @@ pub enum JobEvent {
     },
     /// Inside an experiment.
     Protocol(ProtocolEvent),
+    /// A control step of a watched evaluation, rendered.
+    Frame(crate::watch::FrameRef),
     /// A line for the log.
     Log(String),
     Finished(JobOutcome),
@@ -211,11 +213,25 @@ pub(crate) struct JobCtx {
     pub bench: Arc<dyn Workbench>,
 }
 
-impl JobCtx {
+/// Where a part of a job sends its events from (a watched scene, say).
+#[derive(Clone)]
+pub(crate) struct Emitter(Sender<JobEvent>);
+
+impl Emitter {
     /// Sends an event; a front-end that stopped listening does not stop the job.
-    pub fn emit(&self, e: JobEvent) {
+    pub fn send(&self, e: JobEvent) {
         // The receiver is gone only when the handle was dropped, which cancels the job.
-        let _ = self.tx.send(e);
+        let _ = self.0.send(e);
+    }
+}
+
+impl JobCtx {
+    pub fn emit(&self, e: JobEvent) {
+        Emitter(self.tx.clone()).send(e);
+    }
+
+    pub fn emitter(&self) -> Emitter {
+        Emitter(self.tx.clone())
     }
 
     pub fn progress(&self, done: usize, total: usize, unit: Unit) {

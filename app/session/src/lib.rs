@@ -8,9 +8,12 @@
 mod error;
 mod job;
 mod jobs;
+mod live;
+mod overlay;
 mod provenance;
 mod session;
 mod view;
+mod watch;
 mod workspace;
 
 pub use error::{Error, Result};
@@ -18,7 +21,26 @@ pub use job::{JobEvent, JobHandle, JobId, JobKind, JobOutcome, JobSpec, Unit};
 pub use jobs::{
     DemoSource, EvaluateSpec, ExperimentSpec, FitSpec, PolicySpec, PrepareSpec, RecordSpec, RefineSpec, TrainSpec,
 };
+pub use live::{
+    Anchor, LiveScene, LiveState, ObjectState, OrbitCamera, RenderedView, TeleopCommand, TeleopFrame, View,
+};
+pub use overlay::{SkillOverlay, skill_overlay};
 pub use provenance::{BUILD_COMMIT, git_commit, machine, write_run_record};
 pub use session::Session;
 pub use view::{JobStatus, JobView, StageStatus, StageView, TrialTally};
-pub use workspace::{DatasetEntry, ResultsEntry, RunEntry, SkillEntry, Workspace};
+pub use watch::{FrameRef, LiveFrame, Watch, WatchRequest};
+pub use workspace::{
+    DatasetEntry, ResultsEntry, RunEntry, SkillEntry, Workspace, files_with_extension, load_dataset, load_demo,
+    load_job_config, load_skill, preset_desk_offset, restore_demo, run_checkpoints, trash_demo, validate_job_config,
+};
+
+/// The engine's types a front-end shows and builds jobs from (it runs nothing of the engine
+/// itself).
+pub mod types {
+    pub use kisgmm_core::{
+        CellResult, CheckpointRef, Components, CurvePoint, DatasetSummary, Demo, DemoDataset, DisplacementLevel,
+        EvalReport, GripperCommand, Grounding, Heatmap, JobConfig, KeyView, MarkedRefPoint, Method, Model,
+        PlannedStage, ProtocolEvent, RefPointSource, ResetOptions, SacLosses, Skill, SkillKind, StageId, TrainEvent,
+        TrashedDemo, TrialResult, wilson_interval,
+    };
+}

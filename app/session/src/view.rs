@@ -76,12 +76,16 @@ pub struct JobView {
     pub curve: Vec<CurvePoint>,
     pub sac: Option<SacLosses>,
     pub key_loss: Option<f64>,
+    /// SAC's losses and temperature and KEY's loss after each training episode that had them.
+    pub losses: Vec<(usize, Option<SacLosses>, Option<f64>)>,
     /// Training-episode outcomes since the curve's last point.
     pub recent_training: Vec<bool>,
     pub trials: TrialTally,
     pub stages: Vec<StageView>,
     pub cells: Vec<CellResult>,
     pub outcome: Option<JobOutcome>,
+    /// The latest frame of a watched evaluation.
+    pub frame: Option<std::sync::Arc<crate::watch::LiveFrame>>,
     /// The last lines of the job's log (at most [`JobView::LOG_LINES`]).
     pub log: VecDeque<String>,
     pub started: Instant,
@@ -105,11 +109,13 @@ impl JobView {
             curve: Vec::new(),
             sac: None,
             key_loss: None,
+            losses: Vec::new(),
             recent_training: Vec::new(),
             trials: TrialTally::default(),
             stages: Vec::new(),
             cells: Vec::new(),
             outcome: None,
+            frame: None,
             log: VecDeque::new(),
             started: Instant::now(),
             elapsed_secs: 0.0,
@@ -188,6 +194,7 @@ impl JobView {
                 self.phase = format!("evaluating: trial {trial} of {trials}");
             }
             JobEvent::Protocol(p) => self.apply_protocol(p),
+            JobEvent::Frame(f) => self.frame = Some(f.0.clone()),
             JobEvent::Log(line) => self.log(line.clone()),
             JobEvent::Finished(outcome) => {
                 self.status = JobStatus::Finished;
@@ -265,6 +272,9 @@ impl JobView {
                     self.sac = *sac;
                     self.key_loss = *key_loss;
                     self.recent_training.push(*success);
+                    if sac.is_some() || key_loss.is_some() {
+                        self.losses.push((*episode, *sac, *key_loss));
+                    }
                 }
                 format!("training: episode {episode}")
             }

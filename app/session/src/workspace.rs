@@ -6,10 +6,14 @@
 //! <ws>/skills/<name>.json fitted skills
 //! <ws>/runs/<name>/       training and refinement runs (see `RunDir`)
 //! <ws>/results/<name>/    experiment results (table.md, cells/, work/)
+//! <ws>/layouts/*.toml     scenes of the workspace's own (besides the shipped A-D)
 //! ```
 use std::path::{Path, PathBuf};
 
-use kisgmm_core::{CurvePoint, DatasetSummary, DemoDataset, JobConfig, RunDir, Skill};
+use kisgmm_core::{
+    CurvePoint, DatasetSummary, DatasetWriter, Demo, DemoDataset, DisplacementLevel, JobConfig, RunDir, Skill,
+    TrashedDemo,
+};
 
 use crate::error::{Error, Result};
 
@@ -25,6 +29,21 @@ pub struct DatasetEntry {
     pub name: String,
     pub dir: PathBuf,
     pub summary: std::result::Result<DatasetSummary, String>,
+}
+
+impl DatasetEntry {
+    /// The dataset in `dir` as listed under `name` (its manifest read, its demos not).
+    pub fn of(name: String, dir: PathBuf) -> DatasetEntry {
+        DatasetEntry {
+            summary: match DemoDataset::summary(&dir) {
+                Ok(Some(s)) => Ok(s),
+                Ok(None) => Err(format!("{}: no {}", dir.display(), kisgmm_core::MANIFEST_FILE)),
+                Err(e) => Err(e.to_string()),
+            },
+            name,
+            dir,
+        }
+    }
 }
 
 /// A skill file as listed.
@@ -60,6 +79,7 @@ impl Workspace {
     pub const SKILLS: &'static str = "skills";
     pub const RUNS: &'static str = "runs";
     pub const RESULTS: &'static str = "results";
+    pub const LAYOUTS: &'static str = "layouts";
 
     /// Opens (creating its folders) the workspace at `root`.
     pub fn open(root: &Path) -> Result<Workspace> {
@@ -88,6 +108,26 @@ impl Workspace {
         RunDir::new(self.root.join(Self::RUNS).join(name))
     }
 
+    /// Layout files a person made for this workspace.
+    pub fn layouts_dir(&self) -> PathBuf {
+        self.root.join(Self::LAYOUTS)
+    }
+
+    /// The scenes there are: the shipped ones by name (`A`..`D`), then the workspace's layout
+    /// files by path.
+    pub fn scenes(&self) -> Vec<String> {
+        let mut out: Vec<String> = files_with_extension(&kisgmm_sims::layouts_dir(), "toml")
+            .iter()
+            .filter_map(|p| p.file_stem().map(|s| s.to_string_lossy().to_string()))
+            .collect();
+        out.extend(
+            files_with_extension(&self.layouts_dir(), "toml")
+                .iter()
+                .map(|p| p.display().to_string()),
+        );
+        out
+    }
+
     pub fn results_dir(&self, name: &str) -> PathBuf {
         self.root.join(Self::RESULTS).join(name)
     }
@@ -112,15 +152,7 @@ impl Workspace {
             .entries(Self::DATASETS)?
             .into_iter()
             .filter(|(_, p)| p.is_dir())
-            .map(|(name, dir)| DatasetEntry {
-                summary: match DemoDataset::summary(&dir) {
-                    Ok(Some(s)) => Ok(s),
-                    Ok(None) => Err(format!("{}: no {}", dir.display(), kisgmm_core::MANIFEST_FILE)),
-                    Err(e) => Err(e.to_string()),
-                },
-                name,
-                dir,
-            })
+            .map(|(name, dir)| DatasetEntry::of(name, dir))
             .collect())
     }
 
@@ -169,4 +201,76 @@ impl Workspace {
             })
             .collect())
     }
+}
+
+/// The dataset in `dir` loaded and validated: every demo, or the error naming the file and
+/// the field at fault.
+pub fn load_dataset(dir: &Path) -> Result<DemoDataset> {
+    Ok(DemoDataset::load(dir)?)
+}
+
+/// One demo of the dataset in `dir` (its file name as the manifest lists it).
+pub fn load_demo(dir: &Path, name: &str) -> Result<Demo> {
+    let d = DemoDataset::load(dir)?;
+    let i = d
+        .files
+        .iter()
+        .position(|f| f.file_name().is_some_and(|n| n == name))
+        .ok_or_else(|| Error::invalid(format!("{}", dir.display()), format!("lists no demo {name}")))?;
+    Ok(d.demos[i].clone())
+}
+
+/// Moves demo `name` of the dataset in `dir` into its `.trash/` folder (undone by
+/// [`restore_demo`]).
+pub fn trash_demo(dir: &Path, name: &str) -> Result<TrashedDemo> {
+    Ok(DatasetWriter::open_existing(dir)?.trash(name)?)
+}
+
+pub fn restore_demo(dir: &Path, trashed: &TrashedDemo) -> Result<()> {
+    Ok(DatasetWriter::open_existing(dir)?.restore(trashed)?)
+}
+
+pub fn load_skill(path: &Path) -> Result<Skill> {
+    Ok(Skill::load(path)?)
+}
+
+pub fn load_job_config(path: &Path) -> Result<JobConfig> {
+    Ok(JobConfig::load(path)?)
+}
+
+/// Checks an edited config as loading it would (`path` names it in the errors).
+pub fn validate_job_config(cfg: &JobConfig, path: &Path) -> Result<()> {
+    Ok(cfg.validate(path)?)
+}
+
+/// The checkpoint folders of the run in `dir`, oldest first.
+pub fn run_checkpoints(dir: &Path) -> Result<Vec<String>> {
+    Ok(RunDir::new(dir).checkpoints()?)
+}
+
+/// The files ending in `.<ext>` in `dir`, sorted (none where the folder is missing).
+pub fn files_with_extension(dir: &Path, ext: &str) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == ext))
+        .collect();
+    out.sort();
+    out
+}
+
+/// A desk placement of displacement `level` for the sliders' presets: a distance in the
+/// level's range and a direction, both varying with `seed`.
+pub fn preset_desk_offset(level: DisplacementLevel, seed: u64) -> [f64; 2] {
+    let Some(range) = level.range() else {
+        return [0.0, 0.0];
+    };
+    // Golden-ratio sequences: evenly spread, reproducible, no generator needed.
+    let frac = |x: f64| x - x.floor();
+    let s = seed as f64 + 1.0;
+    let dist = range.min_m + (range.max_m - range.min_m) * frac(s * 0.618_033_988_75);
+    let angle = std::f64::consts::TAU * frac(s * 0.754_877_666_25);
+    [dist * angle.cos(), dist * angle.sin()]
 }

@@ -131,8 +131,7 @@ pub struct DatasetInfo {
     pub camera: Option<CameraIntrinsics>,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Clone, Debug, Serialize)]
 struct Manifest {
     format: String,
     version: u32,
@@ -143,7 +142,74 @@ struct Manifest {
     /// from, so that appending never repeats an episode. Absent for teleop datasets.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     next_episode_seed: Option<u64>,
+    /// The reference point an operator marked for the dataset (fitting uses it in place of
+    /// each demo's `ref_point_in_world`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    marked_ref_point: Option<MarkedRefPoint>,
     arrays: BTreeMap<String, ArraySpec>,
+}
+
+/// The manifest as its file is read: flat, so a parse error's span names the key at fault
+/// (serde loses the spans of flattened fields).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ManifestFile {
+    format: String,
+    version: u32,
+    skill: String,
+    scene: String,
+    control_hz: f64,
+    robot: String,
+    #[serde(default)]
+    camera: Option<CameraIntrinsics>,
+    demos: Vec<String>,
+    #[serde(default)]
+    next_episode_seed: Option<u64>,
+    #[serde(default)]
+    marked_ref_point: Option<MarkedRefPoint>,
+    arrays: BTreeMap<String, ArraySpec>,
+}
+
+impl From<ManifestFile> for Manifest {
+    fn from(f: ManifestFile) -> Manifest {
+        Manifest {
+            format: f.format,
+            version: f.version,
+            info: DatasetInfo {
+                skill: f.skill,
+                scene: f.scene,
+                control_hz: f.control_hz,
+                robot: f.robot,
+                camera: f.camera,
+            },
+            demos: f.demos,
+            next_episode_seed: f.next_episode_seed,
+            marked_ref_point: f.marked_ref_point,
+            arrays: f.arrays,
+        }
+    }
+}
+
+/// A reference point an operator marked by clicking a pixel of a camera image: the depth under
+/// it, the camera's intrinsics and its pose give the point.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarkedRefPoint {
+    pub pos_in_world: [f64; 3],
+    /// The camera clicked (`wrist`, `static`).
+    pub camera: String,
+    /// The pixel clicked (u right, v down; pixel centres at integers).
+    pub pixel: [f64; 2],
+}
+
+/// A demo moved out of a dataset into its `.trash/` folder, which [`DatasetWriter::restore`]
+/// puts back where it was.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrashedDemo {
+    pub name: String,
+    /// Its place in the manifest's list.
+    pub index: usize,
+    pub trash_path: PathBuf,
 }
 
 fn array_specs() -> BTreeMap<String, ArraySpec> {
@@ -405,6 +471,8 @@ pub struct DemoDataset {
     pub demos: Vec<Demo>,
     /// The file each demo came from.
     pub files: Vec<PathBuf>,
+    /// The reference point an operator marked, if any.
+    pub marked_ref_point: Option<MarkedRefPoint>,
 }
 
 impl DemoDataset {
@@ -424,7 +492,22 @@ impl DemoDataset {
             info: manifest.info,
             demos,
             files,
+            marked_ref_point: manifest.marked_ref_point,
         })
+    }
+}
+
+impl DemoDataset {
+    /// The demos as fitting sees them: anchored at the operator's marked point where there is
+    /// one, else at each demo's own reference point.
+    pub fn demos_for_fitting(&self) -> Vec<Demo> {
+        let mut demos = self.demos.clone();
+        if let Some(m) = &self.marked_ref_point {
+            for d in &mut demos {
+                d.ref_point_in_world = m.pos_in_world;
+            }
+        }
+        demos
     }
 }
 
@@ -436,6 +519,9 @@ pub struct DatasetSummary {
     pub demos: usize,
     /// The episode seed a seeded recorder continues from, where recorded.
     pub next_episode_seed: Option<u64>,
+    pub marked_ref_point: Option<MarkedRefPoint>,
+    /// The demo files listed, in order.
+    pub files: Vec<String>,
 }
 
 impl DemoDataset {
@@ -448,6 +534,8 @@ impl DemoDataset {
         Ok(Some(DatasetSummary {
             demos: m.demos.len(),
             next_episode_seed: m.next_episode_seed,
+            marked_ref_point: m.marked_ref_point,
+            files: m.demos,
             info: m.info,
         }))
     }
@@ -456,14 +544,9 @@ impl DemoDataset {
 fn read_manifest(dir: &Path) -> Result<Manifest> {
     let path = dir.join(MANIFEST_FILE);
     let text = fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-    let manifest: Manifest = toml::from_str(&text).map_err(|e| {
-        let field = e
-            .span()
-            .and_then(|s| text.get(s))
-            .map(|s| s.trim().to_string())
-            .unwrap_or_else(|| "manifest".into());
-        Error::invalid(&path, field, e.message().to_string())
-    })?;
+    let manifest: Manifest = toml::from_str::<ManifestFile>(&text)
+        .map_err(|e| Error::invalid(&path, crate::data::toml_error_key(&text, &e), e.message()))?
+        .into();
     if manifest.format != DATASET_FORMAT {
         return Err(Error::invalid(
             &path,
@@ -732,6 +815,7 @@ impl DatasetWriter {
                 info,
                 demos: Vec::new(),
                 next_episode_seed: None,
+                marked_ref_point: None,
                 arrays: array_specs(),
             }
         };
@@ -759,6 +843,78 @@ impl DatasetWriter {
         self.manifest.next_episode_seed
     }
 
+    /// Opens an existing dataset to edit it (trash or restore demos, mark its reference point).
+    pub fn open_existing(dir: &Path) -> Result<Self> {
+        Ok(DatasetWriter {
+            dir: dir.to_path_buf(),
+            manifest: read_manifest(dir)?,
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn marked_ref_point(&self) -> Option<&MarkedRefPoint> {
+        self.manifest.marked_ref_point.as_ref()
+    }
+
+    /// Records (or with None forgets) the operator's reference point, in the manifest.
+    pub fn set_marked_ref_point(&mut self, point: Option<MarkedRefPoint>) -> Result<()> {
+        if let Some(p) = &point {
+            if !p.pos_in_world.iter().chain(&p.pixel).all(|v| v.is_finite()) {
+                return Err(Error::arg("marked reference point", format!("{p:?} is not finite")));
+            }
+        }
+        self.manifest.marked_ref_point = point;
+        self.write_manifest()
+    }
+
+    /// Moves demo `name` into the dataset's `.trash/` folder and out of the manifest.
+    pub fn trash(&mut self, name: &str) -> Result<TrashedDemo> {
+        let index = self
+            .manifest
+            .demos
+            .iter()
+            .position(|d| d == name)
+            .ok_or_else(|| Error::invalid(&self.dir.join(MANIFEST_FILE), "demos", format!("lists no {name}")))?;
+        let trash = self.dir.join(".trash");
+        fs::create_dir_all(&trash).map_err(|e| Error::io(&trash, e))?;
+        let from = self.dir.join(name);
+        let to = trash.join(name);
+        fs::rename(&from, &to).map_err(|e| Error::io(&from, e))?;
+        self.manifest.demos.remove(index);
+        if let Err(e) = self.write_manifest() {
+            // Put the file back so the dataset stays as its manifest says.
+            self.manifest.demos.insert(index, name.to_string());
+            fs::rename(&to, &from).map_err(|e| Error::io(&to, e))?;
+            return Err(e);
+        }
+        Ok(TrashedDemo {
+            name: name.to_string(),
+            index,
+            trash_path: to,
+        })
+    }
+
+    /// Puts a trashed demo back where it was.
+    pub fn restore(&mut self, t: &TrashedDemo) -> Result<()> {
+        let to = self.dir.join(&t.name);
+        if to.exists() {
+            return Err(Error::invalid(&to, "(file)", "a demo of this name is back already"));
+        }
+        fs::rename(&t.trash_path, &to).map_err(|e| Error::io(&t.trash_path, e))?;
+        let index = t.index.min(self.manifest.demos.len());
+        self.manifest.demos.insert(index, t.name.clone());
+        self.write_manifest()
+    }
+
+    fn write_manifest(&self) -> Result<()> {
+        let text = toml::to_string_pretty(&self.manifest)
+            .map_err(|e| Error::Numerical(format!("cannot serialise the manifest: {e}")))?;
+        write_bytes_atomic(&self.dir.join(MANIFEST_FILE), text.as_bytes())
+    }
+
     /// Validates and appends one demo; returns the file it was written to.
     pub fn append(&mut self, demo: &Demo) -> Result<PathBuf> {
         self.write_demo(demo, None)
@@ -784,9 +940,7 @@ impl DatasetWriter {
             let next = seed.saturating_add(1);
             self.manifest.next_episode_seed = Some(self.manifest.next_episode_seed.map_or(next, |n| n.max(next)));
         }
-        let text = toml::to_string_pretty(&self.manifest)
-            .map_err(|e| Error::Numerical(format!("cannot serialise the manifest: {e}")))?;
-        write_bytes_atomic(&self.dir.join(MANIFEST_FILE), text.as_bytes())?;
+        self.write_manifest()?;
         Ok(path)
     }
 

@@ -171,6 +171,10 @@ pub struct ResetOptions {
     /// Half-width of the uniform noise on the reference point (and so on the object) per axis.
     pub ref_point_noise_m: f64,
     pub displacement: Option<Displacement>,
+    /// The desk moved by exactly this much (x, y in the world, m) instead of a random
+    /// displacement: a front-end's sliders. A placement the arm cannot work in is an error.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub desk_offset_m: Option<[f64; 2]>,
     /// Render the wrist camera into each observation.
     pub render: bool,
 }
@@ -181,6 +185,7 @@ impl Default for ResetOptions {
             start_noise_m: 0.03,
             ref_point_noise_m: 0.0,
             displacement: None,
+            desk_offset_m: None,
             render: false,
         }
     }

@@ -267,7 +267,8 @@ impl JobConfig {
         Ok(cfg)
     }
 
-    fn validate(&self, path: &Path) -> Result<()> {
+    /// Checks the config as loading does; `path` names it in the errors.
+    pub fn validate(&self, path: &Path) -> Result<()> {
         self.components()
             .map_err(|e| Error::invalid(path, "demos.components", e.to_string()))?;
         self.train

@@ -10,6 +10,7 @@ pub(crate) mod train;
 
 pub use config::{DemoConfig, Grounding, JobConfig, KeyTrainConfig, Method, TrainConfig};
 pub use evaluate::{Evaluee, evaluate_in_scene};
+pub use perception::{KeyView, KeyWatch};
 pub use prepare::{
     FIT_SELECTION_SEED, FitCandidate, LOG_LIKELIHOOD_TIE_NATS, PrepareEvent, SkillPreparation, prepare_skill,
     read_fit_selection, select_fit,

@@ -8,7 +8,7 @@ use crate::agent::{KeyAccuracy, Perception};
 use crate::data::checkpoint::tensor;
 use crate::env::{CameraFrame, CameraIntrinsics, Env, GroundTruthProbe, Observation};
 use crate::error::{Error, Result};
-use crate::nn::{ImageEncoder, KeypointDetector, KeypointPrediction, PseudoLabels};
+use crate::nn::{Heatmap, ImageEncoder, KeypointDetector, KeypointPrediction, PseudoLabels};
 
 /// Labelled wrist frames for KEY, a ring of fixed capacity.
 pub(crate) struct FrameSet {
@@ -107,6 +107,35 @@ impl FrameSet {
     }
 }
 
+/// What KEY saw in its latest frame, for a front-end to draw.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct KeyView {
+    pub prediction: Option<KeypointPrediction>,
+    /// The episode's running average (where a KEY-grounded skill is anchored).
+    pub running_average: Option<[f64; 3]>,
+    pub heatmap: Option<Heatmap>,
+    /// Whether the frame was of the approach (folded into the running average).
+    pub observing: bool,
+}
+
+/// A shared view of KEY's latest prediction: the job writes it, a front-end reads it.
+#[derive(Clone, Debug, Default)]
+pub struct KeyWatch(std::sync::Arc<std::sync::Mutex<KeyView>>);
+
+impl KeyWatch {
+    pub fn latest(&self) -> KeyView {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    fn set(&self, v: KeyView) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = v;
+    }
+
+    fn update(&self, f: impl FnOnce(&mut KeyView)) {
+        f(&mut self.0.lock().unwrap_or_else(|e| e.into_inner()));
+    }
+}
+
 /// Running KEY accuracy over evaluation frames.
 #[derive(Default)]
 pub(crate) struct KeyMetrics {
@@ -150,6 +179,8 @@ pub(crate) struct JobPerception {
     pub(crate) pending: Vec<CameraFrame>,
     /// Ground truth for measuring KEY in a target scene (never for learning or acting).
     pub(crate) probe: Option<GroundTruthProbe>,
+    /// Where a front-end watches KEY's latest prediction (live views only).
+    pub(crate) watch: Option<KeyWatch>,
 }
 
 impl Perception for JobPerception {
@@ -239,10 +270,21 @@ impl JobPerception {
             return Ok(None);
         };
         let pred = key.predict(&[frame])?[0];
+        if let Some(w) = &self.watch {
+            w.set(KeyView {
+                prediction: Some(pred),
+                running_average: key.running_average().map(|v| [v.x, v.y, v.z]),
+                heatmap: Some(key.heatmap(frame)?),
+                observing: approaching,
+            });
+        }
         if !approaching {
             return Ok(Some(pred));
         }
         let avg = key.observe(&pred);
+        if let (Some(w), Some(a)) = (&self.watch, avg) {
+            w.update(|v| v.running_average = Some([a.x, a.y, a.z]));
+        }
         if self.learning {
             // In a target scene frames wait for a pseudo-label, even where an env would
             // offer its ground truth.

@@ -158,6 +158,7 @@ impl TrainJob {
             pseudo: None,
             pending: Vec::new(),
             probe: None,
+            watch: None,
         };
         let mut sg = cfg.sacgmm.clone();
         sg.sac.seed ^= cfg.seed;
@@ -253,6 +254,11 @@ impl TrainJob {
     /// evaluations (it is never used to learn or to act).
     pub fn set_ground_truth_probe(&mut self, probe: Option<GroundTruthProbe>) {
         self.perception.probe = probe;
+    }
+
+    /// Lets a front-end watch KEY's predictions (a live view); None stops it.
+    pub fn set_key_watch(&mut self, watch: Option<crate::job::perception::KeyWatch>) {
+        self.perception.watch = watch;
     }
 
     /// The live pseudo-labels from `state` (at a load, or when a refinement starts).

@@ -106,6 +106,17 @@ pub enum KeypointAggregate {
     Median,
 }
 
+/// KEY's heatmap over one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Heatmap {
+    pub rows: usize,
+    pub cols: usize,
+    /// Pixels per cell along each axis.
+    pub stride_px: usize,
+    /// Probabilities, row-major, summing to 1.
+    pub probs: Vec<f32>,
+}
+
 /// One prediction.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct KeypointPrediction {
@@ -307,6 +318,24 @@ impl KeypointDetector {
             .squeeze_dim(1);
         let z = depth_under(&probs, &depth);
         (back_project(&u, &v, &z, k), presence, u, v)
+    }
+
+    /// KEY's heatmap over `frame`: the soft-argmax probabilities, one per cell of
+    /// `stride_px` x `stride_px` pixels, row-major (a front-end draws it over the image).
+    pub fn heatmap(&self, frame: &CameraFrame) -> Result<Heatmap> {
+        let x = frames_batch(&[frame], self.device)?;
+        let probs = tch::no_grad(|| {
+            let logits = self.heatmap.forward(&self.features(&x)).squeeze_dim(1);
+            soft_argmax(&logits).0
+        });
+        let size = probs.size();
+        let (rows, cols) = (size[1] as usize, size[2] as usize);
+        Ok(Heatmap {
+            rows,
+            cols,
+            stride_px: STRIDE as usize,
+            probs: Vec::try_from(probs.to_device(Device::Cpu).flatten(0, -1))?,
+        })
     }
 
     /// Predicts the keypoint in each frame.

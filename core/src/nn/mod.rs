@@ -9,8 +9,8 @@ pub(crate) mod torch;
 pub use adam::Adam;
 pub use encoder::{EncoderConfig, ImageEncoder};
 pub use keypoint::{
-    KeypointAggregate, KeypointConfig, KeypointDetector, KeypointPrecision, KeypointPrediction, KeypointSample,
-    PseudoLabels, back_project, depth_under, soft_argmax,
+    Heatmap, KeypointAggregate, KeypointConfig, KeypointDetector, KeypointPrecision, KeypointPrediction,
+    KeypointSample, PseudoLabels, back_project, depth_under, soft_argmax,
 };
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
 pub use torch::{compute_device, torch_summary};

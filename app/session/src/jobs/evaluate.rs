@@ -4,13 +4,14 @@
 use std::path::PathBuf;
 
 use kisgmm_core::{
-    CheckpointRef, Evaluee, Grounding, Method, RefPointSource, ResetOptions, RunDir, Skill, SkillKind, TrainJob,
-    evaluate_in_scene,
+    CheckpointRef, Env, Evaluee, Grounding, KeyWatch, Method, RefPointSource, ResetOptions, RunDir, Skill, SkillKind,
+    TrainJob, evaluate_in_scene,
 };
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
 use crate::jobs::{check_distance, check_positive};
+use crate::watch::{Watch, WatchedEnv};
 
 /// What is evaluated.
 #[derive(Clone, Debug, PartialEq)]
@@ -67,6 +68,9 @@ pub struct EvaluateSpec {
     pub trials: usize,
     pub seed: u64,
     pub options: ResetOptions,
+    /// Send each step rendered, at the control rate, to a watching front-end (simulated
+    /// scenes only).
+    pub watch: Option<Watch>,
 }
 
 impl EvaluateSpec {
@@ -120,7 +124,7 @@ pub(crate) fn run(spec: &EvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
                 .parse()
                 .map_err(|e: kisgmm_core::Error| Error::invalid(format!("{}", skill_file.display()), e.to_string()))?;
             let kind = spec.skill_of(kind, skill_file)?;
-            let env = ctx.bench.env(&spec.scene, kind)?;
+            let env = scene_env(spec, kind, &KeyWatch::default(), ctx)?;
             let what = Evaluee::Skill {
                 skill: &s,
                 ref_point: *ref_point,
@@ -145,7 +149,11 @@ pub(crate) fn run(spec: &EvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
                 ));
             }
             let kind = spec.skill_of(cfg.skill, run)?;
-            let env = ctx.bench.env(&spec.scene, kind)?;
+            let key = KeyWatch::default();
+            if spec.watch.is_some() {
+                job.set_key_watch(Some(key.clone()));
+            }
+            let env = scene_env(spec, kind, &key, ctx)?;
             let what = Evaluee::Job {
                 job: &mut job,
                 grounding,
@@ -160,5 +168,18 @@ pub(crate) fn run(spec: &EvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         skill,
         grounding,
         report,
+    })
+}
+
+/// The evaluation's scene: the workbench's, or a simulated one sending its frames.
+fn scene_env(spec: &EvaluateSpec, kind: SkillKind, key: &KeyWatch, ctx: &JobCtx) -> Result<Box<dyn Env>> {
+    Ok(match &spec.watch {
+        None => ctx.bench.env(&spec.scene, kind)?,
+        Some(w) => Box::new(WatchedEnv::new(
+            kisgmm_sims::SimWorkbench.sim_env(&spec.scene, kind)?,
+            w.clone(),
+            key.clone(),
+            ctx.emitter(),
+        )),
     })
 }

@@ -84,14 +84,18 @@ pub(crate) fn run(spec: &FitSpec, ctx: &JobCtx) -> Result<JobOutcome> {
             ..EmConfig::default()
         },
     };
+    if let Some(m) = &data.marked_ref_point {
+        ctx.emit(JobEvent::Log(format!(
+            "anchored at the marked reference point ({:.3}, {:.3}, {:.3}) m",
+            m.pos_in_world[0], m.pos_in_world[1], m.pos_in_world[2]
+        )));
+    }
+    let demos = data.demos_for_fitting();
     ctx.cancel.check()?;
-    let (skill, fit) = Skill::fit_with_progress(
-        &data.info.skill,
-        &data.demos,
-        data.info.control_hz,
-        &cfg,
-        &mut |k, bic| ctx.emit(JobEvent::Fitted { components: k, bic }),
-    )?;
+    let (skill, fit) =
+        Skill::fit_with_progress(&data.info.skill, &demos, data.info.control_hz, &cfg, &mut |k, bic| {
+            ctx.emit(JobEvent::Fitted { components: k, bic })
+        })?;
     ctx.cancel.check()?;
     if let Some(p) = spec.out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(p).map_err(|e| Error::io(p, e))?;

@@ -1,0 +1,99 @@
+//! The live scene the workbenches drive: a click on a handle marks its reference point, teleop
+//! episodes are kept into datasets, the desk moves with its sliders, demos go to the trash and
+//! back.
+use kisgmm_core::nalgebra::Vector3;
+use kisgmm_core::{DatasetWriter, DemoDataset, GripperCommand, SkillKind};
+use kisgmm_session::{LiveScene, TeleopCommand, TeleopFrame, View};
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (Vector3::from(a) - Vector3::from(b)).norm()
+}
+
+#[test]
+fn a_click_on_the_handles_centre_pixel_marks_its_reference_point_within_5_mm() {
+    for (skill, views) in [
+        (SkillKind::Drawer, [View::Wrist, View::Static, View::Orbit]),
+        (SkillKind::Door, [View::Wrist, View::Static, View::Orbit]),
+        (SkillKind::Button, [View::Wrist, View::Static, View::Orbit]),
+    ] {
+        let mut live = LiveScene::open("A", skill).unwrap();
+        let orbit = live.default_orbit();
+        let truth = live.state().ground_truth_in_world;
+        for view in views {
+            let r = live.render(view, &orbit, 320, 240).unwrap();
+            let px = r.project(truth).expect("the handle is in front of the camera");
+            let centre = [px[0].round(), px[1].round()];
+            let marked = live.mark(&r, centre).unwrap();
+            let e = dist(marked, truth);
+            assert!(e < 0.005, "{skill} in the {} view: marked {e:.4} m off", view.name());
+            // The depth alone gives the surface the camera sees, a handle's radius nearer.
+            let surface = r.back_project(centre).unwrap();
+            assert!(dist(surface, truth) < 0.03, "{skill} {}", view.name());
+            assert_eq!(live.state().marked.unwrap().camera, view.name());
+        }
+    }
+}
+
+#[test]
+fn a_teleop_episode_is_kept_into_a_dataset_with_the_marked_point_and_trashed_and_restored() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("teleop");
+    let mut live = LiveScene::open("A", SkillKind::Drawer).unwrap();
+    // Mark the handle as the episode starts, from the wrist camera.
+    let r = live.render(View::Wrist, &live.default_orbit(), 0, 0).unwrap();
+    let px = r.project(live.state().ground_truth_in_world).unwrap();
+    let marked = live.mark(&r, [px[0].round(), px[1].round()]).unwrap();
+    let start = live.state().ee_pos_in_world;
+    live.start_recording();
+    let down = TeleopCommand {
+        direction: [0.0, 0.0, -1.0],
+        frame: TeleopFrame::World,
+        speed_m_s: 0.1,
+        gripper: GripperCommand::Close,
+    };
+    for _ in 0..15 {
+        live.teleop(&down).unwrap();
+    }
+    let moved = live.state().ee_pos_in_world;
+    assert!(
+        start[2] - moved[2] > 0.03,
+        "the hand went down {:.3} m",
+        start[2] - moved[2]
+    );
+    assert_eq!(live.stop_recording().unwrap(), 16);
+    // Kept, the demo is anchored at the mark and the manifest holds it.
+    let path = live.keep(&data).unwrap();
+    assert!(path.ends_with("demo_0000.npz"));
+    let d = DemoDataset::load(&data).unwrap();
+    assert_eq!(d.demos.len(), 1);
+    assert_eq!(d.demos[0].len(), 16);
+    assert_eq!(d.demos[0].ref_point_in_world, marked);
+    assert!(d.demos[0].wrist.is_some(), "teleop demos carry the wrist frames");
+    let m = d.marked_ref_point.clone().unwrap();
+    assert_eq!(m.pos_in_world, marked);
+    assert!(dist(m.pos_in_world, live.state().ground_truth_in_world) < 0.005);
+    // Too short an episode is refused.
+    live.start_recording();
+    live.teleop(&down).unwrap();
+    assert!(live.stop_recording().unwrap_err().to_string().contains("at least"));
+    // Into the trash and back.
+    let mut w = DatasetWriter::open_existing(&data).unwrap();
+    let t = w.trash("demo_0000.npz").unwrap();
+    assert!(t.trash_path.exists());
+    assert_eq!(DemoDataset::load(&data).unwrap().demos.len(), 0);
+    w.restore(&t).unwrap();
+    assert_eq!(DemoDataset::load(&data).unwrap().demos.len(), 1);
+}
+
+#[test]
+fn the_desk_moves_by_its_sliders_and_a_placement_into_the_robot_is_refused() {
+    let mut live = LiveScene::open("A", SkillKind::Button).unwrap();
+    let before = live.state().ground_truth_in_world;
+    live.set_desk_offset([0.05, 0.08]).unwrap();
+    let after = live.state().ground_truth_in_world;
+    assert!((after[0] - before[0] - 0.05).abs() < 1e-6 && (after[1] - before[1] - 0.08).abs() < 1e-6);
+    assert_eq!(live.state().desk_offset_m, [0.05, 0.08]);
+    let e = live.set_desk_offset([-0.3, -0.5]).unwrap_err().to_string();
+    assert!(e.contains("robot's base"), "{e}");
+    assert_eq!(live.state().desk_offset_m, [0.05, 0.08], "the desk stays where it was");
+}
