@@ -47,6 +47,14 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The terminal workbench's dashboard: bytes written per second to the terminal while a
+    /// training job runs (what a slow SSH link carries).
+    Tui {
+        #[arg(long, default_value_t = 20.0)]
+        secs: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Simulation speed on one thread: env steps per second with and without the 84x84 wrist
     /// RGB-D render, one physics substep, one wrist render (scripted drawer episodes in A).
     Sim {
@@ -71,6 +79,7 @@ pub fn run(cmd: Command) -> Result<()> {
         Command::Sim { steps, scene, json } => bench_sim(&scene, steps.max(64), json),
         Command::Key { repeats, json } => bench_key(repeats.max(1), json),
         Command::Gui { frames, alone, json } => bench_gui(frames.max(10), alone, json),
+        Command::Tui { secs, json } => bench_tui(secs.max(1.0), json),
     }
 }
 
@@ -357,6 +366,37 @@ fn bench_gui(frames: usize, alone: bool, json: bool) -> Result<()> {
                 ", a training job on the other core"
             }
         );
+    }
+    Ok(())
+}
+
+fn bench_tui(secs: f64, json: bool) -> Result<()> {
+    use kisgmm_session::{JobSpec, TrainSpec};
+    let tmp = std::env::temp_dir().join(format!("kisgmm-bench-tui-{}", std::process::id()));
+    let project = crate::gui::project_dir();
+    kisgmm_core::tch::set_num_threads(1);
+    let mut app = kisgmm_tui::App::new(&tmp.join("ws"), &project)?;
+    let mut spec = TrainSpec::new_run(&project.join("configs/drawer.toml"), tmp.join("run"))?;
+    if let Some(c) = &mut spec.config {
+        c.demos.fit_candidates = 1;
+    }
+    app.session.start(JobSpec::Train(spec))?;
+    let (bps, draws) = kisgmm_tui::dashboard_bytes_per_sec(&mut app, 80, 24, secs)?;
+    for j in app.session.jobs() {
+        j.cancel();
+    }
+    drop(app);
+    let _ = std::fs::remove_dir_all(&tmp);
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "bench": "tui", "screen": "dashboard", "size": [80, 24], "secs": secs,
+                "bytes_per_s": bps, "redraws": draws, "redraws_per_s": draws as f64 / secs,
+            })
+        );
+    } else {
+        println!("dashboard at 80x24 with a training job: {bps:.0} bytes/s over {secs:.0} s ({draws} redraws)");
     }
     Ok(())
 }

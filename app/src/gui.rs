@@ -1,4 +1,4 @@
-//! `kisgmm gui`, and what `kisgmm` alone opens.
+//! `kisgmm gui` and `kisgmm tui`, and what `kisgmm` alone opens.
 use std::path::PathBuf;
 
 use anyhow::Result;
@@ -42,8 +42,30 @@ pub fn run(a: GuiArgs) -> Result<()> {
     Ok(())
 }
 
-/// `kisgmm` with no verb: the desktop workbench where there is a display, else what it
-/// would need and the verbs.
+#[derive(Parser)]
+pub struct TuiArgs {
+    /// The workspace folder: datasets/, skills/, runs/, results/ (created if needed).
+    #[arg(long, default_value = "workspace")]
+    workspace: PathBuf,
+}
+
+/// Whether standard input and output are a terminal (an SSH session's, say).
+pub fn terminal_available() -> bool {
+    use std::io::IsTerminal;
+    std::io::stdin().is_terminal() && std::io::stdout().is_terminal()
+}
+
+pub fn run_tui(a: TuiArgs) -> Result<()> {
+    if !terminal_available() {
+        anyhow::bail!("standard input and output are not a terminal: the terminal workbench needs one (ssh -t)");
+    }
+    kisgmm_tui::run(&a.workspace, &project_dir())?;
+    Ok(())
+}
+
+/// `kisgmm` with no verb: the desktop workbench where there is a display, the terminal
+/// workbench where standard input and output are a terminal, else what it would need and
+/// the verbs.
 pub fn open_default() -> Result<()> {
     if display_available() {
         return run(GuiArgs {
@@ -51,8 +73,14 @@ pub fn open_default() -> Result<()> {
             tour: None,
         });
     }
+    if terminal_available() {
+        return run_tui(TuiArgs {
+            workspace: PathBuf::from("workspace"),
+        });
+    }
     println!(
-        "kisgmm: no display to open the desktop workbench on (DISPLAY and WAYLAND_DISPLAY are unset).\n\
+        "kisgmm: no display for the desktop workbench (DISPLAY and WAYLAND_DISPLAY are unset) and no terminal for\n\
+         the terminal one (standard input and output are not a terminal; over SSH use ssh -t).\n\
          The scripted headless mode is the verbs and the experiment files; `kisgmm --help` lists them:\n  \
          kisgmm run experiments/table1.toml --quick\n  kisgmm train --config configs/drawer.toml --out runs/drawer\n  \
          kisgmm eval --scene B --policy kis-gmm --run runs/drawer"

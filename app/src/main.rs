@@ -20,7 +20,7 @@ use clap::{Parser, Subcommand};
     name = "kisgmm",
     version,
     about = "Robot skill learning with KIS-GMM: demos -> skill -> refinement -> transfer",
-    long_about = "Robot skill learning with KIS-GMM: demos -> skill -> refinement -> transfer.\n\nWithout a verb, kisgmm opens the desktop workbench where a display is available (DISPLAY or WAYLAND_DISPLAY set), and otherwise says what it needs; the verbs below are the scripted headless mode."
+    long_about = "Robot skill learning with KIS-GMM: demos -> skill -> refinement -> transfer.\n\nWithout a verb, kisgmm opens the desktop workbench where a display is available (DISPLAY or WAYLAND_DISPLAY set), the terminal workbench where standard input and output are a terminal, and otherwise says what it needs; the verbs below are the scripted headless mode."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -54,6 +54,8 @@ enum Command {
     Info,
     /// The desktop workbench (egui): record, mark, fit, refine and transfer in a window.
     Gui(gui::GuiArgs),
+    /// The terminal workbench (ratatui), for the robot PC over SSH.
+    Tui(gui::TuiArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -73,6 +75,7 @@ fn main() -> std::process::ExitCode {
         Command::Run(a) => run::run(a),
         Command::Info => info(),
         Command::Gui(a) => gui::run(a),
+        Command::Tui(a) => gui::run_tui(a),
     };
     finish(result)
 }

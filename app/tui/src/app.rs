@@ -1,0 +1,656 @@
+//! The terminal workbench's state and its update: what each key does on each screen, and
+//! what the jobs' events change. Nothing here draws (`ui.rs` does) or touches the terminal.
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+use kisgmm_session::types::{
+    CheckpointRef, DisplacementLevel, GripperCommand, Method, RefPointSource, ResetOptions, SkillKind, TrashedDemo,
+};
+use kisgmm_session::{
+    DatasetEntry, EvaluateSpec, JobId, JobSpec, LiveScene, PolicySpec, RenderedView, RunEntry, Session, TeleopCommand,
+    TeleopFrame, TrainSpec, View, Workspace, files_with_extension, load_dataset, load_job_config, preset_desk_offset,
+    restore_demo, trash_demo,
+};
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+
+/// The screens, in tab order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Screen {
+    Dashboard,
+    Teleop,
+    Keypoint,
+    Train,
+    Transfer,
+    Datasets,
+}
+
+impl Screen {
+    pub const ALL: [Screen; 6] = [
+        Screen::Dashboard,
+        Screen::Teleop,
+        Screen::Keypoint,
+        Screen::Train,
+        Screen::Transfer,
+        Screen::Datasets,
+    ];
+
+    pub fn title(self) -> &'static str {
+        match self {
+            Screen::Dashboard => "Jobs",
+            Screen::Teleop => "Teleop",
+            Screen::Keypoint => "Keypoint",
+            Screen::Train => "Train",
+            Screen::Transfer => "Transfer",
+            Screen::Datasets => "Datasets",
+        }
+    }
+
+    /// The keys of the screen, for its help line.
+    pub fn keys(self) -> &'static str {
+        match self {
+            Screen::Dashboard => "up/down job  c cancel",
+            Screen::Teleop => "wasd e/c move g grip h frame +- speed r rec k keep x drop n new",
+            Screen::Keypoint => "arrows cursor (shift: 5 px)  enter mark  backspace clear",
+            Screen::Train => "up/down config  t tiny  s start  p pause  u resume  x stop",
+            Screen::Transfer => "[] scene 0-3 level arrows desk p policy up/dn run +- trials enter",
+            Screen::Datasets => "up/down dataset  v validate  d trash demo  u undo",
+        }
+    }
+}
+
+/// What a Transfer evaluation plays.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PolicyChoice {
+    /// The skill fitted to the teleop dataset, at the scene's ground truth.
+    GmmTruth,
+    /// ... at its demos' reference point (no adaptation).
+    GmmDemo,
+    /// A trained run's best checkpoint (SAC-GMM at the ground truth, KIS-GMM and KEY-GMM at KEY).
+    Run,
+}
+
+impl PolicyChoice {
+    pub fn label(self) -> &'static str {
+        match self {
+            PolicyChoice::GmmTruth => "GMM of the teleop dataset, at the ground truth",
+            PolicyChoice::GmmDemo => "GMM of the teleop dataset, at its demos' point",
+            PolicyChoice::Run => "trained run, best checkpoint",
+        }
+    }
+}
+
+/// An evaluation started from the Transfer screen: a row of its results table.
+pub struct EvalRow {
+    pub job: JobId,
+    pub scene: String,
+    pub desk: String,
+    pub policy: String,
+}
+
+/// The terminal workbench's state.
+pub struct App {
+    pub screen: Screen,
+    pub session: Session,
+    pub ws: Workspace,
+    pub project: PathBuf,
+    pub quit: bool,
+    pub notices: VecDeque<(bool, String)>,
+    pub job_index: usize,
+    // The live scene (Teleop, Keypoint).
+    pub live: Option<LiveScene>,
+    pub scene: String,
+    pub skill: SkillKind,
+    pub wrist: Option<RenderedView>,
+    pub speed_m_s: f64,
+    pub frame: TeleopFrame,
+    pub gripper: GripperCommand,
+    pub dataset_name: String,
+    pub seed: u64,
+    pub cursor: [f64; 2],
+    // Train.
+    pub configs: Vec<PathBuf>,
+    pub config_index: usize,
+    pub tiny: bool,
+    pub train_job: Option<JobId>,
+    // Transfer.
+    pub scenes: Vec<String>,
+    pub scene_index: usize,
+    pub level: DisplacementLevel,
+    pub desk_offset_m: [f64; 2],
+    pub policy: PolicyChoice,
+    pub runs: Vec<RunEntry>,
+    pub run_index: usize,
+    pub trials: usize,
+    pub evals: Vec<EvalRow>,
+    // Datasets.
+    pub datasets: Vec<DatasetEntry>,
+    pub dataset_index: usize,
+    pub check: Option<Result<String, String>>,
+    pub trashed: Vec<(PathBuf, TrashedDemo)>,
+}
+
+/// Control steps one teleop key press moves (a held key's repeats keep it moving).
+const STEPS_PER_PRESS: usize = 3;
+
+impl App {
+    /// The workbench over the workspace at `root`, with the project's configs and experiments.
+    pub fn new(root: &Path, project: &Path) -> kisgmm_session::Result<App> {
+        let ws = Workspace::open(root)?;
+        let mut app = App {
+            screen: Screen::Dashboard,
+            session: Session::simulated().with_workspace(ws.clone()),
+            scenes: ws.scenes(),
+            ws,
+            project: project.to_path_buf(),
+            quit: false,
+            notices: VecDeque::new(),
+            job_index: 0,
+            live: None,
+            scene: "A".into(),
+            skill: SkillKind::Drawer,
+            wrist: None,
+            speed_m_s: 0.1,
+            frame: TeleopFrame::World,
+            gripper: GripperCommand::Close,
+            dataset_name: "teleop-drawer-A".into(),
+            seed: 0,
+            cursor: [42.0, 42.0],
+            configs: files_with_extension(&project.join("configs"), "toml"),
+            config_index: 0,
+            tiny: true,
+            train_job: None,
+            scene_index: 0,
+            level: DisplacementLevel::None,
+            desk_offset_m: [0.0, 0.0],
+            policy: PolicyChoice::GmmTruth,
+            runs: Vec::new(),
+            run_index: 0,
+            trials: 10,
+            evals: Vec::new(),
+            datasets: Vec::new(),
+            dataset_index: 0,
+            check: None,
+            trashed: Vec::new(),
+        };
+        app.open_scene();
+        app.refresh_lists();
+        Ok(app)
+    }
+
+    fn note(&mut self, error: bool, m: impl Into<String>) {
+        if self.notices.len() == 50 {
+            self.notices.pop_front();
+        }
+        self.notices.push_back((error, m.into()));
+    }
+
+    fn report<T>(&mut self, r: kisgmm_session::Result<T>) -> Option<T> {
+        match r {
+            Ok(v) => Some(v),
+            Err(e) => {
+                self.note(true, e.chain());
+                None
+            }
+        }
+    }
+
+    pub fn errors(&self) -> impl Iterator<Item = &str> {
+        self.notices.iter().filter(|(e, _)| *e).map(|(_, m)| m.as_str())
+    }
+
+    pub fn open_scene(&mut self) {
+        let r = LiveScene::open(&self.scene, self.skill);
+        self.live = self.report(r);
+        self.refresh_wrist();
+        if let Some(w) = &self.wrist {
+            self.cursor = [w.width() as f64 / 2.0, w.height() as f64 / 2.0];
+        }
+    }
+
+    fn refresh_wrist(&mut self) {
+        let Some(l) = &self.live else { return };
+        let orbit = l.default_orbit();
+        let r = l.render(View::Wrist, &orbit, 0, 0);
+        self.wrist = self.report(r);
+    }
+
+    pub fn refresh_lists(&mut self) {
+        self.datasets = self.ws.datasets().unwrap_or_default();
+        self.runs = self.ws.runs().unwrap_or_default();
+    }
+
+    /// Takes the jobs' events in; true when something a screen shows changed.
+    pub fn tick(&mut self) -> bool {
+        let events = self.session.poll();
+        for (id, e) in &events {
+            match e {
+                kisgmm_session::JobEvent::Failed(m) => self.note(true, format!("job {id}: {m}")),
+                kisgmm_session::JobEvent::Finished(_) => {
+                    self.note(false, format!("job {id} finished"));
+                    self.refresh_lists();
+                }
+                // A cancelled job leaves its run resumable: list it too.
+                kisgmm_session::JobEvent::Cancelled => {
+                    self.note(false, format!("job {id} cancelled (resumable)"));
+                    self.refresh_lists();
+                }
+                _ => {}
+            }
+        }
+        !events.is_empty()
+    }
+
+    /// Handles one key press.
+    pub fn key(&mut self, k: KeyEvent) {
+        let ctrl = k.modifiers.contains(KeyModifiers::CONTROL);
+        match k.code {
+            KeyCode::Char('c') if ctrl => {
+                self.quit = true;
+                return;
+            }
+            KeyCode::Char('q') => {
+                self.quit = true;
+                return;
+            }
+            KeyCode::Tab => {
+                self.screen = Screen::ALL[(self.index() + 1) % Screen::ALL.len()];
+                return;
+            }
+            KeyCode::BackTab => {
+                self.screen = Screen::ALL[(self.index() + Screen::ALL.len() - 1) % Screen::ALL.len()];
+                return;
+            }
+            KeyCode::F(n) if (1..=6).contains(&n) => {
+                self.screen = Screen::ALL[n as usize - 1];
+                return;
+            }
+            _ => {}
+        }
+        match self.screen {
+            Screen::Dashboard => self.dashboard_key(k),
+            Screen::Teleop => self.teleop_key(k),
+            Screen::Keypoint => self.keypoint_key(k),
+            Screen::Train => self.train_key(k),
+            Screen::Transfer => self.transfer_key(k),
+            Screen::Datasets => self.datasets_key(k),
+        }
+    }
+
+    fn index(&self) -> usize {
+        Screen::ALL.iter().position(|s| *s == self.screen).unwrap_or(0)
+    }
+
+    fn dashboard_key(&mut self, k: KeyEvent) {
+        let n = self.session.jobs().len();
+        match k.code {
+            KeyCode::Up => self.job_index = self.job_index.saturating_sub(1),
+            KeyCode::Down => self.job_index = (self.job_index + 1).min(n.saturating_sub(1)),
+            KeyCode::Char('c') => {
+                if let Some(j) = self.session.jobs().get(self.job_index) {
+                    j.cancel();
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn teleop_key(&mut self, k: KeyEvent) {
+        let dir = match k.code {
+            KeyCode::Char('w') => Some([0.0, 1.0, 0.0]),
+            KeyCode::Char('s') => Some([0.0, -1.0, 0.0]),
+            KeyCode::Char('a') => Some([-1.0, 0.0, 0.0]),
+            KeyCode::Char('d') => Some([1.0, 0.0, 0.0]),
+            KeyCode::Char('e') => Some([0.0, 0.0, 1.0]),
+            KeyCode::Char('c') => Some([0.0, 0.0, -1.0]),
+            _ => None,
+        };
+        if let Some(direction) = dir {
+            let cmd = TeleopCommand {
+                direction,
+                frame: self.frame,
+                speed_m_s: self.speed_m_s,
+                gripper: self.gripper,
+            };
+            if let Some(l) = self.live.as_mut() {
+                let mut err = None;
+                for _ in 0..STEPS_PER_PRESS {
+                    if let Err(e) = l.teleop(&cmd) {
+                        err = Some(e);
+                        break;
+                    }
+                }
+                if let Some(e) = err {
+                    self.note(true, e.chain());
+                }
+            }
+            self.refresh_wrist();
+            return;
+        }
+        let Some(l) = self.live.as_mut() else { return };
+        let r: Option<kisgmm_session::Result<String>> = match k.code {
+            KeyCode::Char('r') => Some(if l.state().recording_steps.is_some() {
+                l.stop_recording()
+                    .map(|n| format!("recorded {n} steps: k keeps, x drops"))
+            } else {
+                l.start_recording();
+                Ok("recording".into())
+            }),
+            KeyCode::Char('k') => {
+                let dir = self.ws.dataset_dir(&self.dataset_name);
+                Some(l.keep(&dir).map(|p| format!("kept {}", p.display())))
+            }
+            KeyCode::Char('x') => {
+                l.discard();
+                Some(Ok("discarded".into()))
+            }
+            KeyCode::Char('n') => {
+                self.seed += 1;
+                Some(l.reset(self.seed).map(|()| "new episode".into()))
+            }
+            KeyCode::Char('g') => {
+                self.gripper = match self.gripper {
+                    GripperCommand::Open => GripperCommand::Close,
+                    GripperCommand::Close => GripperCommand::Open,
+                };
+                None
+            }
+            KeyCode::Char('h') => {
+                self.frame = match self.frame {
+                    TeleopFrame::World => TeleopFrame::Hand,
+                    TeleopFrame::Hand => TeleopFrame::World,
+                };
+                None
+            }
+            KeyCode::Char('+') | KeyCode::Char('=') => {
+                self.speed_m_s = (self.speed_m_s * 1.25).min(TeleopCommand::MAX_SPEED_M_S);
+                None
+            }
+            KeyCode::Char('-') => {
+                self.speed_m_s = (self.speed_m_s / 1.25).max(0.01);
+                None
+            }
+            _ => None,
+        };
+        match r {
+            Some(Ok(m)) => self.note(false, m),
+            Some(Err(e)) => self.note(true, e.chain()),
+            None => {}
+        }
+        if k.code == KeyCode::Char('n') {
+            self.refresh_wrist();
+        }
+        if k.code == KeyCode::Char('k') {
+            self.refresh_lists();
+        }
+    }
+
+    fn keypoint_key(&mut self, k: KeyEvent) {
+        let step = if k.modifiers.contains(KeyModifiers::SHIFT) {
+            5.0
+        } else {
+            1.0
+        };
+        let (w, h) = self
+            .wrist
+            .as_ref()
+            .map_or((84.0, 84.0), |v| (v.width() as f64, v.height() as f64));
+        match k.code {
+            KeyCode::Left => self.cursor[0] = (self.cursor[0] - step).max(0.0),
+            KeyCode::Right => self.cursor[0] = (self.cursor[0] + step).min(w - 1.0),
+            KeyCode::Up => self.cursor[1] = (self.cursor[1] - step).max(0.0),
+            KeyCode::Down => self.cursor[1] = (self.cursor[1] + step).min(h - 1.0),
+            KeyCode::Enter => {
+                let (Some(l), Some(v)) = (self.live.as_mut(), &self.wrist) else {
+                    return;
+                };
+                let r = l.mark(v, self.cursor);
+                if let Some(p) = self.report(r) {
+                    self.note(false, format!("marked ({:.3}, {:.3}, {:.3}) m", p[0], p[1], p[2]));
+                }
+            }
+            KeyCode::Backspace => {
+                if let Some(l) = self.live.as_mut() {
+                    l.set_marked(None);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn train_key(&mut self, k: KeyEvent) {
+        match k.code {
+            KeyCode::Up => self.config_index = self.config_index.saturating_sub(1),
+            KeyCode::Down => self.config_index = (self.config_index + 1).min(self.configs.len().saturating_sub(1)),
+            KeyCode::Char('t') => self.tiny = !self.tiny,
+            KeyCode::Char('s') => self.start_training(),
+            KeyCode::Char('p') | KeyCode::Char('x') => {
+                if let Some(id) = self.train_job {
+                    self.session.cancel(id);
+                }
+            }
+            KeyCode::Char('u') => {
+                let out = self.run_dir();
+                let r = TrainSpec::resume(out);
+                if let Some(spec) = self.report(r) {
+                    let r = self.session.start(JobSpec::Train(spec));
+                    self.train_job = self.report(r);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// The run folder of the chosen config.
+    pub fn run_dir(&self) -> PathBuf {
+        let stem = self
+            .configs
+            .get(self.config_index)
+            .and_then(|p| p.file_stem())
+            .map_or("run".to_string(), |s| s.to_string_lossy().to_string());
+        let name = if self.tiny { format!("{stem}-tiny") } else { stem };
+        self.ws.run_dir(&name).path().to_path_buf()
+    }
+
+    fn start_training(&mut self) {
+        let Some(path) = self.configs.get(self.config_index).cloned() else {
+            self.note(true, "no config in the project's configs/");
+            return;
+        };
+        let Some(mut cfg) = self.report(load_job_config(&path)) else {
+            return;
+        };
+        if self.tiny {
+            // A try of the pipeline in a minute: few demos, one fit, small networks.
+            cfg.demos.count = cfg.demos.count.min(5);
+            cfg.demos.fit_candidates = 1;
+            cfg.train.episodes = 20;
+            cfg.train.eval_every = 5;
+            cfg.train.eval_trials = 5;
+            cfg.train.checkpoint_every = 5;
+            cfg.train.encoder_episodes = 2;
+            cfg.train.encoder.train_steps = 20;
+            cfg.train.key.batch_size = 8;
+            cfg.train.sacgmm.warmup_decisions = 8;
+            cfg.train.sacgmm.sac.batch_size = 8;
+        }
+        let out = self.run_dir();
+        if self
+            .ws
+            .run_dir(
+                &out.file_name()
+                    .map_or(String::new(), |n| n.to_string_lossy().to_string()),
+            )
+            .holds_run()
+        {
+            self.note(true, format!("{} holds a run: u resumes it", out.display()));
+            return;
+        }
+        let r = self.session.start(JobSpec::Train(TrainSpec {
+            config: Some(cfg),
+            out,
+            stop_after: None,
+        }));
+        self.train_job = self.report(r);
+    }
+
+    fn transfer_key(&mut self, k: KeyEvent) {
+        let n = self.scenes.len().max(1);
+        match k.code {
+            KeyCode::Char('[') => self.scene_index = (self.scene_index + n - 1) % n,
+            KeyCode::Char(']') => self.scene_index = (self.scene_index + 1) % n,
+            KeyCode::Char(c @ '0'..='3') => {
+                self.level = DisplacementLevel::ALL[(c as u8 - b'0') as usize];
+                self.seed += 1;
+                self.desk_offset_m = preset_desk_offset(self.level, self.seed);
+            }
+            KeyCode::Left => self.desk_offset_m[0] -= 0.01,
+            KeyCode::Right => self.desk_offset_m[0] += 0.01,
+            // Shift with up/down moves the desk along y; without, they pick the run.
+            KeyCode::Up if k.modifiers.contains(KeyModifiers::SHIFT) => self.desk_offset_m[1] += 0.01,
+            KeyCode::Down if k.modifiers.contains(KeyModifiers::SHIFT) => self.desk_offset_m[1] -= 0.01,
+            KeyCode::Up => self.run_index = self.run_index.saturating_sub(1),
+            KeyCode::Down => self.run_index = (self.run_index + 1).min(self.runs.len().saturating_sub(1)),
+            KeyCode::Char('p') => {
+                self.policy = match self.policy {
+                    PolicyChoice::GmmTruth => PolicyChoice::GmmDemo,
+                    PolicyChoice::GmmDemo => PolicyChoice::Run,
+                    PolicyChoice::Run => PolicyChoice::GmmTruth,
+                }
+            }
+            KeyCode::Char('+') | KeyCode::Char('=') => self.trials = (self.trials + 5).min(200),
+            KeyCode::Char('-') => self.trials = self.trials.saturating_sub(5).max(1),
+            KeyCode::Enter => self.start_eval(),
+            _ => {}
+        }
+    }
+
+    fn start_eval(&mut self) {
+        let scene = self.scenes.get(self.scene_index).cloned().unwrap_or_else(|| "A".into());
+        let (policy, skill, label) = match self.policy {
+            PolicyChoice::GmmTruth | PolicyChoice::GmmDemo => {
+                // The skill fitted to the teleop dataset (fitted first where it is not yet).
+                let file = self.ws.skill_path(&self.dataset_name);
+                if !file.exists() {
+                    let r = self.session.start(JobSpec::Fit(kisgmm_session::FitSpec {
+                        demos: self.ws.dataset_dir(&self.dataset_name),
+                        components: kisgmm_session::types::Components::Bic { min: 1, max: 6 },
+                        restarts: 3,
+                        seed: 0,
+                        out: file,
+                    }));
+                    if self.report(r).is_some() {
+                        self.note(
+                            false,
+                            "fitting the teleop dataset's skill first: enter again once it is done",
+                        );
+                    }
+                    return;
+                }
+                let (ref_point, label) = match self.policy {
+                    PolicyChoice::GmmTruth => (RefPointSource::GroundTruth, "GMM at the truth"),
+                    _ => (RefPointSource::Demo, "GMM at its demos' x*"),
+                };
+                (
+                    PolicySpec::Gmm {
+                        skill_file: file,
+                        ref_point,
+                    },
+                    None,
+                    label.to_string(),
+                )
+            }
+            PolicyChoice::Run => {
+                let Some(r) = self.runs.get(self.run_index) else {
+                    self.note(true, "no trained run in the workspace");
+                    return;
+                };
+                let Ok(cfg) = &r.config else { return };
+                (
+                    PolicySpec::Run {
+                        run: r.dir.path().to_path_buf(),
+                        checkpoint: CheckpointRef::Best,
+                        method: cfg.train.method,
+                        ref_point: if cfg.train.method == Method::SacGmm {
+                            RefPointSource::GroundTruth
+                        } else {
+                            RefPointSource::Demo
+                        },
+                    },
+                    Some(cfg.skill),
+                    format!("{} {}", r.name, cfg.train.method),
+                )
+            }
+        };
+        let desk = format!(
+            "{} ({:+.2}, {:+.2}) m",
+            self.level, self.desk_offset_m[0], self.desk_offset_m[1]
+        );
+        let r = self.session.start(JobSpec::Evaluate(EvaluateSpec {
+            scene: scene.clone(),
+            skill,
+            policy,
+            trials: self.trials,
+            seed: 0,
+            options: ResetOptions {
+                desk_offset_m: Some(self.desk_offset_m),
+                ..ResetOptions::default()
+            },
+            watch: None,
+        }));
+        if let Some(job) = self.report(r) {
+            self.evals.push(EvalRow {
+                job,
+                scene,
+                desk,
+                policy: label,
+            });
+        }
+    }
+
+    fn datasets_key(&mut self, k: KeyEvent) {
+        match k.code {
+            KeyCode::Up => self.dataset_index = self.dataset_index.saturating_sub(1),
+            KeyCode::Down => self.dataset_index = (self.dataset_index + 1).min(self.datasets.len().saturating_sub(1)),
+            KeyCode::Char('v') => {
+                if let Some(e) = self.datasets.get(self.dataset_index) {
+                    self.check = Some(match load_dataset(&e.dir) {
+                        Ok(d) => Ok(format!(
+                            "valid: {} demos of {} in scene {}, {} steps in all{}",
+                            d.demos.len(),
+                            d.info.skill,
+                            d.info.scene,
+                            d.demos.iter().map(|x| x.len()).sum::<usize>(),
+                            d.marked_ref_point.as_ref().map_or(String::new(), |m| format!(
+                                ", marked x* ({:.3}, {:.3}, {:.3})",
+                                m.pos_in_world[0], m.pos_in_world[1], m.pos_in_world[2]
+                            ))
+                        )),
+                        Err(e) => Err(e.chain()),
+                    });
+                }
+            }
+            KeyCode::Char('d') => {
+                let Some(e) = self.datasets.get(self.dataset_index).cloned() else {
+                    return;
+                };
+                let Some(last) = e.summary.as_ref().ok().and_then(|s| s.files.last().cloned()) else {
+                    return;
+                };
+                if let Some(t) = self.report(trash_demo(&e.dir, &last)) {
+                    self.note(false, format!("{last} moved to {}/.trash (u undoes)", e.name));
+                    self.trashed.push((e.dir.clone(), t));
+                    self.refresh_lists();
+                }
+            }
+            KeyCode::Char('u') => {
+                if let Some((dir, t)) = self.trashed.pop() {
+                    if self.report(restore_demo(&dir, &t)).is_some() {
+                        self.note(false, format!("{} restored", t.name));
+                        self.refresh_lists();
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+}

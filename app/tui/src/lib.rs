@@ -1,0 +1,133 @@
+//! The kisgmm terminal workbench for the robot PC over SSH: ratatui screens for jobs, teleop and recording, keypoint marking, training, transfer and datasets, over the session layer.
+//!
+//! `App` holds the state and takes keys and job events (`app.rs`); `ui::render` draws it, a
+//! pure function of the state (`ui.rs`); the loop here owns the terminal: raw mode and the
+//! alternate screen, restored on exit, on a panic and on Ctrl-C (a key in raw mode), and a
+//! redraw only when something changed, at most ten times a second, so a slow link carries
+//! only what changed.
+mod app;
+mod ui;
+
+#[cfg(test)]
+mod tests;
+
+use std::io::Write;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+pub use app::{App, PolicyChoice, Screen};
+pub use ui::render;
+
+use ratatui::crossterm::event::{self, Event, KeyEventKind};
+
+/// Everything that can go wrong in kisgmm-tui.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Session(#[from] kisgmm_session::Error),
+    #[error("terminal: {0}")]
+    Terminal(#[from] std::io::Error),
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// The shortest time between two redraws.
+pub const MIN_REDRAW: Duration = Duration::from_millis(100);
+
+/// Runs the terminal workbench over the workspace at `workspace` until `q` or Ctrl-C.
+pub fn run(workspace: &Path, project: &Path) -> Result<()> {
+    let mut app = App::new(workspace, project)?;
+    // ratatui's init puts the terminal in raw mode on the alternate screen and installs a
+    // panic hook that restores it first.
+    let mut terminal = ratatui::try_init()?;
+    let result = event_loop(&mut terminal, &mut app);
+    ratatui::restore();
+    result
+}
+
+fn event_loop<B: ratatui::backend::Backend>(terminal: &mut ratatui::Terminal<B>, app: &mut App) -> Result<()>
+where
+    Error: From<B::Error>,
+{
+    let mut dirty = true;
+    let mut last_draw = Instant::now() - MIN_REDRAW;
+    while !app.quit {
+        if dirty && last_draw.elapsed() >= MIN_REDRAW {
+            terminal.draw(|f| render(f, app))?;
+            dirty = false;
+            last_draw = Instant::now();
+        }
+        let wait = if dirty {
+            MIN_REDRAW.saturating_sub(last_draw.elapsed())
+        } else {
+            Duration::from_millis(200)
+        };
+        if event::poll(wait)? {
+            match event::read()? {
+                Event::Key(k) if k.kind != KeyEventKind::Release => {
+                    app.key(k);
+                    dirty = true;
+                }
+                Event::Resize(..) => dirty = true,
+                _ => {}
+            }
+        }
+        dirty |= app.tick();
+    }
+    Ok(())
+}
+
+/// A writer that counts what goes through it (and drops it); clones share the count.
+#[derive(Clone, Default)]
+pub struct Counter(std::sync::Arc<std::sync::atomic::AtomicU64>);
+
+impl Counter {
+    pub fn bytes(&self) -> u64 {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+impl Write for Counter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.fetch_add(buf.len() as u64, std::sync::atomic::Ordering::Relaxed);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Bytes the dashboard writes per second with `app`'s jobs running, measured for `secs`
+/// through the crossterm backend of a `width` x `height` terminal, redrawn as the loop does
+/// (on change, at most every [`MIN_REDRAW`]).
+pub fn dashboard_bytes_per_sec(app: &mut App, width: u16, height: u16, secs: f64) -> Result<(f64, u64)> {
+    use ratatui::backend::CrosstermBackend;
+    app.screen = Screen::Dashboard;
+    let counter = Counter::default();
+    let backend = CrosstermBackend::new(counter.clone());
+    let mut terminal = ratatui::Terminal::with_options(
+        backend,
+        ratatui::TerminalOptions {
+            viewport: ratatui::Viewport::Fixed(ratatui::layout::Rect::new(0, 0, width, height)),
+        },
+    )?;
+    terminal.draw(|f| render(f, app))?;
+    let start_bytes = counter.bytes();
+    let started = Instant::now();
+    let mut draws = 0;
+    let mut last_draw = Instant::now();
+    let mut dirty = false;
+    while started.elapsed().as_secs_f64() < secs {
+        dirty |= app.tick();
+        if dirty && last_draw.elapsed() >= MIN_REDRAW {
+            terminal.draw(|f| render(f, app))?;
+            draws += 1;
+            dirty = false;
+            last_draw = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let bytes = counter.bytes() - start_bytes;
+    Ok((bytes as f64 / started.elapsed().as_secs_f64(), draws))
+}

@@ -1,0 +1,172 @@
+//! The terminal workbench from its state (ratatui's TestBackend) and from keys: every screen
+//! renders at 80x24 and other sizes, a key sequence records a demo into a dataset, the cursor
+//! and enter mark the handle within 5 mm, keys start and stop a tiny training.
+use std::time::{Duration, Instant};
+
+use kisgmm_session::types::DemoDataset;
+use kisgmm_session::{JobStatus, View};
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+
+use crate::app::{App, Screen};
+use crate::ui::render;
+
+fn project() -> std::path::PathBuf {
+    std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+}
+
+fn screen_text(app: &App, w: u16, h: u16) -> String {
+    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+    t.draw(|f| render(f, app)).unwrap();
+    let buf = t.backend().buffer().clone();
+    (0..h)
+        .map(|y| (0..w).map(|x| buf[(x, y)].symbol().to_string()).collect::<String>())
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+fn press(app: &mut App, code: KeyCode) {
+    app.key(KeyEvent::new(code, KeyModifiers::NONE));
+}
+
+#[test]
+fn every_screen_renders_its_state_at_80x24_and_adapts_to_other_sizes() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut app = App::new(ws.path(), &project()).unwrap();
+    let expect: [(Screen, &[&str]); 6] = [
+        (Screen::Dashboard, &["jobs (0)", "no jobs yet"]),
+        (
+            Screen::Teleop,
+            &["wrist camera", "hand (", "joints", "j7", "not recording"],
+        ),
+        (Screen::Keypoint, &["cursor pixel (", "nothing marked"]),
+        (Screen::Train, &["configs", "button.toml", "tiny: yes", "success (%)"]),
+        (Screen::Transfer, &["scene A", "policy: GMM", "results", "95% CI"]),
+        (Screen::Datasets, &["datasets (0)", "v validates"]),
+    ];
+    for (screen, words) in expect {
+        app.screen = screen;
+        let text = screen_text(&app, 80, 24);
+        for w in words {
+            assert!(text.contains(w), "{screen:?} lacks `{w}`:\n{text}");
+        }
+        assert!(text.contains("q quit"), "{text}");
+        // Wider, taller and smaller terminals draw without a panic.
+        for (w, h) in [(120, 40), (60, 16), (20, 6)] {
+            screen_text(&app, w, h);
+        }
+    }
+    // The wrist image is drawn in half blocks.
+    app.screen = Screen::Teleop;
+    assert!(screen_text(&app, 80, 24).contains('▀'));
+}
+
+#[test]
+fn keys_record_a_demo_into_the_dataset() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut app = App::new(ws.path(), &project()).unwrap();
+    press(&mut app, KeyCode::F(2));
+    assert_eq!(app.screen, Screen::Teleop);
+    let start = app.live.as_ref().unwrap().state().ee_pos_in_world;
+    press(&mut app, KeyCode::Char('r'));
+    for _ in 0..8 {
+        press(&mut app, KeyCode::Char('c'));
+    }
+    press(&mut app, KeyCode::Char('r'));
+    let s = app.live.as_ref().unwrap().state();
+    assert!(start[2] - s.ee_pos_in_world[2] > 0.02, "c moved the hand down");
+    assert_eq!(s.pending_steps, Some(1 + 8 * 3));
+    assert!(screen_text(&app, 80, 24).contains("k keep"));
+    press(&mut app, KeyCode::Char('k'));
+    let d = DemoDataset::load(&ws.path().join("datasets/teleop-drawer-A")).unwrap();
+    assert_eq!(d.demos.len(), 1);
+    assert_eq!(d.demos[0].len(), 25);
+    assert!(app.errors().next().is_none(), "{:?}", app.notices);
+    press(&mut app, KeyCode::F(6));
+    assert!(screen_text(&app, 80, 24).contains("teleop-drawer-A (1 demos)"));
+    press(&mut app, KeyCode::Char('v'));
+    assert!(screen_text(&app, 80, 24).contains("valid: 1 demos"));
+}
+
+#[test]
+fn the_cursor_and_enter_mark_the_handles_centre_within_5_mm() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut app = App::new(ws.path(), &project()).unwrap();
+    press(&mut app, KeyCode::F(3));
+    let (target, truth) = {
+        let l = app.live.as_ref().unwrap();
+        let r = l.render(View::Wrist, &l.default_orbit(), 0, 0).unwrap();
+        let truth = l.state().ground_truth_in_world;
+        let px = r.project(truth).unwrap();
+        ([px[0].round(), px[1].round()], truth)
+    };
+    // Walk the cursor there: five pixels with shift, then one at a time.
+    let mut guard = 0;
+    while app.cursor != target && guard < 400 {
+        guard += 1;
+        let (dx, dy) = (target[0] - app.cursor[0], target[1] - app.cursor[1]);
+        let (code, far) = if dx.abs() >= 1.0 {
+            (if dx > 0.0 { KeyCode::Right } else { KeyCode::Left }, dx.abs() >= 5.0)
+        } else {
+            (if dy > 0.0 { KeyCode::Down } else { KeyCode::Up }, dy.abs() >= 5.0)
+        };
+        let m = if far { KeyModifiers::SHIFT } else { KeyModifiers::NONE };
+        app.key(KeyEvent::new(code, m));
+    }
+    assert_eq!(app.cursor, target);
+    press(&mut app, KeyCode::Enter);
+    let m = app.live.as_ref().unwrap().state().marked.expect("enter marked a point");
+    let e = (0..3)
+        .map(|i| (m.pos_in_world[i] - truth[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(e < 0.005, "{:.1} mm", e * 1e3);
+    let text = screen_text(&app, 80, 24);
+    assert!(text.contains("mm from the ground truth"), "{text}");
+}
+
+#[test]
+fn keys_start_and_stop_a_tiny_training() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut app = App::new(ws.path(), &project()).unwrap();
+    press(&mut app, KeyCode::F(4));
+    let i = app.configs.iter().position(|p| p.ends_with("button.toml")).unwrap();
+    for _ in 0..i {
+        press(&mut app, KeyCode::Down);
+    }
+    assert!(app.tiny, "tiny is on at first");
+    press(&mut app, KeyCode::Char('s'));
+    let id = app.train_job.expect("s started a job");
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_secs(240) {
+        app.tick();
+        if !app.session.job(id).unwrap().view().curve.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        !app.session.job(id).unwrap().view().curve.is_empty(),
+        "the curve gained its first point"
+    );
+    press(&mut app, KeyCode::Char('x'));
+    let t = Instant::now();
+    while !app.session.job(id).unwrap().is_over() && t.elapsed() < Duration::from_secs(60) {
+        app.tick();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = app.session.job(id).unwrap().view().status.clone();
+    assert!(
+        matches!(status, JobStatus::Cancelled | JobStatus::Finished),
+        "{status:?}: {:?}",
+        app.session.job(id).unwrap().view().log
+    );
+    // The dashboard shows it.
+    press(&mut app, KeyCode::F(1));
+    let text = screen_text(&app, 80, 24);
+    assert!(
+        text.contains("jobs (1)") && text.contains("train kis-gmm button"),
+        "{text}"
+    );
+}
