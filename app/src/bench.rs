@@ -2,7 +2,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 use kisgmm_core::{
     Components, EmConfig, Gmr, LinearDemoConfig, fit_gmm, linear_system_demos, median, read_npy_matrix_f64,
@@ -159,12 +159,42 @@ fn bench_gmr(data: Option<PathBuf>, save: Option<PathBuf>, fits: usize, json: bo
 }
 
 /// Runs scripted drawer episodes until `steps` env steps are done; returns steps per second
-/// and the env's timing counters.
-fn run_steps(scene: &str, steps: usize, render: bool) -> Result<(f64, kisgmm_sims::StepTiming)> {
-    use kisgmm_core::nalgebra::Vector3;
-    use kisgmm_core::{Env, ResetOptions};
+/// and the env's timing counters. With `rerun`, every step is recorded there.
+fn run_steps(
+    scene: &str,
+    steps: usize,
+    render: bool,
+    rerun: Option<&kisgmm_session::Recording>,
+) -> Result<(f64, kisgmm_sims::StepTiming)> {
     let skill = kisgmm_core::SkillKind::Drawer;
-    let mut env = kisgmm_sims::SimWorkbench.sim_env(scene, skill)?;
+    let env = kisgmm_sims::SimWorkbench.sim_env(scene, skill)?;
+    match rerun {
+        None => drive(env, steps, render),
+        Some(rec) => drive(kisgmm_session::RecordedEnv::new(env, rec.clone(), 1), steps, render),
+    }
+}
+
+/// A simulated scene, bare or recorded.
+trait BenchEnv: kisgmm_core::Env {
+    fn sim(&self) -> &kisgmm_sims::SimEnv;
+}
+
+impl BenchEnv for kisgmm_sims::SimEnv {
+    fn sim(&self) -> &kisgmm_sims::SimEnv {
+        self
+    }
+}
+
+impl BenchEnv for kisgmm_session::RecordedEnv<kisgmm_sims::SimEnv> {
+    fn sim(&self) -> &kisgmm_sims::SimEnv {
+        self.inner()
+    }
+}
+
+fn drive(mut env: impl BenchEnv, steps: usize, render: bool) -> Result<(f64, kisgmm_sims::StepTiming)> {
+    use kisgmm_core::ResetOptions;
+    use kisgmm_core::nalgebra::Vector3;
+    let skill = kisgmm_core::SkillKind::Drawer;
     let opts = ResetOptions {
         render,
         ..ResetOptions::default()
@@ -173,7 +203,8 @@ fn run_steps(scene: &str, steps: usize, render: bool) -> Result<(f64, kisgmm_sim
     while done < steps {
         let obs = env.reset(seed, &opts)?;
         seed += 1;
-        let mut expert = kisgmm_sims::ScriptedExpert::new(skill, &env.config().layout, env.ground_truth_ref_point());
+        let sim = env.sim();
+        let mut expert = kisgmm_sims::ScriptedExpert::new(skill, &sim.config().layout, sim.ground_truth_ref_point());
         let mut p = Vector3::from(obs.ee_pos_in_world);
         let t = Instant::now();
         for _ in 0..env.max_steps() {
@@ -186,12 +217,56 @@ fn run_steps(scene: &str, steps: usize, render: bool) -> Result<(f64, kisgmm_sim
         }
         busy += t.elapsed();
     }
-    Ok((done as f64 / busy.as_secs_f64(), env.timing()))
+    Ok((done as f64 / busy.as_secs_f64(), env.sim().timing()))
 }
 
 fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
-    let (with_render, t_render) = run_steps(scene, steps, true)?;
-    let (without, t_plain) = run_steps(scene, steps, false)?;
+    let (without, t_plain) = run_steps(scene, steps, false, None)?;
+    // With the render, bare and recorded to an .rrd file (its writer threads included: they
+    // share the cores with the simulation), in alternating rounds of the same episodes so that
+    // the machine's load moves both alike: the medians over the rounds, and the median of the
+    // rounds' ratios.
+    const ROUNDS: usize = 7;
+    let per_round = (steps / ROUNDS).max(64);
+    let rrd = std::env::temp_dir().join(format!("kisgmm-bench-sim-{}.rrd", std::process::id()));
+    let rec = kisgmm_session::Recording::open(
+        &kisgmm_session::RerunSink::Save(rrd.clone()),
+        "bench sim",
+        kisgmm_session::RecordingKind::Episodes,
+    )?;
+    let (mut bare, mut recorded, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    let mut t_render = None;
+    let mut recorded_secs = 0.0;
+    for round in 0..ROUNDS {
+        let mut one = |with: Option<&kisgmm_session::Recording>| -> Result<f64> {
+            let t = Instant::now();
+            let (rate, timing) = run_steps(scene, per_round, true, with)?;
+            if with.is_some() {
+                recorded_secs += t.elapsed().as_secs_f64();
+            } else {
+                t_render = Some(timing);
+            }
+            Ok(rate)
+        };
+        let (b, r) = if round % 2 == 0 {
+            let b = one(None)?;
+            (b, one(Some(&rec))?)
+        } else {
+            let r = one(Some(&rec))?;
+            (one(None)?, r)
+        };
+        bare.push(b);
+        recorded.push(r);
+        ratios.push(r / b);
+    }
+    let started = Instant::now();
+    rec.finish()?;
+    let flushed_secs = recorded_secs + started.elapsed().as_secs_f64();
+    let rrd_bytes = std::fs::metadata(&rrd).map(|m| m.len()).unwrap_or(0);
+    std::fs::remove_file(&rrd).with_context(|| format!("removing {}", rrd.display()))?;
+    let recorded_steps = (ROUNDS * per_round) as f64;
+    let (with_render, recorded, ratio) = (median(bare), median(recorded), median(ratios));
+    let t_render = t_render.unwrap_or_default();
     let substep_us = t_plain.physics_secs / t_plain.physics_substeps.max(1) as f64 * 1e6;
     let render_us = t_render.render_secs / t_render.renders.max(1) as f64 * 1e6;
     if json {
@@ -201,6 +276,11 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
                 "bench": "sim", "scene": scene, "steps": steps, "threads": 1,
                 "env_steps_per_s_render": with_render,
                 "env_steps_per_s_norender": without,
+                "env_steps_per_s_render_rerun": recorded,
+                "rerun_slowdown": 1.0 - ratio,
+                "rerun_rounds": ROUNDS,
+                "rerun_steps_per_s_flushed": recorded_steps / flushed_secs,
+                "rrd_bytes_per_step": rrd_bytes as f64 / recorded_steps,
                 "physics_substep_us": substep_us,
                 "render_wrist_us": render_us,
             })
@@ -208,6 +288,12 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
     } else {
         println!("env steps/s with the 84x84 wrist RGB-D render: {with_render:.0}");
         println!("env steps/s without rendering: {without:.0}");
+        println!(
+            "env steps/s with the render, recorded to rerun: {recorded:.0} ({:.0}% slower, median of {ROUNDS} rounds; {:.0} steps/s until the file is written, {:.1} kB per step)",
+            (1.0 - ratio) * 100.0,
+            recorded_steps / flushed_secs,
+            rrd_bytes as f64 / recorded_steps / 1e3
+        );
         println!("one physics substep (240 Hz): {substep_us:.1} us; one wrist render: {render_us:.0} us");
     }
     Ok(())

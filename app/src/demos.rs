@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use kisgmm_core::{DemoDataset, LinearDemoConfig, ResetOptions, SkillKind};
-use kisgmm_session::{DemoSource, JobOutcome, JobSpec, RecordSpec};
+use kisgmm_session::{DemoSource, JobOutcome, JobSpec, RecordSpec, RerunSink, export_dataset};
 
 use crate::follow::follow;
 
@@ -25,6 +25,13 @@ pub enum Command {
     Record(RecordArgs),
     /// Validate a dataset and summarise it.
     Show { dir: PathBuf },
+    /// Open a dataset in the rerun viewer, or save it as one recording: every demo as its
+    /// own episode with its hand path, joints and wrist frames.
+    View {
+        dir: PathBuf,
+        #[command(flatten)]
+        rerun: crate::rerun_args::RerunSinkArg,
+    },
 }
 
 #[derive(Parser)]
@@ -48,6 +55,8 @@ pub struct RecordArgs {
     start_noise_m: f64,
     #[arg(long)]
     out: PathBuf,
+    #[command(flatten)]
+    rerun: crate::rerun_args::RerunSinkArg,
 }
 
 pub fn run(cmd: Command) -> Result<()> {
@@ -63,6 +72,12 @@ pub fn run(cmd: Command) -> Result<()> {
             Ok(())
         }
         Command::Record(a) => record(a),
+        Command::View { dir, rerun } => {
+            let sink = rerun.sink()?.unwrap_or(RerunSink::Spawn);
+            let n = export_dataset(&dir, &sink)?;
+            println!("{}: {n} demos to {sink}", dir.display());
+            Ok(())
+        }
         Command::Show { dir } => {
             let d = DemoDataset::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
             let steps: Vec<usize> = d.demos.iter().map(|x| x.len()).collect();
@@ -106,6 +121,8 @@ pub fn synthesise(dir: &std::path::Path, count: usize, steps: usize, seed: u64) 
 
 /// `kisgmm demos record`: scripted expert demos, appended to a dataset.
 fn record(a: RecordArgs) -> Result<()> {
+    // The whole dataset goes to the viewer (or the file) once recorded.
+    let sink = a.rerun.sink()?;
     let spec = JobSpec::Record(RecordSpec {
         source: DemoSource::Scripted {
             scene: a.scene.clone(),
@@ -131,5 +148,9 @@ fn record(a: RecordArgs) -> Result<()> {
         summary.failures,
         summary.in_dataset
     );
+    if let Some(sink) = sink {
+        let n = export_dataset(&a.out, &sink)?;
+        println!("{}: {n} demos to {sink}", a.out.display());
+    }
     Ok(())
 }

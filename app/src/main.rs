@@ -7,6 +7,7 @@ mod demos;
 mod follow;
 mod gui;
 mod quickstart;
+mod rerun_args;
 mod run;
 mod sim;
 mod skill;

@@ -105,6 +105,7 @@ fn simulate(args: &Args) -> Result<SimSummary> {
                 seed: args.seed,
                 options: ResetOptions::default(),
                 watch: None,
+                rerun: None,
             });
             if let JobOutcome::Evaluated { report, .. } = follow(spec, &mut |_, _| {})? {
                 rates[i] = report.success_rate;

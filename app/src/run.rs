@@ -31,6 +31,8 @@ pub struct RunArgs {
     /// one thread per worker then.
     #[arg(long)]
     jobs: Option<usize>,
+    #[command(flatten)]
+    rerun: crate::rerun_args::RerunSinkArg,
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
@@ -44,6 +46,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .max(1),
         max_stages: a.max_stages,
+        rerun: a.rerun.sink()?,
     });
     let mut labels: Vec<String> = Vec::new();
     let outcome = follow(spec, &mut |e, bar| {

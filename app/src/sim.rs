@@ -119,6 +119,8 @@ pub struct EvalArgs {
     ref_point_noise_m: f64,
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    rerun: crate::rerun_args::RerunArgs,
 }
 
 /// `kisgmm eval`: success rate of a policy over seeded trials.
@@ -152,6 +154,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             ..ResetOptions::default()
         },
         watch: None,
+        rerun: a.rerun.spec(1)?,
     });
     let mut ok = 0;
     let JobOutcome::Evaluated {

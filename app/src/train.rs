@@ -25,6 +25,8 @@ pub struct TrainArgs {
     /// Stop after this many more training episodes (the run stays resumable).
     #[arg(long)]
     stop_after: Option<usize>,
+    #[command(flatten)]
+    rerun: crate::rerun_args::RerunArgs,
 }
 
 /// Shows a training job's events: the bar's message, a line per evaluation.
@@ -106,6 +108,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         _ => anyhow::bail!("give --config FILE --out DIR for a new run, or --resume DIR alone"),
     };
     spec.stop_after = a.stop_after;
+    spec.rerun = a.rerun.spec(10)?;
     let mut last_eval = None;
     summarise(follow(JobSpec::Train(spec), &mut |e, bar| {
         show_training(e, bar, &mut last_eval)
@@ -137,6 +140,8 @@ pub struct RefineArgs {
     /// Stop after this many more episodes (the run stays resumable).
     #[arg(long)]
     stop_after: Option<usize>,
+    #[command(flatten)]
+    rerun: crate::rerun_args::RerunArgs,
 }
 
 /// `kisgmm refine`: target refinement with KEY pseudo-labels, as the protocol's.
@@ -151,6 +156,7 @@ pub fn refine(a: RefineArgs) -> Result<()> {
         checkpoint_every: a.checkpoint_every,
         out: a.out,
         stop_after: a.stop_after,
+        rerun: a.rerun.spec(10)?,
     });
     let mut last_eval = None;
     summarise(follow(spec, &mut |e, bar| show_training(e, bar, &mut last_eval))?)

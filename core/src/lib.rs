@@ -28,8 +28,8 @@ mod report;
 mod skill;
 
 pub use agent::{
-    EvalReport, GmmDeltaConfig, KeyAccuracy, NoPerception, Perception, Policy, RefPointSource, SacGmmAgent,
-    SacGmmConfig, SacGmmState, SkillPolicy, TrialResult, evaluate,
+    Decision, DecisionWatch, EvalReport, GmmDeltaConfig, KeyAccuracy, NoPerception, Perception, Policy, RefPointSource,
+    SacGmmAgent, SacGmmConfig, SacGmmState, SkillPolicy, TrialResult, evaluate,
 };
 pub use data::{
     ARRAYS, ArraySpec, Checkpoint, CheckpointPointer, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary,

@@ -268,6 +268,16 @@ impl SimEnv {
         .map(|p| [p.x, p.y, p.z]))
     }
 
+    /// The scene's solids, their shapes, colours and poses now (empty before the first reset).
+    pub fn scene_parts(&self) -> Vec<crate::geometry::ScenePart> {
+        self.scene.as_ref().map_or_else(Vec::new, crate::geometry::scene_parts)
+    }
+
+    /// The simulated time of this episode.
+    pub fn time_secs(&self) -> f64 {
+        self.steps as f64 / self.cfg.control_hz
+    }
+
     /// The model of camera `kind` now.
     pub fn camera(&self, kind: CameraKind) -> Result<CameraModel> {
         match kind {

@@ -37,6 +37,8 @@ pub(crate) enum Material {
 /// Where the movable parts are and how to read them.
 #[derive(Clone, Debug)]
 pub(crate) struct Parts {
+    /// The 6 m floor (viewers with their own ground leave it out).
+    pub floor: ColliderHandle,
     pub drawer: RigidBodyHandle,
     pub drawer_closed_y: f64,
     pub button: RigidBodyHandle,
@@ -118,7 +120,7 @@ impl Scene {
         // Floor and desk (static).
         let ground = world.insert_body(RigidBodyBuilder::fixed());
         let floor_mat = material(Material::Surface(layout.lighting.floor.clone()));
-        world.insert_collider(
+        let floor = world.insert_collider(
             ColliderBuilder::cuboid(3.0, 3.0, 0.01)
                 .translation(Vector::new(0.0, 0.0, -0.01))
                 .collision_groups(groups(G_STATIC, G_ROBOT | G_ARM))
@@ -263,6 +265,7 @@ impl Scene {
         world.insert_impulse_joint(ground, door, door_joint);
 
         let parts = Parts {
+            floor,
             drawer,
             drawer_closed_y: center.y,
             button,

@@ -40,6 +40,7 @@ fn experiment(file: &Path, out: &Path) -> JobSpec {
         work: None,
         workers: 1,
         max_stages: None,
+        rerun: None,
     })
 }
 

@@ -8,6 +8,7 @@ use kisgmm_session::{JobEvent, JobId, Session, Workspace};
 
 use crate::datasets::DatasetsPanel;
 use crate::experiments::ExperimentsPanel;
+use crate::rerun::RerunToggle;
 use crate::scene::ScenePanel;
 use crate::skill::SkillPanel;
 use crate::train::TrainPanel;
@@ -108,13 +109,19 @@ pub struct Ctx<'a> {
     pub ws: &'a Workspace,
     pub project: &'a Path,
     pub notices: &'a mut Notices,
+    pub rerun: &'a RerunToggle,
 }
 
 impl Ctx<'_> {
-    /// Starts a job, or says why not.
+    /// Starts a job (recording it as the rerun toggle says), or says why not.
     pub fn start(&mut self, spec: kisgmm_session::JobSpec) -> Option<JobId> {
+        let (spec, sink) = self.rerun.apply(spec, self.ws);
         let r = self.session.start(spec);
-        self.notices.report(r)
+        let id = self.notices.report(r)?;
+        if let Some(sink) = sink {
+            self.notices.info(format!("job {id} records to {sink}"));
+        }
+        Some(id)
     }
 }
 
@@ -131,6 +138,7 @@ pub struct Workbench {
     pub(crate) transfer: TransferPanel,
     pub(crate) experiments: ExperimentsPanel,
     pub notices: Notices,
+    pub rerun: RerunToggle,
 }
 
 impl Workbench {
@@ -152,6 +160,7 @@ impl Workbench {
             tab: Tab::Record,
             scene,
             notices,
+            rerun: RerunToggle::default(),
         })
     }
 
@@ -188,6 +197,10 @@ impl Workbench {
                     ui.selectable_value(&mut self.tab, t, t.label())
                         .on_hover_text(t.tooltip());
                 }
+                ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+                    // Right to left: the last widget of the toggle comes first.
+                    ui.horizontal(|ui| self.rerun.ui(ui));
+                });
             });
         });
         egui::Panel::bottom("status").show(ui, |ui| self.status_bar(ui));
@@ -203,6 +216,7 @@ impl Workbench {
             ws: &self.ws,
             project: &self.project,
             notices: &mut self.notices,
+            rerun: &self.rerun,
         };
         self.scene
             .tick(ui.ctx(), self.tab == Tab::Record || self.tab == Tab::Skill, &mut ctx);
@@ -225,6 +239,7 @@ impl Workbench {
             ws: &self.ws,
             project: &self.project,
             notices: &mut self.notices,
+            rerun: &self.rerun,
         };
         match self.tab {
             Tab::Record => self.scene.record_controls(ui, &mut ctx),
@@ -242,6 +257,7 @@ impl Workbench {
             ws: &self.ws,
             project: &self.project,
             notices: &mut self.notices,
+            rerun: &self.rerun,
         };
         if self.tab.shows_scene() {
             let frame = if self.tab == Tab::Transfer {

@@ -73,6 +73,7 @@ impl ExperimentsPanel {
                 work: None,
                 workers: self.workers,
                 max_stages: None,
+                rerun: None,
             }));
             self.figures.clear();
             self.figures_of = None;

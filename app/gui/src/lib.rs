@@ -6,6 +6,7 @@ mod app;
 pub mod bench;
 mod datasets;
 mod experiments;
+mod rerun;
 mod scene;
 mod skill;
 mod tour;

@@ -171,6 +171,11 @@ fn a_tiny_training_launched_from_the_form_gains_curve_points() {
         "{:?}",
         h.state().train.form_error()
     );
+    // Recorded for rerun: the top bar's toggle, set to a file in the workspace.
+    h.get_by_label("rerun").click();
+    h.run_steps(2);
+    h.get_by_label("save .rrd").click();
+    h.run_steps(2);
     h.get_by_label("start").click();
     h.run_steps(2);
     let id = h.state().train.job.expect("start launched a job");
@@ -192,6 +197,17 @@ fn a_tiny_training_launched_from_the_form_gains_curve_points() {
     assert_eq!(v.curve.len(), 3, "points at episodes 0, 2 and 4");
     assert!(seen.len() >= 3, "the curve grew while the job ran: {seen:?}");
     assert!(ws.path().join("runs").read_dir().unwrap().count() == 1);
+    let recordings: Vec<_> = ws
+        .path()
+        .join("recordings")
+        .read_dir()
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(recordings.len(), 1, "{recordings:?}");
+    assert!(recordings[0].extension().is_some_and(|e| e == "rrd"));
+    assert!(std::fs::metadata(&recordings[0]).unwrap().len() > 1000);
     // The plot shows it (its legend names the series).
     h.run_steps(2);
     assert!(h.query_by_label("evaluated").is_some() || h.query_by_label_contains("success").is_some());

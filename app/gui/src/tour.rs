@@ -113,6 +113,7 @@ impl Tour {
                     ws: &app.ws,
                     project: &app.project,
                     notices: &mut app.notices,
+                    rerun: &app.rerun,
                 };
                 app.datasets.select_named(&app.scene.dataset_name, &mut ctx);
                 app.datasets.scrub = 14;
@@ -136,6 +137,7 @@ impl Tour {
                             ws: &app.ws,
                             project: &app.project,
                             notices: &mut app.notices,
+                            rerun: &app.rerun,
                         };
                         app.skill.record_scripted(&mut ctx, SkillKind::Drawer, "A", 10, out);
                         return false;
@@ -154,6 +156,7 @@ impl Tour {
                             ws: &app.ws,
                             project: &app.project,
                             notices: &mut app.notices,
+                            rerun: &app.rerun,
                         };
                         app.skill.fit(&mut ctx);
                         return false;
@@ -192,6 +195,7 @@ impl Tour {
                             ws: &app.ws,
                             project: &app.project,
                             notices: &mut app.notices,
+                            rerun: &app.rerun,
                         };
                         app.train.load(&config, &mut ctx);
                         if let Some(f) = app.train.form_mut() {
@@ -228,6 +232,7 @@ impl Tour {
                             ws: &app.ws,
                             project: &app.project,
                             notices: &mut app.notices,
+                            rerun: &app.rerun,
                         };
                         app.transfer.select_run(&mut c, "button-kis-gmm-tour");
                         app.transfer.offset = [0.06, -0.04];
@@ -258,6 +263,7 @@ impl Tour {
                             ws: &app.ws,
                             project: &app.project,
                             notices: &mut app.notices,
+                            rerun: &app.rerun,
                         };
                         app.experiments.run(&mut c);
                         return false;

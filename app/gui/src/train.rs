@@ -89,6 +89,7 @@ impl TrainPanel {
             config: Some(cfg),
             out,
             stop_after: None,
+            rerun: None,
         }));
     }
 

@@ -304,6 +304,7 @@ impl TransferPanel {
                         ..ResetOptions::default()
                     },
                     watch: Some(self.watch.clone()),
+                    rerun: None,
                 }));
             }
         }
@@ -362,6 +363,7 @@ impl TransferPanel {
             checkpoint_every: (self.refine_episodes / 8).max(5),
             out,
             stop_after: None,
+            rerun: None,
         }));
     }
 

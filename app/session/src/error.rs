@@ -17,6 +17,9 @@ pub enum Error {
     /// A job was asked for something it cannot do (names the setting at fault).
     #[error("{what}: {problem}")]
     Invalid { what: String, problem: String },
+    /// A rerun recording could not be opened or written.
+    #[error("rerun recording: {0}")]
+    Recording(String),
     /// The job's thread stopped without a result (a panic inside the engine).
     #[error("the job stopped unexpectedly: {0}")]
     Crashed(String),

@@ -74,6 +74,39 @@ impl JobSpec {
         }
     }
 
+    /// Whether the job runs episodes a rerun recording can hold (train, refine, evaluate,
+    /// experiment).
+    pub fn can_record(&self) -> bool {
+        matches!(
+            self,
+            JobSpec::Train(_) | JobSpec::Refine(_) | JobSpec::Evaluate(_) | JobSpec::Experiment(_)
+        )
+    }
+
+    /// The job recording for the rerun viewer as `rerun` says (a front-end's toggle); a job
+    /// that cannot record is left as it is.
+    pub fn recorded(self, rerun: crate::recording::RerunSpec) -> JobSpec {
+        match self {
+            JobSpec::Train(mut s) => {
+                s.rerun = Some(rerun);
+                JobSpec::Train(s)
+            }
+            JobSpec::Refine(mut s) => {
+                s.rerun = Some(rerun);
+                JobSpec::Refine(s)
+            }
+            JobSpec::Evaluate(mut s) => {
+                s.rerun = Some(rerun);
+                JobSpec::Evaluate(s)
+            }
+            JobSpec::Experiment(mut s) => {
+                s.rerun = Some(rerun.sink);
+                JobSpec::Experiment(s)
+            }
+            other => other,
+        }
+    }
+
     /// One line naming the job for lists: `train configs/drawer.toml -> runs/drawer`.
     pub fn title(&self) -> String {
         match self {

@@ -11,6 +11,7 @@ mod jobs;
 mod live;
 mod overlay;
 mod provenance;
+mod recording;
 mod session;
 mod view;
 mod watch;
@@ -26,6 +27,10 @@ pub use live::{
 };
 pub use overlay::{SkillOverlay, skill_overlay};
 pub use provenance::{BUILD_COMMIT, git_commit, machine, write_run_record};
+pub use recording::{
+    DEFAULT_VIEWER_ADDR, RecordedEnv, Recording, RecordingKind, RefPointKind, RerunSink, RerunSpec, SceneView,
+    export_dataset, paths as rerun_paths,
+};
 pub use session::Session;
 pub use view::{JobStatus, JobView, StageStatus, StageView, TrialTally};
 pub use watch::{FrameRef, LiveFrame, Watch, WatchRequest};

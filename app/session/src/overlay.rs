@@ -3,14 +3,45 @@
 use kisgmm_core::Skill;
 use kisgmm_core::nalgebra::{Matrix3, Vector3};
 
-/// A skill drawn in the world: each component's one-sigma ellipsoid as three rings (its
-/// principal planes), and velocity arrows (start, end).
+/// A skill drawn in the world: each component's one-sigma ellipsoid (as three rings in its
+/// principal planes for a painter, whole for a viewer that draws ellipsoids), and velocity
+/// arrows (start, end).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SkillOverlay {
     pub rings: Vec<Vec<[f64; 3]>>,
+    pub ellipsoids: Vec<Ellipsoid>,
     /// Component weights, one per three rings (for a front-end's line width or colour).
     pub weights: Vec<f64>,
     pub arrows: Vec<([f64; 3], [f64; 3])>,
+}
+
+/// A component's one-sigma ellipsoid of position.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ellipsoid {
+    pub centre_in_world: [f64; 3],
+    /// Along its own axes.
+    pub half_sizes_m: [f64; 3],
+    /// Its axes in the world (x, y, z, w).
+    pub quat_in_world: [f64; 4],
+    pub weight: f64,
+}
+
+/// The ellipsoid of covariance `cov` around `centre`: the axes are its eigenvectors (turned
+/// into a right-handed frame), the half sizes the square roots of its eigenvalues.
+fn ellipsoid(centre: Vector3<f64>, cov: Matrix3<f64>, weight: f64) -> Ellipsoid {
+    let e = cov.symmetric_eigen();
+    let mut axes = e.eigenvectors;
+    if axes.determinant() < 0.0 {
+        axes.column_mut(2).neg_mut();
+    }
+    let rot = kisgmm_core::nalgebra::UnitQuaternion::from_matrix(&axes);
+    let q = rot.quaternion();
+    Ellipsoid {
+        centre_in_world: [centre.x, centre.y, centre.z],
+        half_sizes_m: e.eigenvalues.map(|l| l.max(0.0).sqrt()).into(),
+        quat_in_world: [q.i, q.j, q.k, q.w],
+        weight,
+    }
 }
 
 /// Points per ring.
@@ -50,6 +81,7 @@ pub fn skill_overlay(skill: &Skill, anchor_in_world: [f64; 3], hand_in_world: [f
             out.rings.push(ring);
         }
         out.weights.push(g.weights()[k]);
+        out.ellipsoids.push(ellipsoid(centre, cov, g.weights()[k]));
     }
     let hand = Vector3::from(hand_in_world);
     for i in -GRID..=GRID {
@@ -91,5 +123,19 @@ mod tests {
         let toward = Vector3::from(to) - Vector3::from(from);
         let back = x - Vector3::from(from);
         assert!(toward.dot(&back) > 0.0, "{toward:?} vs {back:?}");
+    }
+
+    #[test]
+    fn an_ellipsoid_s_axes_and_half_sizes_give_back_its_covariance() {
+        let cov = Matrix3::new(0.004, 0.001, 0.0, 0.001, 0.002, 0.0005, 0.0, 0.0005, 0.001);
+        let e = ellipsoid(Vector3::new(0.1, 0.2, 0.3), cov, 0.5);
+        let [x, y, z, w] = e.quat_in_world;
+        let r =
+            kisgmm_core::nalgebra::UnitQuaternion::from_quaternion(kisgmm_core::nalgebra::Quaternion::new(w, x, y, z))
+                .to_rotation_matrix();
+        let s = Matrix3::from_diagonal(&Vector3::from(e.half_sizes_m).map(|h| h * h));
+        let back = r.matrix() * s * r.matrix().transpose();
+        assert!((back - cov).abs().max() < 1e-12, "{back} vs {cov}");
+        assert_eq!(e.centre_in_world, [0.1, 0.2, 0.3]);
     }
 }

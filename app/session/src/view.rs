@@ -262,6 +262,10 @@ impl JobView {
                 ));
                 "encoder trained".to_string()
             }
+            TrainEvent::EpisodeStarted { episode } => format!("training: episode {}", episode + 1),
+            TrainEvent::EvaluationStarted { episode, trials } => {
+                format!("evaluating after episode {episode}: {trials} trials")
+            }
             TrainEvent::Episode {
                 episode,
                 success,

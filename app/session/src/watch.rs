@@ -161,3 +161,13 @@ impl Env for WatchedEnv {
         self.env.wrist_frame()
     }
 }
+
+impl crate::recording::SceneView for WatchedEnv {
+    fn scene_parts(&self) -> Vec<kisgmm_sims::ScenePart> {
+        self.env.scene_parts()
+    }
+
+    fn sim_time_secs(&self) -> f64 {
+        self.env.time_secs()
+    }
+}

@@ -80,6 +80,7 @@ impl Workspace {
     pub const RUNS: &'static str = "runs";
     pub const RESULTS: &'static str = "results";
     pub const LAYOUTS: &'static str = "layouts";
+    pub const RECORDINGS: &'static str = "recordings";
 
     /// Opens (creating its folders) the workspace at `root`.
     pub fn open(root: &Path) -> Result<Workspace> {
@@ -102,6 +103,24 @@ impl Workspace {
 
     pub fn skill_path(&self, name: &str) -> PathBuf {
         self.root.join(Self::SKILLS).join(format!("{name}.json"))
+    }
+
+    /// A new rerun recording's file for a job of `kind`: `recordings/<kind>-<unix secs>.rrd`
+    /// (a suffix keeps two in the same second apart).
+    pub fn recording_file(&self, kind: crate::job::JobKind) -> PathBuf {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let dir = self.root.join(Self::RECORDINGS);
+        let mut path = dir.join(format!("{}-{secs}.rrd", kind.name()));
+        let mut n = 1;
+        // A job still recording has only its `.part` file.
+        let taken = |p: &std::path::Path| p.exists() || p.with_extension("rrd.part").exists();
+        while taken(&path) {
+            n += 1;
+            path = dir.join(format!("{}-{secs}-{n}.rrd", kind.name()));
+        }
+        path
     }
 
     pub fn run_dir(&self, name: &str) -> RunDir {

@@ -7,9 +7,9 @@ use kisgmm_session::types::{
     CheckpointRef, DisplacementLevel, GripperCommand, Method, RefPointSource, ResetOptions, SkillKind, TrashedDemo,
 };
 use kisgmm_session::{
-    DatasetEntry, EvaluateSpec, JobId, JobSpec, LiveScene, PolicySpec, RenderedView, RunEntry, Session, TeleopCommand,
-    TeleopFrame, TrainSpec, View, Workspace, files_with_extension, load_dataset, load_job_config, preset_desk_offset,
-    restore_demo, trash_demo,
+    DatasetEntry, EvaluateSpec, JobId, JobSpec, LiveScene, PolicySpec, RenderedView, RerunSink, RerunSpec, RunEntry,
+    Session, TeleopCommand, TeleopFrame, TrainSpec, View, Workspace, files_with_extension, load_dataset,
+    load_job_config, preset_desk_offset, restore_demo, trash_demo,
 };
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
@@ -57,6 +57,38 @@ impl Screen {
         }
     }
 }
+
+/// Where the jobs started here record for the rerun viewer (ctrl-r cycles): over SSH a file
+/// in the workspace, or a viewer listening on the robot PC.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RerunChoice {
+    Off,
+    /// `recordings/<job>-<time>.rrd` in the workspace.
+    File,
+    /// The viewer at the default address.
+    Connect,
+}
+
+impl RerunChoice {
+    pub fn name(self) -> &'static str {
+        match self {
+            RerunChoice::Off => "off",
+            RerunChoice::File => "file",
+            RerunChoice::Connect => "connect",
+        }
+    }
+
+    fn next(self) -> RerunChoice {
+        match self {
+            RerunChoice::Off => RerunChoice::File,
+            RerunChoice::File => RerunChoice::Connect,
+            RerunChoice::Connect => RerunChoice::Off,
+        }
+    }
+}
+
+/// Training runs keep the steps of every this many episodes in a recording.
+const RERUN_TRAIN_EVERY: usize = 10;
 
 /// What a Transfer evaluation plays.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -127,6 +159,7 @@ pub struct App {
     pub dataset_index: usize,
     pub check: Option<Result<String, String>>,
     pub trashed: Vec<(PathBuf, TrashedDemo)>,
+    pub rerun: RerunChoice,
 }
 
 /// Control steps one teleop key press moves (a held key's repeats keep it moving).
@@ -171,6 +204,7 @@ impl App {
             dataset_index: 0,
             check: None,
             trashed: Vec::new(),
+            rerun: RerunChoice::Off,
         };
         app.open_scene();
         app.refresh_lists();
@@ -182,6 +216,29 @@ impl App {
             self.notices.pop_front();
         }
         self.notices.push_back((error, m.into()));
+    }
+
+    /// Starts a job, recording it as the rerun choice says.
+    fn start_job(&mut self, spec: JobSpec) -> kisgmm_session::Result<JobId> {
+        let sink = match self.rerun {
+            _ if !spec.can_record() => None,
+            RerunChoice::Off => None,
+            RerunChoice::File => Some(RerunSink::Save(self.ws.recording_file(spec.kind()))),
+            RerunChoice::Connect => Some(RerunSink::Connect(kisgmm_session::DEFAULT_VIEWER_ADDR.into())),
+        };
+        let Some(sink) = sink else {
+            return self.session.start(spec);
+        };
+        let every = match spec {
+            JobSpec::Train(_) | JobSpec::Refine(_) => RERUN_TRAIN_EVERY,
+            _ => 1,
+        };
+        let id = self.session.start(spec.recorded(RerunSpec {
+            sink: sink.clone(),
+            every,
+        }))?;
+        self.note(false, format!("job {id} records to {sink}"));
+        Ok(id)
     }
 
     fn report<T>(&mut self, r: kisgmm_session::Result<T>) -> Option<T> {
@@ -250,6 +307,12 @@ impl App {
             }
             KeyCode::Char('q') => {
                 self.quit = true;
+                return;
+            }
+            KeyCode::Char('r') if ctrl => {
+                self.rerun = self.rerun.next();
+                let m = format!("rerun recording: {}", self.rerun.name());
+                self.note(false, m);
                 return;
             }
             KeyCode::Tab => {
@@ -432,7 +495,7 @@ impl App {
                 let out = self.run_dir();
                 let r = TrainSpec::resume(out);
                 if let Some(spec) = self.report(r) {
-                    let r = self.session.start(JobSpec::Train(spec));
+                    let r = self.start_job(JobSpec::Train(spec));
                     self.train_job = self.report(r);
                 }
             }
@@ -485,10 +548,11 @@ impl App {
             self.note(true, format!("{} holds a run: u resumes it", out.display()));
             return;
         }
-        let r = self.session.start(JobSpec::Train(TrainSpec {
+        let r = self.start_job(JobSpec::Train(TrainSpec {
             config: Some(cfg),
             out,
             stop_after: None,
+            rerun: None,
         }));
         self.train_job = self.report(r);
     }
@@ -585,7 +649,7 @@ impl App {
             "{} ({:+.2}, {:+.2}) m",
             self.level, self.desk_offset_m[0], self.desk_offset_m[1]
         );
-        let r = self.session.start(JobSpec::Evaluate(EvaluateSpec {
+        let r = self.start_job(JobSpec::Evaluate(EvaluateSpec {
             scene: scene.clone(),
             skill,
             policy,
@@ -596,6 +660,7 @@ impl App {
                 ..ResetOptions::default()
             },
             watch: None,
+            rerun: None,
         }));
         if let Some(job) = self.report(r) {
             self.evals.push(EvalRow {

@@ -15,7 +15,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-pub use app::{App, PolicyChoice, Screen};
+pub use app::{App, PolicyChoice, RerunChoice, Screen};
 pub use ui::render;
 
 use ratatui::crossterm::event::{self, Event, KeyEventKind};

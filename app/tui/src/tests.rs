@@ -136,6 +136,9 @@ fn keys_start_and_stop_a_tiny_training() {
         press(&mut app, KeyCode::Down);
     }
     assert!(app.tiny, "tiny is on at first");
+    // Recorded for rerun into the workspace (ctrl-r: off -> file).
+    app.key(KeyEvent::new(KeyCode::Char('r'), KeyModifiers::CONTROL));
+    assert!(screen_text(&app, 80, 24).contains("rerun file"));
     press(&mut app, KeyCode::Char('s'));
     let id = app.train_job.expect("s started a job");
     let t = Instant::now();
@@ -162,6 +165,18 @@ fn keys_start_and_stop_a_tiny_training() {
         "{status:?}: {:?}",
         app.session.job(id).unwrap().view().log
     );
+    // What was recorded before the stop is kept, under its name.
+    let recordings: Vec<_> = ws
+        .path()
+        .join("recordings")
+        .read_dir()
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(recordings.len(), 1, "{recordings:?}");
+    assert!(recordings[0].extension().is_some_and(|e| e == "rrd"), "{recordings:?}");
+    assert!(std::fs::metadata(&recordings[0]).unwrap().len() > 1000);
     // The dashboard shows it.
     press(&mut app, KeyCode::F(1));
     let text = screen_text(&app, 80, 24);

@@ -61,12 +61,21 @@ pub fn render(f: &mut Frame, app: &App) {
     f.render_widget(
         Paragraph::new(Line::from(vec![
             Span::styled(format!("{running} running | "), Style::default().fg(Color::Cyan)),
+            Span::styled(
+                format!("rerun {} | ", app.rerun.name()),
+                Style::default().fg(if app.rerun == crate::app::RerunChoice::Off {
+                    Color::DarkGray
+                } else {
+                    Color::Magenta
+                }),
+            ),
             Span::styled(notice, Style::default().fg(color)),
         ])),
         status,
     );
     f.render_widget(
-        Paragraph::new(format!("q quit  F1-F6 | {}", app.screen.keys())).style(Style::default().fg(Color::DarkGray)),
+        Paragraph::new(format!("q quit  F1-F6  ^r rerun | {}", app.screen.keys()))
+            .style(Style::default().fg(Color::DarkGray)),
         help,
     );
 }

@@ -9,4 +9,4 @@ pub(crate) mod sacgmm;
 pub use evaluate::{EvalReport, KeyAccuracy, TrialResult, evaluate};
 pub use policy::{Policy, RefPointSource, SkillPolicy};
 pub use refine::GmmDeltaConfig;
-pub use sacgmm::{NoPerception, Perception, SacGmmAgent, SacGmmConfig, SacGmmState};
+pub use sacgmm::{Decision, DecisionWatch, NoPerception, Perception, SacGmmAgent, SacGmmConfig, SacGmmState};

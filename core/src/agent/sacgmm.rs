@@ -59,6 +59,36 @@ pub struct SacGmmAgent {
     buffer: ReplayBuffer,
     decisions_seen: usize,
     pub last_losses: Option<SacLosses>,
+    watch: Option<DecisionWatch>,
+}
+
+/// One decision of an episode, as a viewer sees it.
+#[derive(Clone, Debug)]
+pub struct Decision {
+    /// Of the episode, from 0, and the control steps before it.
+    pub index: usize,
+    pub step: usize,
+    /// The action in [-1, 1].
+    pub action: Vec<f32>,
+    /// What the action did to each component's mean (its GMM dimensions, relative to x*).
+    pub mean_deltas: Vec<Vec<f64>>,
+    /// The refined skill, anchored where it drives the hand from here.
+    pub skill: Skill,
+}
+
+/// The decisions an agent takes, queued for a viewer that drains them (a recording).
+#[derive(Clone, Debug, Default)]
+pub struct DecisionWatch(std::sync::Arc<std::sync::Mutex<Vec<Decision>>>);
+
+impl DecisionWatch {
+    /// The decisions since the last call, oldest first.
+    pub fn take(&self) -> Vec<Decision> {
+        std::mem::take(&mut *self.0.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+
+    fn push(&self, d: Decision) {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).push(d);
+    }
 }
 
 fn features(obs: &Observation, ref_point: &Vector3<f64>, extra: &[f32]) -> Vec<f32> {
@@ -145,7 +175,13 @@ impl SacGmmAgent {
             buffer,
             decisions_seen: 0,
             last_losses: None,
+            watch: None,
         })
+    }
+
+    /// Queue every decision taken from now on to `watch` (None: stop).
+    pub fn set_decision_watch(&mut self, watch: Option<DecisionWatch>) {
+        self.watch = watch;
     }
 
     /// Where episodes take the skill's starting anchor from.
@@ -239,6 +275,18 @@ impl SacGmmAgent {
             };
             let gmm = self.cfg.delta.apply(self.initial.gmm(), &action)?;
             let refined = self.initial.with_gmm(gmm)?;
+            if let Some(w) = &self.watch {
+                let (before, after) = (self.initial.gmm(), refined.gmm());
+                w.push(Decision {
+                    index: d,
+                    step: steps,
+                    action: action.clone(),
+                    mean_deltas: (0..before.n_components())
+                        .map(|k| before.mean(k).iter().zip(after.mean(k)).map(|(a, b)| b - a).collect())
+                        .collect(),
+                    skill: refined.with_ref_point_in_world(anchor),
+                });
+            }
             // The segment's skill, anchored where KEY (or the env) puts the reference point.
             let gripper = self.gripper;
             let hold = |anchor: Vector3<f64>| {

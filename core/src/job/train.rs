@@ -59,6 +59,10 @@ pub enum TrainEvent {
         loss_first: f64,
         loss_last: f64,
     },
+    /// Training episode `episode` (from 0: the episodes finished before it) starts.
+    EpisodeStarted { episode: usize },
+    /// The evaluation after `episode` training episodes starts, over `trials` trials.
+    EvaluationStarted { episode: usize, trials: usize },
     /// A training episode finished: its outcome, SAC's last update (None before SAC learns)
     /// and KEY's last training loss.
     Episode {
@@ -257,6 +261,11 @@ impl TrainJob {
     }
 
     /// Lets a front-end watch KEY's predictions (a live view); None stops it.
+    /// Queue the agent's decisions to `watch` (a recording's view of SAC-GMM).
+    pub fn set_decision_watch(&mut self, watch: Option<crate::agent::DecisionWatch>) {
+        self.agent.set_decision_watch(watch);
+    }
+
     pub fn set_key_watch(&mut self, watch: Option<crate::job::perception::KeyWatch>) {
         self.perception.watch = watch;
     }
@@ -549,6 +558,9 @@ impl TrainJob {
             cancel.check()?;
             let seed = train_seed(&self.cfg, self.state.episode);
             let learn = self.cfg.learns_sac();
+            on_event(&TrainEvent::EpisodeStarted {
+                episode: self.state.episode,
+            });
             let r = self
                 .agent
                 .run_episode(env, seed, &options, learn, &mut self.perception)?;
@@ -592,6 +604,10 @@ impl TrainJob {
         on_event: &mut dyn FnMut(&TrainEvent),
     ) -> Result<()> {
         let trials = self.cfg.eval_trials;
+        on_event(&TrainEvent::EvaluationStarted {
+            episode: self.state.episode,
+            trials,
+        });
         let mut trial = 0;
         let s = self.evaluate(
             env,

@@ -4,13 +4,14 @@
 use std::path::PathBuf;
 
 use kisgmm_core::{
-    CheckpointRef, Env, Evaluee, Grounding, KeyWatch, Method, RefPointSource, ResetOptions, RunDir, Skill, SkillKind,
-    TrainJob, evaluate_in_scene,
+    CheckpointRef, DecisionWatch, Env, Evaluee, Grounding, KeyWatch, Method, RefPointSource, ResetOptions, RunDir,
+    Skill, SkillKind, TrainJob, evaluate_in_scene,
 };
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
 use crate::jobs::{check_distance, check_positive};
+use crate::recording::{Driver, Episodes, RecordedEnv, Recording, RecordingKind, RerunSpec};
 use crate::watch::{Watch, WatchedEnv};
 
 /// What is evaluated.
@@ -71,6 +72,8 @@ pub struct EvaluateSpec {
     /// Send each step rendered, at the control rate, to a watching front-end (simulated
     /// scenes only).
     pub watch: Option<Watch>,
+    /// Record the trials for the rerun viewer (simulated scenes only).
+    pub rerun: Option<RerunSpec>,
 }
 
 impl EvaluateSpec {
@@ -85,6 +88,9 @@ impl EvaluateSpec {
 
     pub fn validate(&self) -> Result<()> {
         check_positive("trials", self.trials)?;
+        if let Some(r) = &self.rerun {
+            r.validate()?;
+        }
         check_distance("start_noise_m", self.options.start_noise_m)?;
         check_distance("ref_point_noise_m", self.options.ref_point_noise_m)
     }
@@ -103,6 +109,25 @@ impl EvaluateSpec {
 
 pub(crate) fn run(spec: &EvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     spec.validate()?;
+    let mut rec = None;
+    let outcome = evaluate(spec, &mut rec, ctx);
+    // What was recorded is kept whether or not the evaluation finished.
+    let finished = rec.as_ref().map_or(Ok(()), Recording::finish);
+    let outcome = outcome?;
+    finished?;
+    Ok(outcome)
+}
+
+/// Opens the recording once the policy has loaded (a skill file or run that does not load
+/// leaves no recording behind).
+fn open_recording<'a>(spec: &EvaluateSpec, slot: &'a mut Option<Recording>) -> Result<Option<&'a Recording>> {
+    if let Some(r) = &spec.rerun {
+        *slot = Some(Recording::open(&r.sink, &spec.title(), RecordingKind::Episodes)?);
+    }
+    Ok(slot.as_ref())
+}
+
+fn evaluate(spec: &EvaluateSpec, slot: &mut Option<Recording>, ctx: &JobCtx) -> Result<JobOutcome> {
     let grounding = spec.policy.grounding();
     let trials = spec.trials;
     ctx.progress(0, trials, Unit::Trials);
@@ -124,7 +149,9 @@ pub(crate) fn run(spec: &EvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
                 .parse()
                 .map_err(|e: kisgmm_core::Error| Error::invalid(format!("{}", skill_file.display()), e.to_string()))?;
             let kind = spec.skill_of(kind, skill_file)?;
-            let env = scene_env(spec, kind, &KeyWatch::default(), ctx)?;
+            let rec = open_recording(spec, slot)?;
+            let driver = Driver::Skill(s.clone(), *ref_point);
+            let env = scene_env(spec, kind, &KeyWatch::default(), rec.map(|r| (r, driver)), ctx)?;
             let what = Evaluee::Skill {
                 skill: &s,
                 ref_point: *ref_point,
@@ -149,11 +176,20 @@ pub(crate) fn run(spec: &EvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
                 ));
             }
             let kind = spec.skill_of(cfg.skill, run)?;
+            let rec = open_recording(spec, slot)?;
             let key = KeyWatch::default();
-            if spec.watch.is_some() {
+            if spec.watch.is_some() || rec.is_some() {
                 job.set_key_watch(Some(key.clone()));
             }
-            let env = scene_env(spec, kind, &key, ctx)?;
+            let decisions = DecisionWatch::default();
+            if rec.is_some() {
+                job.set_decision_watch(Some(decisions.clone()));
+            }
+            let driver = Driver::Agent {
+                decisions,
+                key: key.clone(),
+            };
+            let env = scene_env(spec, kind, &key, rec.map(|r| (r, driver)), ctx)?;
             let what = Evaluee::Job {
                 job: &mut job,
                 grounding,
@@ -171,15 +207,24 @@ pub(crate) fn run(spec: &EvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     })
 }
 
-/// The evaluation's scene: the workbench's, or a simulated one sending its frames.
-fn scene_env(spec: &EvaluateSpec, kind: SkillKind, key: &KeyWatch, ctx: &JobCtx) -> Result<Box<dyn Env>> {
-    Ok(match &spec.watch {
-        None => ctx.bench.env(&spec.scene, kind)?,
-        Some(w) => Box::new(WatchedEnv::new(
-            kisgmm_sims::SimWorkbench.sim_env(&spec.scene, kind)?,
-            w.clone(),
-            key.clone(),
-            ctx.emitter(),
-        )),
+/// The evaluation's scene: the workbench's, or a simulated one sending its frames to a
+/// watching front-end, recording its trials, or both.
+fn scene_env(
+    spec: &EvaluateSpec,
+    kind: SkillKind,
+    key: &KeyWatch,
+    recording: Option<(&Recording, Driver)>,
+    ctx: &JobCtx,
+) -> Result<Box<dyn Env>> {
+    let sim = || kisgmm_sims::SimWorkbench.sim_env(&spec.scene, kind);
+    let watched =
+        |w: &Watch| -> Result<WatchedEnv> { Ok(WatchedEnv::new(sim()?, w.clone(), key.clone(), ctx.emitter())) };
+    let every = spec.rerun.as_ref().map_or(1, |r| r.every);
+    let trials = || Episodes::Trials { every, next: 0 };
+    Ok(match (&spec.watch, recording) {
+        (None, None) => ctx.bench.env(&spec.scene, kind)?,
+        (Some(w), None) => Box::new(watched(w)?),
+        (None, Some((rec, driver))) => Box::new(RecordedEnv::with(sim()?, rec.clone(), trials(), Some(driver))),
+        (Some(w), Some((rec, driver))) => Box::new(RecordedEnv::with(watched(w)?, rec.clone(), trials(), Some(driver))),
     })
 }

@@ -6,6 +6,7 @@ use kisgmm_core::{ExperimentConfig, Protocol, ProtocolEvent};
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome};
+use crate::recording::{ProtocolLog, Recording, RecordingKind, RerunSink};
 
 /// Run the experiment file `file`.
 #[derive(Clone, Debug, PartialEq)]
@@ -21,6 +22,9 @@ pub struct ExperimentSpec {
     pub workers: usize,
     /// Stop after this many stages (the run stays resumable).
     pub max_stages: Option<usize>,
+    /// Record the experiment for the rerun viewer: every training stage's curves, every
+    /// cell's success, the table.
+    pub rerun: Option<RerunSink>,
 }
 
 impl ExperimentSpec {
@@ -47,10 +51,21 @@ pub(crate) fn run(spec: &ExperimentSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     protocol.git_commit = crate::provenance::git_commit();
     protocol.binary_commit = crate::provenance::BUILD_COMMIT.into();
     protocol.machine = crate::provenance::machine();
+    let mut log = match &spec.rerun {
+        Some(sink) => Some(ProtocolLog::new(Recording::open(
+            sink,
+            &format!("experiment {}", spec.file.display()),
+            RecordingKind::Experiment,
+        )?)),
+        None => None,
+    };
     let mut skipped = 0;
     let mut finished_secs = 0.0;
-    protocol
+    let ran = protocol
         .run(spec.max_stages, &ctx.cancel, &mut |e| {
+            if let Some(log) = &mut log {
+                log.on_protocol(e);
+            }
             match e {
                 ProtocolEvent::StageSkipped { .. } => skipped += 1,
                 ProtocolEvent::Finished { secs, .. } => finished_secs = *secs,
@@ -61,7 +76,11 @@ pub(crate) fn run(spec: &ExperimentSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         .map_err(|e| match e {
             kisgmm_core::Error::Cancelled => Error::Engine(e),
             e => Error::invalid(format!("running {}", spec.file.display()), e.to_string()),
-        })?;
+        });
+    // What was recorded is kept whether or not the experiment finished.
+    let finished = log.as_ref().map_or(Ok(()), |l| l.rec.finish());
+    ran?;
+    finished?;
     let table_path = out.join("table.md");
     let table = std::fs::read_to_string(&table_path).map_err(|e| Error::io(&table_path, e))?;
     Ok(JobOutcome::Experiment {

@@ -7,6 +7,7 @@ use kisgmm_core::{CheckpointRef, JobConfig, Method, RunDir, Skill};
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobOutcome};
 use crate::jobs::check_positive;
+use crate::recording::RerunSpec;
 
 /// Refine the KIS-GMM run `source` (its checkpoint `checkpoint`) in `scene`, writing the
 /// refinement run to `out` (continued where `out` holds one).
@@ -22,6 +23,8 @@ pub struct RefineSpec {
     pub out: PathBuf,
     /// Stop after this many more episodes (the run stays resumable).
     pub stop_after: Option<usize>,
+    /// Record the refinement for the rerun viewer (as a training run's).
+    pub rerun: Option<RerunSpec>,
 }
 
 impl RefineSpec {
@@ -70,5 +73,19 @@ pub(crate) fn run(spec: &RefineSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         skill.save(&run.skill_path())?;
     }
     let from = source.checkpoint(&spec.checkpoint)?;
-    crate::jobs::train::train_run(&cfg, &run, spec.stop_after, Some((&skill, &from)), ctx)
+    let title = format!(
+        "refine {} in {} -> {}",
+        spec.source.display(),
+        spec.scene,
+        spec.out.display()
+    );
+    crate::jobs::train::train_run(
+        &cfg,
+        &run,
+        spec.stop_after,
+        Some((&skill, &from)),
+        spec.rerun.as_ref(),
+        &title,
+        ctx,
+    )
 }

@@ -3,10 +3,11 @@
 //! resumed from its latest checkpoint.
 use std::path::PathBuf;
 
-use kisgmm_core::{JobConfig, RunDir, TrainEvent, TrainJob, prepare_skill};
+use kisgmm_core::{DecisionWatch, Env, JobConfig, KeyWatch, RunDir, TrainEvent, TrainJob, prepare_skill};
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
+use crate::recording::{CurveLog, Driver, EpisodeClock, Episodes, RecordedEnv, Recording, RecordingKind, RerunSpec};
 
 /// A training run: a new one in `out` from `config`, or `out` resumed.
 #[derive(Clone, Debug, PartialEq)]
@@ -16,6 +17,9 @@ pub struct TrainSpec {
     pub out: PathBuf,
     /// Stop after this many more training episodes (the run stays resumable).
     pub stop_after: Option<usize>,
+    /// Record the run for the rerun viewer: its curves, and the steps of every
+    /// `every`-th training episode.
+    pub rerun: Option<RerunSpec>,
 }
 
 impl TrainSpec {
@@ -35,6 +39,7 @@ impl TrainSpec {
             config: Some(JobConfig::load(config)?),
             out,
             stop_after: None,
+            rerun: None,
         })
     }
 
@@ -51,6 +56,7 @@ impl TrainSpec {
             config: None,
             out,
             stop_after: None,
+            rerun: None,
         })
     }
 
@@ -79,20 +85,68 @@ pub(crate) fn run(spec: &TrainSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         }
         None => JobConfig::load(&run.config_path())?,
     };
-    train_run(&cfg, &run, spec.stop_after, None, ctx)
+    train_run(
+        &cfg,
+        &run,
+        spec.stop_after,
+        None,
+        spec.rerun.as_ref(),
+        &spec.title(),
+        ctx,
+    )
 }
 
 /// Prepares the skill and runs (or continues) the job in `run`; with `target`, a
-/// refinement from that source checkpoint in a scene that withholds its ground truth.
+/// refinement from that source checkpoint in a scene that withholds its ground truth; with
+/// `rerun`, recorded under the name `title`.
 pub(crate) fn train_run(
     cfg: &JobConfig,
     run: &RunDir,
     stop_after: Option<usize>,
     target: Option<(&kisgmm_core::Skill, &std::path::Path)>,
+    rerun: Option<&RerunSpec>,
+    title: &str,
+    ctx: &JobCtx,
+) -> Result<JobOutcome> {
+    let Some(rerun) = rerun else {
+        let env = ctx.bench.env(&cfg.scene, cfg.skill)?;
+        return train_in(cfg, run, stop_after, target, env, None, ctx);
+    };
+    rerun.validate()?;
+    let rec = Recording::open(&rerun.sink, title, RecordingKind::Training)?;
+    let log = CurveLog {
+        rec: rec.clone(),
+        clock: EpisodeClock::default(),
+        every: rerun.every,
+    };
+    let watches = (DecisionWatch::default(), KeyWatch::default());
+    let env = RecordedEnv::with(
+        kisgmm_sims::SimWorkbench.sim_env(&cfg.scene, cfg.skill)?,
+        rec.clone(),
+        Episodes::Clock(log.clock.clone()),
+        Some(Driver::Agent {
+            decisions: watches.0.clone(),
+            key: watches.1.clone(),
+        }),
+    );
+    let outcome = train_in(cfg, run, stop_after, target, Box::new(env), Some((&log, watches)), ctx);
+    // What was recorded is kept whether or not the run finished.
+    let finished = rec.finish();
+    let outcome = outcome?;
+    finished?;
+    Ok(outcome)
+}
+
+fn train_in(
+    cfg: &JobConfig,
+    run: &RunDir,
+    stop_after: Option<usize>,
+    target: Option<(&kisgmm_core::Skill, &std::path::Path)>,
+    env: Box<dyn Env>,
+    recording: Option<(&CurveLog, (DecisionWatch, KeyWatch))>,
     ctx: &JobCtx,
 ) -> Result<JobOutcome> {
     let gripper = cfg.skill.gripper();
-    let env = ctx.bench.env(&cfg.scene, cfg.skill)?;
     let mut job = match target {
         None => {
             let skill = prepare_skill(&*ctx.bench, cfg, run, &ctx.cancel, &mut |e| {
@@ -102,9 +156,17 @@ pub(crate) fn train_run(
         }
         Some((skill, source)) => TrainJob::target(cfg.train.clone(), skill.clone(), gripper, source, run.path())?,
     };
+    let curves = recording.map(|(log, (decisions, key))| {
+        job.set_decision_watch(Some(decisions));
+        job.set_key_watch(Some(key));
+        log
+    });
     let total = cfg.train.episodes;
     ctx.progress(job.state().episode, total, Unit::Episodes);
     let mut on_event = |e: &TrainEvent| {
+        if let Some(log) = curves {
+            log.on_train(e);
+        }
         ctx.emit(JobEvent::Train(e.clone()));
         if let TrainEvent::Episode { episode, .. } = e {
             ctx.progress(*episode, total, Unit::Episodes);

@@ -1,0 +1,393 @@
+//! Recordings for the rerun viewer: the one place kisgmm logs to rerun. A simulated episode
+//! goes in step by step (the scene's solids with their poses, the wrist camera's RGB, depth
+//! and pinhole inside the 3-D view, the hand's path, the reference points, KEY's view, the
+//! skill's components and field, SAC-GMM's decisions), a training run's and an experiment's
+//! curves as scalars, a dataset's demos each as its own episode. The engine knows nothing of
+//! rerun: what is logged comes from the scene's state, the observations, the watches the
+//! jobs already offer (KEY's view, the agent's decisions) and the jobs' events.
+//!
+//! Timelines: `episode` (an evaluation's trial, a training run's episode, a dataset's demo),
+//! `step` and `sim_time` inside it, and `frame`, every logged step of the recording in order
+//! (the one to scrub through a whole recording with).
+mod curves;
+mod dataset;
+mod episode;
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+pub(crate) use curves::{CurveLog, ProtocolLog};
+pub use dataset::export_dataset;
+pub(crate) use episode::{Driver, EpisodeClock, Episodes};
+pub use episode::{RecordedEnv, SceneView};
+
+use crate::error::{Error, Result};
+
+/// Where a recording goes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RerunSink {
+    /// An `.rrd` file (written through a temporary file, so a crash leaves no torn file
+    /// under the name).
+    Save(PathBuf),
+    /// A viewer started for it (the `rerun` executable on the PATH).
+    Spawn,
+    /// A running viewer at this gRPC address.
+    Connect(String),
+}
+
+/// The address a viewer started with `rerun` listens on.
+pub const DEFAULT_VIEWER_ADDR: &str = "rerun+http://127.0.0.1:9876/proxy";
+
+impl RerunSink {
+    /// `FILE.rrd`, `spawn`, `connect` or `connect ADDR` (the words of `--rerun`).
+    pub fn parse(words: &[String]) -> Result<RerunSink> {
+        match words {
+            [w] if w == "spawn" => Ok(RerunSink::Spawn),
+            [w] if w == "connect" => Ok(RerunSink::Connect(DEFAULT_VIEWER_ADDR.into())),
+            [w, addr] if w == "connect" => Ok(RerunSink::Connect(addr.clone())),
+            [file] if file.ends_with(".rrd") => Ok(RerunSink::Save(PathBuf::from(file))),
+            other => Err(Error::invalid(
+                "--rerun",
+                format!("`{}`: give FILE.rrd, spawn, or connect [ADDR]", other.join(" ")),
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for RerunSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RerunSink::Save(p) => write!(f, "{}", p.display()),
+            RerunSink::Spawn => write!(f, "a rerun viewer"),
+            RerunSink::Connect(a) => write!(f, "the rerun viewer at {a}"),
+        }
+    }
+}
+
+/// What a job records.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RerunSpec {
+    pub sink: RerunSink,
+    /// The steps of every how many episodes go in (1: all of them). A training run's curves
+    /// go in at every episode whatever this is.
+    pub every: usize,
+}
+
+impl RerunSpec {
+    pub fn new(sink: RerunSink) -> RerunSpec {
+        RerunSpec { sink, every: 1 }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        crate::jobs::check_positive("rerun every", self.every)
+    }
+}
+
+/// What a recording holds, which decides the layout the viewer opens it with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RecordingKind {
+    /// Episodes only: an evaluation's trials, a dataset's demos.
+    Episodes,
+    /// A training run or refinement: its kept episodes and its curves.
+    Training,
+    /// An experiment: every stage's curves, the cells, the log and the table.
+    Experiment,
+}
+
+impl RecordingKind {
+    /// The viewer's layout: the 3-D scene beside the wrist camera and the episode's scalars
+    /// (and the curves of a training run), scrubbed on the `frame` timeline; an
+    /// experiment's curves, cells, log and table on its `stage` timeline.
+    fn blueprint(self) -> rerun::blueprint::Blueprint {
+        use rerun::blueprint::{
+            Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, Tabs, TextDocumentView, TextLogView,
+            TimePanel, TimeSeriesView, Vertical,
+        };
+        let scene = || -> ContainerLike {
+            Spatial3DView::new("scene")
+                .with_origin(format!("/{}", paths::WORLD))
+                .into()
+        };
+        // The RGB image with KEY's heatmap over it; the depth shows in the 3-D view as points.
+        let wrist = || -> ContainerLike {
+            Spatial2DView::new("wrist camera")
+                .with_origin(format!("/{}", paths::WRIST))
+                .with_contents(["+ $origin/**".to_string(), format!("- /{}", paths::WRIST_DEPTH)])
+                .into()
+        };
+        let episode = || -> ContainerLike {
+            TimeSeriesView::new("episode")
+                .with_contents(["/episode/**", "/sac/**", "/key/**"])
+                .into()
+        };
+        let log = || -> ContainerLike { TextLogView::new("log").with_contents(["/log", "/sac/decisions"]).into() };
+        let curves = || -> ContainerLike {
+            TimeSeriesView::new("curves")
+                .with_origin(format!("/{}", paths::CURVES))
+                .into()
+        };
+        let (root, timeline): (ContainerLike, &str) = match self {
+            RecordingKind::Episodes => (
+                Horizontal::new([scene(), Vertical::new([wrist(), episode(), log()]).into()])
+                    .with_column_shares([3.0, 2.0])
+                    .into(),
+                paths::FRAME,
+            ),
+            RecordingKind::Training => (
+                Horizontal::new([
+                    scene(),
+                    Vertical::new([wrist(), Tabs::new([curves(), episode()]).into(), log()]).into(),
+                ])
+                .with_column_shares([3.0, 2.0])
+                .into(),
+                paths::FRAME,
+            ),
+            RecordingKind::Experiment => (
+                Horizontal::new([
+                    Vertical::new([curves(), TimeSeriesView::new("cells").with_origin("/cells").into()]).into(),
+                    Vertical::new([log(), TextDocumentView::new("table").with_origin("/table").into()]).into(),
+                ])
+                .into(),
+                curves::STAGE,
+            ),
+        };
+        Blueprint::new(root).with_time_panel(TimePanel::new().with_timeline(timeline))
+    }
+}
+
+/// Which reference point an entity shows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RefPointKind {
+    /// The scene's (the harness's; a target scene hides it from the agent).
+    GroundTruth,
+    /// The demos' (a skill's x*).
+    Demos,
+    /// Marked by a person on a dataset's frame.
+    Marked,
+    /// KEY's running average, where a KEY-grounded skill is anchored.
+    Key,
+}
+
+impl RefPointKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            RefPointKind::GroundTruth => "ground_truth",
+            RefPointKind::Demos => "demos",
+            RefPointKind::Marked => "marked",
+            RefPointKind::Key => "key",
+        }
+    }
+
+    fn color(self) -> rerun::Color {
+        match self {
+            RefPointKind::GroundTruth => rerun::Color::from_rgb(60, 220, 90),
+            RefPointKind::Demos => rerun::Color::from_rgb(80, 160, 255),
+            RefPointKind::Marked => rerun::Color::from_rgb(255, 80, 200),
+            RefPointKind::Key => rerun::Color::from_rgb(255, 170, 0),
+        }
+    }
+}
+
+/// Entity paths and timelines, one place (a test reads them back by these names).
+pub mod paths {
+    pub const WORLD: &str = "world";
+    pub const SCENE: &str = "world/scene";
+    pub const HAND: &str = "world/hand";
+    pub const TRAJECTORY: &str = "world/trajectory";
+    pub const WRIST: &str = "world/wrist";
+    pub const WRIST_RGB: &str = "world/wrist/rgb";
+    pub const WRIST_DEPTH: &str = "world/wrist/depth";
+    pub const REF_POINT: &str = "world/reference_point";
+    pub const SKILL_COMPONENTS: &str = "world/skill/components";
+    pub const SKILL_FIELD: &str = "world/skill/field";
+    pub const SAC_MEAN_DELTAS: &str = "world/skill/mean_deltas";
+    pub const KEY_HEATMAP: &str = "key/heatmap";
+    pub const KEY_PRESENCE: &str = "key/presence";
+    pub const KEY_ERROR: &str = "key/error_m";
+    pub const SAC_REWARD: &str = "sac/reward";
+    pub const SAC_DECISIONS: &str = "sac/decisions";
+    pub const SAC_DELTA_NORM: &str = "sac/mean_delta_m";
+    pub const EPISODE_SUCCESS: &str = "episode/success";
+    pub const JOINTS: &str = "joints";
+    pub const CURVES: &str = "curves";
+    pub const LOG: &str = "log";
+
+    pub const FRAME: &str = "frame";
+    pub const EPISODE: &str = "episode";
+    pub const STEP: &str = "step";
+    pub const SIM_TIME: &str = "sim_time";
+}
+
+/// Whether a viewer listens at `addr` (`rerun+http://HOST:PORT/proxy`): rerun's gRPC sink
+/// would otherwise buffer a whole job's recording for a viewer that never comes.
+fn check_viewer(addr: &str) -> Result<()> {
+    use std::net::ToSocketAddrs;
+    let bad = |why: &str| Error::invalid("--rerun connect", format!("`{addr}`: {why}"));
+    let rest = addr.split_once("://").map_or(addr, |(_, r)| r);
+    let host_port = rest.split('/').next().unwrap_or(rest);
+    let sockets: Vec<_> = host_port
+        .to_socket_addrs()
+        .map_err(|e| bad(&format!("not a HOST:PORT ({e})")))?
+        .collect();
+    let timeout = std::time::Duration::from_secs(2);
+    if sockets
+        .iter()
+        .any(|s| std::net::TcpStream::connect_timeout(s, timeout).is_ok())
+    {
+        Ok(())
+    } else {
+        Err(Error::Recording(format!(
+            "no rerun viewer listens at {addr} (start one with `rerun`, or record to a file with --rerun FILE.rrd)"
+        )))
+    }
+}
+
+/// An open recording: cheap to clone, every clone logs into the same stream. Logging never
+/// fails the caller: the first error is kept (with a count of the later ones) and
+/// [`Recording::finish`] returns it.
+#[derive(Clone)]
+pub struct Recording {
+    rec: rerun::RecordingStream,
+    failed: Arc<Mutex<(Option<String>, usize)>>,
+    /// The steps logged so far, by every env recording into it (the `frame` timeline).
+    frames: Arc<std::sync::atomic::AtomicUsize>,
+    /// The `.rrd` being written, and its final name.
+    file: Option<(PathBuf, PathBuf)>,
+}
+
+pub(crate) fn f3(p: [f64; 3]) -> [f32; 3] {
+    [p[0] as f32, p[1] as f32, p[2] as f32]
+}
+
+impl Recording {
+    /// Opens a recording named `name` into `sink`, laid out in the viewer for `kind` (the
+    /// default layout: a person's own layout in the viewer stays).
+    pub fn open(sink: &RerunSink, name: &str, kind: RecordingKind) -> Result<Recording> {
+        let builder = rerun::RecordingStreamBuilder::new("kisgmm")
+            .recording_name(name)
+            .with_default_blueprint(kind.blueprint());
+        let fail = |e: rerun::RecordingStreamError| Error::Recording(format!("{sink}: {e}"));
+        let mut file = None;
+        let rec = match sink {
+            RerunSink::Save(path) => {
+                if let Some(p) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(p).map_err(|e| Error::io(p, e))?;
+                }
+                let mut tmp = path.clone().into_os_string();
+                tmp.push(".part");
+                let tmp = PathBuf::from(tmp);
+                let rec = builder.save(&tmp).map_err(fail)?;
+                file = Some((tmp, path.clone()));
+                rec
+            }
+            RerunSink::Spawn => builder.spawn().map_err(fail)?,
+            RerunSink::Connect(addr) => {
+                check_viewer(addr)?;
+                builder.connect_grpc_opts(addr.clone()).map_err(fail)?
+            }
+        };
+        let r = Recording {
+            rec,
+            failed: Arc::new(Mutex::new((None, 0))),
+            frames: Arc::default(),
+            file,
+        };
+        r.log_static(paths::WORLD, &rerun::ViewCoordinates::RIGHT_HAND_Z_UP());
+        // Outcomes are events, not a signal: points, not a line between episodes.
+        for path in [paths::EPISODE_SUCCESS, paths::SAC_REWARD] {
+            r.log_static(path, &rerun::SeriesPoints::new().with_marker_sizes([4.0]));
+        }
+        Ok(r)
+    }
+
+    fn keep(&self, r: std::result::Result<(), rerun::RecordingStreamError>) {
+        if let Err(e) = r {
+            let mut f = self.failed.lock().unwrap_or_else(|e| e.into_inner());
+            match f.0 {
+                None => f.0 = Some(e.to_string()),
+                Some(_) => f.1 += 1,
+            }
+        }
+    }
+
+    pub(crate) fn log(&self, path: impl Into<rerun::EntityPath>, what: &impl rerun::AsComponents) {
+        self.keep(self.rec.log(path, what));
+    }
+
+    pub(crate) fn log_static(&self, path: impl Into<rerun::EntityPath>, what: &impl rerun::AsComponents) {
+        self.keep(self.rec.log_static(path, what));
+    }
+
+    /// Where what is logged next sits: the recording's next `frame`, the episode, its step
+    /// and simulated time.
+    pub(crate) fn at_step(&self, episode: usize, step: usize, sim_time_secs: f64) {
+        let frame = self.frames.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.rec.set_time_sequence(paths::FRAME, frame as i64);
+        self.rec.set_time_sequence(paths::EPISODE, episode as i64);
+        self.rec.set_time_sequence(paths::STEP, step as i64);
+        self.rec.set_duration_secs(paths::SIM_TIME, sim_time_secs);
+    }
+
+    /// A curve's point: on the `episode` timeline, and on `frame` at the last step logged
+    /// (so the curves scrub with the scene).
+    pub(crate) fn at_episode(&self, episode: usize) {
+        self.rec.reset_time();
+        self.rec.set_time_sequence(paths::EPISODE, episode as i64);
+        let frames = self.frames.load(std::sync::atomic::Ordering::Relaxed);
+        self.rec
+            .set_time_sequence(paths::FRAME, frames.saturating_sub(1) as i64);
+    }
+
+    /// Only on timeline `name` (an experiment's stages).
+    pub(crate) fn at_sequence(&self, name: &'static str, value: usize) {
+        self.rec.reset_time();
+        self.rec.set_time_sequence(name, value as i64);
+    }
+
+    /// Also on timeline `name`, keeping the others.
+    pub(crate) fn also_at(&self, name: &'static str, value: usize) {
+        self.rec.set_time_sequence(name, value as i64);
+    }
+
+    pub(crate) fn scalar(&self, path: impl Into<rerun::EntityPath>, value: f64) {
+        if value.is_finite() {
+            self.log(path, &rerun::Scalars::single(value));
+        }
+    }
+
+    pub(crate) fn text(&self, line: &str) {
+        self.log(paths::LOG, &rerun::TextLog::new(line));
+    }
+
+    pub(crate) fn ref_point(&self, kind: RefPointKind, p: [f64; 3]) {
+        self.log(
+            format!("{}/{}", paths::REF_POINT, kind.name()),
+            &rerun::Points3D::new([f3(p)])
+                .with_radii([0.012])
+                .with_colors([kind.color()])
+                .with_labels([kind.name()]),
+        );
+    }
+
+    /// Writes out everything logged (the file gets its name) and returns the first error
+    /// logging met.
+    pub fn finish(&self) -> Result<()> {
+        match &self.file {
+            Some(_) => self.rec.flush_blocking(),
+            // A viewer that went away must not hold the job forever.
+            None => self.rec.flush_with_timeout(std::time::Duration::from_secs(20)),
+        }
+        .map_err(|e| Error::Recording(format!("flushing: {e}")))?;
+        if let Some((tmp, path)) = &self.file {
+            // The file sink writes on its own thread: its end arrives with the disconnect.
+            self.rec.disconnect();
+            std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;
+        }
+        let f = self.failed.lock().unwrap_or_else(|e| e.into_inner());
+        match &f.0 {
+            None => Ok(()),
+            Some(first) if f.1 == 0 => Err(Error::Recording(first.clone())),
+            Some(first) => Err(Error::Recording(format!("{first} (and {} more errors)", f.1))),
+        }
+    }
+}

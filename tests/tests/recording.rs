@@ -1,0 +1,238 @@
+//! Recordings for the rerun viewer: a short simulated episode is written to an `.rrd` and
+//! read back with rerun's own decoder, and what comes back is checked against the simulation.
+use std::collections::{BTreeMap, BTreeSet};
+
+use kisgmm_core::nalgebra::Vector3;
+use kisgmm_core::{Env, ResetOptions, SkillKind};
+use kisgmm_session::{RecordedEnv, Recording, RecordingKind, RerunSink, rerun_paths as paths};
+use kisgmm_sims::{ScenePart, ScriptedExpert};
+use rerun::external::re_log_encoding::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+
+fn translation_id() -> rerun::ComponentIdentifier {
+    rerun::Transform3D::descriptor_translation().component
+}
+
+/// Every chunk of an `.rrd` file, decoded by rerun.
+fn read_chunks(path: &std::path::Path) -> Vec<Chunk> {
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let mut chunks = Vec::new();
+    for msg in DecoderApp::decode_eager(file).unwrap() {
+        if let LogMsg::ArrowMsg(_, arrow) = msg.unwrap() {
+            chunks.push(Chunk::from_arrow_msg(&arrow).unwrap());
+        }
+    }
+    chunks
+}
+
+/// The values of one entity's component, in the order of `timeline` (with their times).
+fn column<const N: usize>(
+    chunks: &[Chunk],
+    entity: &str,
+    timeline: &'static str,
+    component: rerun::ComponentIdentifier,
+) -> Vec<(i64, Vec<[f32; N]>)> {
+    let mut out = Vec::new();
+    for c in chunks
+        .iter()
+        .filter(|c| c.entity_path().to_string() == format!("/{entity}"))
+    {
+        let times = c
+            .iter_component_indices(timeline.into(), component)
+            .map(|(t, _)| t.as_i64());
+        let values = c.iter_slices::<[f32; N]>(component).map(|s| s.to_vec());
+        out.extend(times.zip(values));
+    }
+    out.sort_by_key(|(t, _)| *t);
+    out
+}
+
+/// A drawer episode in scene A with the wrist camera on, recorded into `path`: the number of
+/// steps taken, the moving parts at the end and the hand's positions (reset included).
+fn record_episode(path: &std::path::Path, max_steps: usize) -> (usize, Vec<ScenePart>, Vec<[f64; 3]>, f64) {
+    let rec = Recording::open(
+        &RerunSink::Save(path.to_path_buf()),
+        "test episode",
+        RecordingKind::Episodes,
+    )
+    .unwrap();
+    let env = kisgmm_sims::SimWorkbench.sim_env("A", SkillKind::Drawer).unwrap();
+    let mut env = RecordedEnv::new(env, rec.clone(), 1);
+    let opts = ResetOptions {
+        render: true,
+        ..ResetOptions::default()
+    };
+    let obs = env.reset(7, &opts).unwrap();
+    let sim = env.inner();
+    let mut expert = ScriptedExpert::new(SkillKind::Drawer, &sim.config().layout, sim.ground_truth_ref_point());
+    let mut hand = vec![obs.ee_pos_in_world];
+    let mut steps = 0;
+    while steps < max_steps {
+        let r = env.step(&expert.act(&Vector3::from(hand[steps]))).unwrap();
+        steps += 1;
+        hand.push(r.observation.ee_pos_in_world);
+        if r.done {
+            break;
+        }
+    }
+    let parts = env.inner().scene_parts();
+    let sim_time = env.inner().time_secs();
+    drop(env);
+    rec.finish().unwrap();
+    (steps, parts, hand, sim_time)
+}
+
+#[test]
+fn a_recorded_episode_reads_back_with_its_entities_frames_and_transforms() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("runs/episode.rrd");
+    let (steps, parts, hand, sim_time) = record_episode(&path, 40);
+    assert_eq!(steps, 40, "the expert should not finish the drawer in 40 steps");
+    assert!(path.exists(), "finish gives the file its name");
+    assert!(!dir.path().join("runs/episode.rrd.part").exists());
+
+    let chunks = read_chunks(&path);
+    let entities: BTreeSet<String> = chunks.iter().map(|c| c.entity_path().to_string()).collect();
+    for e in [
+        paths::WORLD,
+        paths::HAND,
+        paths::TRAJECTORY,
+        paths::WRIST,
+        paths::WRIST_RGB,
+        paths::WRIST_DEPTH,
+    ] {
+        assert!(entities.contains(&format!("/{e}")), "{e} missing from {entities:?}");
+    }
+    assert!(entities.contains(&format!("/{}/ground_truth", paths::REF_POINT)));
+    for group in ["desk", "drawer", "robot"] {
+        assert!(
+            entities
+                .iter()
+                .any(|e| e.starts_with(&format!("/{}/{group}", paths::SCENE))),
+            "no {group} part in {entities:?}"
+        );
+    }
+
+    // One frame per step, the reset included, on each of the step, frame and sim_time
+    // timelines; everything in episode 0.
+    let pos = rerun::Points3D::descriptor_positions().component;
+    let by_step = column::<3>(&chunks, paths::HAND, paths::STEP, pos);
+    assert_eq!(by_step.len(), steps + 1);
+    assert_eq!(
+        by_step.iter().map(|(t, _)| *t).collect::<Vec<_>>(),
+        (0..=steps as i64).collect::<Vec<_>>()
+    );
+    let by_frame = column::<3>(&chunks, paths::HAND, paths::FRAME, pos);
+    assert_eq!(by_frame.len(), steps + 1);
+    let by_episode = column::<3>(&chunks, paths::HAND, paths::EPISODE, pos);
+    assert!(by_episode.iter().all(|(t, _)| *t == 0));
+    let by_time = column::<3>(&chunks, paths::HAND, paths::SIM_TIME, pos);
+    let last_ns = by_time.last().unwrap().0;
+    assert!(
+        (last_ns as f64 * 1e-9 - sim_time).abs() < 1e-6,
+        "{last_ns} ns vs {sim_time} s"
+    );
+    for (i, (_, p)) in by_step.iter().enumerate() {
+        for k in 0..3 {
+            assert!((p[0][k] as f64 - hand[i][k]).abs() < 1e-5, "hand at step {i}");
+        }
+    }
+    let rgb = rerun::Image::descriptor_buffer().component;
+    let images = chunks
+        .iter()
+        .filter(|c| c.entity_path().to_string() == format!("/{}", paths::WRIST_RGB))
+        .map(|c| c.num_events_for_component(rgb).unwrap_or(0))
+        .sum::<u64>();
+    assert_eq!(images as usize, steps + 1, "one wrist image per step");
+
+    // The wrist camera rides on the hand: its pose at every step a few centimetres from it.
+    let cams = column::<3>(&chunks, paths::WRIST, paths::STEP, translation_id());
+    assert_eq!(cams.len(), steps + 1);
+    for (i, (_, c)) in cams.iter().enumerate() {
+        let d = (0..3)
+            .map(|k| (c[0][k] as f64 - hand[i][k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(d < 0.15, "step {i}: the camera {d:.3} m from the hand");
+    }
+
+    // Every moving part's latest logged transform is the simulation's at the last step (a
+    // part at rest is not logged again); the arm's links move at every step.
+    let translation = translation_id();
+    let mut every_step = 0;
+    for part in parts.iter().filter(|p| p.moving) {
+        let logged = column::<3>(
+            &chunks,
+            &format!("{}/{}", paths::SCENE, part.name),
+            paths::FRAME,
+            translation,
+        );
+        assert!(
+            !logged.is_empty() && logged[0].0 == 0,
+            "{}: logged from the reset",
+            part.name
+        );
+        let (_, last) = logged.last().unwrap();
+        for k in 0..3 {
+            assert!(
+                (last[0][k] as f64 - part.pos_in_world[k]).abs() < 1e-5,
+                "{}: logged {:?}, simulated {:?}",
+                part.name,
+                last[0],
+                part.pos_in_world
+            );
+        }
+        if part.name.starts_with("robot/") && logged.len() == steps + 1 {
+            every_step += 1;
+        }
+    }
+    assert!(parts.iter().any(|p| p.moving && p.name.starts_with("drawer/")));
+    assert!(every_step >= 5, "{every_step} arm links logged at every step");
+
+    // Static parts go in once, without a timeline.
+    let statics: BTreeMap<String, usize> = chunks
+        .iter()
+        .filter(|c| c.is_static() && c.entity_path().to_string().starts_with("/world/scene/desk"))
+        .fold(BTreeMap::new(), |mut m, c| {
+            *m.entry(c.entity_path().to_string()).or_default() += 1;
+            m
+        });
+    assert!(!statics.is_empty());
+}
+
+#[test]
+fn a_recording_that_cannot_be_written_says_where() {
+    let dir = tempfile::tempdir().unwrap();
+    // A file where the folder should be.
+    std::fs::write(dir.path().join("taken"), b"x").unwrap();
+    let Err(e) = Recording::open(
+        &RerunSink::Save(dir.path().join("taken/episode.rrd")),
+        "x",
+        RecordingKind::Episodes,
+    ) else {
+        panic!("opening under a file should fail");
+    };
+    assert!(e.to_string().contains("taken"), "{e}");
+}
+
+#[test]
+fn connecting_where_no_viewer_listens_fails_at_once_and_names_the_address() {
+    // A port that was free a moment ago.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let addr = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let t = std::time::Instant::now();
+    let Err(e) = Recording::open(&RerunSink::Connect(addr.clone()), "x", RecordingKind::Episodes) else {
+        panic!("nothing listens at {addr}");
+    };
+    assert!(t.elapsed() < std::time::Duration::from_secs(5));
+    assert!(e.to_string().contains(&addr), "{e}");
+    let words = ["connect".to_string(), "nonsense".to_string()];
+    let Err(e) = Recording::open(&RerunSink::parse(&words).unwrap(), "x", RecordingKind::Episodes) else {
+        panic!("not an address");
+    };
+    assert!(e.to_string().contains("nonsense"), "{e}");
+}
