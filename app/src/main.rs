@@ -8,6 +8,7 @@ mod follow;
 mod gui;
 mod quickstart;
 mod rerun_args;
+mod robot;
 mod run;
 mod sim;
 mod skill;
@@ -49,6 +50,10 @@ enum Command {
     Train(train::TrainArgs),
     /// Run an experiment of the paper's protocol (experiments/*.toml): train, refine, evaluate, tabulate.
     Run(run::RunArgs),
+    /// The real Franka robot over the FCI: check the link and limits, record demos by
+    /// hand-guiding, evaluate a skill.
+    #[command(subcommand)]
+    Robot(robot::Command),
     /// Render a camera of a simulated scene to PNG.
     Render(sim::RenderArgs),
     /// What this build links and where networks run.
@@ -69,6 +74,7 @@ fn main() -> std::process::ExitCode {
         Command::Skill(c) => skill::run(c),
         Command::Demos(c) => demos::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Robot(c) => robot::run(c),
         Command::Render(a) => sim::render(a),
         Command::Eval(a) => sim::eval(a),
         Command::Refine(a) => train::refine(a),

@@ -29,6 +29,10 @@ pub enum Error {
     /// libtorch reported an error.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// An environment's own failure (the real robot's link, a refused command), kept as
+    /// its crate's typed error.
+    #[error(transparent)]
+    Env(Box<dyn std::error::Error + Send + Sync + 'static>),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -16,6 +16,32 @@ pub enum Error {
     /// A command that is not finite.
     #[error("invalid command `{field}`: {problem}")]
     Command { field: &'static str, problem: String },
+    /// A robot's configuration file is malformed (names the file and the field).
+    #[error("{}: `{field}`: {problem}", path.display())]
+    Config {
+        path: PathBuf,
+        field: String,
+        problem: String,
+    },
+    /// The safety layer refused a command before it reached the robot.
+    #[error("refused {what}: {why}")]
+    Refused { what: &'static str, why: String },
+    /// The link to the robot failed (lost, a reflex, a refused motion); the episode stops and
+    /// recovery waits for the operator.
+    #[error("robot link: {0}")]
+    Link(String),
+    /// The engine refused (a file it could not read, say).
+    #[error(transparent)]
+    Engine(kisgmm_core::Error),
+    /// The robot cannot do what was asked of it (a desk to displace, a camera it lacks).
+    #[error("the robot cannot {0}")]
+    Unsupported(String),
+}
+
+impl From<Error> for kisgmm_core::Error {
+    fn from(e: Error) -> kisgmm_core::Error {
+        kisgmm_core::Error::Env(Box::new(e))
+    }
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,9 +1,11 @@
 //! Robot models for kisgmm: the URDF Panda, its kinematics and Cartesian controller, and the real robot behind the same contract.
 //!
-//! The simulation drives its Panda through this model and controller; the real robot (over
-//! the FCI) will too.
+//! The simulation drives its Panda through this model and controller; the real robot is
+//! behind the same env contract in [`franka`] (the FCI over franka-rs, with its safety
+//! layer).
 mod controller;
 mod error;
+pub mod franka;
 mod panda;
 
 pub use controller::{CartesianVelocityController, ControllerConfig};

@@ -143,3 +143,91 @@ checkpoint_every = 1
     .unwrap();
     p
 }
+
+/// A simulated Franka (franka-sim's FCI server over MuJoCo) on a free loopback port, started
+/// for a test and killed when dropped. `./dev test` installs franka-sim into the kisgmm
+/// cache and points KISGMM_FRANKA_SIM at it.
+pub struct FrankaSim {
+    child: Option<std::process::Child>,
+    pub port: u16,
+    pub log: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl FrankaSim {
+    pub fn start() -> FrankaSim {
+        let cache = std::env::var("KISGMM_CACHE")
+            .map(PathBuf::from)
+            .unwrap_or_else(|_| PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/kisgmm"));
+        let root = std::env::var("KISGMM_FRANKA_SIM")
+            .map(PathBuf::from)
+            .unwrap_or_else(|_| cache.join("franka-sim-1.1.7"));
+        let server = root.join("bin/run-franka-sim-server");
+        let mjcf = root.join("mjcf/fr3.xml");
+        assert!(
+            server.exists() && mjcf.exists(),
+            "franka-sim is not installed at {}: run the tests with ./dev test, which installs it",
+            root.display()
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("franka-sim.log");
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let out = std::fs::File::create(&log).unwrap();
+        let child = Command::new(&server)
+            .args(["--no-gripper", "--physics", "mujoco", "--port", &port.to_string()])
+            .env("FR3_MJCF", &mjcf)
+            .stdout(out.try_clone().unwrap())
+            .stderr(out)
+            .spawn()
+            .unwrap();
+        let sim = FrankaSim {
+            child: Some(child),
+            port,
+            log,
+            _dir: dir,
+        };
+        // Ready once it listens (its log says so after the bind).
+        let t = std::time::Instant::now();
+        while t.elapsed() < std::time::Duration::from_secs(60) {
+            if std::fs::read_to_string(&sim.log).is_ok_and(|l| l.contains("listening")) {
+                return sim;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        panic!(
+            "franka-sim never listened: {}",
+            std::fs::read_to_string(&sim.log).unwrap_or_default()
+        );
+    }
+
+    pub fn address(&self) -> String {
+        format!("127.0.0.1:{}", self.port)
+    }
+
+    /// The server's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, std::process::Child::id)
+    }
+
+    /// Kills the server at once (a lost link).
+    pub fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            c.kill().unwrap();
+            c.wait().unwrap();
+        }
+    }
+}
+
+impl Drop for FrankaSim {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // Best effort at the end of a test: the process may have ended on its own.
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}

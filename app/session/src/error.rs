@@ -7,6 +7,8 @@ pub enum Error {
     Engine(#[from] kisgmm_core::Error),
     #[error(transparent)]
     Sim(#[from] kisgmm_sims::Error),
+    #[error(transparent)]
+    Robot(#[from] kisgmm_robots::Error),
     /// A file or folder cannot be read or written.
     #[error("cannot access {}", path.display())]
     Io {

@@ -12,7 +12,10 @@ use kisgmm_core::{
 };
 
 use crate::error::{Error, Result};
-use crate::jobs::{EvaluateSpec, ExperimentSpec, FitSpec, PrepareSpec, RecordSpec, RefineSpec, TrainSpec};
+use crate::jobs::{
+    EvaluateSpec, ExperimentSpec, FitSpec, PrepareSpec, RecordSpec, RefineSpec, RobotEvaluateSpec, RobotEvent,
+    RobotRecordSpec, TrainSpec,
+};
 use crate::view::JobView;
 
 /// A job's number in its session, from 1.
@@ -36,6 +39,10 @@ pub enum JobSpec {
     Evaluate(EvaluateSpec),
     /// Run an experiment of the paper's protocol.
     Experiment(ExperimentSpec),
+    /// Record demos on the robot by hand-guiding.
+    RobotRecord(RobotRecordSpec),
+    /// Evaluate a GMM skill on the robot.
+    RobotEvaluate(RobotEvaluateSpec),
 }
 
 /// The kinds of job, for lists and filters.
@@ -65,11 +72,11 @@ impl JobKind {
 impl JobSpec {
     pub fn kind(&self) -> JobKind {
         match self {
-            JobSpec::Record(_) => JobKind::Record,
+            JobSpec::Record(_) | JobSpec::RobotRecord(_) => JobKind::Record,
             JobSpec::Fit(_) | JobSpec::Prepare(_) => JobKind::Fit,
             JobSpec::Train(_) => JobKind::Train,
             JobSpec::Refine(_) => JobKind::Refine,
-            JobSpec::Evaluate(_) => JobKind::Evaluate,
+            JobSpec::Evaluate(_) | JobSpec::RobotEvaluate(_) => JobKind::Evaluate,
             JobSpec::Experiment(_) => JobKind::Experiment,
         }
     }
@@ -126,6 +133,8 @@ impl JobSpec {
                 s.file.display(),
                 if s.quick { " --quick" } else { "" }
             ),
+            JobSpec::RobotRecord(s) => s.title(),
+            JobSpec::RobotEvaluate(s) => s.title(),
         }
     }
 }
@@ -181,6 +190,8 @@ pub enum JobEvent {
     },
     /// Inside an experiment.
     Protocol(ProtocolEvent),
+    /// On the robot.
+    Robot(RobotEvent),
     /// A control step of a watched evaluation, rendered.
     Frame(crate::watch::FrameRef),
     /// A line for the log.
@@ -228,6 +239,13 @@ pub enum JobOutcome {
         skill: SkillKind,
         grounding: Grounding,
         report: EvalReport,
+    },
+    /// A skill's episodes on the robot (redone ones not counted).
+    RobotEvaluated {
+        episodes_dir: PathBuf,
+        successes: usize,
+        failures: usize,
+        redone: usize,
     },
     Experiment {
         out: PathBuf,

@@ -1,4 +1,4 @@
-//! The kisgmm session layer every front-end drives: a workspace of datasets, skills, runs and results, and background jobs (record, fit, train, refine, evaluate, experiment) with progress, typed events, a view built from them, and cancel.
+//! The kisgmm session layer every front-end drives: a workspace of datasets, skills, runs and results, and background jobs (record, fit, train, refine, evaluate, experiment, in simulation and on the robot) with progress, typed events, a view built from them, and cancel.
 //!
 //! A front-end (the command line, the desktop app, the terminal UI) builds a [`JobSpec`],
 //! starts it with [`Session::start`] (or [`JobHandle::start`]), and shows its
@@ -20,7 +20,8 @@ mod workspace;
 pub use error::{Error, Result};
 pub use job::{JobEvent, JobHandle, JobId, JobKind, JobOutcome, JobSpec, Unit};
 pub use jobs::{
-    DemoSource, EvaluateSpec, ExperimentSpec, FitSpec, PolicySpec, PrepareSpec, RecordSpec, RefineSpec, TrainSpec,
+    DemoSource, EvaluateSpec, ExperimentSpec, FitSpec, Operator, OperatorKey, PolicySpec, PrepareSpec, RecordSpec,
+    RefineSpec, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess, TrainSpec, check_robot,
 };
 pub use live::{
     Anchor, LiveScene, LiveState, ObjectState, OrbitCamera, RenderedView, TeleopCommand, TeleopFrame, View,
@@ -48,4 +49,6 @@ pub mod types {
         PlannedStage, ProtocolEvent, RefPointSource, ResetOptions, SacLosses, Skill, SkillKind, StageId, TrainEvent,
         TrashedDemo, TrialResult, wilson_interval,
     };
+    /// The robot's side: its config, state and episode logs.
+    pub use kisgmm_robots::franka::{ArmState, EpisodeLog, EpisodeOutcome, RobotConfig, RobotReport};
 }

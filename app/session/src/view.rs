@@ -8,6 +8,8 @@ use std::time::Instant;
 use kisgmm_core::{CellResult, CurvePoint, PrepareEvent, ProtocolEvent, SacLosses, StageId, TrainEvent};
 
 use crate::job::{JobEvent, JobId, JobKind, JobOutcome, Unit};
+use crate::jobs::RobotEvent;
+use kisgmm_robots::franka::EpisodeOutcome;
 
 /// Where a job stands.
 #[derive(Clone, Debug, PartialEq)]
@@ -194,6 +196,7 @@ impl JobView {
                 self.phase = format!("evaluating: trial {trial} of {trials}");
             }
             JobEvent::Protocol(p) => self.apply_protocol(p),
+            JobEvent::Robot(r) => self.apply_robot(r),
             JobEvent::Frame(f) => self.frame = Some(f.0.clone()),
             JobEvent::Log(line) => self.log(line.clone()),
             JobEvent::Finished(outcome) => {
@@ -217,6 +220,44 @@ impl JobView {
                 self.status = JobStatus::Cancelled;
                 self.phase = "cancelled (resumable)".into();
                 self.log("cancelled: what was finished is on disk; run it again to resume".into());
+            }
+        }
+    }
+
+    fn apply_robot(&mut self, r: &RobotEvent) {
+        let p3 = |p: &[f64; 3]| format!("({:.4}, {:.4}, {:.4}) m", p[0], p[1], p[2]);
+        match r {
+            RobotEvent::Connected { address, pos_m } => {
+                self.log(format!("connected to {address}; the hand at {}", p3(pos_m)))
+            }
+            RobotEvent::Prompt(p) => {
+                self.phase = p.clone();
+                self.log(format!("> {p}"));
+            }
+            RobotEvent::Touched { pos_m } => self.log(format!("reference point touched at {}", p3(pos_m))),
+            RobotEvent::DemoSaved { path, steps } => self.log(format!("saved {} ({steps} steps)", path.display())),
+            RobotEvent::Episode {
+                episode,
+                outcome,
+                steps,
+                path,
+            } => {
+                let total = match self.progress {
+                    Some((_, total, _)) => total,
+                    None => 0,
+                };
+                match outcome {
+                    EpisodeOutcome::Success | EpisodeOutcome::Failure => {
+                        self.trials.done += 1;
+                        self.trials.total = total;
+                        self.trials.successes += (*outcome == EpisodeOutcome::Success) as usize;
+                    }
+                    EpisodeOutcome::Redo | EpisodeOutcome::Aborted(_) => {}
+                }
+                self.log(format!(
+                    "episode {episode}: {outcome:?} after {steps} steps ({})",
+                    path.display()
+                ));
             }
         }
     }

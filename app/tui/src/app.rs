@@ -7,9 +7,10 @@ use kisgmm_session::types::{
     CheckpointRef, DisplacementLevel, GripperCommand, Method, RefPointSource, ResetOptions, SkillKind, TrashedDemo,
 };
 use kisgmm_session::{
-    DatasetEntry, EvaluateSpec, JobId, JobSpec, LiveScene, PolicySpec, RenderedView, RerunSink, RerunSpec, RunEntry,
-    Session, TeleopCommand, TeleopFrame, TrainSpec, View, Workspace, files_with_extension, load_dataset,
-    load_job_config, preset_desk_offset, restore_demo, trash_demo,
+    DatasetEntry, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PolicySpec, RenderedView, RerunSink,
+    RerunSpec, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, RunEntry, Session, TeleopCommand, TeleopFrame,
+    TrainSpec, View, Workspace, files_with_extension, load_dataset, load_job_config, preset_desk_offset, restore_demo,
+    trash_demo,
 };
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
@@ -22,16 +23,18 @@ pub enum Screen {
     Train,
     Transfer,
     Datasets,
+    Robot,
 }
 
 impl Screen {
-    pub const ALL: [Screen; 6] = [
+    pub const ALL: [Screen; 7] = [
         Screen::Dashboard,
         Screen::Teleop,
         Screen::Keypoint,
         Screen::Train,
         Screen::Transfer,
         Screen::Datasets,
+        Screen::Robot,
     ];
 
     pub fn title(self) -> &'static str {
@@ -42,6 +45,7 @@ impl Screen {
             Screen::Train => "Train",
             Screen::Transfer => "Transfer",
             Screen::Datasets => "Datasets",
+            Screen::Robot => "Robot",
         }
     }
 
@@ -54,6 +58,7 @@ impl Screen {
             Screen::Train => "up/down config  t tiny  s start  p pause  u resume  x stop",
             Screen::Transfer => "[] scene 0-3 level arrows desk p policy up/dn run +- trials enter",
             Screen::Datasets => "up/down dataset  v validate  d trash demo  u undo",
+            Screen::Robot => "up/dn robot g guide-record t touch b begin e end  f fit v eval y/n/r judge c cancel",
         }
     }
 }
@@ -160,6 +165,12 @@ pub struct App {
     pub check: Option<Result<String, String>>,
     pub trashed: Vec<(PathBuf, TrashedDemo)>,
     pub rerun: RerunChoice,
+    // Robot.
+    pub robot_configs: Vec<PathBuf>,
+    pub robot_index: usize,
+    pub robot_job: Option<JobId>,
+    /// The operator's keys reach the running robot job through this.
+    pub operator: Operator,
 }
 
 /// Control steps one teleop key press moves (a held key's repeats keep it moving).
@@ -205,6 +216,10 @@ impl App {
             check: None,
             trashed: Vec::new(),
             rerun: RerunChoice::Off,
+            robot_configs: robot_configs(root, project),
+            robot_index: 0,
+            robot_job: None,
+            operator: Operator::default(),
         };
         app.open_scene();
         app.refresh_lists();
@@ -323,7 +338,7 @@ impl App {
                 self.screen = Screen::ALL[(self.index() + Screen::ALL.len() - 1) % Screen::ALL.len()];
                 return;
             }
-            KeyCode::F(n) if (1..=6).contains(&n) => {
+            KeyCode::F(n) if (1..=Screen::ALL.len() as u8).contains(&n) => {
                 self.screen = Screen::ALL[n as usize - 1];
                 return;
             }
@@ -336,6 +351,7 @@ impl App {
             Screen::Train => self.train_key(k),
             Screen::Transfer => self.transfer_key(k),
             Screen::Datasets => self.datasets_key(k),
+            Screen::Robot => self.robot_key(k),
         }
     }
 
@@ -718,4 +734,145 @@ impl App {
             _ => {}
         }
     }
+
+    /// The robot datasets and skills are named after the skill: `robot-drawer`.
+    pub fn robot_dataset_name(&self) -> String {
+        format!("robot-{}", self.skill)
+    }
+
+    /// The robot job running, if any.
+    pub fn robot_view(&self) -> Option<&kisgmm_session::JobView> {
+        self.robot_job.and_then(|id| self.session.job(id)).map(|j| j.view())
+    }
+
+    fn robot_busy(&self) -> bool {
+        self.robot_view().is_some_and(|v| !v.status.is_over())
+    }
+
+    fn robot_key(&mut self, k: KeyEvent) {
+        let key = match k.code {
+            KeyCode::Up => {
+                self.robot_index = self.robot_index.saturating_sub(1);
+                None
+            }
+            KeyCode::Down => {
+                self.robot_index = (self.robot_index + 1).min(self.robot_configs.len().saturating_sub(1));
+                None
+            }
+            KeyCode::Char('t') => Some(OperatorKey::Touch),
+            KeyCode::Char('b') => Some(OperatorKey::Begin),
+            KeyCode::Char('e') => Some(OperatorKey::End),
+            KeyCode::Char('y') => Some(OperatorKey::Success),
+            KeyCode::Char('n') => Some(OperatorKey::Failure),
+            KeyCode::Char('r') => Some(OperatorKey::Redo),
+            KeyCode::Char('c') => {
+                if let Some(j) = self.robot_job.and_then(|id| self.session.job(id)) {
+                    j.cancel();
+                }
+                None
+            }
+            KeyCode::Char('g') => {
+                self.start_robot(true);
+                None
+            }
+            KeyCode::Char('v') => {
+                self.start_robot(false);
+                None
+            }
+            KeyCode::Char('f') => {
+                let name = self.robot_dataset_name();
+                let r = self.session.start(JobSpec::Fit(kisgmm_session::FitSpec {
+                    demos: self.ws.dataset_dir(&name),
+                    components: kisgmm_session::types::Components::Bic { min: 1, max: 6 },
+                    restarts: 3,
+                    seed: 0,
+                    out: self.ws.skill_path(&name),
+                }));
+                if let Some(id) = self.report(r) {
+                    self.note(false, format!("job {id} fits {name}"));
+                }
+                None
+            }
+            _ => None,
+        };
+        if let Some(key) = key {
+            if self.robot_busy() {
+                self.operator.press(key);
+            } else {
+                self.note(true, "no robot job is running: g records, v evaluates");
+            }
+        }
+    }
+
+    /// Starts a guided recording (`record`) or an evaluation of the fitted skill at the
+    /// touched reference point on the selected robot.
+    fn start_robot(&mut self, record: bool) {
+        if self.robot_busy() {
+            self.note(true, "a robot job is running: c cancels it");
+            return;
+        }
+        let Some(config) = self.robot_configs.get(self.robot_index).cloned() else {
+            self.note(
+                true,
+                "no robot config: put one in robots/ of the workspace (see robots/configs/panda.toml)",
+            );
+            return;
+        };
+        let name = self.robot_dataset_name();
+        self.operator = Operator::default();
+        let spec = if record {
+            JobSpec::RobotRecord(RobotRecordSpec {
+                config,
+                skill: self.skill.to_string(),
+                count: 10,
+                out: self.ws.dataset_dir(&name),
+                ref_point_in_world: None,
+                operator: self.operator.clone(),
+            })
+        } else {
+            let skill_file = self.ws.skill_path(&name);
+            if !skill_file.exists() {
+                self.note(
+                    true,
+                    format!("no skill {}: record demos (g), then fit them (f)", skill_file.display()),
+                );
+                return;
+            }
+            let marked = kisgmm_session::types::DemoDataset::summary(&self.ws.dataset_dir(&name))
+                .ok()
+                .flatten()
+                .and_then(|s| s.marked_ref_point);
+            let Some(marked) = marked else {
+                self.note(
+                    true,
+                    format!("{name} has no touched reference point: record with g and touch it (t)"),
+                );
+                return;
+            };
+            JobSpec::RobotEvaluate(RobotEvaluateSpec {
+                config,
+                skill_file,
+                ref_point_in_world: marked.pos_in_world,
+                episodes: 10,
+                seed: 0,
+                start_noise_m: 0.01,
+                success: RobotSuccess::Operator,
+                out: self.ws.results_dir(&name),
+                operator: self.operator.clone(),
+            })
+        };
+        let r = self.session.start(spec);
+        if let Some(id) = self.report(r) {
+            self.robot_job = Some(id);
+            self.note(false, format!("job {id} on the robot"));
+        }
+    }
+}
+
+/// The robot configs the Robot screen offers: the workspace's `robots/*.toml`, then the
+/// project's examples.
+fn robot_configs(root: &Path, project: &Path) -> Vec<PathBuf> {
+    let mut v = files_with_extension(&root.join("robots"), "toml");
+    v.extend(files_with_extension(&project.join("robots/configs"), "toml"));
+    v
 }

@@ -1,4 +1,4 @@
-//! The kisgmm terminal workbench for the robot PC over SSH: ratatui screens for jobs, teleop and recording, keypoint marking, training, transfer and datasets, over the session layer.
+//! The kisgmm terminal workbench for the robot PC over SSH: ratatui screens for jobs, teleop and recording, keypoint marking, training, transfer, datasets and the robot, over the session layer.
 //!
 //! `App` holds the state and takes keys and job events (`app.rs`); `ui::render` draws it, a
 //! pure function of the state (`ui.rs`); the loop here owns the terminal: raw mode and the

@@ -34,7 +34,7 @@ fn press(app: &mut App, code: KeyCode) {
 fn every_screen_renders_its_state_at_80x24_and_adapts_to_other_sizes() {
     let ws = tempfile::tempdir().unwrap();
     let mut app = App::new(ws.path(), &project()).unwrap();
-    let expect: [(Screen, &[&str]); 6] = [
+    let expect: [(Screen, &[&str]); 7] = [
         (Screen::Dashboard, &["jobs (0)", "no jobs yet"]),
         (
             Screen::Teleop,
@@ -44,6 +44,7 @@ fn every_screen_renders_its_state_at_80x24_and_adapts_to_other_sizes() {
         (Screen::Train, &["configs", "button.toml", "tiny: yes", "success (%)"]),
         (Screen::Transfer, &["scene A", "policy: GMM", "results", "95% CI"]),
         (Screen::Datasets, &["datasets (0)", "v validates"]),
+        (Screen::Robot, &["robot configs", "panda.toml", "g records demos"]),
     ];
     for (screen, words) in expect {
         app.screen = screen;

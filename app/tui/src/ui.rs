@@ -48,6 +48,7 @@ pub fn render(f: &mut Frame, app: &App) {
         Screen::Train => train(f, body, app),
         Screen::Transfer => transfer(f, body, app),
         Screen::Datasets => datasets(f, body, app),
+        Screen::Robot => robot(f, body, app),
     }
     let running = app.session.running();
     let notice = app.notices.back().map_or(String::new(), |(e, m)| {
@@ -74,8 +75,12 @@ pub fn render(f: &mut Frame, app: &App) {
         status,
     );
     f.render_widget(
-        Paragraph::new(format!("q quit  F1-F6  ^r rerun | {}", app.screen.keys()))
-            .style(Style::default().fg(Color::DarkGray)),
+        Paragraph::new(format!(
+            "q quit  F1-F{}  ^r rerun | {}",
+            Screen::ALL.len(),
+            app.screen.keys()
+        ))
+        .style(Style::default().fg(Color::DarkGray)),
         help,
     );
 }
@@ -618,5 +623,67 @@ fn datasets(f: &mut Frame, area: Rect, app: &App) {
             .wrap(Wrap { trim: true })
             .block(Block::default().borders(Borders::ALL).title("dataset")),
         detail,
+    );
+}
+
+fn robot(f: &mut Frame, area: Rect, app: &App) {
+    let [left, right] = Layout::horizontal([Constraint::Percentage(40), Constraint::Percentage(60)]).areas(area);
+    let [list, job] = Layout::vertical([Constraint::Min(4), Constraint::Length(7)]).areas(left);
+    let items: Vec<ListItem> = app
+        .robot_configs
+        .iter()
+        .map(|p| ListItem::new(p.display().to_string()))
+        .collect();
+    let mut state = ListState::default().with_selected((!app.robot_configs.is_empty()).then_some(app.robot_index));
+    f.render_stateful_widget(
+        List::new(items)
+            .block(Block::default().borders(Borders::ALL).title("robot configs"))
+            .highlight_style(Style::default().add_modifier(Modifier::REVERSED)),
+        list,
+        &mut state,
+    );
+    let name = app.robot_dataset_name();
+    let mut text = vec![Line::from(format!(
+        "skill {}: datasets/{name}, skills/{name}.json",
+        app.skill
+    ))];
+    match app.robot_view() {
+        Some(v) => {
+            text.push(Line::from(Span::styled(
+                format!("job {} {}", v.id, v.status.name()),
+                status_style(v),
+            )));
+            text.push(Line::from(Span::styled(
+                v.phase.clone(),
+                Style::default().fg(Color::Yellow).add_modifier(Modifier::BOLD),
+            )));
+            if let Some((done, total, unit)) = v.progress {
+                text.push(Line::from(format!("{done}/{total} {}", unit.name())));
+            }
+            if v.trials.done > 0 {
+                text.push(Line::from(format!(
+                    "{} of {} judged episodes succeeded",
+                    v.trials.successes, v.trials.done
+                )));
+            }
+        }
+        None => text.push(Line::from("g records demos by hand-guiding, v evaluates the skill")),
+    }
+    f.render_widget(
+        Paragraph::new(text)
+            .wrap(Wrap { trim: true })
+            .block(Block::default().borders(Borders::ALL).title("robot job")),
+        job,
+    );
+    let height = right.height.saturating_sub(2) as usize;
+    let lines: Vec<Line> = app.robot_view().map_or_else(Vec::new, |v| {
+        let skip = v.log.len().saturating_sub(height);
+        v.log.iter().skip(skip).map(|l| Line::from(l.clone())).collect()
+    });
+    f.render_widget(
+        Paragraph::new(lines)
+            .wrap(Wrap { trim: true })
+            .block(Block::default().borders(Borders::ALL).title("on the robot")),
+        right,
     );
 }

@@ -5,6 +5,7 @@ mod experiment;
 mod fit;
 mod record;
 mod refine;
+mod robot;
 mod train;
 
 pub use evaluate::{EvaluateSpec, PolicySpec};
@@ -12,6 +13,7 @@ pub use experiment::ExperimentSpec;
 pub use fit::{FitSpec, PrepareSpec};
 pub use record::{DemoSource, RecordSpec};
 pub use refine::RefineSpec;
+pub use robot::{Operator, OperatorKey, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess, check_robot};
 pub use train::TrainSpec;
 
 use crate::error::Result;
@@ -26,6 +28,8 @@ pub(crate) fn run(spec: &JobSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         JobSpec::Refine(s) => refine::run(s, ctx),
         JobSpec::Evaluate(s) => evaluate::run(s, ctx),
         JobSpec::Experiment(s) => experiment::run(s, ctx),
+        JobSpec::RobotRecord(s) => robot::record(s, ctx),
+        JobSpec::RobotEvaluate(s) => robot::evaluate(s, ctx),
     }
 }
 

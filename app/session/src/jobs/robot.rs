@@ -1,0 +1,404 @@
+//! Jobs on the real Franka (or a simulated FCI server): demos by hand-guiding into the same
+//! dataset format as the scenes', and a GMM skill evaluated over episodes that are each saved
+//! however they end. The operator takes part through [`Operator`]: a front-end passes the
+//! keys pressed (begin and end a demo, touch the reference point, judge an episode).
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use kisgmm_core::nalgebra::Vector3;
+use kisgmm_core::{
+    DatasetInfo, DatasetWriter, GripperCommand, RecordSummary, RefPointSource, ResetOptions, Skill, SkillKind,
+    SkillPolicy,
+};
+use kisgmm_robots::franka::{
+    EpisodeOutcome, FrankaEnv, OperatorVerdict, ReachDetector, RobotConfig, SuccessDetector, Verdict,
+    run_logged_episode,
+};
+
+use crate::error::{Error, Result};
+use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
+use crate::jobs::{check_distance, check_positive};
+
+/// A key the operator pressed for a robot job.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OperatorKey {
+    /// Start recording a demo (the arm is already in guiding mode).
+    Begin,
+    /// End the demo being recorded and save it.
+    End,
+    /// The hand touches the reference point now: it anchors the demos that follow.
+    Touch,
+    /// The running episode succeeded.
+    Success,
+    /// The running episode failed.
+    Failure,
+    /// The running episode (or the demo being recorded) does not count: again.
+    Redo,
+}
+
+/// The operator's side of a robot job: a front-end presses keys, the job takes them in
+/// order. Clones share the queue.
+#[derive(Clone, Debug, Default)]
+pub struct Operator {
+    keys: Arc<Mutex<VecDeque<OperatorKey>>>,
+    verdict: OperatorVerdict,
+}
+
+impl PartialEq for Operator {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.keys, &other.keys)
+    }
+}
+
+impl Operator {
+    /// A key pressed. A verdict reaches the running episode at once; the others queue.
+    pub fn press(&self, key: OperatorKey) {
+        match key {
+            OperatorKey::Success => self.verdict.set(Verdict::Success),
+            OperatorKey::Failure => self.verdict.set(Verdict::Failure),
+            OperatorKey::Redo => {
+                self.verdict.set(Verdict::Redo);
+                self.queue().push_back(key);
+            }
+            _ => self.queue().push_back(key),
+        }
+    }
+
+    fn queue(&self) -> std::sync::MutexGuard<'_, VecDeque<OperatorKey>> {
+        self.keys.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn next(&self) -> Option<OperatorKey> {
+        self.queue().pop_front()
+    }
+}
+
+/// Demos on the robot by hand-guiding: the arm in guiding mode, each demo begun and ended
+/// by the operator's keys and sampled at the control rate, appended to the dataset `out`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotRecordSpec {
+    /// The robot's TOML file.
+    pub config: PathBuf,
+    /// The skill the demos show (a task's name, `drawer`, or any other, `reach`).
+    pub skill: String,
+    pub count: usize,
+    pub out: PathBuf,
+    /// The reference point, marked or measured beforehand (base frame, m); None: the
+    /// operator touches it with the hand (key `Touch`) before the first demo.
+    pub ref_point_in_world: Option<[f64; 3]>,
+    pub operator: Operator,
+}
+
+impl RobotRecordSpec {
+    pub(crate) fn title(&self) -> String {
+        format!(
+            "record {} {} demos on the robot -> {}",
+            self.count,
+            self.skill,
+            self.out.display()
+        )
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        check_positive("count", self.count)?;
+        if self.skill.trim().is_empty() {
+            return Err(Error::invalid("skill", "give the skill's name"));
+        }
+        if let Some(p) = self.ref_point_in_world
+            && !p.iter().all(|x| x.is_finite())
+        {
+            return Err(Error::invalid("ref_point", format!("{p:?} is not a point")));
+        }
+        Ok(())
+    }
+}
+
+/// How success is told on the robot.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RobotSuccess {
+    /// The operator's key (success, failure, redo) ends each episode; none by its last
+    /// step is a failure.
+    Operator,
+    /// The hand within `tolerance_m` of the reference point (a reach).
+    Reach { tolerance_m: f64 },
+}
+
+/// A GMM skill on the robot anchored at a marked reference point, over `episodes` episodes
+/// from seed `seed`; every episode is saved under `out/episodes/` however it ends.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotEvaluateSpec {
+    pub config: PathBuf,
+    pub skill_file: PathBuf,
+    /// The reference point in the robot's base frame (m), marked or measured.
+    pub ref_point_in_world: [f64; 3],
+    pub episodes: usize,
+    pub seed: u64,
+    /// Standard deviation of the start per axis (m).
+    pub start_noise_m: f64,
+    pub success: RobotSuccess,
+    pub out: PathBuf,
+    pub operator: Operator,
+}
+
+impl RobotEvaluateSpec {
+    pub(crate) fn title(&self) -> String {
+        format!(
+            "evaluate {} on the robot over {} episodes -> {}",
+            self.skill_file.display(),
+            self.episodes,
+            self.out.display()
+        )
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        check_positive("episodes", self.episodes)?;
+        check_distance("start_noise_m", self.start_noise_m)?;
+        if let RobotSuccess::Reach { tolerance_m } = self.success {
+            check_distance("reach_tolerance_m", tolerance_m)?;
+        }
+        if !self.ref_point_in_world.iter().all(|x| x.is_finite()) {
+            return Err(Error::invalid(
+                "ref_point",
+                format!("{:?} is not a point", self.ref_point_in_world),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What a robot job reports besides progress.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RobotEvent {
+    /// Connected; the hand is at `pos_m`.
+    Connected { address: String, pos_m: [f64; 3] },
+    /// What the job waits for from the operator.
+    Prompt(String),
+    /// The operator touched the reference point.
+    Touched { pos_m: [f64; 3] },
+    /// A demo was saved.
+    DemoSaved { path: PathBuf, steps: usize },
+    /// An episode ended and was saved.
+    Episode {
+        episode: usize,
+        outcome: EpisodeOutcome,
+        steps: usize,
+        path: PathBuf,
+    },
+}
+
+fn connect(config: &std::path::Path, detector: Box<dyn SuccessDetector>, ctx: &JobCtx) -> Result<FrankaEnv> {
+    let cfg = RobotConfig::load(config)?;
+    let address = cfg.robot.address.clone();
+    let env = FrankaEnv::connect(cfg, detector)?;
+    let pos_m = env.state()?.pos_m;
+    ctx.emit(JobEvent::Robot(RobotEvent::Connected { address, pos_m }));
+    Ok(env)
+}
+
+/// How often a waiting job looks at the operator's keys and the cancel flag.
+const KEY_POLL: Duration = Duration::from_millis(10);
+
+pub(crate) fn record(spec: &RobotRecordSpec, ctx: &JobCtx) -> Result<JobOutcome> {
+    spec.validate()?;
+    let mut env = connect(&spec.config, Box::new(spec.operator.verdict.clone()), ctx)?;
+    let info = DatasetInfo {
+        skill: spec.skill.clone(),
+        scene: "robot".into(),
+        control_hz: kisgmm_core::Env::control_hz(&env),
+        robot: "panda".into(),
+        camera: None,
+    };
+    let mut writer = DatasetWriter::open_or_create(&spec.out, info)?;
+    let mut summary = RecordSummary {
+        recorded: 0,
+        failures: 0,
+        first_seed: 0,
+        next_seed: 0,
+        in_dataset: writer.len(),
+    };
+    let mut ref_point = spec.ref_point_in_world;
+    env.guide(true)?;
+    ctx.progress(0, spec.count, Unit::Demos);
+    let prompt = |ref_point: Option<[f64; 3]>| {
+        ctx.emit(JobEvent::Robot(RobotEvent::Prompt(match ref_point {
+            None => "guide the hand onto the reference point and press touch".into(),
+            Some(_) => "guide the hand to the start, press begin, demonstrate, press end".into(),
+        })));
+    };
+    prompt(ref_point);
+    let result = (|| -> Result<()> {
+        while summary.recorded < spec.count {
+            ctx.cancel.check()?;
+            env.state()?;
+            match spec.operator.next() {
+                Some(OperatorKey::Touch) => {
+                    let p = env.state()?.pos_m;
+                    ref_point = Some(p);
+                    // Kept in the dataset at once: a cancel later does not lose it.
+                    writer.set_marked_ref_point(Some(kisgmm_core::MarkedRefPoint {
+                        pos_in_world: p,
+                        camera: "touch".into(),
+                        pixel: [0.0, 0.0],
+                    }))?;
+                    ctx.emit(JobEvent::Robot(RobotEvent::Touched { pos_m: p }));
+                    prompt(ref_point);
+                }
+                Some(OperatorKey::Begin) => {
+                    let Some(x_star) = ref_point else {
+                        prompt(ref_point);
+                        continue;
+                    };
+                    ctx.emit(JobEvent::Log("recording".into()));
+                    // Until End (saved), Redo (dropped) or a cancel (dropped, then stopped).
+                    let ended = std::cell::Cell::new(None);
+                    let demo = env.record_guided(x_star, &|| {
+                        if ctx.cancel.is_cancelled() {
+                            ended.set(Some(OperatorKey::Redo));
+                        } else if let Some(k @ (OperatorKey::End | OperatorKey::Redo)) = spec.operator.next() {
+                            ended.set(Some(k));
+                        }
+                        ended.get().is_some()
+                    })?;
+                    ctx.cancel.check()?;
+                    if ended.get() == Some(OperatorKey::End) && demo.len() >= 2 {
+                        let path = writer.append(&demo)?;
+                        summary.recorded += 1;
+                        summary.in_dataset = writer.len();
+                        ctx.emit(JobEvent::Robot(RobotEvent::DemoSaved {
+                            path,
+                            steps: demo.len(),
+                        }));
+                        ctx.emit(JobEvent::Recorded(summary));
+                        ctx.progress(summary.recorded, spec.count, Unit::Demos);
+                    } else {
+                        summary.failures += 1;
+                        ctx.emit(JobEvent::Log("demo dropped".into()));
+                    }
+                    prompt(ref_point);
+                }
+                // Keys meant for an episode, or an End with nothing begun.
+                Some(_) => {}
+                None => std::thread::sleep(KEY_POLL),
+            }
+        }
+        Ok(())
+    })();
+    // The arm is taken back from the operator whatever happened (a dead link ignores it).
+    let _ = env.guide(false);
+    result?;
+    Ok(JobOutcome::Recorded {
+        dataset: spec.out.clone(),
+        summary,
+    })
+}
+
+pub(crate) fn evaluate(spec: &RobotEvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
+    spec.validate()?;
+    let skill = Skill::load(&spec.skill_file)?;
+    // A task's skill holds its gripper as in the scenes; any other (a reach) keeps it open.
+    let gripper = skill
+        .name()
+        .parse::<SkillKind>()
+        .map_or(GripperCommand::Open, SkillKind::gripper);
+    let x_star = spec.ref_point_in_world;
+    let skill = skill.with_ref_point_in_world(Vector3::from(x_star));
+    let detector: Box<dyn SuccessDetector> = match spec.success {
+        RobotSuccess::Operator => Box::new(spec.operator.verdict.clone()),
+        RobotSuccess::Reach { tolerance_m } => Box::new(ReachDetector {
+            target_m: x_star,
+            tolerance_m,
+        }),
+    };
+    let mut env = connect(&spec.config, detector, ctx)?;
+    let mut policy = SkillPolicy::new(skill, RefPointSource::Demo, gripper);
+    // Under the safety layer's limit, so no command of the skill is refused for its speed.
+    policy.max_speed_m_s = policy
+        .max_speed_m_s
+        .min(env.report()?.config.safety.max_speed_m_s * 0.95);
+    let dir = spec.out.join("episodes");
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let options = ResetOptions {
+        start_noise_m: spec.start_noise_m,
+        ..ResetOptions::default()
+    };
+    let (mut successes, mut failures, mut redone) = (0, 0, 0);
+    let mut episode = 0;
+    let mut tries = 0u64;
+    ctx.progress(0, spec.episodes, Unit::Episodes);
+    while episode < spec.episodes {
+        // A redone episode keeps its number and its seed; its file is kept beside.
+        let path = dir.join(match tries {
+            0 => format!("ep-{episode:04}.json"),
+            n => format!("ep-{episode:04}-try{n}.json"),
+        });
+        let log = run_logged_episode(
+            &mut env,
+            &mut policy,
+            episode,
+            spec.seed + episode as u64,
+            &options,
+            &path,
+            &|| {
+                let prompt = match spec.success {
+                    RobotSuccess::Operator => format!("episode {episode} runs: judge it with success, failure or redo"),
+                    RobotSuccess::Reach { .. } => format!("episode {episode} runs"),
+                };
+                ctx.emit(JobEvent::Robot(RobotEvent::Prompt(prompt)));
+            },
+            &|| ctx.cancel.is_cancelled(),
+        )?;
+        // Drop the Redo key that came with the verdict.
+        while spec.operator.next().is_some() {}
+        ctx.emit(JobEvent::Robot(RobotEvent::Episode {
+            episode,
+            outcome: log.outcome.clone(),
+            steps: log.steps.len(),
+            path: path.clone(),
+        }));
+        ctx.cancel.check()?;
+        match &log.outcome {
+            EpisodeOutcome::Success => successes += 1,
+            EpisodeOutcome::Failure => failures += 1,
+            EpisodeOutcome::Redo => {
+                redone += 1;
+                tries += 1;
+                continue;
+            }
+            EpisodeOutcome::Aborted(why) => {
+                return Err(Error::invalid(
+                    "robot",
+                    format!(
+                        "episode {episode} aborted after {} steps (saved to {}): {why}; recover the robot (its pilot buttons or Desk) and run again",
+                        log.steps.len(),
+                        path.display()
+                    ),
+                ));
+            }
+        }
+        tries = 0;
+        episode += 1;
+        ctx.progress(episode, spec.episodes, Unit::Episodes);
+    }
+    Ok(JobOutcome::RobotEvaluated {
+        episodes_dir: dir,
+        successes,
+        failures,
+        redone,
+    })
+}
+
+/// Connects to the robot of `config`, reads its state and closes again: what `robot check`
+/// shows. Nothing moves.
+pub fn check_robot(config: &std::path::Path) -> Result<kisgmm_robots::franka::RobotReport> {
+    let cfg = RobotConfig::load(config)?;
+    let env = FrankaEnv::connect(
+        cfg,
+        Box::new(ReachDetector {
+            target_m: [0.0; 3],
+            tolerance_m: 0.0,
+        }),
+    )?;
+    Ok(env.report()?)
+}

@@ -1,0 +1,356 @@
+//! The Franka robot behind the environment contract: a reset moves the hand to the start,
+//! a step passes the safety check, hands the velocity to the 1 kHz loop and waits for the
+//! next control tick; success comes from a detector (the operator's key, a reach test).
+use std::time::{Duration, Instant};
+
+use kisgmm_core::{Action, Demo, Env, GripperCommand, Observation, ResetOptions, StepResult};
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+use crate::error::{Error, Result};
+use crate::franka::config::RobotConfig;
+use crate::franka::link::{ArmState, Command, Hand, Link, Peaks};
+use crate::franka::motion::Safety;
+
+/// How an episode on the robot was judged.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    Success,
+    Failure,
+    /// Neither: the episode does not count and runs again (a bump, a scene not reset).
+    Redo,
+}
+
+/// Says when an episode on the robot is decided. Automatic detectors (markers, a force
+/// signature) come behind this trait; the operator's key in the terminal workbench is one.
+pub trait SuccessDetector: Send {
+    /// A new episode starts.
+    fn reset(&mut self) {}
+    /// After a step: the verdict, once there is one (the episode ends with it).
+    fn verdict(&mut self, obs: &Observation) -> Option<Verdict>;
+}
+
+/// Success when the hand comes within `tolerance_m` of a point (a reach to a marked point).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReachDetector {
+    pub target_m: [f64; 3],
+    pub tolerance_m: f64,
+}
+
+impl SuccessDetector for ReachDetector {
+    fn verdict(&mut self, obs: &Observation) -> Option<Verdict> {
+        let p = obs.ee_pos_in_world;
+        let d = (0..3).map(|i| (p[i] - self.target_m[i]).powi(2)).sum::<f64>().sqrt();
+        (d <= self.tolerance_m).then_some(Verdict::Success)
+    }
+}
+
+/// An operator's verdict, set from another thread (a key in the terminal workbench, a line
+/// on the command line); clones share it.
+#[derive(Clone, Debug, Default)]
+pub struct OperatorVerdict(std::sync::Arc<std::sync::Mutex<Option<Verdict>>>);
+
+impl PartialEq for OperatorVerdict {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
+impl OperatorVerdict {
+    /// The verdict on the running episode.
+    pub fn set(&self, verdict: Verdict) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(verdict);
+    }
+
+    /// The verdict given, if any.
+    pub fn get(&self) -> Option<Verdict> {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+impl SuccessDetector for OperatorVerdict {
+    fn reset(&mut self) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = None;
+    }
+
+    fn verdict(&mut self, _obs: &Observation) -> Option<Verdict> {
+        self.get()
+    }
+}
+
+/// A Franka Panda (or FR3) as an [`Env`].
+pub struct FrankaEnv {
+    cfg: RobotConfig,
+    safety: Safety,
+    link: Link,
+    hand: Option<Hand>,
+    detector: Box<dyn SuccessDetector>,
+    period: Duration,
+    next_tick: Instant,
+    steps: usize,
+    verdict: Option<Verdict>,
+    /// The joints a reset returns to first: the robot's as it was connected.
+    home_q_rad: [f64; 7],
+}
+
+/// What `kisgmm robot check` prints: the robot's state and the limits in force.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotReport {
+    pub state: ArmState,
+    pub gripper_width_m: Option<f64>,
+    pub config: RobotConfig,
+}
+
+fn obs_of(s: &ArmState, gripper_width_m: f64) -> Observation {
+    Observation {
+        ee_pos_in_world: s.pos_m,
+        ee_quat_in_world: s.quat,
+        joint_pos_rad: s.q_rad.to_vec(),
+        joint_vel_rad_s: s.dq_rad_s.to_vec(),
+        gripper_width_m,
+        wrist: None,
+        // No ground truth on a real robot: a skill is grounded at a marked point.
+        ref_point_in_world: None,
+    }
+}
+
+impl FrankaEnv {
+    /// Connects to the robot `cfg` names (nothing moves until a reset or a step).
+    pub fn connect(cfg: RobotConfig, detector: Box<dyn SuccessDetector>) -> Result<FrankaEnv> {
+        cfg.validate().map_err(|(field, problem)| Error::Config {
+            path: "robot config".into(),
+            field,
+            problem,
+        })?;
+        let link = Link::start(&cfg)?;
+        let home_q_rad = link.state()?.q_rad;
+        let hand = if cfg.robot.gripper {
+            Some(Hand::start(&cfg.robot.address)?)
+        } else {
+            None
+        };
+        Ok(FrankaEnv {
+            safety: Safety::new(cfg.safety.clone()),
+            period: Duration::from_secs_f64(1.0 / cfg.robot.control_hz),
+            next_tick: Instant::now(),
+            steps: 0,
+            verdict: None,
+            home_q_rad,
+            cfg,
+            link,
+            hand,
+            detector,
+        })
+    }
+
+    /// The state now and the configuration in force.
+    pub fn report(&self) -> Result<RobotReport> {
+        Ok(RobotReport {
+            state: self.link.state()?,
+            gripper_width_m: self.hand.as_ref().map(Hand::width_m),
+            config: self.cfg.clone(),
+        })
+    }
+
+    /// The highest speed and acceleration the loop commanded so far.
+    pub fn peaks(&self) -> Peaks {
+        self.link.peaks()
+    }
+
+    /// Hands the arm to the operator (`true`: the robot's guiding mode, after braking to
+    /// rest) or takes it back (`false`: the hand stands where it was left).
+    pub fn guide(&mut self, on: bool) -> Result<()> {
+        self.link.state()?;
+        self.link.command(if on { Command::Guide } else { Command::Hold });
+        Ok(())
+    }
+
+    /// A demo by hand-guiding: with the arm in guiding mode ([`FrankaEnv::guide`]), the hand's
+    /// pose sampled at the control rate from now until `done` says so (asked every step),
+    /// anchored at `ref_point_in_world`. A lost link is an error; what was sampled is lost
+    /// with it only if fewer than two steps were taken.
+    pub fn record_guided(&mut self, ref_point_in_world: [f64; 3], done: &dyn Fn() -> bool) -> Result<Demo> {
+        let mut demo = Demo {
+            t_secs: Vec::new(),
+            ee_pos_in_world: Vec::new(),
+            ee_quat_in_world: Vec::new(),
+            gripper_width_m: Vec::new(),
+            n_joints: 7,
+            joint_pos_rad: Vec::new(),
+            ref_point_in_world,
+            wrist: None,
+        };
+        let start = Instant::now();
+        let mut tick = start;
+        loop {
+            let s = self.link.state()?;
+            demo.t_secs.push(demo.t_secs.len() as f64 / self.cfg.robot.control_hz);
+            demo.ee_pos_in_world.push(s.pos_m);
+            demo.ee_quat_in_world.push(s.quat);
+            demo.gripper_width_m.push(self.width());
+            demo.joint_pos_rad.extend_from_slice(&s.q_rad);
+            if done() {
+                return Ok(demo);
+            }
+            tick += self.period;
+            self.wait(tick)?;
+        }
+    }
+
+    /// Brings the hand to a smooth stop where it is.
+    pub fn hold(&self) {
+        self.link.command(Command::Hold);
+    }
+
+    /// The verdict on the episode so far (none while it runs undecided).
+    pub fn verdict(&self) -> Option<Verdict> {
+        self.verdict
+    }
+
+    /// The latest state of the arm.
+    pub fn state(&self) -> Result<ArmState> {
+        self.link.state()
+    }
+
+    fn width(&self) -> f64 {
+        self.hand.as_ref().map_or(0.0, Hand::width_m)
+    }
+
+    /// Waits until `until`, watching the link: a lost link is an error at once.
+    fn wait(&self, until: Instant) -> Result<()> {
+        loop {
+            self.link.state()?;
+            let now = Instant::now();
+            if now >= until {
+                return Ok(());
+            }
+            std::thread::sleep((until - now).min(Duration::from_millis(5)));
+        }
+    }
+
+    fn reset_impl(&mut self, seed: u64, options: &ResetOptions) -> Result<Observation> {
+        if options.displacement.is_some() || options.desk_offset_m.is_some() {
+            return Err(Error::Unsupported(
+                "displace the desk (move the objects by hand)".into(),
+            ));
+        }
+        self.link.state()?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut start = self.cfg.start.pos_in_world_m;
+        if options.start_noise_m > 0.0 {
+            let n = Normal::new(0.0, options.start_noise_m)
+                .map_err(|e| Error::Unsupported(format!("use start noise {}: {e}", options.start_noise_m)))?;
+            let s = &self.cfg.safety;
+            for (i, p) in start.iter_mut().enumerate() {
+                *p = (*p + n.sample(&mut rng)).clamp(s.workspace_min_m[i] + 0.01, s.workspace_max_m[i] - 0.01);
+            }
+        }
+        // The joints back where they were at connection, then the hand to its start.
+        self.link.command(Command::Home {
+            q_rad: self.home_q_rad,
+            max_speed_rad_s: 0.5,
+        });
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while matches!(self.link.current(), Command::Home { .. }) {
+            if Instant::now() > deadline {
+                self.link.command(Command::Hold);
+                return Err(Error::Link(
+                    "the arm did not return to its home joints within 60 s".into(),
+                ));
+            }
+            self.wait(Instant::now() + Duration::from_millis(10))?;
+        }
+        self.link.command(Command::GoTo {
+            pos_m: start,
+            speed_m_s: self.cfg.start.approach_speed_m_s,
+        });
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let s = self.link.state()?;
+            let d = (0..3).map(|i| (s.pos_m[i] - start[i]).powi(2)).sum::<f64>().sqrt();
+            let v = s.commanded_v_m_s.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if d <= self.cfg.start.tolerance_m && v < 0.005 {
+                break;
+            }
+            if Instant::now() > deadline {
+                self.link.command(Command::Hold);
+                return Err(Error::Link(format!(
+                    "the hand did not reach the start {start:?} within 60 s: it stands at {:?}, {d:.3} m away, commanded {:?} m/s (a joint at its limit, or the arm held)",
+                    s.pos_m, s.commanded_v_m_s
+                )));
+            }
+            self.wait(Instant::now() + Duration::from_millis(10))?;
+        }
+        self.link.command(Command::Hold);
+        if let Some(h) = &self.hand {
+            h.command(0.08);
+        }
+        // The episode starts now: a verdict given while the hand went to the start is not
+        // about it.
+        self.detector.reset();
+        self.verdict = None;
+        self.steps = 0;
+        self.next_tick = Instant::now() + self.period;
+        let s = self.link.state()?;
+        Ok(obs_of(&s, self.width()))
+    }
+
+    fn step_impl(&mut self, action: &Action) -> Result<StepResult> {
+        let s = self.link.state()?;
+        let dt = self.period.as_secs_f64();
+        if let Err(e) = self.safety.check(action.ee_vel_in_world, s.pos_m, dt) {
+            // A refused command never reaches the link: the hand stops smoothly instead.
+            self.link.command(Command::Hold);
+            return Err(e);
+        }
+        self.link.command(Command::Velocity {
+            v_m_s: action.ee_vel_in_world,
+            at: Instant::now(),
+        });
+        if let Some(h) = &self.hand {
+            h.command(match action.gripper {
+                GripperCommand::Open => 0.08,
+                GripperCommand::Close => 0.0,
+            });
+        }
+        // The control rate: behind by more than a tick, the clock starts again from now.
+        let now = Instant::now();
+        if self.next_tick + self.period < now {
+            self.next_tick = now;
+        }
+        self.wait(self.next_tick)?;
+        self.next_tick += self.period;
+        self.steps += 1;
+        let s = self.link.state()?;
+        let observation = obs_of(&s, self.width());
+        self.verdict = self.detector.verdict(&observation);
+        let success = self.verdict == Some(Verdict::Success);
+        if self.verdict.is_some() {
+            self.link.command(Command::Hold);
+        }
+        Ok(StepResult {
+            reward: if success { 1.0 } else { 0.0 },
+            success,
+            done: self.verdict.is_some() || self.steps >= self.cfg.robot.max_steps,
+            observation,
+        })
+    }
+}
+
+impl Env for FrankaEnv {
+    fn reset(&mut self, seed: u64, options: &ResetOptions) -> kisgmm_core::Result<Observation> {
+        Ok(self.reset_impl(seed, options)?)
+    }
+
+    fn step(&mut self, action: &Action) -> kisgmm_core::Result<StepResult> {
+        Ok(self.step_impl(action)?)
+    }
+
+    fn control_hz(&self) -> f64 {
+        self.cfg.robot.control_hz
+    }
+
+    fn max_steps(&self) -> usize {
+        self.cfg.robot.max_steps
+    }
+}

@@ -1,0 +1,520 @@
+//! The FCI link: a thread of its own runs franka-rs's 1 kHz Cartesian velocity loop (the
+//! client raises the thread that connects to real-time priority, so it is never a caller's)
+//! and shares the latest command and state with the env through a mutex.
+use std::sync::{Arc, Mutex, MutexGuard, mpsc};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crate::error::{Error, Result};
+use crate::franka::config::{Realtime, RobotConfig};
+use crate::franka::motion::{Interpolator, Safety};
+
+/// What the loop follows.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Command {
+    /// Stand still: brake to rest, then keep the hand where it came to rest (an arm that
+    /// sags or creeps under a zero velocity, as a simulated one does, is brought back).
+    Hold,
+    /// A skill's velocity, received at `at` (stale after the configured time: then a stop).
+    Velocity { v_m_s: [f64; 3], at: Instant },
+    /// Move to a position at up to `speed_m_s` (a reset's move to the start).
+    GoTo { pos_m: [f64; 3], speed_m_s: f64 },
+    /// Back to a joint configuration, in joint space (the loop brakes to rest, moves every
+    /// joint on one smooth profile at up to `max_speed_rad_s`, then holds): what a reset
+    /// starts with, so that the drift a Cartesian velocity leaves in the arm's redundant
+    /// degree of freedom never adds up over episodes.
+    Home { q_rad: [f64; 7], max_speed_rad_s: f64 },
+    /// Hand-guiding: the loop brakes to rest, hands the arm to the operator (the robot's
+    /// guiding mode, translation free) and only reads its state until another command.
+    Guide,
+}
+
+/// The robot as the loop last saw it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArmState {
+    /// The FCI's end-effector position and orientation (x, y, z, w) in the base frame.
+    pub pos_m: [f64; 3],
+    pub quat: [f64; 4],
+    pub q_rad: [f64; 7],
+    pub dq_rad_s: [f64; 7],
+    /// The velocity the loop commanded at its last tick and its acceleration.
+    pub commanded_v_m_s: [f64; 3],
+    pub commanded_a_m_s2: [f64; 3],
+    /// When the loop last ran.
+    pub at: Instant,
+}
+
+/// Peaks over the link's life, for tests and the operator's check.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Peaks {
+    pub speed_m_s: f64,
+    pub accel_m_s2: f64,
+    /// The longest time between two states from the robot (ms).
+    pub state_gap_ms: f64,
+    /// How far outside the workspace box the measured hand went (m): 0 on an arm that
+    /// tracks its command (a Panda, to about a millimetre); a simulated arm that lags and
+    /// sags adds its tracking error.
+    pub outside_m: f64,
+}
+
+/// How far `p` is outside the box (0 inside).
+fn outside_m(p: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> f64 {
+    (0..3)
+        .map(|i| (lo[i] - p[i]).max(p[i] - hi[i]).max(0.0))
+        .fold(0.0, f64::max)
+}
+
+struct Shared {
+    command: Command,
+    state: Option<ArmState>,
+    error: Option<String>,
+    finish: bool,
+    peaks: Peaks,
+}
+
+fn lock(s: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    s.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The running loop.
+pub(crate) struct Link {
+    shared: Arc<Mutex<Shared>>,
+    thread: Option<JoinHandle<()>>,
+    lost_after: Duration,
+}
+
+fn quat_from_cols(m: &[f64; 16]) -> [f64; 4] {
+    // Column-major rotation: r(i, j) = m[j * 4 + i].
+    let r = |i: usize, j: usize| m[j * 4 + i];
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+        r(0, 0),
+        r(0, 1),
+        r(0, 2),
+        r(1, 0),
+        r(1, 1),
+        r(1, 2),
+        r(2, 0),
+        r(2, 1),
+        r(2, 2),
+    ));
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&rot);
+    [q.i, q.j, q.k, q.w]
+}
+
+/// The angular velocity that turns `now` back to `hold` (both (x, y, z, w)), gently.
+fn hold_orientation(hold: [f64; 4], now: [f64; 4]) -> [f64; 3] {
+    let q = |a: [f64; 4]| nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(a[3], a[0], a[1], a[2]));
+    let err = q(hold) * q(now).inverse();
+    let w = err.scaled_axis() * 1.0;
+    let n = w.norm();
+    let w = if n > 0.3 { w * (0.3 / n) } else { w };
+    [w.x, w.y, w.z]
+}
+
+impl Link {
+    /// Connects and starts the loop; returns once the robot's first state is in.
+    pub fn start(cfg: &RobotConfig) -> Result<Link> {
+        let shared = Arc::new(Mutex::new(Shared {
+            command: Command::Hold,
+            state: None,
+            error: None,
+            finish: false,
+            peaks: Peaks::default(),
+        }));
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<()>>();
+        let thread_shared = shared.clone();
+        let cfg2 = cfg.clone();
+        let thread = std::thread::Builder::new()
+            .name("franka-1khz".into())
+            .spawn(move || run(cfg2, thread_shared, ready_tx))
+            .map_err(|e| Error::Link(format!("cannot start the control thread: {e}")))?;
+        let link = Link {
+            shared,
+            thread: Some(thread),
+            lost_after: Duration::from_millis(cfg.safety.lost_link_ms),
+        };
+        match ready_rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(_) => {
+                return Err(Error::Link(format!(
+                    "{}: no robot state within 10 s of connecting",
+                    cfg.robot.address
+                )));
+            }
+        }
+        // The first state of the loop itself.
+        let t = Instant::now();
+        loop {
+            if let Some(e) = link.error() {
+                return Err(e);
+            }
+            if lock(&link.shared).state.is_some() {
+                return Ok(link);
+            }
+            if t.elapsed() > Duration::from_secs(10) {
+                return Err(Error::Link(format!(
+                    "{}: the control loop never started",
+                    cfg.robot.address
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    pub fn command(&self, c: Command) {
+        lock(&self.shared).command = c;
+    }
+
+    /// The command the loop follows now (a finished `Home` has become `Hold`).
+    pub fn current(&self) -> Command {
+        lock(&self.shared).command
+    }
+
+    /// The loop's error, if it stopped.
+    pub fn error(&self) -> Option<Error> {
+        lock(&self.shared).error.clone().map(Error::Link)
+    }
+
+    pub fn peaks(&self) -> Peaks {
+        lock(&self.shared).peaks
+    }
+
+    /// The latest state, or the reason there is none fresh: the loop's error, or silence for
+    /// longer than the lost-link time.
+    pub fn state(&self) -> Result<ArmState> {
+        let s = lock(&self.shared);
+        if let Some(e) = &s.error {
+            return Err(Error::Link(e.clone()));
+        }
+        match s.state {
+            Some(st) if st.at.elapsed() <= self.lost_after => Ok(st),
+            Some(st) => Err(Error::Link(format!(
+                "no state from the robot for {} ms (the link is lost; the hand stops on the robot's side)",
+                st.at.elapsed().as_millis()
+            ))),
+            None => Err(Error::Link("no state from the robot yet".into())),
+        }
+    }
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        {
+            let mut s = lock(&self.shared);
+            s.finish = true;
+            s.command = Command::Hold;
+        }
+        if let Some(t) = self.thread.take() {
+            // The loop brakes to rest and finishes; a dead link's thread has ended already.
+            let _ = t.join();
+        }
+    }
+}
+
+fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<()>>) {
+    let realtime = match cfg.robot.realtime {
+        Realtime::Enforce => ::franka::RealtimeConfig::Enforce,
+        Realtime::Ignore => ::franka::RealtimeConfig::Ignore,
+    };
+    let fail = |shared: &Mutex<Shared>, e: String| {
+        lock(shared).error = Some(e);
+    };
+    let robot = match ::franka::Robot::new(&cfg.robot.address, realtime) {
+        Ok(r) => r,
+        Err(e) => {
+            // The receiver may have given up waiting: nothing more to tell.
+            let _ = ready.send(Err(Error::Link(format!("{}: {e}", cfg.robot.address))));
+            return;
+        }
+    };
+    let r = &cfg.safety.reflex;
+    if let Err(e) = robot.set_collision_behavior(
+        r.lower_torque_nm,
+        r.upper_torque_nm,
+        r.lower_torque_nm,
+        r.upper_torque_nm,
+        r.lower_force_n,
+        r.upper_force_n,
+        r.lower_force_n,
+        r.upper_force_n,
+    ) {
+        let _ = ready.send(Err(Error::Link(format!("setting the reflex thresholds: {e}"))));
+        return;
+    }
+    let hold = match robot.read_once() {
+        Ok(s) => quat_from_cols(&s.O_T_EE),
+        Err(e) => {
+            let _ = ready.send(Err(Error::Link(format!("reading the first state: {e}"))));
+            return;
+        }
+    };
+    let _ = ready.send(Ok(()));
+    let safety = Safety::new(cfg.safety.clone());
+    let stale = Duration::from_millis(cfg.safety.stale_command_ms);
+    let mut interp = Interpolator::new(cfg.safety.max_accel_m_s2, cfg.safety.max_jerk_m_s3);
+    let (lo, hi) = (cfg.safety.workspace_min_m, cfg.safety.workspace_max_m);
+    loop {
+        interp.reset();
+        // Where a Hold keeps the hand, once it has braked to rest.
+        let mut hold_at: Option<[f64; 3]> = None;
+
+        let mut last_state: Option<Instant> = None;
+        let result = robot.control_cartesian_velocities(
+            |state: &::franka::RobotState, period: ::franka::Duration| {
+                let dt = match period.as_secs_f64() {
+                    p if p > 0.0 => p,
+                    _ => 0.001,
+                };
+                let pos = [state.O_T_EE[12], state.O_T_EE[13], state.O_T_EE[14]];
+                let quat = quat_from_cols(&state.O_T_EE);
+                let (command, finish) = {
+                    let s = lock(&shared);
+                    (s.command, s.finish)
+                };
+                if command != Command::Hold {
+                    hold_at = None;
+                } else if hold_at.is_none() && interp.velocity().iter().all(|x| x.abs() < 1e-4) {
+                    hold_at = Some(pos);
+                }
+                let target = match command {
+                    _ if finish => [0.0; 3],
+                    Command::Guide | Command::Home { .. } => [0.0; 3],
+                    Command::Hold => match hold_at {
+                        None => [0.0; 3],
+                        // Proportional (2/s), at most 2 cm/s.
+                        Some(p) => {
+                            let v = [2.0 * (p[0] - pos[0]), 2.0 * (p[1] - pos[1]), 2.0 * (p[2] - pos[2])];
+                            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                            if n > 0.02 { v.map(|x| x * 0.02 / n) } else { v }
+                        }
+                    },
+                    Command::Velocity { at, .. } if at.elapsed() > stale => [0.0; 3],
+                    Command::Velocity { v_m_s, .. } => v_m_s,
+                    Command::GoTo { pos_m, speed_m_s } => {
+                        let d = [pos_m[0] - pos[0], pos_m[1] - pos[1], pos_m[2] - pos[2]];
+                        let dist = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                        // Proportional (2/s) and capped, so the arrival is gentle.
+                        let speed = (2.0 * dist).min(speed_m_s);
+                        if dist < 1e-6 {
+                            [0.0; 3]
+                        } else {
+                            [d[0] / dist * speed, d[1] / dist * speed, d[2] / dist * speed]
+                        }
+                    }
+                };
+                let target = safety.keep_inside(target, pos, interp.velocity());
+                let v = interp.step(target, dt);
+                let a = interp.acceleration();
+                let w = hold_orientation(hold, quat);
+                let now = Instant::now();
+                let gap_ms = last_state.map_or(0.0, |t| (now - t).as_secs_f64() * 1e3);
+                last_state = Some(now);
+                {
+                    let mut s = lock(&shared);
+                    s.state = Some(ArmState {
+                        pos_m: pos,
+                        quat,
+                        q_rad: state.q,
+                        dq_rad_s: state.dq,
+                        commanded_v_m_s: v,
+                        commanded_a_m_s2: a,
+                        at: now,
+                    });
+                    let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                    let accel = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+                    let p = &mut s.peaks;
+                    p.speed_m_s = p.speed_m_s.max(speed);
+                    p.accel_m_s2 = p.accel_m_s2.max(accel);
+                    p.state_gap_ms = p.state_gap_ms.max(gap_ms);
+                    p.outside_m = p.outside_m.max(outside_m(pos, lo, hi));
+                }
+                let out = ::franka::CartesianVelocities::new([v[0], v[1], v[2], w[0], w[1], w[2]]);
+                let resting = v.iter().all(|x| x.abs() < 1e-5);
+                let hand_over = matches!(command, Command::Guide | Command::Home { .. });
+                if (finish || hand_over) && resting {
+                    ::franka::motion_finished(::franka::CartesianVelocities::new([0.0; 6]))
+                } else {
+                    out
+                }
+            },
+            ::franka::ControllerMode::CartesianImpedance,
+            true,
+            ::franka::DEFAULT_CUTOFF_FREQUENCY,
+        );
+        let (finish, command) = {
+            let s = lock(&shared);
+            (s.finish, s.command)
+        };
+        match result {
+            Ok(()) if finish => return,
+            Ok(()) if matches!(command, Command::Home { .. }) => {
+                if let Command::Home { q_rad, max_speed_rad_s } = command
+                    && let Err(e) = home(&robot, &shared, q_rad, max_speed_rad_s)
+                {
+                    fail(&shared, e);
+                    return;
+                }
+                if lock(&shared).finish {
+                    return;
+                }
+            }
+            Ok(()) if command == Command::Guide => {
+                if let Err(e) = guide(&robot, &shared) {
+                    fail(&shared, e);
+                    return;
+                }
+                if lock(&shared).finish {
+                    return;
+                }
+            }
+            // Finished by the robot's side without being asked: start again.
+            Ok(()) => continue,
+            Err(e) => {
+                fail(&shared, e.to_string());
+                return;
+            }
+        }
+    }
+}
+
+/// A joint-space move to `q_target` on a cosine profile (every joint starts and stops with
+/// zero velocity, the slowest at `max_speed_rad_s` at its peak), the state read into `shared`
+/// all through; then the command becomes `Hold`.
+fn home(
+    robot: &::franka::Robot,
+    shared: &Mutex<Shared>,
+    q_target: [f64; 7],
+    max_speed_rad_s: f64,
+) -> std::result::Result<(), String> {
+    let mut from: Option<[f64; 7]> = None;
+    let mut t = 0.0;
+    let mut last_state: Option<Instant> = None;
+    robot
+        .control_joint_positions(
+            |state: &::franka::RobotState, period: ::franka::Duration| {
+                let q0 = *from.get_or_insert(state.q);
+                t += period.as_secs_f64();
+                let span = (0..7).map(|i| (q_target[i] - q0[i]).abs()).fold(0.0, f64::max);
+                // The cosine profile's peak speed is pi/2 * span / duration.
+                let duration = (std::f64::consts::FRAC_PI_2 * span / max_speed_rad_s).max(0.5);
+                let phase = (t / duration).min(1.0);
+                let blend = (1.0 - (std::f64::consts::PI * phase).cos()) / 2.0;
+                let q: [f64; 7] = std::array::from_fn(|i| q0[i] + (q_target[i] - q0[i]) * blend);
+                let now = Instant::now();
+                let gap_ms = last_state.map_or(0.0, |l| (now - l).as_secs_f64() * 1e3);
+                last_state = Some(now);
+                let mut s = lock(shared);
+                s.state = Some(ArmState {
+                    pos_m: [state.O_T_EE[12], state.O_T_EE[13], state.O_T_EE[14]],
+                    quat: quat_from_cols(&state.O_T_EE),
+                    q_rad: state.q,
+                    dq_rad_s: state.dq,
+                    commanded_v_m_s: [0.0; 3],
+                    commanded_a_m_s2: [0.0; 3],
+                    at: now,
+                });
+                s.peaks.state_gap_ms = s.peaks.state_gap_ms.max(gap_ms);
+                if phase >= 1.0 || s.finish {
+                    ::franka::motion_finished(::franka::JointPositions::new(q))
+                } else {
+                    ::franka::JointPositions::new(q)
+                }
+            },
+            ::franka::ControllerMode::JointImpedance,
+            true,
+            ::franka::DEFAULT_CUTOFF_FREQUENCY,
+        )
+        .map_err(|e| e.to_string())?;
+    let mut s = lock(shared);
+    if matches!(s.command, Command::Home { .. }) {
+        s.command = Command::Hold;
+    }
+    Ok(())
+}
+
+/// The robot in guiding mode (translation free, orientation and elbow held), its state read
+/// at 1 kHz into `shared` until the command is no longer `Guide`.
+fn guide(robot: &::franka::Robot, shared: &Mutex<Shared>) -> std::result::Result<(), String> {
+    robot
+        .set_guiding_mode([true, true, true, false, false, false], false)
+        .map_err(|e| format!("entering guiding mode: {e}"))?;
+    robot
+        .read(|state: &::franka::RobotState| {
+            let mut s = lock(shared);
+            let pos_m = [state.O_T_EE[12], state.O_T_EE[13], state.O_T_EE[14]];
+            s.state = Some(ArmState {
+                pos_m,
+                quat: quat_from_cols(&state.O_T_EE),
+                q_rad: state.q,
+                dq_rad_s: state.dq,
+                commanded_v_m_s: [0.0; 3],
+                commanded_a_m_s2: [0.0; 3],
+                at: Instant::now(),
+            });
+            s.command == Command::Guide && !s.finish
+        })
+        .map_err(|e| format!("reading the guided arm: {e}"))
+}
+
+/// A Franka Hand driven from a thread of its own (its commands take up to a second).
+pub(crate) struct Hand {
+    tx: Option<mpsc::Sender<f64>>,
+    width: Arc<Mutex<f64>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Hand {
+    pub fn start(address: &str) -> Result<Hand> {
+        let host = address.rsplit_once(':').map_or(address, |(h, _)| h).to_string();
+        let gripper =
+            ::franka::Gripper::new(&host).map_err(|e| Error::Link(format!("{host}: the Franka Hand: {e}")))?;
+        let first = gripper
+            .read_once()
+            .map_err(|e| Error::Link(format!("{host}: reading the Franka Hand: {e}")))?;
+        let width = Arc::new(Mutex::new(first.width));
+        let (tx, rx) = mpsc::channel::<f64>();
+        let w2 = width.clone();
+        let thread = std::thread::Builder::new()
+            .name("franka-hand".into())
+            .spawn(move || {
+                while let Ok(mut target) = rx.recv() {
+                    // Only the latest command matters.
+                    while let Ok(t) = rx.try_recv() {
+                        target = t;
+                    }
+                    // A failed move leaves the width as read: the next command tries again.
+                    let _ = gripper.move_gripper(target, 0.1);
+                    if let Ok(s) = gripper.read_once() {
+                        *w2.lock().unwrap_or_else(|e| e.into_inner()) = s.width;
+                    }
+                }
+            })
+            .map_err(|e| Error::Link(format!("cannot start the gripper thread: {e}")))?;
+        Ok(Hand {
+            tx: Some(tx),
+            width,
+            thread: Some(thread),
+        })
+    }
+
+    pub fn command(&self, width_m: f64) {
+        if let Some(tx) = &self.tx {
+            // A closed channel means the thread ended; the width stays as last read.
+            let _ = tx.send(width_m);
+        }
+    }
+
+    pub fn width_m(&self) -> f64 {
+        *self.width.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+impl Drop for Hand {
+    fn drop(&mut self) {
+        self.tx.take();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
