@@ -632,7 +632,13 @@ fn robot(f: &mut Frame, area: Rect, app: &App) {
     let items: Vec<ListItem> = app
         .robot_configs
         .iter()
-        .map(|p| ListItem::new(p.display().to_string()))
+        // The file's name (the full path overflows a narrow terminal).
+        .map(|p| {
+            ListItem::new(
+                p.file_name()
+                    .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned()),
+            )
+        })
         .collect();
     let mut state = ListState::default().with_selected((!app.robot_configs.is_empty()).then_some(app.robot_index));
     f.render_stateful_widget(
