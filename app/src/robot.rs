@@ -7,8 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use kisgmm_session::{
-    JobEvent, JobOutcome, JobSpec, Operator, OperatorKey, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess,
-    check_robot,
+    JobEvent, JobOutcome, JobSpec, Operator, OperatorKey, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, check_robot,
 };
 
 use crate::follow::{follow, line};
@@ -116,36 +115,13 @@ fn keys_from_stdin(operator: Operator) {
     });
 }
 
-/// A robot job's events as lines.
+/// A robot job's events as lines, as its view logs them.
 fn show_robot(e: &JobEvent, bar: &indicatif::ProgressBar) {
-    let text = match e {
-        JobEvent::Robot(RobotEvent::Connected { address, pos_m }) => {
-            format!(
-                "connected to {address}; hand at ({:.4}, {:.4}, {:.4}) m",
-                pos_m[0], pos_m[1], pos_m[2]
-            )
-        }
-        JobEvent::Robot(RobotEvent::Prompt(p)) => format!("> {p}"),
-        JobEvent::Robot(RobotEvent::Touched { pos_m }) => {
-            format!(
-                "reference point at ({:.4}, {:.4}, {:.4}) m",
-                pos_m[0], pos_m[1], pos_m[2]
-            )
-        }
-        JobEvent::Robot(RobotEvent::DemoSaved { path, steps }) => format!("saved {} ({steps} steps)", path.display()),
-        JobEvent::Robot(RobotEvent::Episode {
-            episode,
-            outcome,
-            steps,
-            path,
-        }) => format!(
-            "episode {episode}: {outcome:?} after {steps} steps ({})",
-            path.display()
-        ),
-        JobEvent::Log(l) => l.clone(),
-        _ => return,
-    };
-    line(bar, text);
+    match e {
+        JobEvent::Robot(r) => line(bar, r.to_string()),
+        JobEvent::Log(l) => line(bar, l),
+        _ => {}
+    }
 }
 
 fn check(path: PathBuf) -> Result<()> {
@@ -184,8 +160,7 @@ fn check(path: PathBuf) -> Result<()> {
         l.reflex.lower_force_n,
         l.reflex.upper_force_n
     );
-    let inside = (0..3).all(|i| s.pos_m[i] >= l.workspace_min_m[i] && s.pos_m[i] <= l.workspace_max_m[i]);
-    if !inside {
+    if l.outside_m(s.pos_m) > 0.0 {
         println!("  note: the hand is outside the workspace box; only moves back into it are accepted");
     }
     Ok(())

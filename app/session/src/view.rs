@@ -225,41 +225,19 @@ impl JobView {
     }
 
     fn apply_robot(&mut self, r: &RobotEvent) {
-        let p3 = |p: &[f64; 3]| format!("({:.4}, {:.4}, {:.4}) m", p[0], p[1], p[2]);
         match r {
-            RobotEvent::Connected { address, pos_m } => {
-                self.log(format!("connected to {address}; the hand at {}", p3(pos_m)))
+            RobotEvent::Prompt(p) => self.phase = p.clone(),
+            // Judged episodes count; a redone or aborted one does not.
+            RobotEvent::Episode { outcome, .. }
+                if matches!(outcome, EpisodeOutcome::Success | EpisodeOutcome::Failure) =>
+            {
+                self.trials.done += 1;
+                self.trials.total = self.progress.map_or(0, |(_, total, _)| total);
+                self.trials.successes += (*outcome == EpisodeOutcome::Success) as usize;
             }
-            RobotEvent::Prompt(p) => {
-                self.phase = p.clone();
-                self.log(format!("> {p}"));
-            }
-            RobotEvent::Touched { pos_m } => self.log(format!("reference point touched at {}", p3(pos_m))),
-            RobotEvent::DemoSaved { path, steps } => self.log(format!("saved {} ({steps} steps)", path.display())),
-            RobotEvent::Episode {
-                episode,
-                outcome,
-                steps,
-                path,
-            } => {
-                let total = match self.progress {
-                    Some((_, total, _)) => total,
-                    None => 0,
-                };
-                match outcome {
-                    EpisodeOutcome::Success | EpisodeOutcome::Failure => {
-                        self.trials.done += 1;
-                        self.trials.total = total;
-                        self.trials.successes += (*outcome == EpisodeOutcome::Success) as usize;
-                    }
-                    EpisodeOutcome::Redo | EpisodeOutcome::Aborted(_) => {}
-                }
-                self.log(format!(
-                    "episode {episode}: {outcome:?} after {steps} steps ({})",
-                    path.display()
-                ));
-            }
+            _ => {}
         }
+        self.log(r.to_string());
     }
 
     fn count_trial(&mut self, trial: usize, trials: usize, success: bool) {

@@ -256,6 +256,19 @@ impl App {
         Ok(id)
     }
 
+    /// Fits the workspace's dataset `name` to the skill of the same name (the number of
+    /// components by BIC), as a job.
+    fn start_fit(&mut self, name: &str) -> Option<JobId> {
+        let r = self.session.start(JobSpec::Fit(kisgmm_session::FitSpec {
+            demos: self.ws.dataset_dir(name),
+            components: kisgmm_session::types::Components::Bic { min: 1, max: 6 },
+            restarts: 3,
+            seed: 0,
+            out: self.ws.skill_path(name),
+        }));
+        self.report(r)
+    }
+
     fn report<T>(&mut self, r: kisgmm_session::Result<T>) -> Option<T> {
         match r {
             Ok(v) => Some(v),
@@ -611,14 +624,8 @@ impl App {
                 // The skill fitted to the teleop dataset (fitted first where it is not yet).
                 let file = self.ws.skill_path(&self.dataset_name);
                 if !file.exists() {
-                    let r = self.session.start(JobSpec::Fit(kisgmm_session::FitSpec {
-                        demos: self.ws.dataset_dir(&self.dataset_name),
-                        components: kisgmm_session::types::Components::Bic { min: 1, max: 6 },
-                        restarts: 3,
-                        seed: 0,
-                        out: file,
-                    }));
-                    if self.report(r).is_some() {
+                    let name = self.dataset_name.clone();
+                    if self.start_fit(&name).is_some() {
                         self.note(
                             false,
                             "fitting the teleop dataset's skill first: enter again once it is done",
@@ -781,14 +788,7 @@ impl App {
             }
             KeyCode::Char('f') => {
                 let name = self.robot_dataset_name();
-                let r = self.session.start(JobSpec::Fit(kisgmm_session::FitSpec {
-                    demos: self.ws.dataset_dir(&name),
-                    components: kisgmm_session::types::Components::Bic { min: 1, max: 6 },
-                    restarts: 3,
-                    seed: 0,
-                    out: self.ws.skill_path(&name),
-                }));
-                if let Some(id) = self.report(r) {
+                if let Some(id) = self.start_fit(&name) {
                     self.note(false, format!("job {id} fits {name}"));
                 }
                 None

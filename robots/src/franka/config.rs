@@ -76,6 +76,19 @@ pub struct SafetyConfig {
     pub reflex: ReflexConfig,
 }
 
+impl SafetyConfig {
+    /// How far `pos_m` is outside the workspace box (m; 0 inside or on its walls).
+    pub fn outside_m(&self, pos_m: [f64; 3]) -> f64 {
+        (0..3)
+            .map(|i| {
+                (self.workspace_min_m[i] - pos_m[i])
+                    .max(pos_m[i] - self.workspace_max_m[i])
+                    .max(0.0)
+            })
+            .fold(0.0, f64::max)
+    }
+}
+
 fn default_stale_ms() -> u64 {
     100
 }

@@ -10,7 +10,10 @@ use rand_distr::{Distribution, Normal};
 use crate::error::{Error, Result};
 use crate::franka::config::RobotConfig;
 use crate::franka::link::{ArmState, Command, Hand, Link, Peaks};
-use crate::franka::motion::Safety;
+use crate::franka::motion::{Safety, norm};
+
+/// The Franka Hand's width when open (m).
+const OPEN_WIDTH_M: f64 = 0.08;
 
 /// How an episode on the robot was judged.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -152,7 +155,8 @@ impl FrankaEnv {
         })
     }
 
-    /// The highest speed and acceleration the loop commanded so far.
+    /// The link's peaks so far: commanded speed and acceleration, the longest gap between
+    /// states, how far the hand went outside the box.
     pub fn peaks(&self) -> Peaks {
         self.link.peaks()
     }
@@ -167,8 +171,8 @@ impl FrankaEnv {
 
     /// A demo by hand-guiding: with the arm in guiding mode ([`FrankaEnv::guide`]), the hand's
     /// pose sampled at the control rate from now until `done` says so (asked every step),
-    /// anchored at `ref_point_in_world`. A lost link is an error; what was sampled is lost
-    /// with it only if fewer than two steps were taken.
+    /// anchored at `ref_point_in_world`. A lost link is an error, and the demo being
+    /// recorded goes with it.
     pub fn record_guided(&mut self, ref_point_in_world: [f64; 3], done: &dyn Fn() -> bool) -> Result<Demo> {
         let mut demo = Demo {
             t_secs: Vec::new(),
@@ -180,8 +184,7 @@ impl FrankaEnv {
             ref_point_in_world,
             wrist: None,
         };
-        let start = Instant::now();
-        let mut tick = start;
+        let mut tick = Instant::now();
         loop {
             let s = self.link.state()?;
             demo.t_secs.push(demo.t_secs.len() as f64 / self.cfg.robot.control_hz);
@@ -214,6 +217,23 @@ impl FrankaEnv {
 
     fn width(&self) -> f64 {
         self.hand.as_ref().map_or(0.0, Hand::width_m)
+    }
+
+    /// Polls the state every 10 ms until `done` holds for it (`None`) or `timeout` has gone
+    /// by (the last state; the hand is then told to hold). A lost link is an error at once.
+    fn poll_until(&self, timeout: Duration, mut done: impl FnMut(&ArmState) -> bool) -> Result<Option<ArmState>> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let s = self.link.state()?;
+            if done(&s) {
+                return Ok(None);
+            }
+            if Instant::now() > deadline {
+                self.link.command(Command::Hold);
+                return Ok(Some(s));
+            }
+            self.wait(Instant::now() + Duration::from_millis(10))?;
+        }
     }
 
     /// Waits until `until`, watching the link: a lost link is an error at once.
@@ -250,40 +270,32 @@ impl FrankaEnv {
             q_rad: self.home_q_rad,
             max_speed_rad_s: 0.5,
         });
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while matches!(self.link.current(), Command::Home { .. }) {
-            if Instant::now() > deadline {
-                self.link.command(Command::Hold);
-                return Err(Error::Link(
-                    "the arm did not return to its home joints within 60 s".into(),
-                ));
-            }
-            self.wait(Instant::now() + Duration::from_millis(10))?;
+        let limit = Duration::from_secs(60);
+        if self
+            .poll_until(limit, |_| !matches!(self.link.current(), Command::Home { .. }))?
+            .is_some()
+        {
+            return Err(Error::Link(
+                "the arm did not return to its home joints within 60 s".into(),
+            ));
         }
         self.link.command(Command::GoTo {
             pos_m: start,
             speed_m_s: self.cfg.start.approach_speed_m_s,
         });
-        let deadline = Instant::now() + Duration::from_secs(60);
-        loop {
-            let s = self.link.state()?;
-            let d = (0..3).map(|i| (s.pos_m[i] - start[i]).powi(2)).sum::<f64>().sqrt();
-            let v = s.commanded_v_m_s.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if d <= self.cfg.start.tolerance_m && v < 0.005 {
-                break;
-            }
-            if Instant::now() > deadline {
-                self.link.command(Command::Hold);
-                return Err(Error::Link(format!(
-                    "the hand did not reach the start {start:?} within 60 s: it stands at {:?}, {d:.3} m away, commanded {:?} m/s (a joint at its limit, or the arm held)",
-                    s.pos_m, s.commanded_v_m_s
-                )));
-            }
-            self.wait(Instant::now() + Duration::from_millis(10))?;
+        let away = |s: &ArmState| norm(std::array::from_fn(|i| s.pos_m[i] - start[i]));
+        let arrived = |s: &ArmState| away(s) <= self.cfg.start.tolerance_m && norm(s.commanded_v_m_s) < 0.005;
+        if let Some(s) = self.poll_until(limit, arrived)? {
+            return Err(Error::Link(format!(
+                "the hand did not reach the start {start:?} within 60 s: it stands at {:?}, {:.3} m away, commanded {:?} m/s (a joint at its limit, or the arm held)",
+                s.pos_m,
+                away(&s),
+                s.commanded_v_m_s
+            )));
         }
         self.link.command(Command::Hold);
         if let Some(h) = &self.hand {
-            h.command(0.08);
+            h.command(OPEN_WIDTH_M);
         }
         // The episode starts now: a verdict given while the hand went to the start is not
         // about it.
@@ -309,7 +321,7 @@ impl FrankaEnv {
         });
         if let Some(h) = &self.hand {
             h.command(match action.gripper {
-                GripperCommand::Open => 0.08,
+                GripperCommand::Open => OPEN_WIDTH_M,
                 GripperCommand::Close => 0.0,
             });
         }

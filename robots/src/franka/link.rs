@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use crate::error::{Error, Result};
 use crate::franka::config::{Realtime, RobotConfig};
-use crate::franka::motion::{Interpolator, Safety};
+use crate::franka::motion::{Interpolator, Safety, norm};
 
 /// What the loop follows.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -57,13 +57,6 @@ pub struct Peaks {
     pub outside_m: f64,
 }
 
-/// How far `p` is outside the box (0 inside).
-fn outside_m(p: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> f64 {
-    (0..3)
-        .map(|i| (lo[i] - p[i]).max(p[i] - hi[i]).max(0.0))
-        .fold(0.0, f64::max)
-}
-
 struct Shared {
     command: Command,
     state: Option<ArmState>,
@@ -74,6 +67,28 @@ struct Shared {
 
 fn lock(s: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
     s.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The arm as `state` shows it now, with nothing commanded yet.
+fn arm_state(state: &::franka::RobotState) -> ArmState {
+    ArmState {
+        pos_m: [state.O_T_EE[12], state.O_T_EE[13], state.O_T_EE[14]],
+        quat: quat_from_cols(&state.O_T_EE),
+        q_rad: state.q,
+        dq_rad_s: state.dq,
+        commanded_v_m_s: [0.0; 3],
+        commanded_a_m_s2: [0.0; 3],
+        at: Instant::now(),
+    }
+}
+
+/// Stores `arm` as the latest state and the longest gap between two states; `last` is when
+/// the previous one came.
+fn publish(s: &mut Shared, arm: ArmState, last: &mut Option<Instant>) {
+    if let Some(l) = last.replace(arm.at) {
+        s.peaks.state_gap_ms = s.peaks.state_gap_ms.max((arm.at - l).as_secs_f64() * 1e3);
+    }
+    s.state = Some(arm);
 }
 
 /// The running loop.
@@ -101,14 +116,18 @@ fn quat_from_cols(m: &[f64; 16]) -> [f64; 4] {
     [q.i, q.j, q.k, q.w]
 }
 
-/// The angular velocity that turns `now` back to `hold` (both (x, y, z, w)), gently.
+/// `v` scaled down to length `max` where it is longer.
+fn capped(v: [f64; 3], max: f64) -> [f64; 3] {
+    let n = norm(v);
+    if n > max { v.map(|x| x * max / n) } else { v }
+}
+
+/// The angular velocity that turns `now` back to `hold` (both (x, y, z, w)), gently: the
+/// rotation between them per second, at most 0.3 rad/s.
 fn hold_orientation(hold: [f64; 4], now: [f64; 4]) -> [f64; 3] {
     let q = |a: [f64; 4]| nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(a[3], a[0], a[1], a[2]));
-    let err = q(hold) * q(now).inverse();
-    let w = err.scaled_axis() * 1.0;
-    let n = w.norm();
-    let w = if n > 0.3 { w * (0.3 / n) } else { w };
-    [w.x, w.y, w.z]
+    let w = (q(hold) * q(now).inverse()).scaled_axis();
+    capped([w.x, w.y, w.z], 0.3)
 }
 
 impl Link {
@@ -217,9 +236,6 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
         Realtime::Enforce => ::franka::RealtimeConfig::Enforce,
         Realtime::Ignore => ::franka::RealtimeConfig::Ignore,
     };
-    let fail = |shared: &Mutex<Shared>, e: String| {
-        lock(shared).error = Some(e);
-    };
     let robot = match ::franka::Robot::new(&cfg.robot.address, realtime) {
         Ok(r) => r,
         Err(e) => {
@@ -253,12 +269,10 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
     let safety = Safety::new(cfg.safety.clone());
     let stale = Duration::from_millis(cfg.safety.stale_command_ms);
     let mut interp = Interpolator::new(cfg.safety.max_accel_m_s2, cfg.safety.max_jerk_m_s3);
-    let (lo, hi) = (cfg.safety.workspace_min_m, cfg.safety.workspace_max_m);
     loop {
         interp.reset();
         // Where a Hold keeps the hand, once it has braked to rest.
         let mut hold_at: Option<[f64; 3]> = None;
-
         let mut last_state: Option<Instant> = None;
         let result = robot.control_cartesian_velocities(
             |state: &::franka::RobotState, period: ::franka::Duration| {
@@ -266,8 +280,8 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
                     p if p > 0.0 => p,
                     _ => 0.001,
                 };
-                let pos = [state.O_T_EE[12], state.O_T_EE[13], state.O_T_EE[14]];
-                let quat = quat_from_cols(&state.O_T_EE);
+                let mut arm = arm_state(state);
+                let pos = arm.pos_m;
                 let (command, finish) = {
                     let s = lock(&shared);
                     (s.command, s.finish)
@@ -280,54 +294,26 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
                 let target = match command {
                     _ if finish => [0.0; 3],
                     Command::Guide | Command::Home { .. } => [0.0; 3],
-                    Command::Hold => match hold_at {
-                        None => [0.0; 3],
-                        // Proportional (2/s), at most 2 cm/s.
-                        Some(p) => {
-                            let v = [2.0 * (p[0] - pos[0]), 2.0 * (p[1] - pos[1]), 2.0 * (p[2] - pos[2])];
-                            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-                            if n > 0.02 { v.map(|x| x * 0.02 / n) } else { v }
-                        }
-                    },
+                    // Proportional (2/s), at most 2 cm/s.
+                    Command::Hold => hold_at.map_or([0.0; 3], |p| capped(toward(p, pos), 0.02)),
                     Command::Velocity { at, .. } if at.elapsed() > stale => [0.0; 3],
                     Command::Velocity { v_m_s, .. } => v_m_s,
-                    Command::GoTo { pos_m, speed_m_s } => {
-                        let d = [pos_m[0] - pos[0], pos_m[1] - pos[1], pos_m[2] - pos[2]];
-                        let dist = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                        // Proportional (2/s) and capped, so the arrival is gentle.
-                        let speed = (2.0 * dist).min(speed_m_s);
-                        if dist < 1e-6 {
-                            [0.0; 3]
-                        } else {
-                            [d[0] / dist * speed, d[1] / dist * speed, d[2] / dist * speed]
-                        }
-                    }
+                    // Proportional (2/s) and capped, so the arrival is gentle.
+                    Command::GoTo { pos_m, speed_m_s } => capped(toward(pos_m, pos), speed_m_s),
                 };
                 let target = safety.keep_inside(target, pos, interp.velocity());
                 let v = interp.step(target, dt);
                 let a = interp.acceleration();
-                let w = hold_orientation(hold, quat);
-                let now = Instant::now();
-                let gap_ms = last_state.map_or(0.0, |t| (now - t).as_secs_f64() * 1e3);
-                last_state = Some(now);
+                let w = hold_orientation(hold, arm.quat);
+                arm.commanded_v_m_s = v;
+                arm.commanded_a_m_s2 = a;
                 {
                     let mut s = lock(&shared);
-                    s.state = Some(ArmState {
-                        pos_m: pos,
-                        quat,
-                        q_rad: state.q,
-                        dq_rad_s: state.dq,
-                        commanded_v_m_s: v,
-                        commanded_a_m_s2: a,
-                        at: now,
-                    });
-                    let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-                    let accel = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+                    publish(&mut s, arm, &mut last_state);
                     let p = &mut s.peaks;
-                    p.speed_m_s = p.speed_m_s.max(speed);
-                    p.accel_m_s2 = p.accel_m_s2.max(accel);
-                    p.state_gap_ms = p.state_gap_ms.max(gap_ms);
-                    p.outside_m = p.outside_m.max(outside_m(pos, lo, hi));
+                    p.speed_m_s = p.speed_m_s.max(norm(v));
+                    p.accel_m_s2 = p.accel_m_s2.max(norm(a));
+                    p.outside_m = p.outside_m.max(cfg.safety.outside_m(pos));
                 }
                 let out = ::franka::CartesianVelocities::new([v[0], v[1], v[2], w[0], w[1], w[2]]);
                 let resting = v.iter().all(|x| x.abs() < 1e-5);
@@ -346,36 +332,28 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
             let s = lock(&shared);
             (s.finish, s.command)
         };
-        match result {
-            Ok(()) if finish => return,
-            Ok(()) if matches!(command, Command::Home { .. }) => {
-                if let Command::Home { q_rad, max_speed_rad_s } = command
-                    && let Err(e) = home(&robot, &shared, q_rad, max_speed_rad_s)
-                {
-                    fail(&shared, e);
-                    return;
-                }
-                if lock(&shared).finish {
-                    return;
-                }
-            }
-            Ok(()) if command == Command::Guide => {
-                if let Err(e) = guide(&robot, &shared) {
-                    fail(&shared, e);
-                    return;
-                }
-                if lock(&shared).finish {
-                    return;
-                }
-            }
+        let handed = match (&result, command) {
+            (Ok(()), _) if finish => return,
+            (Ok(()), Command::Home { q_rad, max_speed_rad_s }) => Some(home(&robot, &shared, q_rad, max_speed_rad_s)),
+            (Ok(()), Command::Guide) => Some(guide(&robot, &shared)),
             // Finished by the robot's side without being asked: start again.
-            Ok(()) => continue,
-            Err(e) => {
-                fail(&shared, e.to_string());
+            (Ok(()), _) => None,
+            (Err(e), _) => Some(Err(e.to_string())),
+        };
+        match handed {
+            Some(Err(e)) => {
+                lock(&shared).error = Some(e);
                 return;
             }
+            Some(Ok(())) if lock(&shared).finish => return,
+            _ => {}
         }
     }
+}
+
+/// The velocity that closes on `target` from `pos` at 2/s.
+fn toward(target: [f64; 3], pos: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|i| 2.0 * (target[i] - pos[i]))
 }
 
 /// A joint-space move to `q_target` on a cosine profile (every joint starts and stops with
@@ -401,20 +379,8 @@ fn home(
                 let phase = (t / duration).min(1.0);
                 let blend = (1.0 - (std::f64::consts::PI * phase).cos()) / 2.0;
                 let q: [f64; 7] = std::array::from_fn(|i| q0[i] + (q_target[i] - q0[i]) * blend);
-                let now = Instant::now();
-                let gap_ms = last_state.map_or(0.0, |l| (now - l).as_secs_f64() * 1e3);
-                last_state = Some(now);
                 let mut s = lock(shared);
-                s.state = Some(ArmState {
-                    pos_m: [state.O_T_EE[12], state.O_T_EE[13], state.O_T_EE[14]],
-                    quat: quat_from_cols(&state.O_T_EE),
-                    q_rad: state.q,
-                    dq_rad_s: state.dq,
-                    commanded_v_m_s: [0.0; 3],
-                    commanded_a_m_s2: [0.0; 3],
-                    at: now,
-                });
-                s.peaks.state_gap_ms = s.peaks.state_gap_ms.max(gap_ms);
+                publish(&mut s, arm_state(state), &mut last_state);
                 if phase >= 1.0 || s.finish {
                     ::franka::motion_finished(::franka::JointPositions::new(q))
                 } else {
@@ -439,19 +405,11 @@ fn guide(robot: &::franka::Robot, shared: &Mutex<Shared>) -> std::result::Result
     robot
         .set_guiding_mode([true, true, true, false, false, false], false)
         .map_err(|e| format!("entering guiding mode: {e}"))?;
+    let mut last_state: Option<Instant> = None;
     robot
         .read(|state: &::franka::RobotState| {
             let mut s = lock(shared);
-            let pos_m = [state.O_T_EE[12], state.O_T_EE[13], state.O_T_EE[14]];
-            s.state = Some(ArmState {
-                pos_m,
-                quat: quat_from_cols(&state.O_T_EE),
-                q_rad: state.q,
-                dq_rad_s: state.dq,
-                commanded_v_m_s: [0.0; 3],
-                commanded_a_m_s2: [0.0; 3],
-                at: Instant::now(),
-            });
+            publish(&mut s, arm_state(state), &mut last_state);
             s.command == Command::Guide && !s.finish
         })
         .map_err(|e| format!("reading the guided arm: {e}"))

@@ -10,7 +10,8 @@ pub struct Safety {
     cfg: SafetyConfig,
 }
 
-fn norm(v: [f64; 3]) -> f64 {
+/// The length of a 3-vector.
+pub(crate) fn norm(v: [f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 

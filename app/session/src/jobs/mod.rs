@@ -45,6 +45,15 @@ pub(crate) fn check_distance(what: &str, v: f64) -> Result<()> {
     }
 }
 
+/// A point argument: every coordinate finite.
+pub(crate) fn check_point(what: &str, p: [f64; 3]) -> Result<()> {
+    if p.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(crate::error::Error::invalid(what, format!("{p:?} is not a point")))
+    }
+}
+
 /// A count argument: at least one.
 pub(crate) fn check_positive(what: &str, v: usize) -> Result<()> {
     if v > 0 {

@@ -19,7 +19,7 @@ use kisgmm_robots::franka::{
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
-use crate::jobs::{check_distance, check_positive};
+use crate::jobs::{check_distance, check_point, check_positive};
 
 /// A key the operator pressed for a robot job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -106,12 +106,10 @@ impl RobotRecordSpec {
         if self.skill.trim().is_empty() {
             return Err(Error::invalid("skill", "give the skill's name"));
         }
-        if let Some(p) = self.ref_point_in_world
-            && !p.iter().all(|x| x.is_finite())
-        {
-            return Err(Error::invalid("ref_point", format!("{p:?} is not a point")));
+        match self.ref_point_in_world {
+            Some(p) => check_point("ref_point", p),
+            None => Ok(()),
         }
-        Ok(())
     }
 }
 
@@ -158,13 +156,7 @@ impl RobotEvaluateSpec {
         if let RobotSuccess::Reach { tolerance_m } = self.success {
             check_distance("reach_tolerance_m", tolerance_m)?;
         }
-        if !self.ref_point_in_world.iter().all(|x| x.is_finite()) {
-            return Err(Error::invalid(
-                "ref_point",
-                format!("{:?} is not a point", self.ref_point_in_world),
-            ));
-        }
-        Ok(())
+        check_point("ref_point", self.ref_point_in_world)
     }
 }
 
@@ -186,6 +178,29 @@ pub enum RobotEvent {
         steps: usize,
         path: PathBuf,
     },
+}
+
+impl std::fmt::Display for RobotEvent {
+    /// The line a front-end logs for the event.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let p3 = |p: &[f64; 3]| format!("({:.4}, {:.4}, {:.4}) m", p[0], p[1], p[2]);
+        match self {
+            RobotEvent::Connected { address, pos_m } => write!(f, "connected to {address}; the hand at {}", p3(pos_m)),
+            RobotEvent::Prompt(p) => write!(f, "> {p}"),
+            RobotEvent::Touched { pos_m } => write!(f, "reference point touched at {}", p3(pos_m)),
+            RobotEvent::DemoSaved { path, steps } => write!(f, "saved {} ({steps} steps)", path.display()),
+            RobotEvent::Episode {
+                episode,
+                outcome,
+                steps,
+                path,
+            } => write!(
+                f,
+                "episode {episode}: {outcome:?} after {steps} steps ({})",
+                path.display()
+            ),
+        }
+    }
 }
 
 fn connect(config: &std::path::Path, detector: Box<dyn SuccessDetector>, ctx: &JobCtx) -> Result<FrankaEnv> {
