@@ -40,7 +40,11 @@ pub enum Error {
 
 impl From<Error> for kisgmm_core::Error {
     fn from(e: Error) -> kisgmm_core::Error {
-        kisgmm_core::Error::Env(Box::new(e))
+        match e {
+            // The engine's own error (a cancel, say) goes back as it was.
+            Error::Engine(e) => e,
+            e => kisgmm_core::Error::Env(Box::new(e)),
+        }
     }
 }
 

@@ -118,17 +118,7 @@ fn a_gmm_skill_drives_the_simulated_robot_to_its_reference_point_20_episodes_in_
     };
     for episode in 0..20 {
         let path = dir.path().join(format!("ep-{episode:04}.json"));
-        let log = run_logged_episode(
-            &mut env,
-            &mut policy,
-            episode,
-            episode as u64,
-            &opts,
-            &path,
-            &|| {},
-            &|| false,
-        )
-        .unwrap();
+        let log = run_logged_episode(&mut env, &mut policy, episode, episode as u64, &opts, &path, &|| {}).unwrap();
         let Some(last) = log.steps.last().map(|s| s.ee_pos_in_world) else {
             panic!("episode {episode}: {:?}", log.outcome);
         };
@@ -268,7 +258,6 @@ fn a_killed_server_stops_the_episode_within_200_ms_and_the_episode_is_saved_as_a
         },
         &path,
         &|| {},
-        &|| false,
     )
     .unwrap();
     let stopped = Instant::now();

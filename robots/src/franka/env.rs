@@ -3,7 +3,7 @@
 //! next control tick; success comes from a detector (the operator's key, a reach test).
 use std::time::{Duration, Instant};
 
-use kisgmm_core::{Action, Demo, Env, GripperCommand, Observation, ResetOptions, StepResult};
+use kisgmm_core::{Action, CancelToken, Demo, Env, GripperCommand, Observation, ResetOptions, StepResult};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
@@ -94,6 +94,8 @@ pub struct FrankaEnv {
     verdict: Option<Verdict>,
     /// The joints a reset returns to first: the robot's as it was connected.
     home_q_rad: [f64; 7],
+    /// Raised, the reset or step under way stops the hand and fails as cancelled.
+    cancel: CancelToken,
 }
 
 /// What `kisgmm robot check` prints: the robot's state and the limits in force.
@@ -139,6 +141,7 @@ impl FrankaEnv {
             steps: 0,
             verdict: None,
             home_q_rad,
+            cancel: CancelToken::new(),
             cfg,
             link,
             hand,
@@ -200,6 +203,20 @@ impl FrankaEnv {
         }
     }
 
+    /// The flag that cancels a reset or a step of this env (a job's cancel).
+    pub fn set_cancel(&mut self, cancel: CancelToken) {
+        self.cancel = cancel;
+    }
+
+    /// Refuses to go on once cancelled, leaving the hand to a smooth stop.
+    fn check_cancel(&self) -> Result<()> {
+        if self.cancel.is_cancelled() {
+            self.link.command(Command::Hold);
+            return Err(Error::Engine(kisgmm_core::Error::Cancelled));
+        }
+        Ok(())
+    }
+
     /// Brings the hand to a smooth stop where it is.
     pub fn hold(&self) {
         self.link.command(Command::Hold);
@@ -220,10 +237,12 @@ impl FrankaEnv {
     }
 
     /// Polls the state every 10 ms until `done` holds for it (`None`) or `timeout` has gone
-    /// by (the last state; the hand is then told to hold). A lost link is an error at once.
+    /// by (the last state; the hand is then told to hold). A lost link or a cancel is an
+    /// error at once.
     fn poll_until(&self, timeout: Duration, mut done: impl FnMut(&ArmState) -> bool) -> Result<Option<ArmState>> {
         let deadline = Instant::now() + timeout;
         loop {
+            self.check_cancel()?;
             let s = self.link.state()?;
             if done(&s) {
                 return Ok(None);
@@ -308,6 +327,7 @@ impl FrankaEnv {
     }
 
     fn step_impl(&mut self, action: &Action) -> Result<StepResult> {
+        self.check_cancel()?;
         let s = self.link.state()?;
         let dt = self.period.as_secs_f64();
         if let Err(e) = self.safety.check(action.ee_vel_in_world, s.pos_m, dt) {

@@ -62,8 +62,9 @@ impl EpisodeLog {
 /// Runs episode `episode` of `policy` on the robot (reset with `seed`), writing its log to
 /// `path` at the end however it ends. The log's own write failing is the error returned;
 /// an aborted episode is an `Ok` whose outcome says why. `started` is called once the hand
-/// is at the start and the episode runs (the moment an operator judges from); `cancelled`
-/// is asked every step: a cancel stops the hand and aborts the episode.
+/// is at the start and the episode runs (the moment an operator judges from). The env's
+/// cancel ([`FrankaEnv::set_cancel`]) stops the hand and aborts the episode, in its reset
+/// or at a step.
 pub fn run_logged_episode(
     env: &mut FrankaEnv,
     policy: &mut dyn Policy,
@@ -72,7 +73,6 @@ pub fn run_logged_episode(
     options: &ResetOptions,
     path: &Path,
     started: &dyn Fn(),
-    cancelled: &dyn Fn() -> bool,
 ) -> kisgmm_core::Result<EpisodeLog> {
     let hz = env.control_hz();
     let mut log = EpisodeLog {
@@ -87,10 +87,6 @@ pub fn run_logged_episode(
         policy.reset(&obs)?;
         started();
         for step in 0..env.max_steps() {
-            if cancelled() {
-                env.hold();
-                return Ok(EpisodeOutcome::Aborted("cancelled by the operator".into()));
-            }
             let action = policy.act(&obs)?;
             log.steps.push(LoggedStep {
                 t_secs: step as f64 / hz,
@@ -120,6 +116,7 @@ pub fn run_logged_episode(
     };
     log.outcome = match run(&mut log) {
         Ok(o) => o,
+        Err(kisgmm_core::Error::Cancelled) => EpisodeOutcome::Aborted("cancelled by the operator".into()),
         Err(e) => {
             // Whatever stopped it, the hand is told to stand (a dead link ignores it).
             env.hold();

@@ -285,7 +285,6 @@ pub(crate) fn record(spec: &RobotRecordSpec, ctx: &JobCtx) -> Result<JobOutcome>
                             path,
                             steps: demo.len(),
                         }));
-                        ctx.emit(JobEvent::Recorded(summary));
                         ctx.progress(summary.recorded, spec.count, Unit::Demos);
                     } else {
                         summary.failures += 1;
@@ -309,6 +308,22 @@ pub(crate) fn record(spec: &RobotRecordSpec, ctx: &JobCtx) -> Result<JobOutcome>
     })
 }
 
+/// Where episode `episode` is saved: `ep-NNNN.json`, or beside it `ep-NNNN-tryK.json` for a
+/// redone one (`tries` redos so far) and for one that an earlier evaluation into the same
+/// folder left; `tries` counts the names taken. Nothing is written over.
+fn free_episode_path(dir: &std::path::Path, episode: usize, tries: &mut u64) -> PathBuf {
+    loop {
+        let path = dir.join(match *tries {
+            0 => format!("ep-{episode:04}.json"),
+            n => format!("ep-{episode:04}-try{n}.json"),
+        });
+        if !path.exists() {
+            return path;
+        }
+        *tries += 1;
+    }
+}
+
 pub(crate) fn evaluate(spec: &RobotEvaluateSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     spec.validate()?;
     let skill = Skill::load(&spec.skill_file)?;
@@ -327,6 +342,7 @@ pub(crate) fn evaluate(spec: &RobotEvaluateSpec, ctx: &JobCtx) -> Result<JobOutc
         }),
     };
     let mut env = connect(&spec.config, detector, ctx)?;
+    env.set_cancel(ctx.cancel.clone());
     let mut policy = SkillPolicy::new(skill, RefPointSource::Demo, gripper);
     // Under the safety layer's limit, so no command of the skill is refused for its speed.
     policy.max_speed_m_s = policy
@@ -343,11 +359,7 @@ pub(crate) fn evaluate(spec: &RobotEvaluateSpec, ctx: &JobCtx) -> Result<JobOutc
     let mut tries = 0u64;
     ctx.progress(0, spec.episodes, Unit::Episodes);
     while episode < spec.episodes {
-        // A redone episode keeps its number and its seed; its file is kept beside.
-        let path = dir.join(match tries {
-            0 => format!("ep-{episode:04}.json"),
-            n => format!("ep-{episode:04}-try{n}.json"),
-        });
+        let path = free_episode_path(&dir, episode, &mut tries);
         let log = run_logged_episode(
             &mut env,
             &mut policy,
@@ -362,7 +374,6 @@ pub(crate) fn evaluate(spec: &RobotEvaluateSpec, ctx: &JobCtx) -> Result<JobOutc
                 };
                 ctx.emit(JobEvent::Robot(RobotEvent::Prompt(prompt)));
             },
-            &|| ctx.cancel.is_cancelled(),
         )?;
         // Drop the Redo key that came with the verdict.
         while spec.operator.next().is_some() {}
@@ -416,4 +427,36 @@ pub fn check_robot(config: &std::path::Path) -> Result<kisgmm_robots::franka::Ro
         }),
     )?;
     Ok(env.report()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_evaluation_into_the_same_folder_writes_beside_the_first_never_over_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut tries = 0;
+        let first = free_episode_path(dir.path(), 0, &mut tries);
+        assert_eq!(first.file_name().unwrap(), "ep-0000.json");
+        std::fs::write(&first, "kept").unwrap();
+        // A redo of it, then a later run's episode 0 after two files are there.
+        let mut tries = 1;
+        let redo = free_episode_path(dir.path(), 0, &mut tries);
+        assert_eq!(redo.file_name().unwrap(), "ep-0000-try1.json");
+        std::fs::write(&redo, "kept").unwrap();
+        let mut tries = 0;
+        let later = free_episode_path(dir.path(), 0, &mut tries);
+        assert_eq!(
+            (later.file_name().unwrap().to_str().unwrap(), tries),
+            ("ep-0000-try2.json", 2)
+        );
+        assert_eq!(std::fs::read_to_string(&first).unwrap(), "kept");
+        // Another episode number starts at its own plain name.
+        let mut tries = 0;
+        assert_eq!(
+            free_episode_path(dir.path(), 1, &mut tries).file_name().unwrap(),
+            "ep-0001.json"
+        );
+    }
 }
