@@ -628,7 +628,8 @@ fn datasets(f: &mut Frame, area: Rect, app: &App) {
 
 fn robot(f: &mut Frame, area: Rect, app: &App) {
     let [left, right] = Layout::horizontal([Constraint::Percentage(40), Constraint::Percentage(60)]).areas(area);
-    let [list, job] = Layout::vertical([Constraint::Min(4), Constraint::Length(7)]).areas(left);
+    // The job's box holds its title, status, a two-line prompt, progress and the tally.
+    let [list, job] = Layout::vertical([Constraint::Min(4), Constraint::Length(9)]).areas(left);
     let items: Vec<ListItem> = app
         .robot_configs
         .iter()
