@@ -212,14 +212,6 @@ impl FrankaSim {
     pub fn pid(&self) -> u32 {
         self.child.as_ref().map_or(0, std::process::Child::id)
     }
-
-    /// Kills the server at once (a lost link).
-    pub fn kill(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            c.kill().unwrap();
-            c.wait().unwrap();
-        }
-    }
 }
 
 impl Drop for FrankaSim {

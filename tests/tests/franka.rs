@@ -70,19 +70,31 @@ fn home(sim: &FrankaSim) -> [f64; 3] {
     let mut cfg = probe.clone();
     cfg.safety.workspace_min_m = [-1.0; 3];
     cfg.safety.workspace_max_m = [1.0; 3];
-    let env = FrankaEnv::connect(
-        cfg,
-        Box::new(ReachDetector {
-            target_m: [0.0; 3],
-            tolerance_m: 0.0,
-        }),
-    )
-    .unwrap();
+    let env = FrankaEnv::connect(cfg, Box::new(no_detector())).unwrap();
     let p = env.state().unwrap().pos_m;
     drop(env);
     // The server takes one client at a time; it resets once the first has gone.
     std::thread::sleep(Duration::from_millis(500));
     p
+}
+
+/// A detector that never calls an episode a success (the tests end episodes themselves).
+fn no_detector() -> ReachDetector {
+    ReachDetector {
+        target_m: [0.0; 3],
+        tolerance_m: 0.0,
+    }
+}
+
+/// Connected to the robot `cfg` names and reset, without noise, to its start.
+fn at_start(cfg: RobotConfig) -> FrankaEnv {
+    let mut env = FrankaEnv::connect(cfg, Box::new(no_detector())).unwrap();
+    let exact = ResetOptions {
+        start_noise_m: 0.0,
+        ..ResetOptions::default()
+    };
+    env.reset(0, &exact).unwrap();
+    env
 }
 
 fn norm(v: [f64; 3]) -> f64 {
@@ -153,22 +165,7 @@ fn nan_out_of_workspace_and_over_speed_commands_never_reach_the_robot() {
     let start = home(&sim);
     let cfg = config(&sim, start);
     let (lo, hi) = (cfg.safety.workspace_min_m, cfg.safety.workspace_max_m);
-    let mut env = FrankaEnv::connect(
-        cfg,
-        Box::new(ReachDetector {
-            target_m: [0.0; 3],
-            tolerance_m: 0.0,
-        }),
-    )
-    .unwrap();
-    env.reset(
-        0,
-        &ResetOptions {
-            start_noise_m: 0.0,
-            ..ResetOptions::default()
-        },
-    )
-    .unwrap();
+    let mut env = at_start(cfg);
     for bad in [
         [f64::NAN, 0.0, 0.0],
         [0.0, f64::INFINITY, 0.0],
@@ -207,22 +204,7 @@ fn a_killed_server_stops_the_episode_within_200_ms_and_the_episode_is_saved_as_a
     let _one = serial();
     let sim = FrankaSim::start();
     let start = home(&sim);
-    let mut env = FrankaEnv::connect(
-        config(&sim, start),
-        Box::new(ReachDetector {
-            target_m: [0.0; 3],
-            tolerance_m: 0.0,
-        }),
-    )
-    .unwrap();
-    env.reset(
-        0,
-        &ResetOptions {
-            start_noise_m: 0.0,
-            ..ResetOptions::default()
-        },
-    )
-    .unwrap();
+    let mut env = at_start(config(&sim, start));
     // A policy that circles slowly; the server dies after 20 steps.
     struct Circle(usize);
     impl kisgmm_core::Policy for Circle {
@@ -240,7 +222,7 @@ fn a_killed_server_stops_the_episode_within_200_ms_and_the_episode_is_saved_as_a
     let path = dir.path().join("ep-0000.json");
     let killed_at = std::sync::Arc::new(std::sync::Mutex::new(None::<Instant>));
     let k2 = killed_at.clone();
-    let pid = sim_pid(&sim);
+    let pid = sim.pid();
     let killer = std::thread::spawn(move || {
         // The reset in the episode takes a moment; then 20 steps at 30 Hz.
         std::thread::sleep(Duration::from_millis(1500));
@@ -280,10 +262,6 @@ fn a_killed_server_stops_the_episode_within_200_ms_and_the_episode_is_saved_as_a
     assert!(saved.steps.len() >= 10, "{} steps kept", saved.steps.len());
 }
 
-fn sim_pid(sim: &FrankaSim) -> u32 {
-    sim.pid()
-}
-
 fn kill(pid: u32) {
     let ok = std::process::Command::new("kill")
         .args(["-9", &pid.to_string()])
@@ -300,22 +278,7 @@ fn a_stale_command_brings_the_hand_to_a_smooth_stop() {
     let start = home(&sim);
     let cfg = config(&sim, start);
     let a_max = cfg.safety.max_accel_m_s2;
-    let mut env = FrankaEnv::connect(
-        cfg,
-        Box::new(ReachDetector {
-            target_m: [0.0; 3],
-            tolerance_m: 0.0,
-        }),
-    )
-    .unwrap();
-    env.reset(
-        0,
-        &ResetOptions {
-            start_noise_m: 0.0,
-            ..ResetOptions::default()
-        },
-    )
-    .unwrap();
+    let mut env = at_start(cfg);
     // Up to speed along x (a stall of the simulated server longer than the stale time stops
     // the run-up, which then starts again), then silence.
     let mut steps = 0;
