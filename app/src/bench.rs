@@ -167,7 +167,7 @@ fn run_steps(
     rerun: Option<&kisgmm_session::Recording>,
 ) -> Result<(f64, kisgmm_sims::StepTiming)> {
     let skill = kisgmm_core::SkillKind::Drawer;
-    let env = kisgmm_sims::SimWorkbench.sim_env(scene, skill)?;
+    let env = kisgmm_sims::SimWorkbench::default().sim_env(scene, skill)?;
     match rerun {
         None => drive(env, steps, render),
         Some(rec) => drive(kisgmm_session::RecordedEnv::new(env, rec.clone(), 1), steps, render),

@@ -6,6 +6,7 @@ mod bench;
 mod demos;
 mod follow;
 mod gui;
+mod layouts;
 mod quickstart;
 mod rerun_args;
 mod robot;
@@ -54,6 +55,9 @@ enum Command {
     /// hand-guiding, evaluate a skill.
     #[command(subcommand)]
     Robot(robot::Command),
+    /// Random layouts for generalisation studies, and maps of a skill's success over the desk.
+    #[command(subcommand)]
+    Layouts(layouts::Command),
     /// Render a camera of a simulated scene to PNG.
     Render(sim::RenderArgs),
     /// What this build links and where networks run.
@@ -75,6 +79,7 @@ fn main() -> std::process::ExitCode {
         Command::Demos(c) => demos::run(c),
         Command::Bench(c) => bench::run(c),
         Command::Robot(c) => robot::run(c),
+        Command::Layouts(c) => layouts::run(c),
         Command::Render(a) => sim::render(a),
         Command::Eval(a) => sim::eval(a),
         Command::Refine(a) => train::refine(a),

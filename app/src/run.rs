@@ -50,6 +50,10 @@ pub fn run(a: RunArgs) -> Result<()> {
     });
     let mut labels: Vec<String> = Vec::new();
     let outcome = follow(spec, &mut |e, bar| {
+        if let JobEvent::Log(l) = e {
+            // Drawing the random layouts, before the plan.
+            return line(bar, l);
+        }
         let JobEvent::Protocol(p) = e else { return };
         let label = |i: &usize| labels.get(*i).cloned().unwrap_or_default();
         match p {

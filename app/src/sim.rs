@@ -34,7 +34,7 @@ pub struct RenderArgs {
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
-    let mut env = SimWorkbench.sim_env(&a.scene, a.skill)?;
+    let mut env = SimWorkbench::default().sim_env(&a.scene, a.skill)?;
     let opts = ResetOptions {
         displacement: a.displacement.range(),
         ..ResetOptions::default()

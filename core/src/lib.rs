@@ -56,8 +56,8 @@ pub use nn::{
     SacConfig, SacLosses, back_project, compute_device, depth_under, soft_argmax, torch_summary,
 };
 pub use protocol::{
-    Cell, CellResult, ExperimentConfig, JobKind, Manifest, Model, PlannedStage, Protocol, ProtocolEvent, QuickProfile,
-    Stage, StageId, TargetRefineConfig,
+    Cell, CellResult, ExperimentConfig, JobKind, MAX_RANDOM_LAYOUTS, Manifest, Model, PlannedStage, Protocol,
+    ProtocolEvent, QuickProfile, RandomLayouts, Stage, StageId, TargetRefineConfig, random_layout_name,
 };
 pub use report::{Series, line_chart, line_chart_rgb, write_chart, write_png};
 pub use skill::{

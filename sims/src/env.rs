@@ -111,6 +111,8 @@ pub struct SimEnv {
     last_obs: Option<Observation>,
     /// Where the desk was moved this episode.
     desk_offset: Option<Vector3<f64>>,
+    /// This episode started with the hand turned half a turn (its wrist camera looking away).
+    start_turned: bool,
 }
 
 /// Where the time of the steps so far went (one thread).
@@ -149,6 +151,7 @@ impl SimEnv {
             diverged: false,
             last_obs: None,
             desk_offset: None,
+            start_turned: false,
         })
     }
 
@@ -241,6 +244,12 @@ impl SimEnv {
     /// The desk's offset from the layout's place this episode (x, y in the world, m).
     pub fn desk_offset_m(&self) -> [f64; 2] {
         self.desk_offset.map_or([0.0, 0.0], |o| [o.x, o.y])
+    }
+
+    /// Whether this episode started with the hand turned half a turn about the tool axis (the
+    /// hand is symmetric, but its wrist camera then looks away from the object).
+    pub fn start_turned(&self) -> bool {
+        self.start_turned
     }
 
     /// The observation the last reset or step returned.
@@ -462,7 +471,7 @@ impl SimEnv {
         let mut placement_attempt = 0;
         // Only a random displacement is drawn again; an exact offset is taken as asked.
         let random = options.desk_offset_m.is_none() && options.displacement.is_some();
-        let (placement, ref_point, q0, start_rot_in_base) = loop {
+        let (placement, ref_point, q0, start_rot_in_base, start_turned) = loop {
             let desk_offset = match (options.desk_offset_m, options.displacement) {
                 (Some([x, y]), _) => {
                     if !(x.is_finite() && y.is_finite()) {
@@ -536,7 +545,7 @@ impl SimEnv {
                 {
                     placement_attempt += 1
                 }
-                Ok(start) => break (placement, ref_point, start.q, start.rot_in_base),
+                Ok(start) => break (placement, ref_point, start.q, start.rot_in_base, start.half_turn),
                 Err(_) if random && placement_attempt < MAX_PLACEMENTS => placement_attempt += 1,
                 Err(e) => return Err(e),
             }
@@ -556,6 +565,7 @@ impl SimEnv {
         self.success = false;
         self.ref_point = ref_point;
         self.desk_offset = Some(placement.desk_offset);
+        self.start_turned = start_turned;
         self.diverged = false;
         let obs = self.observe()?;
         self.last_obs = Some(obs.clone());

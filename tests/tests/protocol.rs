@@ -20,7 +20,7 @@ fn scratch(name: &str) -> PathBuf {
 
 #[test]
 fn a_target_env_gives_agents_no_ground_truth() {
-    let sim = || SimWorkbench.sim_env("B", SkillKind::Drawer).unwrap();
+    let sim = || SimWorkbench::default().sim_env("B", SkillKind::Drawer).unwrap();
     let mut plain = sim();
     plain.reset(0, &ResetOptions::default()).unwrap();
     let truth = plain.ground_truth_ref_point();
@@ -71,7 +71,14 @@ fn tiny_skill(dir: &Path) -> kisgmm_core::Skill {
 
 /// The job's skill stage in `dir`.
 fn prepare(job: &kisgmm_core::JobConfig, dir: &Path) -> kisgmm_core::Skill {
-    kisgmm_core::prepare_skill(&SimWorkbench, job, &RunDir::new(dir), &CancelToken::new(), &mut |_| {}).unwrap()
+    kisgmm_core::prepare_skill(
+        &SimWorkbench::default(),
+        job,
+        &RunDir::new(dir),
+        &CancelToken::new(),
+        &mut |_| {},
+    )
+    .unwrap()
 }
 
 fn toml_job() -> kisgmm_core::JobConfig {
@@ -87,7 +94,7 @@ fn run(exp: &Path, out: &Path, quick: bool, max_stages: Option<usize>) -> (usize
 
 fn run_with_workers(exp: &Path, out: &Path, quick: bool, max_stages: Option<usize>, workers: usize) -> (usize, usize) {
     let cfg = ExperimentConfig::load(exp).unwrap();
-    let protocol = Protocol::new(cfg, quick, Arc::new(SimWorkbench), out).with_workers(workers);
+    let protocol = Protocol::new(cfg, quick, Arc::new(SimWorkbench::default()), out).with_workers(workers);
     let (mut ran, mut finished, mut skipped) = (0, 0, 0);
     protocol
         .run(max_stages, &CancelToken::new(), &mut |e| match e {
@@ -247,7 +254,7 @@ fn the_skill_stage_keeps_the_fit_whose_rollouts_succeed_most() {
     let kept = kisgmm_core::select_fit(&tried).unwrap();
     assert_eq!(skill.stats().log_likelihood, tried[kept].log_likelihood.unwrap());
     let best = tried.iter().map(|c| c.success_rate).fold(f64::NEG_INFINITY, f64::max);
-    let mut env = SimWorkbench.sim_env("A", SkillKind::Button).unwrap();
+    let mut env = SimWorkbench::default().sim_env("A", SkillKind::Button).unwrap();
     let mut policy = SkillPolicy::new(skill, RefPointSource::GroundTruth, SkillKind::Button.gripper());
     let again = kisgmm_core::evaluate(
         &mut env,
@@ -277,7 +284,7 @@ fn demos_start_as_far_around_the_skill_start_as_the_config_says() {
         let job = kisgmm_core::JobConfig::load(&p).unwrap();
         let out = dir.join(format!("demos-{noise}"));
         let _ = std::fs::remove_dir_all(&out);
-        SimWorkbench
+        SimWorkbench::default()
             .record_demos(
                 &job.scene,
                 job.skill,

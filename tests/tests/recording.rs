@@ -56,7 +56,9 @@ fn record_episode(path: &std::path::Path, max_steps: usize) -> (usize, Vec<Scene
         RecordingKind::Episodes,
     )
     .unwrap();
-    let env = kisgmm_sims::SimWorkbench.sim_env("A", SkillKind::Drawer).unwrap();
+    let env = kisgmm_sims::SimWorkbench::default()
+        .sim_env("A", SkillKind::Drawer)
+        .unwrap();
     let mut env = RecordedEnv::new(env, rec.clone(), 1);
     let opts = ResetOptions {
         render: true,

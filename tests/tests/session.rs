@@ -252,3 +252,70 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_experiment_in_random_layouts_draws_them_once_and_summarises_over_them() {
+    let dir = scratch("random-layouts");
+    let configs = dir.join("configs");
+    std::fs::create_dir_all(&configs).unwrap();
+    std::fs::write(configs.join("button.toml"), job_config_text()).unwrap();
+    let file = dir.join("random.toml");
+    std::fs::write(
+        &file,
+        r#"
+name = "random"
+skills = ["button"]
+seeds = [0]
+trials = 3
+source_scene = "A"
+scenes = ["A"]
+models = ["gmm"]
+source_configs = "configs"
+
+[random_layouts]
+seeds = [5]
+count = 2
+
+[quick]
+random_layouts = 1
+"#,
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let mut session = Session::simulated();
+    let run = |session: &mut Session| session.start_detached(experiment(&file, &out)).unwrap().wait().unwrap();
+    let JobOutcome::Experiment { cells, table, .. } = run(&mut session) else {
+        panic!("not an experiment outcome");
+    };
+    // A and both layouts, each a file beside the results that loads as a layout.
+    let scenes: Vec<&str> = cells.iter().map(|c| c.scene.as_str()).collect();
+    assert_eq!(scenes, ["A", "R5-00", "R5-01"]);
+    let layout_files = ["R5-00", "R5-01"].map(|n| out.join("layouts").join(format!("{n}.toml")));
+    for p in &layout_files {
+        kisgmm_sims::Layout::load(p).unwrap();
+    }
+    // The summary over layouts: the mean, the spread and the worst of the two.
+    assert!(table.contains("## Random layouts"), "{table}");
+    let csv = read(&out.join("generalisation.csv"));
+    let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    let rates: Vec<f64> = cells[1..].iter().map(|c| c.success_rate).collect();
+    let mean = (rates[0] + rates[1]) / 2.0;
+    assert_eq!(&row[..4], ["button", "gmm", "none", "2"], "{csv}");
+    assert!((row[4].parse::<f64>().unwrap() - mean).abs() < 1e-4, "{csv}");
+    let worst = rates[0].min(rates[1]);
+    assert!((row[7].parse::<f64>().unwrap() - worst).abs() < 1e-4, "{csv}");
+    // A second run draws nothing again and evaluates nothing again.
+    let before: Vec<String> = layout_files.iter().map(|p| read(p)).collect();
+    let mtimes: Vec<_> = layout_files
+        .iter()
+        .map(|p| std::fs::metadata(p).unwrap().modified().unwrap())
+        .collect();
+    let JobOutcome::Experiment { stages_skipped, .. } = run(&mut session) else {
+        panic!("not an experiment outcome");
+    };
+    assert_eq!(stages_skipped, 4, "the skill and three cells");
+    for ((p, text), mtime) in layout_files.iter().zip(&before).zip(&mtimes) {
+        assert_eq!(&read(p), text);
+        assert_eq!(&std::fs::metadata(p).unwrap().modified().unwrap(), mtime);
+    }
+}

@@ -8,7 +8,7 @@ use kisgmm_core::{
 use kisgmm_sims::{Layout, SimConfig, SimEnv, dataset_info, first_episode_seed, record_demo, record_until};
 
 fn env(scene: &str, skill: SkillKind) -> SimEnv {
-    kisgmm_sims::SimWorkbench.sim_env(scene, skill).unwrap()
+    kisgmm_sims::SimWorkbench::default().sim_env(scene, skill).unwrap()
 }
 
 /// Resets with the desk displaced at `level` (none, easy, medium or hard).

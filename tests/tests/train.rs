@@ -9,7 +9,7 @@ use kisgmm_core::{
 use kisgmm_sims::{SimEnv, SimWorkbench, dataset_info, record_demo};
 
 fn env() -> SimEnv {
-    SimWorkbench.sim_env("A", SkillKind::Button).unwrap()
+    SimWorkbench::default().sim_env("A", SkillKind::Button).unwrap()
 }
 
 fn never() -> CancelToken {

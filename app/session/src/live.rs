@@ -264,7 +264,7 @@ pub struct LiveScene {
 impl LiveScene {
     /// The scene `scene` (a layout name or file) set up for `skill`, reset with seed 0.
     pub fn open(scene: &str, skill: SkillKind) -> Result<LiveScene> {
-        let mut env = SimWorkbench.live_env(scene, skill, LIVE_MAX_STEPS)?;
+        let mut env = SimWorkbench::default().live_env(scene, skill, LIVE_MAX_STEPS)?;
         let obs = env.reset(0, &Self::options([0.0, 0.0]))?;
         Ok(LiveScene {
             scene: scene.to_string(),

@@ -28,7 +28,7 @@ impl Session {
 
     /// A session over the simulated scenes (`layouts/`).
     pub fn simulated() -> Session {
-        Session::new(Arc::new(SimWorkbench))
+        Session::new(Arc::new(SimWorkbench::default()))
     }
 
     pub fn with_workspace(mut self, workspace: Workspace) -> Session {

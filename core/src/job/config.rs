@@ -172,8 +172,15 @@ impl TrainConfig {
         }
         let k = &self.key.detector;
         let unit = |p: f64| (0.0..=1.0).contains(&p);
-        if !(unit(k.occlusion_prob) && unit(k.channel_shuffle_prob) && unit(k.color_jitter)) {
-            return bad("key.detector: occlusion_prob, channel_shuffle_prob and color_jitter must lie in [0, 1]");
+        if !(unit(k.occlusion_prob)
+            && unit(k.channel_shuffle_prob)
+            && unit(k.color_jitter)
+            && unit(k.color_mix_prob)
+            && unit(k.rgb_dropout_prob))
+        {
+            return bad(
+                "key.detector: occlusion_prob, channel_shuffle_prob, color_jitter, color_mix_prob and rgb_dropout_prob must lie in [0, 1]",
+            );
         }
         Ok(())
     }

@@ -54,6 +54,13 @@ pub struct KeypointConfig {
     /// Probability that a training image's RGB channels are also permuted at random, so a
     /// blue door in the source also looks like a red or green one.
     pub channel_shuffle_prob: f64,
+    /// Probability that a training image's RGB also goes through a random colour mixing
+    /// (each output channel a random blend of the three, plus an offset): new hues, inverted
+    /// and washed-out colours, not only brighter or shuffled ones.
+    pub color_mix_prob: f64,
+    /// Probability that a training image's RGB is replaced by noise, its depth kept, so that
+    /// the detector also learns to find the point from the geometry alone.
+    pub rgb_dropout_prob: f64,
     /// The number format of the convolutional trunk (weights stay f32 either way).
     pub precision: KeypointPrecision,
     pub seed: u64,
@@ -73,6 +80,8 @@ impl Default for KeypointConfig {
             occlusion_prob: 0.5,
             color_jitter: 0.3,
             channel_shuffle_prob: 0.0,
+            color_mix_prob: 0.0,
+            rgb_dropout_prob: 0.0,
             precision: KeypointPrecision::F32,
             seed: 0,
         }
@@ -433,12 +442,43 @@ impl KeypointDetector {
                 order.shuffle(&mut self.rng);
                 Tensor::from_slice(&order).to_device(x.device())
             });
+        let mix = (self.cfg.color_mix_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.color_mix_prob).then(|| {
+            // Rows of non-negative or negative blends (an inverted channel), each normalised
+            // to a gain of about one, and an offset keeping the result in range.
+            let mut m = [0f32; 9];
+            let mut offset = [0f32; 3];
+            for r in 0..3 {
+                let w: Vec<f32> = (0..3).map(|_| self.rng.gen_range(0.0f32..1.0)).collect();
+                let sum: f32 = w.iter().sum::<f32>().max(1e-3);
+                let invert = self.rng.r#gen::<f64>() < 0.25;
+                for c in 0..3 {
+                    m[r * 3 + c] = if invert { -w[c] / sum } else { w[c] / sum };
+                }
+                offset[r] = if invert { 1.0 } else { self.rng.gen_range(-0.2f32..0.2) };
+            }
+            (
+                Tensor::from_slice(&m).view([3, 3]).to_device(x.device()),
+                Tensor::from_slice(&offset).view([1, 3, 1, 1]).to_device(x.device()),
+            )
+        });
+        let dropout = self.cfg.rgb_dropout_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.rgb_dropout_prob;
+        let noise = dropout.then(|| {
+            let n: Vec<f32> = (0..rgb.numel()).map(|_| self.rng.r#gen::<f32>()).collect();
+            Tensor::from_slice(&n).view(rgb.size().as_slice()).to_device(x.device())
+        });
         tch::no_grad(|| {
-            let scaled = match &shuffled {
+            let mut scaled = match &shuffled {
                 Some(order) => rgb.index_select(1, order) * gains,
                 None => &rgb * gains,
             }
             .clamp(0.0, 1.0);
+            if let Some((m, offset)) = &mix {
+                // [1, 3, S, S] -> per pixel m * rgb + offset.
+                scaled = (Tensor::einsum("rc,bcij->brij", &[m, &scaled], None::<i64>) + offset).clamp(0.0, 1.0);
+            }
+            if let Some(n) = &noise {
+                scaled = n.shallow_clone();
+            }
             rgb.copy_(&scaled);
         });
     }
@@ -787,6 +827,69 @@ mod tests {
             assert_eq!(rgb, vec![1, 2, 3], "not a permutation: {v:?}");
         }
         assert!(seen.len() >= 4, "only {} orders in 40 draws", seen.len());
+    }
+
+    #[test]
+    fn colour_mixing_and_rgb_dropout_change_the_colours_and_keep_the_depth() {
+        let image = || {
+            // A dark left half and a bright right half; depth 0.7 everywhere.
+            let mut v = vec![0f32; 4 * 8 * 8];
+            for c in 0..3 {
+                for i in 0..8 {
+                    for j in 0..8 {
+                        v[c * 64 + i * 8 + j] = if j < 4 { 0.2 } else { 0.8 };
+                    }
+                }
+            }
+            v[3 * 64..].fill(0.7);
+            Tensor::from_slice(&v).view([1, 4, 8, 8])
+        };
+        let detector = |mix: f64, dropout: f64| {
+            KeypointDetector::new(
+                KeypointConfig {
+                    channels: vec![4, 4],
+                    color_jitter: 1e-6,
+                    color_mix_prob: mix,
+                    rgb_dropout_prob: dropout,
+                    ..KeypointConfig::default()
+                },
+                Device::Cpu,
+            )
+            .unwrap()
+        };
+        let (mut mixing, mut dropping) = (detector(1.0, 0.0), detector(0.0, 1.0));
+        let mut hues = std::collections::HashSet::new();
+        for _ in 0..20 {
+            let original = image();
+            for (key, name) in [(&mut mixing, "mix"), (&mut dropping, "dropout")] {
+                let mut x = image();
+                key.jitter_colour(&mut x);
+                let depth_change = (x.narrow(1, 3, 1) - original.narrow(1, 3, 1))
+                    .abs()
+                    .max()
+                    .double_value(&[]);
+                assert!(depth_change < 1e-6, "{name} changed the depth");
+                let rgb_change = (x.narrow(1, 0, 3) - original.narrow(1, 0, 3))
+                    .abs()
+                    .max()
+                    .double_value(&[]);
+                assert!(rgb_change > 1e-3, "{name} left the colours as they were");
+                let lo = x.narrow(1, 0, 3).min().double_value(&[]);
+                let hi = x.narrow(1, 0, 3).max().double_value(&[]);
+                assert!(
+                    (0.0..=1.0).contains(&lo) && (0.0..=1.0).contains(&hi),
+                    "{name}: {lo}..{hi}"
+                );
+                if name == "mix" {
+                    // The bright half's colour after mixing, in tenths.
+                    let c: Vec<i64> = (0..3)
+                        .map(|c| (x.double_value(&[0, c, 0, 7]) * 10.0).round() as i64)
+                        .collect();
+                    hues.insert(c);
+                }
+            }
+        }
+        assert!(hues.len() >= 10, "only {} colours in 20 mixes", hues.len());
     }
 
     #[test]

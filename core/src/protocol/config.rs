@@ -98,6 +98,34 @@ impl Default for TargetRefineConfig {
     }
 }
 
+/// Random layouts an experiment evaluates in, beside its named scenes: `count` per layout
+/// seed, drawn and checked by the workbench (the simulation's `kisgmm layouts random`) and
+/// named [`random_layout_name`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomLayouts {
+    pub seeds: Vec<u64>,
+    pub count: usize,
+}
+
+/// The most random layouts per seed an experiment may ask for.
+pub const MAX_RANDOM_LAYOUTS: usize = 500;
+
+/// The scene name of random layout `index` of layout seed `seed` (`R100-07`).
+pub fn random_layout_name(seed: u64, index: usize) -> String {
+    format!("R{seed}-{index:02}")
+}
+
+impl RandomLayouts {
+    /// Every random layout's scene name, seed by seed.
+    pub fn scene_names(&self) -> Vec<String> {
+        self.seeds
+            .iter()
+            .flat_map(|&s| (0..self.count).map(move |i| random_layout_name(s, i)))
+            .collect()
+    }
+}
+
 /// What `--quick` changes: a smoke run of the same protocol.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -113,6 +141,8 @@ pub struct QuickProfile {
     pub eval_every: usize,
     pub eval_trials: usize,
     pub target_episodes: usize,
+    /// Random layouts per layout seed (of the experiment's `random_layouts`).
+    pub random_layouts: usize,
 }
 
 impl Default for QuickProfile {
@@ -128,6 +158,7 @@ impl Default for QuickProfile {
             eval_every: 6,
             eval_trials: 5,
             target_episodes: 6,
+            random_layouts: 2,
         }
     }
 }
@@ -159,6 +190,9 @@ pub struct ExperimentConfig {
     pub source_configs: PathBuf,
     #[serde(default)]
     pub target: TargetRefineConfig,
+    /// Random layouts evaluated after `scenes` (a generalisation study).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub random_layouts: Option<RandomLayouts>,
     /// Also draw the refine-vs-scratch curves (Figure 2) for these scenes.
     #[serde(default)]
     pub curves: Vec<String>,
@@ -200,8 +234,28 @@ impl ExperimentConfig {
         if self.trials == 0 {
             return bad("trials", "must be positive");
         }
-        if self.scenes.is_empty() {
+        if self.scenes.is_empty() && self.random_layouts.is_none() {
             return bad("scenes", "names no scene");
+        }
+        if let Some(r) = &self.random_layouts {
+            if r.seeds.is_empty() {
+                return bad("random_layouts.seeds", "names no seed");
+            }
+            if r.count == 0 || r.count > MAX_RANDOM_LAYOUTS {
+                return bad(
+                    "random_layouts.count",
+                    &format!("{} must lie in 1..={MAX_RANDOM_LAYOUTS}", r.count),
+                );
+            }
+            if self.quick.random_layouts == 0 || self.quick.random_layouts > r.count {
+                return bad("quick.random_layouts", "must lie in 1..=random_layouts.count");
+            }
+            if let Some(s) = self.scenes.iter().find(|s| r.scene_names().contains(s)) {
+                return bad(
+                    "scenes",
+                    &format!("`{s}` is also the name of one of the random layouts"),
+                );
+            }
         }
         if self.models.is_empty() {
             return bad("models", "names no model");
@@ -234,6 +288,89 @@ impl ExperimentConfig {
         c.target.episodes = q.target_episodes;
         c.target.eval_every = q.eval_every;
         c.target.eval_trials = q.eval_trials;
+        if let Some(r) = &mut c.random_layouts {
+            r.count = q.random_layouts;
+        }
         c
+    }
+
+    /// Every scene the experiment evaluates: its named scenes, then its random layouts.
+    pub fn all_scenes(&self) -> Vec<String> {
+        let mut scenes = self.scenes.clone();
+        scenes.extend(self.random_layouts.iter().flat_map(RandomLayouts::scene_names));
+        scenes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write_experiment(dir: &Path, extra: &str) -> PathBuf {
+        let configs = dir.join("configs");
+        std::fs::create_dir_all(&configs).unwrap();
+        for skill in SkillKind::ALL {
+            std::fs::write(
+                configs.join(format!("{skill}.toml")),
+                format!("scene = \"A\"\nskill = \"{skill}\"\n[demos]\ncount = 3\nseed = 0\ncomponents = \"2\"\n[train]\nmethod = \"kis-gmm\"\n"),
+            )
+            .unwrap();
+        }
+        let p = dir.join("e.toml");
+        std::fs::write(
+            &p,
+            format!(
+                "name = \"e\"\nskills = [\"drawer\"]\nseeds = [0]\ntrials = 5\nsource_scene = \"A\"\nmodels = [\"gmm\"]\nsource_configs = \"configs\"\n{extra}"
+            ),
+        )
+        .unwrap();
+        p
+    }
+
+    #[test]
+    fn random_layouts_follow_the_named_scenes_and_the_quick_profile_keeps_fewer() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = write_experiment(
+            dir.path(),
+            "scenes = [\"A\"]\n[random_layouts]\nseeds = [3, 9]\ncount = 3\n[quick]\nrandom_layouts = 1\n",
+        );
+        let cfg = ExperimentConfig::load(&p).unwrap();
+        assert_eq!(
+            cfg.all_scenes(),
+            ["A", "R3-00", "R3-01", "R3-02", "R9-00", "R9-01", "R9-02"]
+        );
+        assert_eq!(cfg.quick().all_scenes(), ["A", "R3-00", "R9-00"]);
+    }
+
+    #[test]
+    fn bad_random_layouts_are_refused_naming_the_field() {
+        let dir = tempfile::tempdir().unwrap();
+        for (extra, field) in [
+            (
+                "scenes = []\n[random_layouts]\nseeds = [3]\ncount = 0\n",
+                "random_layouts.count",
+            ),
+            (
+                "scenes = []\n[random_layouts]\nseeds = [3]\ncount = 100000\n",
+                "random_layouts.count",
+            ),
+            (
+                "scenes = []\n[random_layouts]\nseeds = []\ncount = 2\n",
+                "random_layouts.seeds",
+            ),
+            (
+                "scenes = [\"R3-01\"]\n[random_layouts]\nseeds = [3]\ncount = 2\n",
+                "scenes",
+            ),
+            (
+                "scenes = []\n[random_layouts]\nseeds = [3]\ncount = 2\n[quick]\nrandom_layouts = 3\n",
+                "quick.random_layouts",
+            ),
+            ("scenes = []\n", "scenes"),
+        ] {
+            let p = write_experiment(dir.path(), extra);
+            let e = ExperimentConfig::load(&p).unwrap_err().to_string();
+            assert!(e.contains(field), "{extra}: {e}");
+        }
     }
 }

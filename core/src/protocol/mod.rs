@@ -8,7 +8,9 @@ pub(crate) mod report;
 pub(crate) mod runner;
 pub(crate) mod scheduler;
 
-pub use config::{ExperimentConfig, Model, QuickProfile, TargetRefineConfig};
+pub use config::{
+    ExperimentConfig, MAX_RANDOM_LAYOUTS, Model, QuickProfile, RandomLayouts, TargetRefineConfig, random_layout_name,
+};
 pub use events::ProtocolEvent;
 pub use plan::{Cell, JobKind, PlannedStage, Stage, StageId};
 pub use report::{CellResult, Manifest};

@@ -165,7 +165,7 @@ pub(crate) fn plan(cfg: &ExperimentConfig) -> Vec<Stage> {
                 }
             };
             for &m in &cfg.models {
-                for scene in &cfg.scenes {
+                for scene in &cfg.all_scenes() {
                     if let Some(k) = cell_job(cfg, m, scene) {
                         if let JobKind::Refine(_) = k {
                             need(JobKind::Source(Method::KisGmm));
@@ -184,7 +184,7 @@ pub(crate) fn plan(cfg: &ExperimentConfig) -> Vec<Stage> {
             jobs.sort();
             stages.extend(jobs.into_iter().map(|kind| Stage::Job { skill, seed, kind }));
             for &model in &cfg.models {
-                for scene in &cfg.scenes {
+                for scene in &cfg.all_scenes() {
                     for &displacement in &cfg.displacements {
                         stages.push(Stage::Cell(Cell {
                             skill,

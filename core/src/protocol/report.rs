@@ -134,8 +134,116 @@ impl Protocol {
                 md.push('\n');
             }
         }
+        if self.cfg.random_layouts.is_some() {
+            md.push_str(&self.write_generalisation(&cells)?);
+        }
         write_bytes_atomic(&self.out.join("table.md"), md.as_bytes())?;
         write_bytes_atomic(&self.out.join("table.csv"), csv.as_bytes())
+    }
+
+    /// The random layouts' summary (`generalisation.md`, `generalisation.csv`, returned as
+    /// markdown too): per skill and model (and displacement level), the success in each layout
+    /// as the mean over seeds, then the mean and standard deviation over layouts and the worst
+    /// layout; and the refinement curves of KIS-GMM in the five layouts where it did worst
+    /// zero-shot (`generalisation-<skill>-worst.png` / `.svg`).
+    fn write_generalisation(&self, cells: &[CellResult]) -> Result<String> {
+        let Some(random) = &self.cfg.random_layouts else {
+            return Ok(String::new());
+        };
+        let layouts = random.scene_names();
+        let mut md = format!(
+            "\n## Random layouts\n\n{} layouts (layout seeds {:?}); success in % per layout as the \
+             mean over seeds {:?}, then the mean ± standard deviation over layouts and the worst \
+             layout.\n",
+            layouts.len(),
+            random.seeds,
+            self.cfg.seeds
+        );
+        let mut csv = String::from("skill,model,displacement,layouts,mean,std,worst_layout,worst\n");
+        for &skill in &self.cfg.skills {
+            md.push_str(&format!(
+                "\n### {skill}\n\n| model | displacement | layouts | mean ± std | worst |\n|---|---|---|---|---|\n"
+            ));
+            let mut zero_shot: Vec<(f64, String)> = Vec::new();
+            for &model in &self.cfg.models {
+                for &d in &self.cfg.displacements {
+                    let per_layout: Vec<(String, f64)> = layouts
+                        .iter()
+                        .filter_map(|l| {
+                            let v: Vec<f64> = cells
+                                .iter()
+                                .filter(|c| {
+                                    c.skill == skill && c.model == model && &c.scene == l && c.displacement == d
+                                })
+                                .map(|c| c.success_rate)
+                                .collect();
+                            (!v.is_empty()).then(|| (l.clone(), mean_std(&v).0))
+                        })
+                        .collect();
+                    if per_layout.is_empty() {
+                        continue;
+                    }
+                    let values: Vec<f64> = per_layout.iter().map(|(_, v)| *v).collect();
+                    let (mean, std) = mean_std(&values);
+                    let worst = per_layout
+                        .iter()
+                        .min_by(|a, b| a.1.total_cmp(&b.1))
+                        .cloned()
+                        .unwrap_or_default();
+                    if model == Model::KisGmmZeroShot && d == DisplacementLevel::None {
+                        zero_shot = per_layout.iter().map(|(l, v)| (*v, l.clone())).collect();
+                    }
+                    md.push_str(&format!(
+                        "| {} | {d} | {} | {:.0} ± {:.0} | {:.0} ({}) |\n",
+                        model.label(),
+                        per_layout.len(),
+                        mean * 100.0,
+                        std * 100.0,
+                        worst.1 * 100.0,
+                        worst.0
+                    ));
+                    csv.push_str(&format!(
+                        "{skill},{},{d},{},{mean:.4},{std:.4},{},{:.4}\n",
+                        model.name(),
+                        per_layout.len(),
+                        worst.0,
+                        worst.1
+                    ));
+                }
+            }
+            // The refinement curves where zero-shot transfer did worst.
+            zero_shot.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let mut series = Vec::new();
+            for (_, layout) in zero_shot.iter().take(5) {
+                for &seed in &self.cfg.seeds {
+                    let curve = self
+                        .job_dir(skill, seed, &JobKind::Refine(layout.clone()))
+                        .read_curve()?;
+                    if !curve.is_empty() {
+                        series.push(Series {
+                            name: format!("{layout}, seed {seed}"),
+                            points: curve.iter().map(|p| (p.episode as f64, p.success_rate)).collect(),
+                        });
+                    }
+                }
+            }
+            if !series.is_empty() {
+                write_chart(
+                    &self.out,
+                    &format!("generalisation-{skill}-worst"),
+                    &format!("{skill}: refinement in the five layouts worst zero-shot"),
+                    "target episodes",
+                    "success rate",
+                    &series,
+                )?;
+                md.push_str(&format!(
+                    "\nRefinement in the five layouts worst zero-shot: `generalisation-{skill}-worst.png`.\n"
+                ));
+            }
+        }
+        write_bytes_atomic(&self.out.join("generalisation.md"), md.as_bytes())?;
+        write_bytes_atomic(&self.out.join("generalisation.csv"), csv.as_bytes())?;
+        Ok(md)
     }
 
     /// The learning curves of target refinement and of learning from scratch (Figure 2):

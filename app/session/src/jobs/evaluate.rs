@@ -216,7 +216,7 @@ fn scene_env(
     recording: Option<(&Recording, Driver)>,
     ctx: &JobCtx,
 ) -> Result<Box<dyn Env>> {
-    let sim = || kisgmm_sims::SimWorkbench.sim_env(&spec.scene, kind);
+    let sim = || kisgmm_sims::SimWorkbench::default().sim_env(&spec.scene, kind);
     let watched =
         |w: &Watch| -> Result<WatchedEnv> { Ok(WatchedEnv::new(sim()?, w.clone(), key.clone(), ctx.emitter())) };
     let every = spec.rerun.as_ref().map_or(1, |r| r.every);

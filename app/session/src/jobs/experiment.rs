@@ -1,8 +1,10 @@
 //! Running an experiment of the paper's protocol: its plan, stages on several workers, the
 //! tables and curves.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-use kisgmm_core::{ExperimentConfig, Protocol, ProtocolEvent};
+use kisgmm_core::{ExperimentConfig, Protocol, ProtocolEvent, RandomLayouts, random_layout_name};
+use kisgmm_sims::{Layout, SimWorkbench};
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome};
@@ -40,7 +42,11 @@ impl ExperimentSpec {
 pub(crate) fn run(spec: &ExperimentSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     let cfg = ExperimentConfig::load(&spec.file)?;
     let out = spec.out_dir(&cfg);
-    let mut protocol = Protocol::new(cfg, spec.quick, ctx.bench.clone(), &out).with_workers(spec.workers);
+    let bench = match &if spec.quick { cfg.quick() } else { cfg.clone() }.random_layouts {
+        Some(random) => Arc::new(random_layouts_bench(&cfg, random, &out.join("layouts"), ctx)?) as _,
+        None => ctx.bench.clone(),
+    };
+    let mut protocol = Protocol::new(cfg, spec.quick, bench, &out).with_workers(spec.workers);
     if let Some(w) = &spec.work {
         protocol = protocol.with_work_dir(w);
     }
@@ -90,4 +96,52 @@ pub(crate) fn run(spec: &ExperimentSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         stages_skipped: skipped,
         table,
     })
+}
+
+/// The simulated scenes with the experiment's random layouts in `dir`: those not there yet are
+/// drawn (from the source scene's structure) and written, so that the results folder holds
+/// every layout its cells were evaluated in, and a resumed run finds the same ones.
+fn random_layouts_bench(
+    cfg: &ExperimentConfig,
+    random: &RandomLayouts,
+    dir: &Path,
+    ctx: &JobCtx,
+) -> Result<SimWorkbench> {
+    let bench = SimWorkbench::default().with_scene_dir(dir);
+    let have =
+        |seed: u64| (0..random.count).all(|i| dir.join(format!("{}.toml", random_layout_name(seed, i))).exists());
+    for &seed in &random.seeds {
+        if have(seed) {
+            continue;
+        }
+        cancel_check(ctx)?;
+        let base: Layout = SimWorkbench::default().layout(&cfg.source_scene)?;
+        ctx.emit(JobEvent::Log(format!(
+            "drawing {} random layouts of seed {seed} into {}",
+            random.count,
+            dir.display()
+        )));
+        let (layouts, rejected) = kisgmm_sims::random_layouts(&base, seed, random.count, &mut |i, l| {
+            ctx.emit(JobEvent::Log(format!(
+                "random layout {} ({} of {})",
+                l.name,
+                i + 1,
+                random.count
+            )));
+        })?;
+        ctx.emit(JobEvent::Log(format!(
+            "layout seed {seed}: candidates thrown away for overlaps {}, for the drawer / button / door out of the expert's reach {:?}",
+            rejected.overlap, rejected.unreachable
+        )));
+        let header = format!(
+            "# Random layout drawn by `kisgmm run {}` (layout seed {seed}, from scene {}'s structure).",
+            cfg.name, cfg.source_scene
+        );
+        kisgmm_sims::write_layouts(&layouts, dir, &header)?;
+    }
+    Ok(bench)
+}
+
+fn cancel_check(ctx: &JobCtx) -> Result<()> {
+    ctx.cancel.check().map_err(Error::Engine)
 }

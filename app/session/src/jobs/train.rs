@@ -121,7 +121,7 @@ pub(crate) fn train_run(
     };
     let watches = (DecisionWatch::default(), KeyWatch::default());
     let env = RecordedEnv::with(
-        kisgmm_sims::SimWorkbench.sim_env(&cfg.scene, cfg.skill)?,
+        kisgmm_sims::SimWorkbench::default().sim_env(&cfg.scene, cfg.skill)?,
         rec.clone(),
         Episodes::Clock(log.clock.clone()),
         Some(Driver::Agent {
