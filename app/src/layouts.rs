@@ -128,6 +128,14 @@ fn map(skill: SkillKind, skill_file: &Path, scene: &str, trials: usize, step_m: 
         step_m >= 0.02 && step_m.is_finite(),
         "--step-m {step_m} must be at least 0.02 m"
     );
+    // A skill file of another skill would fail every cell's evaluation: refuse it at once.
+    let fitted = kisgmm_core::Skill::load(skill_file)?;
+    anyhow::ensure!(
+        fitted.name() == skill.name(),
+        "{} is a {} skill, not a {skill} skill",
+        skill_file.display(),
+        fitted.name()
+    );
     let base = SimWorkbench::default().layout(scene)?;
     let anchor_x = match skill {
         SkillKind::Drawer => base.drawer.front_center_in_world[0],
