@@ -33,9 +33,14 @@ pub struct Rejections {
     pub unreachable: [usize; 3],
 }
 
-/// A draw in [lo, hi] rounded to a thousandth (millimetres, for files people read).
+/// `v` rounded to a thousandth (millimetres, for files people read).
+fn thousandth(v: f64) -> f64 {
+    (v * 1000.0).round() / 1000.0
+}
+
+/// A draw in [lo, hi] rounded to a thousandth.
 fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
-    (rng.gen_range(lo..=hi) * 1000.0).round() / 1000.0
+    thousandth(rng.gen_range(lo..=hi))
 }
 
 fn colour(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> [f64; 3] {
@@ -73,12 +78,12 @@ fn candidate(base: &Layout, rng: &mut ChaCha8Rng, name: String) -> Option<Layout
     let front_y = uniform(rng, -0.22, -0.14);
     let top_z = base.desk.top_center_in_world[2];
     l.desk.size_m = [width, depth, base.desk.size_m[2]];
-    l.desk.top_center_in_world = [0.0, ((front_y + depth / 2.0) * 1000.0).round() / 1000.0, top_z];
+    l.desk.top_center_in_world = [0.0, thousandth(front_y + depth / 2.0), top_z];
     let half_w = width / 2.0;
     // The drawer under the top, its front proud of the desk's.
     let dr_half_w = l.drawer.size_m[0] / 2.0;
     let drawer_x = uniform(rng, -half_w + dr_half_w + 0.02, half_w - dr_half_w - 0.02);
-    let drawer_y = ((front_y - DRAWER_PROUD_M) * 1000.0).round() / 1000.0;
+    let drawer_y = thousandth(front_y - DRAWER_PROUD_M);
     l.drawer.front_center_in_world = [drawer_x, drawer_y, base.drawer.front_center_in_world[2]];
     // The cabinet on the top, far enough back that its closed door's handle stays 1-8 cm
     // behind the desk's front edge. (Drawn 4-14 cm back, the cabinet's handle could stand out
@@ -90,7 +95,7 @@ fn candidate(base: &Layout, rng: &mut ChaCha8Rng, name: String) -> Option<Layout
     let handle_reach = d.thickness_m + 0.002 + d.handle_standoff_m + d.handle_radius_m;
     let cab_x = uniform(rng, -half_w + cs[0] / 2.0, half_w - cs[0] / 2.0);
     let cab_front = front_y + handle_reach + uniform(rng, 0.01, 0.08);
-    let cab_center_y = ((cab_front + cs[1] / 2.0) * 1000.0).round() / 1000.0;
+    let cab_center_y = thousandth(cab_front + cs[1] / 2.0);
     if cab_center_y + cs[1] / 2.0 > front_y + depth {
         return None;
     }
@@ -101,7 +106,7 @@ fn candidate(base: &Layout, rng: &mut ChaCha8Rng, name: String) -> Option<Layout
     let bx = uniform(rng, -half_w + r + 0.03, half_w - r - 0.03);
     let by = uniform(rng, front_y + r + 0.03, front_y + depth - led_back - 0.03);
     l.button.top_center_in_world = [bx, by, base.button.top_center_in_world[2]];
-    let by_led = ((by + led_back) * 1000.0).round() / 1000.0;
+    let by_led = thousandth(by + led_back);
     l.button.led_center_in_world = [bx, by_led, base.button.led_center_in_world[2]];
     // The button (and its LED) clear of the cabinet and of the area the door sweeps in
     // front of it (its width toward -y), with room for the hand around it.
@@ -132,12 +137,11 @@ fn candidate(base: &Layout, rng: &mut ChaCha8Rng, name: String) -> Option<Layout
         .map(|_| {
             let azimuth = uniform(rng, 0.0, std::f64::consts::TAU);
             let elevation = uniform(rng, 35f64.to_radians(), 80f64.to_radians());
-            let round = |v: f64| (v * 1000.0).round() / 1000.0;
             LightLayout {
                 direction: [
-                    round(azimuth.cos() * elevation.cos()),
-                    round(azimuth.sin() * elevation.cos()),
-                    round(-elevation.sin()),
+                    thousandth(azimuth.cos() * elevation.cos()),
+                    thousandth(azimuth.sin() * elevation.cos()),
+                    thousandth(-elevation.sin()),
                 ],
                 intensity: uniform(rng, 0.5, 1.1) / lights as f64,
             }
