@@ -123,7 +123,11 @@ fn moved(layout: &Layout, skill: SkillKind, dx: f64, dy: f64) -> Layout {
 }
 
 fn map(skill: SkillKind, skill_file: &Path, scene: &str, trials: usize, step_m: f64, out: &Path) -> Result<()> {
-    anyhow::ensure!(trials > 0, "--trials must be positive");
+    anyhow::ensure!(
+        (1..=kisgmm_core::MAX_TRIALS).contains(&trials),
+        "--trials {trials} must lie in 1..={}",
+        kisgmm_core::MAX_TRIALS
+    );
     anyhow::ensure!(
         step_m >= 0.02 && step_m.is_finite(),
         "--step-m {step_m} must be at least 0.02 m"

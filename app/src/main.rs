@@ -15,6 +15,9 @@ mod sim;
 mod skill;
 mod train;
 
+#[cfg(test)]
+mod bad_args;
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
@@ -73,7 +76,12 @@ fn main() -> std::process::ExitCode {
     let Some(command) = cli.command else {
         return finish(gui::open_default());
     };
-    let result = match command {
+    finish(dispatch(command))
+}
+
+/// Runs one verb.
+fn dispatch(command: Command) -> Result<()> {
+    match command {
         Command::Quickstart(a) => quickstart::run(a),
         Command::Skill(c) => skill::run(c),
         Command::Demos(c) => demos::run(c),
@@ -88,8 +96,7 @@ fn main() -> std::process::ExitCode {
         Command::Info => info(),
         Command::Gui(a) => gui::run(a),
         Command::Tui(a) => gui::run_tui(a),
-    };
-    finish(result)
+    }
 }
 
 fn finish(result: Result<()>) -> std::process::ExitCode {

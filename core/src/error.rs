@@ -17,6 +17,10 @@ pub enum Error {
         field: String,
         problem: String,
     },
+    /// A setting's value is out of its range; `key` is its dotted name within the settings
+    /// checked. Loading a file places it there with [`Error::in_file`].
+    #[error("`{key}`: {problem}")]
+    Setting { key: String, problem: String },
     /// A caller handed the engine an argument it cannot use.
     #[error("invalid {what}: {problem}")]
     InvalidArgument { what: &'static str, problem: String },
@@ -60,10 +64,44 @@ impl Error {
         }
     }
 
+    pub(crate) fn setting(key: impl Into<String>, problem: impl Into<String>) -> Self {
+        Error::Setting {
+            key: key.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// The same error under `prefix.` (a nested settings struct's key within its parent).
+    pub(crate) fn under(self, prefix: &str) -> Self {
+        match self {
+            Error::Setting { key, problem } => Error::Setting {
+                key: format!("{prefix}.{key}"),
+                problem,
+            },
+            other => other,
+        }
+    }
+
+    /// A settings error placed in the file it was read from: `prefix` is the settings'
+    /// table there (empty at the top). Other errors are named under `prefix` as they are.
+    pub fn in_file(self, path: &Path, prefix: &str) -> Self {
+        let join = |key: &str| match (prefix.is_empty(), key.is_empty()) {
+            (true, _) => key.to_string(),
+            (false, true) => prefix.to_string(),
+            (false, false) => format!("{prefix}.{key}"),
+        };
+        match self {
+            Error::Setting { key, problem } => Error::invalid(path, join(&key), problem),
+            e @ (Error::Invalid { .. } | Error::Io { .. } | Error::Cancelled) => e,
+            other => Error::invalid(path, join(""), other.to_string()),
+        }
+    }
+
     /// The field a malformed-input error names, if it is one.
     pub fn field(&self) -> Option<&str> {
         match self {
             Error::Invalid { field, .. } => Some(field),
+            Error::Setting { key, .. } => Some(key),
             _ => None,
         }
     }

@@ -28,8 +28,8 @@ mod report;
 mod skill;
 
 pub use agent::{
-    Decision, DecisionWatch, EvalReport, GmmDeltaConfig, KeyAccuracy, NoPerception, Perception, Policy, RefPointSource,
-    SacGmmAgent, SacGmmConfig, SacGmmState, SkillPolicy, TrialResult, evaluate,
+    Decision, DecisionWatch, EvalReport, GmmDeltaConfig, KeyAccuracy, MAX_TRIALS, NoPerception, Perception, Policy,
+    RefPointSource, SacGmmAgent, SacGmmConfig, SacGmmState, SkillPolicy, TrialResult, check_trials, evaluate,
 };
 pub use data::{
     ARRAYS, ArraySpec, Checkpoint, CheckpointPointer, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary,
@@ -40,14 +40,15 @@ pub use data::{
 };
 pub use env::{
     Action, CameraFrame, CameraIntrinsics, CancelToken, DemoRequest, Displacement, DisplacementLevel, Env,
-    GripperCommand, GroundTruthProbe, Observation, RecordSummary, ResetOptions, StepResult, TargetEnv, Workbench,
+    GripperCommand, GroundTruthProbe, MAX_RESET_NOISE_M, Observation, RecordSummary, ResetOptions, StepResult,
+    TargetEnv, Workbench,
 };
 pub use error::{Error, Result};
 pub use job::{
     CheckpointRef, CurvePoint, DemoConfig, Evaluee, FIT_SELECTION_SEED, FitCandidate, Grounding, JobConfig, JobState,
-    KeyTrainConfig, KeyView, KeyWatch, LOG_LIKELIHOOD_TIE_NATS, Method, PSEUDO_LABEL_WINDOW, PrepareEvent, RunDir,
-    SkillPreparation, TargetState, TrainConfig, TrainEvent, TrainJob, evaluate_in_scene, prepare_skill,
-    read_fit_selection, select_fit,
+    KeyTrainConfig, KeyView, KeyWatch, LOG_LIKELIHOOD_TIE_NATS, MAX_TRAIN_EPISODES, Method, PSEUDO_LABEL_WINDOW,
+    PrepareEvent, RunDir, SkillPreparation, TargetState, TrainConfig, TrainEvent, TrainJob, evaluate_in_scene,
+    prepare_skill, read_fit_selection, select_fit,
 };
 pub use math::{mean_std, median, wilson_interval};
 pub use nn::{

@@ -462,6 +462,7 @@ impl SimEnv {
     }
 
     fn reset_impl(&mut self, seed: u64, options: &ResetOptions) -> Result<Observation> {
+        options.validate()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sk = self.cfg.layout.skill(self.cfg.skill);
         let ready = JointVector::from(READY_POSE_RAD);
@@ -547,7 +548,21 @@ impl SimEnv {
                 }
                 Ok(start) => break (placement, ref_point, start.q, start.rot_in_base, start.half_turn),
                 Err(_) if random && placement_attempt < MAX_PLACEMENTS => placement_attempt += 1,
-                Err(e) => return Err(e),
+                Err(e) => {
+                    let skill = self.cfg.skill;
+                    let object = match skill {
+                        SkillKind::Drawer => "drawer.front_center_in_world",
+                        SkillKind::Button => "button.top_center_in_world",
+                        SkillKind::Door => "door.cabinet_bottom_center_in_world",
+                    };
+                    return Err(Error::Scene(format!(
+                        "scene `{}`: the {skill} skill's start near ({:.3}, {:.3}, {:.3}) m is out of the arm's reach ({e}); check the layout's `{object}`, `skills.{skill}.start_offset_m` and `robot.base_pos_in_world`",
+                        self.cfg.layout.name,
+                        ref_point.x + sk.start_offset_m[0],
+                        ref_point.y + sk.start_offset_m[1],
+                        ref_point.z + sk.start_offset_m[2],
+                    )));
+                }
             }
         };
         self.gripper = self.cfg.skill.gripper();

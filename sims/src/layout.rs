@@ -7,6 +7,15 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use kisgmm_core::SkillKind;
 
+/// The largest camera image side (pixels): 4096 x 4096 RGB-D is about 100 MB a frame.
+pub const MAX_CAMERA_PX: u32 = 4096;
+/// The strongest light a layout may have (the scenes use 0.3-1.0).
+pub const MAX_LIGHT_INTENSITY: f64 = 10.0;
+/// How far beyond the desk's edge an object's reference place may lie (m).
+const ON_DESK_MARGIN_M: f64 = 0.05;
+/// The farthest the robot's base may stand from the desk's footprint (m): the Panda's reach.
+const MAX_BASE_TO_DESK_M: f64 = 0.855;
+
 /// Procedural surface patterns the renderer knows.
 pub const TEXTURES: &[&str] = &["plain", "wood", "dark-wood", "light-wood", "marble", "checker"];
 
@@ -352,10 +361,73 @@ impl Layout {
             }
         }
         surface("lighting.floor", &self.lighting.floor)?;
-        let w = &self.cameras.wrist;
-        if w.width == 0 || w.height == 0 {
-            return Err(bad("cameras.wrist.width", "image size must be positive".into()));
+        let unit_color = |key: &str, c: &[f64; 3]| {
+            if c.iter().all(|v| (0.0..=1.0).contains(v)) {
+                Ok(())
+            } else {
+                Err(bad(key, format!("{c:?}: components must lie in [0, 1]")))
+            }
+        };
+        unit_color("lighting.background", &self.lighting.background)?;
+        unit_color("button.led_off_color", &b.led_off_color)?;
+        unit_color("button.led_on_color", &b.led_on_color)?;
+        finite("button.led_center_in_world", &b.led_center_in_world)?;
+        for (i, l) in self.lighting.lights.iter().enumerate() {
+            if !(0.0..=MAX_LIGHT_INTENSITY).contains(&l.intensity) {
+                return Err(bad(
+                    &format!("lighting.lights[{i}].intensity"),
+                    format!("{} must lie in [0, {MAX_LIGHT_INTENSITY}]", l.intensity),
+                ));
+            }
         }
+        // Each object stands on the desk: its place within the desk's footprint (a little
+        // beyond the edge for a front face or a handle). A drawer 3 m off the desk would
+        // otherwise load and fail later as an unreachable start.
+        let desk = &self.desk;
+        let on_desk = |key: &str, p: &[f64; 3]| {
+            let off = |axis: usize| (p[axis] - desk.top_center_in_world[axis]).abs() - desk.size_m[axis] / 2.0;
+            if off(0) <= ON_DESK_MARGIN_M && off(1) <= ON_DESK_MARGIN_M {
+                Ok(())
+            } else {
+                Err(bad(
+                    key,
+                    format!(
+                        "{p:?} is off the desk (centre {:?}, size {:?} m)",
+                        desk.top_center_in_world, desk.size_m
+                    ),
+                ))
+            }
+        };
+        on_desk("drawer.front_center_in_world", &d.front_center_in_world)?;
+        on_desk("button.top_center_in_world", &b.top_center_in_world)?;
+        on_desk(
+            "door.cabinet_bottom_center_in_world",
+            &door.cabinet_bottom_center_in_world,
+        )?;
+        // The robot stands beside the desk, within the Panda's reach of it (0.855 m).
+        let base = self.robot.base_pos_in_world;
+        let gap =
+            |axis: usize| ((base[axis] - desk.top_center_in_world[axis]).abs() - desk.size_m[axis] / 2.0).max(0.0);
+        if gap(0).hypot(gap(1)) > MAX_BASE_TO_DESK_M {
+            return Err(bad(
+                "robot.base_pos_in_world",
+                format!(
+                    "{base:?} is {:.2} m from the desk; the arm reaches {MAX_BASE_TO_DESK_M} m at most",
+                    gap(0).hypot(gap(1))
+                ),
+            ));
+        }
+        let w = &self.cameras.wrist;
+        for (key, v) in [("cameras.wrist.width", w.width), ("cameras.wrist.height", w.height)] {
+            if v == 0 || v > MAX_CAMERA_PX {
+                return Err(bad(
+                    key,
+                    format!("{v}: image size must lie in 1..={MAX_CAMERA_PX} pixels"),
+                ));
+            }
+        }
+        finite("cameras.wrist.pos_in_hand", &w.pos_in_hand)?;
+        finite("cameras.wrist.tilt_deg", &[w.tilt_deg])?;
         if !(w.fov_deg > 1.0 && w.fov_deg < 179.0) {
             return Err(bad(
                 "cameras.wrist.fov_deg",
@@ -366,12 +438,36 @@ impl Layout {
             return Err(bad("cameras.wrist.far_m", "need 0 < near_m < far_m".into()));
         }
         let s = &self.cameras.static_cam;
-        if s.width == 0 || s.height == 0 || !(s.fov_deg > 1.0 && s.fov_deg < 179.0) {
+        for (key, v) in [("cameras.static.width", s.width), ("cameras.static.height", s.height)] {
+            if v == 0 || v > MAX_CAMERA_PX {
+                return Err(bad(
+                    key,
+                    format!("{v}: image size must lie in 1..={MAX_CAMERA_PX} pixels"),
+                ));
+            }
+        }
+        if !(s.fov_deg > 1.0 && s.fov_deg < 179.0) {
             return Err(bad(
-                "cameras.static",
-                "image size and field of view must be positive".into(),
+                "cameras.static.fov_deg",
+                format!("{} is not a field of view", s.fov_deg),
             ));
         }
+        finite("cameras.static.pos_in_world", &s.pos_in_world)?;
+        finite("cameras.static.look_at_in_world", &s.look_at_in_world)?;
+        let view: f64 = (0..3)
+            .map(|i| (s.look_at_in_world[i] - s.pos_in_world[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        if view < 1e-3 {
+            return Err(bad(
+                "cameras.static.look_at_in_world",
+                format!(
+                    "{:?} is where the camera stands: it must look at another point",
+                    s.look_at_in_world
+                ),
+            ));
+        }
+        positive("cameras.static.far_m", s.far_m)?;
         for kind in SkillKind::ALL {
             let sk = self.skill(kind);
             finite(&format!("skills.{kind}.ref_point_offset_m"), &sk.ref_point_offset_m)?;

@@ -127,8 +127,15 @@ pub fn record_until(
             )));
         }
         let seed = summary.next_seed;
+        // The seed after this one must exist: a manifest's next_episode_seed at u64::MAX
+        // would otherwise wrap and re-record episode 0 on every append.
+        let next = seed.checked_add(1).ok_or_else(|| {
+            Error::Scene(format!(
+                "episode seed {seed} is the last one: the dataset's `next_episode_seed` leaves no new seed to record; start a new dataset or a lower --seed"
+            ))
+        })?;
         let demo = record_demo(env, seed, options)?;
-        summary.next_seed = seed + 1;
+        summary.next_seed = next;
         match demo {
             Some(demo) => {
                 writer.append_episode(&demo, seed)?;

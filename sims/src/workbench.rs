@@ -57,6 +57,10 @@ impl Workbench for SimWorkbench {
         Ok(Box::new(self.sim_env(scene, skill)?))
     }
 
+    fn check_scene(&self, scene: &str) -> kisgmm_core::Result<()> {
+        self.layout(scene).map(drop).map_err(Into::into)
+    }
+
     fn record_demos(
         &self,
         scene: &str,

@@ -253,7 +253,7 @@ fn malformed_skill_files() {
     std::fs::write(&p, r#"{"format": "kisgmm-skill", "version": 99}"#).unwrap();
     assert_eq!(Skill::load(&p).unwrap_err().field(), Some("version"));
     std::fs::write(&p, r#"{"format": "kisgmm-skill", "version": 1, "name": "x"}"#).unwrap();
-    assert_eq!(Skill::load(&p).unwrap_err().field(), Some("skill"));
+    assert_eq!(Skill::load(&p).unwrap_err().field(), Some("ref_point_in_world"));
     let err = Skill::load(&dir.path().join("absent.json")).unwrap_err();
     assert!(matches!(err, Error::Io { .. }) && err.to_string().contains("absent.json"));
 }

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::policy::Policy;
 use crate::env::{CancelToken, Env, ResetOptions};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::math::wilson_interval;
 
 /// One trial's (or training episode's) outcome.
@@ -55,6 +55,19 @@ impl EvalReport {
     }
 }
 
+/// The most trials one evaluation may ask for (a million 64-step episodes is days of
+/// simulation; more is a typo).
+pub const MAX_TRIALS: usize = 1_000_000;
+
+/// Checks a number of trials asked for (an argument, a config's `eval_trials`).
+pub fn check_trials(key: &str, trials: usize) -> Result<()> {
+    if (1..=MAX_TRIALS).contains(&trials) {
+        Ok(())
+    } else {
+        Err(Error::setting(key, format!("{trials}: must lie in 1..={MAX_TRIALS}")))
+    }
+}
+
 /// Runs `trials` episodes with seeds `seed, seed + 1, ...`, calling `on_trial` after each;
 /// stops with `Error::Cancelled` between trials once `cancel` is raised.
 pub fn evaluate(
@@ -66,10 +79,11 @@ pub fn evaluate(
     cancel: &CancelToken,
     on_trial: &mut dyn FnMut(&TrialResult),
 ) -> Result<EvalReport> {
+    check_trials("trials", trials)?;
     let mut results = Vec::with_capacity(trials);
     for t in 0..trials {
         cancel.check()?;
-        let s = seed + t as u64;
+        let s = seed.wrapping_add(t as u64);
         let mut obs = env.reset(s, options)?;
         policy.reset(&obs)?;
         let mut result = TrialResult {

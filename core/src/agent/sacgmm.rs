@@ -49,6 +49,56 @@ impl Default for SacGmmConfig {
     }
 }
 
+/// The most decisions per episode and control steps per decision a config may ask for (the
+/// paper's agents take 4 x 16 or so; the limits keep a typo from sizing an episode).
+pub const MAX_DECISIONS: usize = 1000;
+pub const MAX_STEPS_PER_DECISION: usize = 10_000;
+
+impl SacGmmConfig {
+    /// Checks every setting; an error names its key (`decisions`, `sac.actor_lr`).
+    pub fn validate(&self) -> Result<()> {
+        if !(1..=MAX_DECISIONS).contains(&self.decisions) {
+            return Err(Error::setting(
+                "decisions",
+                format!("{}: an episode needs 1..={MAX_DECISIONS} decisions", self.decisions),
+            ));
+        }
+        if !(1..=MAX_STEPS_PER_DECISION).contains(&self.steps_per_decision) {
+            return Err(Error::setting(
+                "steps_per_decision",
+                format!("{}: must lie in 1..={MAX_STEPS_PER_DECISION}", self.steps_per_decision),
+            ));
+        }
+        if self.updates_per_decision > 1000 {
+            return Err(Error::setting(
+                "updates_per_decision",
+                format!("{}: at most 1000", self.updates_per_decision),
+            ));
+        }
+        if !(self.warmup_std >= 0.0 && self.warmup_std.is_finite()) {
+            return Err(Error::setting(
+                "warmup_std",
+                format!("{}: must be finite and not negative", self.warmup_std),
+            ));
+        }
+        let d = &self.delta;
+        let range = |r: f64| r.is_finite() && r >= 0.0;
+        for (key, v) in [
+            ("mean_range", d.mean_range),
+            ("velocity_range", d.velocity_range.unwrap_or(0.0)),
+            ("prior_range", d.prior_range),
+        ] {
+            if !range(v) {
+                return Err(Error::setting(
+                    format!("delta.{key}"),
+                    format!("{v}: must be finite and not negative"),
+                ));
+            }
+        }
+        self.sac.validate().map_err(|e| e.under("sac"))
+    }
+}
+
 /// A GMM skill refined by SAC.
 pub struct SacGmmAgent {
     cfg: SacGmmConfig,
@@ -162,6 +212,7 @@ impl SacGmmAgent {
         mut cfg: SacGmmConfig,
         extra_obs_dim: usize,
     ) -> Result<Self> {
+        cfg.validate()?;
         cfg.sac.obs_dim = 3 + extra_obs_dim;
         cfg.sac.action_dim = cfg.delta.action_dim(skill.gmm());
         let sac = Sac::new(cfg.sac.clone(), crate::nn::torch::compute_device())?;

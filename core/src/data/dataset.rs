@@ -597,6 +597,7 @@ fn read_manifest(dir: &Path) -> Result<Manifest> {
             _ => {}
         }
     }
+    let mut seen = std::collections::HashSet::new();
     for name in &manifest.demos {
         if name.contains('/') || name.contains('\\') || name.starts_with('.') {
             return Err(Error::invalid(
@@ -605,17 +606,30 @@ fn read_manifest(dir: &Path) -> Result<Manifest> {
                 format!("`{name}` is not a file name in the dataset folder"),
             ));
         }
+        if !seen.insert(name) {
+            return Err(Error::invalid(
+                &path,
+                "demos",
+                format!("`{name}` is listed twice (each demo is one entry)"),
+            ));
+        }
     }
     Ok(manifest)
 }
 
-fn take(npz: &mut NpzReader<fs::File>, path: &Path, name: &str) -> Result<Option<NpyArray>> {
-    npz.array(name).map_err(|p| Error::invalid(path, name, p))
+/// The array `name` of the extents `shape` (None: any), checked on its header before its data
+/// is inflated; None where the file has no such array.
+fn take(npz: &mut NpzReader<fs::File>, path: &Path, name: &str, shape: &[Option<usize>]) -> Result<Option<NpyArray>> {
+    npz.array(name, shape).map_err(|p| Error::invalid(path, name, p))
 }
 
-fn require(npz: &mut NpzReader<fs::File>, path: &Path, name: &str) -> Result<NpyArray> {
-    take(npz, path, name)?.ok_or_else(|| Error::invalid(path, name, "missing from the demo file"))
+fn require(npz: &mut NpzReader<fs::File>, path: &Path, name: &str, shape: &[Option<usize>]) -> Result<NpyArray> {
+    take(npz, path, name, shape)?.ok_or_else(|| Error::invalid(path, name, "missing from the demo file"))
 }
+
+/// The most samples one demo may hold (about nine hours at 30 Hz): a longer `t_secs` is a
+/// corrupt or hostile file, refused before the other arrays are inflated to its length.
+pub const MAX_DEMO_SAMPLES: usize = 1_000_000;
 
 fn f64s(a: NpyArray, path: &Path, name: &str, shape: &[Option<usize>]) -> Result<(Vec<usize>, Vec<f64>)> {
     check_shape(&a, path, name, shape)?;
@@ -631,69 +645,55 @@ fn f64s(a: NpyArray, path: &Path, name: &str, shape: &[Option<usize>]) -> Result
 
 /// `shape` holds the expected extent per axis, None where any extent goes.
 fn check_shape(a: &NpyArray, path: &Path, name: &str, shape: &[Option<usize>]) -> Result<()> {
-    let ok = a.shape.len() == shape.len()
-        && a.shape
-            .iter()
-            .zip(shape)
-            .all(|(&got, want)| want.is_none_or(|w| w == got));
-    if ok {
-        return Ok(());
-    }
-    let want: Vec<String> = shape
-        .iter()
-        .map(|s| s.map_or_else(|| "_".to_string(), |v| v.to_string()))
-        .collect();
-    Err(Error::invalid(
-        path,
-        name,
-        format!("shape is {:?}, expected [{}]", a.shape, want.join(", ")),
-    ))
+    crate::data::npy::check_extents(&a.shape, shape).map_err(|p| Error::invalid(path, name, p))
 }
 
 fn read_demo(path: &Path, info: &DatasetInfo) -> Result<Demo> {
     let file = fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let mut npz = NpzReader::new(file).map_err(|p| Error::invalid(path, "file", p))?;
-    let (_, t_secs) = f64s(require(&mut npz, path, "t_secs")?, path, "t_secs", &[None])?;
+    // The demo's length, from t_secs's header alone: every other array is checked against
+    // it before it is inflated.
+    if let Some(h) = npz.header("t_secs").map_err(|p| Error::invalid(path, "t_secs", p))? {
+        if h.shape.first().is_some_and(|&n| n > MAX_DEMO_SAMPLES) {
+            return Err(Error::invalid(
+                path,
+                "t_secs",
+                format!("{} samples, above the limit of {MAX_DEMO_SAMPLES}", h.shape[0]),
+            ));
+        }
+    }
+    let (_, t_secs) = f64s(require(&mut npz, path, "t_secs", &[None])?, path, "t_secs", &[None])?;
     let n = Some(t_secs.len());
-    let (_, pos) = f64s(
-        require(&mut npz, path, "ee_pos_in_world")?,
-        path,
-        "ee_pos_in_world",
-        &[n, Some(3)],
-    )?;
-    let (_, quat) = f64s(
-        require(&mut npz, path, "ee_quat_in_world")?,
-        path,
-        "ee_quat_in_world",
-        &[n, Some(4)],
-    )?;
-    let (_, gripper) = f64s(
-        require(&mut npz, path, "gripper_width_m")?,
-        path,
-        "gripper_width_m",
-        &[n],
-    )?;
-    let (jshape, joints) = f64s(
-        require(&mut npz, path, "joint_pos_rad")?,
-        path,
-        "joint_pos_rad",
-        &[n, None],
-    )?;
-    let (_, refp) = f64s(
-        require(&mut npz, path, "ref_point_in_world")?,
-        path,
-        "ref_point_in_world",
-        &[Some(3)],
-    )?;
-    let rgb = take(&mut npz, path, "rgb")?;
-    let depth = take(&mut npz, path, "depth_m")?;
-    let poses = take(&mut npz, path, "world_from_camera")?;
+    let mut array = |name: &str, shape: &[Option<usize>]| -> Result<(Vec<usize>, Vec<f64>)> {
+        f64s(require(&mut npz, path, name, shape)?, path, name, shape)
+    };
+    let (_, pos) = array("ee_pos_in_world", &[n, Some(3)])?;
+    let (_, quat) = array("ee_quat_in_world", &[n, Some(4)])?;
+    let (_, gripper) = array("gripper_width_m", &[n])?;
+    let (jshape, joints) = array("joint_pos_rad", &[n, None])?;
+    if jshape[1] > 64 {
+        return Err(Error::invalid(
+            path,
+            "joint_pos_rad",
+            format!("{} joints, at most 64", jshape[1]),
+        ));
+    }
+    let (_, refp) = array("ref_point_in_world", &[Some(3)])?;
+    // The images' size is the dataset's camera's where the manifest has one, so a wrong rgb
+    // shape is blamed on rgb, not on the depth that then disagrees with it.
+    let (cam_h, cam_w) = info
+        .camera
+        .map_or((None, None), |c| (Some(c.height as usize), Some(c.width as usize)));
+    let rgb = take(&mut npz, path, "rgb", &[n, cam_h, cam_w, Some(3)])?;
+    let (h, w) = rgb
+        .as_ref()
+        .map_or((cam_h, cam_w), |a| (Some(a.shape[1]), Some(a.shape[2])));
+    let depth = take(&mut npz, path, "depth_m", &[n, h, w])?;
+    let poses = take(&mut npz, path, "world_from_camera", &[n, Some(4), Some(4)])?;
     let wrist = match (rgb, depth, poses) {
         (None, None, None) => None,
         (Some(rgb), Some(depth), Some(poses)) => {
-            check_shape(&rgb, path, "rgb", &[n, None, None, Some(3)])?;
             let (h, w) = (rgb.shape[1], rgb.shape[2]);
-            check_shape(&depth, path, "depth_m", &[n, Some(h), Some(w)])?;
             let rgb = match rgb.data {
                 NpyData::U8(v) => v,
                 d => {

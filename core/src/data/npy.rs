@@ -119,8 +119,49 @@ pub fn write_npy(w: &mut dyn Write, array: &NpyArray) -> std::io::Result<()> {
     }
 }
 
+/// The largest array a file may hold (2 GiB of data): a wrist-camera demo of 64 steps at
+/// 84x84 is 1.4 MB; the limit stops a small archive from inflating into gigabytes.
+pub const MAX_ARRAY_BYTES: usize = 2 << 30;
+
+/// An array's header: what its data will be, read before any of the data is.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NpyHeader {
+    pub shape: Vec<usize>,
+    pub dtype: Dtype,
+    big_endian: bool,
+    /// Bytes of data that follow.
+    bytes_len: usize,
+}
+
 /// Reads one `.npy` array. The error is a sentence about what is wrong with the bytes.
 pub fn read_npy(r: &mut dyn Read) -> std::result::Result<NpyArray, String> {
+    let header = read_npy_header(r)?;
+    read_npy_data(r, header)
+}
+
+/// Reads an array whose shape must match `shape` (None where any extent goes), checked on
+/// the header, before the data is read (or inflated, in an archive).
+pub fn read_npy_shaped(r: &mut dyn Read, shape: &[Option<usize>]) -> std::result::Result<NpyArray, String> {
+    let header = read_npy_header(r)?;
+    check_extents(&header.shape, shape)?;
+    read_npy_data(r, header)
+}
+
+/// `Err("shape is [..], expected [..]")` unless `got` fits `want` (None: any extent).
+pub(crate) fn check_extents(got: &[usize], want: &[Option<usize>]) -> std::result::Result<(), String> {
+    let ok = got.len() == want.len() && got.iter().zip(want).all(|(&g, w)| w.is_none_or(|w| w == g));
+    if ok {
+        return Ok(());
+    }
+    let want: Vec<String> = want
+        .iter()
+        .map(|s| s.map_or_else(|| "_".to_string(), |v| v.to_string()))
+        .collect();
+    Err(format!("shape is {got:?}, expected [{}]", want.join(", ")))
+}
+
+/// Reads the magic bytes and the header of a `.npy` array.
+pub fn read_npy_header(r: &mut dyn Read) -> std::result::Result<NpyHeader, String> {
     let mut pre = [0u8; 8];
     r.read_exact(&mut pre)
         .map_err(|_| "truncated: no .npy header".to_string())?;
@@ -162,6 +203,9 @@ pub fn read_npy(r: &mut dyn Read) -> std::result::Result<NpyArray, String> {
         .filter(|s| !s.is_empty())
         .map(|s| s.parse::<usize>().map_err(|_| format!("bad shape {shape_str}")))
         .collect::<std::result::Result<_, _>>()?;
+    if shape.len() > 8 {
+        return Err(format!("shape {shape:?} has more than 8 axes"));
+    }
     let (dtype, big_endian) = match descr {
         "<f8" | "=f8" => (Dtype::F64, false),
         ">f8" => (Dtype::F64, true),
@@ -179,6 +223,30 @@ pub fn read_npy(r: &mut dyn Read) -> std::result::Result<NpyArray, String> {
         .try_fold(1usize, |a, &b| a.checked_mul(b))
         .ok_or("shape overflows")?;
     let bytes_len = count.checked_mul(dtype.size()).ok_or("shape overflows")?;
+    if bytes_len > MAX_ARRAY_BYTES {
+        return Err(format!(
+            "shape {shape:?} of {} is {bytes_len} bytes, above the limit of {MAX_ARRAY_BYTES}",
+            dtype.name()
+        ));
+    }
+    Ok(NpyHeader {
+        shape,
+        dtype,
+        big_endian,
+        bytes_len,
+    })
+}
+
+/// Reads the data `header` announces, then checks that nothing follows it: at the end of an
+/// archive member that read also checks the member's CRC (a flipped bit is an error, not
+/// different numbers).
+fn read_npy_data(r: &mut dyn Read, header: NpyHeader) -> std::result::Result<NpyArray, String> {
+    let NpyHeader {
+        shape,
+        dtype,
+        big_endian,
+        bytes_len,
+    } = header;
     let mut bytes = Vec::new();
     r.take(bytes_len as u64)
         .read_to_end(&mut bytes)
@@ -188,6 +256,16 @@ pub fn read_npy(r: &mut dyn Read) -> std::result::Result<NpyArray, String> {
             "truncated: shape {shape:?} needs {bytes_len} bytes of data, found {}",
             bytes.len()
         ));
+    }
+    let mut after = [0u8; 1];
+    match r.read(&mut after) {
+        Ok(0) => {}
+        Ok(_) => {
+            return Err(format!(
+                "bytes follow the {bytes_len} of data that shape {shape:?} needs"
+            ));
+        }
+        Err(e) => return Err(format!("corrupt: {e}")),
     }
     let data = match dtype {
         Dtype::F64 => NpyData::F64(
@@ -316,14 +394,30 @@ impl<R: Read + Seek> NpzReader<R> {
             .map_err(|e| format!("not a readable .npz archive: {e}"))
     }
 
-    /// The array stored as `name.npy`; Ok(None) if absent.
-    pub(crate) fn array(&mut self, name: &str) -> std::result::Result<Option<NpyArray>, String> {
+    /// The header of the array stored as `name.npy` (none of its data is read); Ok(None) if
+    /// absent.
+    pub(crate) fn header(&mut self, name: &str) -> std::result::Result<Option<NpyHeader>, String> {
         let mut file = match self.zip.by_name(&format!("{name}.npy")) {
             Ok(f) => f,
             Err(zip::result::ZipError::FileNotFound) => return Ok(None),
             Err(e) => return Err(format!("cannot read from archive: {e}")),
         };
-        read_npy(&mut file).map(Some)
+        read_npy_header(&mut file).map(Some)
+    }
+
+    /// The array stored as `name.npy`, of the extents `shape` (None: any), checked before
+    /// its data is inflated; Ok(None) if absent.
+    pub(crate) fn array(
+        &mut self,
+        name: &str,
+        shape: &[Option<usize>],
+    ) -> std::result::Result<Option<NpyArray>, String> {
+        let mut file = match self.zip.by_name(&format!("{name}.npy")) {
+            Ok(f) => f,
+            Err(zip::result::ZipError::FileNotFound) => return Ok(None),
+            Err(e) => return Err(format!("cannot read from archive: {e}")),
+        };
+        read_npy_shaped(&mut file, shape).map(Some)
     }
 }
 
@@ -383,8 +477,66 @@ mod tests {
         let mut buf = Vec::new();
         write_npz(&mut buf, &[("a", &a), ("b", &b)]).unwrap();
         let mut r = NpzReader::new(std::io::Cursor::new(buf)).unwrap();
-        assert_eq!(r.array("a").unwrap().unwrap(), a);
-        assert_eq!(r.array("b").unwrap().unwrap(), b);
-        assert_eq!(r.array("c").unwrap(), None);
+        assert_eq!(r.array("a", &[None]).unwrap().unwrap(), a);
+        assert_eq!(r.array("b", &[Some(1), None, Some(3)]).unwrap().unwrap(), b);
+        assert_eq!(r.array("c", &[]).unwrap(), None);
+        assert!(
+            r.array("a", &[Some(3)])
+                .unwrap_err()
+                .contains("shape is [2], expected [3]")
+        );
+    }
+
+    /// An archive member whose header declares 70 million rows of zeros (the data deflates
+    /// to almost nothing) is refused from its header: nothing is inflated.
+    #[test]
+    fn a_zip_bomb_is_refused_before_it_is_inflated() {
+        let rows = 70_000_000usize;
+        let header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({rows}, 3), }}");
+        let mut cursor = std::io::Cursor::new(Vec::new());
+        {
+            let mut zip = zip::ZipWriter::new(&mut cursor);
+            let opts = zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+            zip.start_file("ee_pos_in_world.npy", opts).unwrap();
+            zip.write_all(MAGIC).unwrap();
+            zip.write_all(&[1, 0]).unwrap();
+            zip.write_all(&(header.len() as u16).to_le_bytes()).unwrap();
+            zip.write_all(header.as_bytes()).unwrap();
+            // 16 MB of zeros is enough to show the reader stops at the header.
+            zip.write_all(&vec![0u8; 16 << 20]).unwrap();
+            zip.finish().unwrap();
+        }
+        assert!(cursor.get_ref().len() < 1 << 20, "the archive is small");
+        let mut r = NpzReader::new(std::io::Cursor::new(cursor.into_inner())).unwrap();
+        let err = r.array("ee_pos_in_world", &[Some(32), Some(3)]).unwrap_err();
+        assert_eq!(err, "shape is [70000000, 3], expected [32, 3]");
+        assert_eq!(r.header("ee_pos_in_world").unwrap().unwrap().shape, vec![rows, 3]);
+    }
+
+    #[test]
+    fn a_flipped_bit_in_an_archive_fails_its_crc() {
+        let a = NpyArray::new(vec![4], NpyData::F64(vec![1.0, 2.0, 3.0, 4.0]));
+        let mut buf = Vec::new();
+        write_npz(&mut buf, &[("a", &a)]).unwrap();
+        // The last data byte of the stored member: the high byte of 4.0's exponent.
+        let at = buf.windows(8).position(|w| w == 4.0f64.to_le_bytes()).unwrap() + 7;
+        buf[at] ^= 0x01;
+        let mut r = NpzReader::new(std::io::Cursor::new(buf)).unwrap();
+        let err = r.array("a", &[None]).unwrap_err();
+        assert!(
+            err.contains("corrupt") && err.to_lowercase().contains("checksum"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn an_array_above_the_size_limit_is_refused_from_its_header() {
+        let header = "{'descr': '<f8', 'fortran_order': False, 'shape': (100000, 100000), }\n";
+        let mut buf = MAGIC.to_vec();
+        buf.extend_from_slice(&[1, 0]);
+        buf.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        buf.extend_from_slice(header.as_bytes());
+        let err = read_npy(&mut buf.as_slice()).unwrap_err();
+        assert!(err.contains("above the limit"), "{err}");
     }
 }

@@ -23,10 +23,35 @@ pub fn toml_error_key(text: &str, e: &toml::de::Error) -> String {
             }
         }
     }
-    // Otherwise the span is the value at fault: its line names the key.
+    // Otherwise the span is the value at fault: the assignment it belongs to names the key
+    // (its own line, or for an element of a multi-line array or an inline table in one, the
+    // nearest line above that assigns a key).
     let line_of = |start: usize| {
         let from = text.get(..start)?.rfind('\n').map_or(0, |i| i + 1);
-        text.get(from..)?.lines().next()
+        let upto = text.get(from..)?.lines().next().unwrap_or("");
+        let assigns = |l: &str| {
+            let l = l.trim_start();
+            l.starts_with(|c: char| c.is_ascii_alphanumeric() || c == '_' || c == '"' || c == '\'')
+                && l.find('=').is_some_and(|eq| !l[..eq].contains(['[', '{', ',']))
+        };
+        if assigns(upto)
+            || upto.trim_start().starts_with('[')
+                && !upto.trim_start().starts_with("[[")
+                && upto.trim_end().ends_with(']')
+        {
+            return Some(upto);
+        }
+        let above = text.get(..from)?;
+        for l in above.lines().rev() {
+            let t = l.trim();
+            if t.starts_with('[') && t.ends_with(']') && !assigns(t) {
+                break;
+            }
+            if assigns(l) {
+                return Some(l);
+            }
+        }
+        Some(upto)
     };
     match e.span().and_then(|s| line_of(s.start)) {
         Some(line) => {
@@ -50,8 +75,14 @@ fn with_table(text: &str, e: &toml::de::Error, key: &str) -> String {
         let l = l.trim();
         (l.starts_with('[') && l.ends_with(']')).then(|| l.trim_matches(|c| c == '[' || c == ']').to_string())
     };
+    // A span that starts a line with `[...]` is a table (a missing field's); one after a
+    // `key =` is an array value, not a header.
+    let at_line_start = text
+        .get(..span.start)
+        .is_some_and(|before| before.rsplit('\n').next().is_some_and(|l| l.trim().is_empty()));
     let inside = text
         .get(span.start..span.end)
+        .filter(|_| at_line_start)
         .and_then(|t| t.lines().next())
         .and_then(header);
     let table = inside.or_else(|| text.get(..span.start).unwrap_or("").lines().rev().find_map(header));
@@ -97,5 +128,36 @@ mod tests {
             key_of("skill = \"a\"\n[demos]\ncount = 3\nspeed = 1.0\npace = 2\n"),
             "demos.pace"
         );
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[allow(dead_code)]
+    struct Net {
+        hidden: Vec<usize>,
+        lights: Vec<Light>,
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[allow(dead_code)]
+    struct Light {
+        intensity: f64,
+    }
+
+    /// An element of a multi-line array, or a field of an inline table inside one, is named
+    /// by its array's key, not by its line's text (`-16,`, `{ direction`).
+    #[test]
+    fn a_bad_element_of_a_multi_line_array_names_the_array() {
+        let key = |text: &str| toml_error_key(text, &toml::from_str::<Net>(text).unwrap_err());
+        assert_eq!(key("hidden = [\n  16,\n  -16,\n]\nlights = []\n"), "hidden");
+        assert_eq!(
+            key("hidden = [16]\nlights = [\n  { intensity = \"x\" },\n]\n"),
+            "lights"
+        );
+        assert_eq!(
+            key("[net]\nhidden = [\n  -1,\n]\n").split('.').next_back(),
+            Some("hidden")
+        );
+        // An array where a number belongs is named by its key, not read as a [table].
+        assert_eq!(key("hidden = [1, [2]]\nlights = []\n"), "hidden");
     }
 }

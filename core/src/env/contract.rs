@@ -191,6 +191,57 @@ impl Default for ResetOptions {
     }
 }
 
+/// The largest start and reference-point noise and desk displacement a reset takes (m): a
+/// metre is beyond any desk the arm can reach; more is a typo, not a study.
+pub const MAX_RESET_NOISE_M: f64 = 1.0;
+
+impl Displacement {
+    /// Checks the range: finite, 0 <= min_m <= max_m <= [`MAX_RESET_NOISE_M`].
+    pub fn validate(&self) -> Result<()> {
+        let ok = |v: f64| (0.0..=MAX_RESET_NOISE_M).contains(&v);
+        if !(ok(self.min_m) && ok(self.max_m) && self.min_m <= self.max_m) {
+            return Err(Error::setting(
+                "displacement",
+                format!(
+                    "{}..{} m: needs 0 <= min_m <= max_m <= {MAX_RESET_NOISE_M}",
+                    self.min_m, self.max_m
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl ResetOptions {
+    /// Checks every option; an error names it (`start_noise_m`). Envs check at reset, the
+    /// argument parsers and config loaders when the value comes in.
+    pub fn validate(&self) -> Result<()> {
+        for (key, v) in [
+            ("start_noise_m", self.start_noise_m),
+            ("ref_point_noise_m", self.ref_point_noise_m),
+        ] {
+            if !(0.0..=MAX_RESET_NOISE_M).contains(&v) {
+                return Err(Error::setting(
+                    key,
+                    format!("{v}: must be a distance in [0, {MAX_RESET_NOISE_M}] m"),
+                ));
+            }
+        }
+        if let Some(d) = &self.displacement {
+            d.validate()?;
+        }
+        if let Some([x, y]) = self.desk_offset_m {
+            if !(x.abs() <= MAX_RESET_NOISE_M && y.abs() <= MAX_RESET_NOISE_M) {
+                return Err(Error::setting(
+                    "desk_offset_m",
+                    format!("({x}, {y}) m: each must lie in [-{MAX_RESET_NOISE_M}, {MAX_RESET_NOISE_M}] m"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// An environment: a simulated scene or the real robot.
 pub trait Env {
     /// Starts an episode; the same seed and options give the same episode.

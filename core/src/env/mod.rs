@@ -10,7 +10,8 @@ pub(crate) mod workbench;
 pub use camera::CameraIntrinsics;
 pub use cancel::CancelToken;
 pub use contract::{
-    Action, CameraFrame, Displacement, DisplacementLevel, Env, GripperCommand, Observation, ResetOptions, StepResult,
+    Action, CameraFrame, Displacement, DisplacementLevel, Env, GripperCommand, MAX_RESET_NOISE_M, Observation,
+    ResetOptions, StepResult,
 };
 pub use target::{GroundTruthProbe, TargetEnv};
 pub use workbench::{DemoRequest, RecordSummary, Workbench};

@@ -39,6 +39,10 @@ pub trait Workbench: Send + Sync {
     /// A fresh env for `skill` in `scene` (a layout name or file).
     fn env(&self, scene: &str, skill: SkillKind) -> Result<Box<dyn Env>>;
 
+    /// Whether `scene` names a scene this workbench can build (an error saying why not); a
+    /// caller checks what a plan names before any of its work starts.
+    fn check_scene(&self, scene: &str) -> Result<()>;
+
     /// Tops the dataset in `dir` up to `demos.count` demonstrations of `skill` in `scene`,
     /// calling `on_demo` after each one kept; stops at the next episode once `cancel` is
     /// raised, the demos kept so far staying in the dataset.

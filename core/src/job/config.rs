@@ -156,33 +156,92 @@ impl Default for TrainConfig {
     }
 }
 
+/// The most training episodes one job may ask for (ten million is months on this machine).
+pub const MAX_TRAIN_EPISODES: usize = 10_000_000;
+
 impl TrainConfig {
+    /// Checks every setting; an error names its key (`eval_trials`, `sacgmm.sac.actor_lr`).
     pub fn validate(&self) -> Result<()> {
-        let bad = |p: &str| Err(Error::arg("train config", p.to_string()));
-        if self.eval_every == 0 || self.eval_trials == 0 || self.checkpoint_every == 0 {
-            return bad("eval_every, eval_trials and checkpoint_every must be positive");
-        }
-        if self.key.frame_capacity == 0 || self.key.batch_size == 0 {
-            return bad("key.frame_capacity and key.batch_size must be positive");
-        }
-        let d = &self.sacgmm.delta;
-        let range = |r: f64| r.is_finite() && r >= 0.0;
-        if !(range(d.mean_range) && d.velocity_range.is_none_or(range) && range(d.prior_range)) {
-            return bad("sacgmm.delta: mean_range, velocity_range and prior_range must be finite and not negative");
-        }
-        let k = &self.key.detector;
-        let unit = |p: f64| (0.0..=1.0).contains(&p);
-        if !(unit(k.occlusion_prob)
-            && unit(k.channel_shuffle_prob)
-            && unit(k.color_jitter)
-            && unit(k.color_mix_prob)
-            && unit(k.rgb_dropout_prob))
-        {
+        let bad = |key: &str, p: String| Err(Error::setting(key, p));
+        if !(1..=MAX_TRAIN_EPISODES).contains(&self.episodes) {
             return bad(
-                "key.detector: occlusion_prob, channel_shuffle_prob, color_jitter, color_mix_prob and rgb_dropout_prob must lie in [0, 1]",
+                "episodes",
+                format!("{}: must lie in 1..={MAX_TRAIN_EPISODES}", self.episodes),
             );
         }
-        Ok(())
+        for (key, v) in [
+            ("eval_every", self.eval_every),
+            ("checkpoint_every", self.checkpoint_every),
+        ] {
+            if v == 0 {
+                return bad(key, "0: must be positive".into());
+            }
+        }
+        crate::agent::check_trials("eval_trials", self.eval_trials)?;
+        if self.encoder_episodes > 100_000 {
+            return bad("encoder_episodes", format!("{}: at most 100000", self.encoder_episodes));
+        }
+        let k = &self.key;
+        if k.frame_capacity == 0 || k.frame_capacity > 1_000_000 {
+            return bad(
+                "key.frame_capacity",
+                format!("{}: must lie in 1..=1000000", k.frame_capacity),
+            );
+        }
+        if k.batch_size == 0 || k.batch_size > 4096 {
+            return bad("key.batch_size", format!("{}: must lie in 1..=4096", k.batch_size));
+        }
+        if k.steps_per_episode > 10_000 {
+            return bad(
+                "key.steps_per_episode",
+                format!("{}: at most 10000", k.steps_per_episode),
+            );
+        }
+        if !(k.best_max_error_m > 0.0 && k.best_max_error_m.is_finite()) {
+            return bad(
+                "key.best_max_error_m",
+                format!("{}: must be a positive distance", k.best_max_error_m),
+            );
+        }
+        if !(0.0..=1.0).contains(&k.best_min_presence_accuracy) {
+            return bad(
+                "key.best_min_presence_accuracy",
+                format!("{}: must lie in [0, 1]", k.best_min_presence_accuracy),
+            );
+        }
+        let det = &k.detector;
+        for (key, p) in [
+            ("occlusion_prob", det.occlusion_prob),
+            ("channel_shuffle_prob", det.channel_shuffle_prob),
+            ("color_jitter", det.color_jitter),
+            ("color_mix_prob", det.color_mix_prob),
+            ("rgb_dropout_prob", det.rgb_dropout_prob),
+            ("presence_threshold", det.presence_threshold),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return bad(&format!("key.detector.{key}"), format!("{p}: must lie in [0, 1]"));
+            }
+        }
+        for (key, v) in [("key.detector.lr", det.lr), ("encoder.lr", self.encoder.lr)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return bad(key, format!("{v}: a learning rate must be positive and finite"));
+            }
+        }
+        for (key, side) in [
+            ("key.detector.image_size", det.image_size),
+            ("encoder.image_size", self.encoder.image_size),
+        ] {
+            if !(8..=1024).contains(&side) {
+                return bad(key, format!("{side}: must lie in 8..=1024 pixels"));
+            }
+        }
+        if self.encoder.batch_size == 0 || self.encoder.batch_size > 4096 {
+            return bad(
+                "encoder.batch_size",
+                format!("{}: must lie in 1..=4096", self.encoder.batch_size),
+            );
+        }
+        self.sacgmm.validate().map_err(|e| e.under("sacgmm"))
     }
 
     pub(crate) fn uses_key(&self) -> bool {
@@ -278,9 +337,7 @@ impl JobConfig {
     pub fn validate(&self, path: &Path) -> Result<()> {
         self.components()
             .map_err(|e| Error::invalid(path, "demos.components", e.to_string()))?;
-        self.train
-            .validate()
-            .map_err(|e| Error::invalid(path, "train", e.to_string()))?;
+        self.train.validate().map_err(|e| e.in_file(path, "train"))?;
         if self.demos.count == 0 {
             return Err(Error::invalid(path, "demos.count", "must be positive"));
         }

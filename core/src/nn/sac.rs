@@ -86,29 +86,86 @@ impl Default for SacConfig {
     }
 }
 
+/// The most transitions a replay buffer may hold: 1e6 transitions of a SAC-GMM agent
+/// (observation about 40 floats, action about 20) take about 0.4 GB, the largest a config on
+/// a workstation should ask for.
+pub const MAX_REPLAY_CAPACITY: usize = 1_000_000;
+/// The widest hidden layer and the largest batch a config may ask for.
+pub const MAX_HIDDEN_WIDTH: usize = 8192;
+pub const MAX_BATCH_SIZE: usize = 65_536;
+
 impl SacConfig {
+    /// Checks every setting; an error names its key (`replay_capacity`, `alpha.lr`).
     pub fn validate(&self) -> Result<()> {
-        let bad = |p: String| Err(Error::arg("SAC config", p));
-        if self.obs_dim == 0 || self.action_dim == 0 || self.batch_size == 0 || self.replay_capacity == 0 {
-            return bad("obs_dim, action_dim, batch_size and replay_capacity must be positive".into());
+        let bad = |key: &str, p: String| Err(Error::setting(key, p));
+        for (key, v) in [("obs_dim", self.obs_dim), ("action_dim", self.action_dim)] {
+            if v == 0 || v > MAX_HIDDEN_WIDTH {
+                return bad(key, format!("{v}: must lie in 1..={MAX_HIDDEN_WIDTH}"));
+            }
         }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad(format!(
-                "hidden layers {:?} must be non-empty and positive",
-                self.hidden
-            ));
+        if self.batch_size == 0 || self.batch_size > MAX_BATCH_SIZE {
+            return bad(
+                "batch_size",
+                format!("{}: must lie in 1..={MAX_BATCH_SIZE}", self.batch_size),
+            );
         }
-        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
-            return bad("gamma and tau must lie in [0, 1]".into());
+        if self.replay_capacity == 0 || self.replay_capacity > MAX_REPLAY_CAPACITY {
+            return bad(
+                "replay_capacity",
+                format!("{}: must lie in 1..={MAX_REPLAY_CAPACITY}", self.replay_capacity),
+            );
         }
-        if !(self.actor_lr > 0.0 && self.critic_lr > 0.0) {
-            return bad("learning rates must be positive".into());
+        if self.hidden.is_empty()
+            || self.hidden.len() > 16
+            || self.hidden.iter().any(|&h| h == 0 || h > MAX_HIDDEN_WIDTH)
+        {
+            return bad(
+                "hidden",
+                format!("{:?}: 1 to 16 layers, each 1..={MAX_HIDDEN_WIDTH} wide", self.hidden),
+            );
+        }
+        for (key, v) in [("gamma", self.gamma), ("tau", self.tau)] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(key, format!("{v}: must lie in [0, 1]"));
+            }
+        }
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        for (key, v) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr)] {
+            if !positive(v) {
+                return bad(key, format!("{v}: a learning rate must be positive and finite"));
+            }
+        }
+        match &self.alpha {
+            AlphaConfig::Fixed { alpha } if !positive(*alpha) => {
+                return bad("alpha.alpha", format!("{alpha}: must be positive and finite"));
+            }
+            AlphaConfig::Auto {
+                initial,
+                target_entropy,
+                lr,
+            } => {
+                if !positive(*initial) {
+                    return bad("alpha.initial", format!("{initial}: must be positive and finite"));
+                }
+                if !positive(*lr) {
+                    return bad("alpha.lr", format!("{lr}: a learning rate must be positive and finite"));
+                }
+                if matches!(target_entropy, Some(t) if !t.is_finite()) {
+                    return bad("alpha.target_entropy", "must be finite".into());
+                }
+            }
+            AlphaConfig::Fixed { .. } => {}
         }
         if !(self.action_penalty >= 0.0 && self.action_penalty.is_finite()) {
-            return bad("action_penalty must be finite and not negative".into());
+            return bad(
+                "action_penalty",
+                format!("{}: must be finite and not negative", self.action_penalty),
+            );
         }
-        if matches!(self.max_return, Some(m) if !(m > 0.0 && m.is_finite())) {
-            return bad("max_return must be positive and finite".into());
+        if let Some(m) = self.max_return {
+            if !positive(m) {
+                return bad("max_return", format!("{m}: must be positive and finite"));
+            }
         }
         Ok(())
     }

@@ -231,9 +231,7 @@ impl ExperimentConfig {
         if self.seeds.is_empty() {
             return bad("seeds", "names no seed");
         }
-        if self.trials == 0 {
-            return bad("trials", "must be positive");
-        }
+        crate::agent::check_trials("trials", self.trials).map_err(|e| e.in_file(path, ""))?;
         if self.scenes.is_empty() && self.random_layouts.is_none() {
             return bad("scenes", "names no scene");
         }
@@ -264,8 +262,40 @@ impl ExperimentConfig {
             let p = self.source_config_path(skill);
             JobConfig::load(&p).map_err(|e| Error::invalid(path, "source_configs", e.to_string()))?;
         }
-        if self.target.episodes == 0 || self.target.eval_every == 0 || self.target.eval_trials == 0 {
-            return bad("target", "episodes, eval_every and eval_trials must be positive");
+        let t = &self.target;
+        for (key, v) in [
+            ("target.episodes", t.episodes),
+            ("target.eval_every", t.eval_every),
+            ("target.checkpoint_every", t.checkpoint_every),
+        ] {
+            if v == 0 {
+                return bad(key, "0: must be positive");
+            }
+        }
+        crate::agent::check_trials("target.eval_trials", t.eval_trials).map_err(|e| e.in_file(path, ""))?;
+        if let Some(c) = self.curves.iter().find(|c| !self.all_scenes().contains(c)) {
+            return bad("curves", &format!("`{c}` is not one of the experiment's scenes"));
+        }
+        // The quick profile is checked now too, not when `--quick` first reaches a stage.
+        let q = &self.quick;
+        if q.seeds.is_empty() {
+            return bad("quick.seeds", "names no seed");
+        }
+        if let Some(s) = q.skills.iter().find(|s| !self.skills.contains(s)) {
+            return bad("quick.skills", &format!("`{s}` is not one of the experiment's skills"));
+        }
+        for (key, v) in [
+            ("quick.demos", q.demos),
+            ("quick.source_episodes", q.source_episodes),
+            ("quick.eval_every", q.eval_every),
+            ("quick.target_episodes", q.target_episodes),
+        ] {
+            if v == 0 {
+                return bad(key, "0: must be positive");
+            }
+        }
+        for (key, v) in [("quick.trials", q.trials), ("quick.eval_trials", q.eval_trials)] {
+            crate::agent::check_trials(key, v).map_err(|e| e.in_file(path, ""))?;
         }
         Ok(())
     }

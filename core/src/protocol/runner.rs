@@ -361,6 +361,16 @@ impl Protocol {
         on_event: &mut dyn FnMut(&ProtocolEvent),
     ) -> Result<()> {
         let started = std::time::Instant::now();
+        // Every scene the plan names exists, before any stage starts (a typo in the
+        // experiment file is not found hours in, when a stage first reaches it).
+        let mut scenes = vec![self.cfg.source_scene.clone()];
+        scenes.extend(self.cfg.all_scenes());
+        for scene in &scenes {
+            self.bench.check_scene(scene).map_err(|e| Error::Setting {
+                key: "scenes".into(),
+                problem: format!("`{scene}`: {e}"),
+            })?;
+        }
         std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
         let text = toml::to_string_pretty(&self.cfg).map_err(|e| Error::arg("experiment", e.to_string()))?;
         crate::data::write_bytes_atomic(&self.out.join("experiment.toml"), text.as_bytes())?;

@@ -21,14 +21,38 @@ use crate::math::linalg::{self, Dim, with_dim};
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
 /// A Gaussian mixture over `dim`-dimensional points: weights, means (k x dim, row-major) and
-/// full covariances (k x dim x dim, row-major).
+/// full covariances (k x dim x dim, row-major). Deserialising goes through [`Gmm::new`], so a
+/// mixture read from a file is checked before anything indexes into it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "GmmParts")]
 pub struct Gmm {
     dim: usize,
     weights: Vec<f64>,
     means: Vec<f64>,
     covariances: Vec<f64>,
 }
+
+/// A mixture's fields as a file holds them, before they are checked.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GmmParts {
+    dim: usize,
+    weights: Vec<f64>,
+    means: Vec<f64>,
+    covariances: Vec<f64>,
+}
+
+impl TryFrom<GmmParts> for Gmm {
+    type Error = Error;
+
+    fn try_from(p: GmmParts) -> Result<Gmm> {
+        Gmm::new(p.dim, p.weights, p.means, p.covariances)
+    }
+}
+
+/// The largest state dimension a mixture may have (a skill's is 3 or 6; the limit keeps a
+/// file's `dim` from sizing the arrays it is checked against).
+pub const MAX_GMM_DIM: usize = 64;
 
 impl Gmm {
     /// A mixture from its parameters; checks sizes, finiteness, weights summing to one and
@@ -38,13 +62,20 @@ impl Gmm {
         if dim == 0 || k == 0 {
             return Err(Error::arg("mixture", "needs at least one dimension and one component"));
         }
-        if means.len() != k * dim || covariances.len() != k * dim * dim {
+        if dim > MAX_GMM_DIM {
+            return Err(Error::arg(
+                "mixture",
+                format!("dimension {dim} is above the limit of {MAX_GMM_DIM}"),
+            ));
+        }
+        // dim <= 64, so k * dim * dim overflows only for k beyond any file's length.
+        if Some(means.len()) != k.checked_mul(dim) || Some(covariances.len()) != k.checked_mul(dim * dim) {
             return Err(Error::arg(
                 "mixture",
                 format!(
                     "{k} components of dimension {dim} need {} mean and {} covariance values, got {} and {}",
-                    k * dim,
-                    k * dim * dim,
+                    k.saturating_mul(dim),
+                    k.saturating_mul(dim * dim),
                     means.len(),
                     covariances.len()
                 ),

@@ -407,20 +407,27 @@ impl Skill {
                 ));
             }
         }
+        // Each field on its own first, so that an error names it (`dt_secs`, `gmm`: a short
+        // covariance array), not the whole file.
+        fn field<T: serde::de::DeserializeOwned>(probe: &serde_json::Value, path: &Path, key: &str) -> Result<()> {
+            match probe.get(key) {
+                Some(v) => T::deserialize(v)
+                    .map(drop)
+                    .map_err(|e| Error::invalid(path, key, e.to_string())),
+                None => Err(Error::invalid(path, key, "missing")),
+            }
+        }
+        field::<String>(&probe, path, "name")?;
+        field::<[f64; 3]>(&probe, path, "ref_point_in_world")?;
+        field::<f64>(&probe, path, "dt_secs")?;
+        field::<Gmm>(&probe, path, "gmm")?;
+        field::<SkillStats>(&probe, path, "stats")?;
         let file: SkillFile =
             serde_json::from_value(probe).map_err(|e| Error::invalid(path, "skill", e.to_string()))?;
-        let gmm = Gmm::new(
-            file.gmm.dim(),
-            file.gmm.weights().to_vec(),
-            file.gmm.means().to_vec(),
-            (0..file.gmm.n_components())
-                .flat_map(|k| file.gmm.covariance(k).to_vec())
-                .collect(),
-        )
-        .map_err(|e| Error::invalid(path, "gmm", e.to_string()))?;
+        // The mixture was checked as it was read (Gmm deserialises through Gmm::new).
         Skill::from_gmm(
             &file.name,
-            gmm,
+            file.gmm,
             Vector3::from(file.ref_point_in_world),
             file.dt_secs,
             file.stats,

@@ -47,6 +47,49 @@ impl LinearDemoConfig {
         Matrix3::new(-2.5, 1.5, 0.0, -1.5, -2.5, 0.0, 0.0, 0.0, -3.0)
     }
 
+    /// Checks every setting; an error names it (`steps`).
+    pub fn validate(&self) -> crate::error::Result<()> {
+        use crate::error::Error;
+        let max = crate::data::dataset::MAX_DEMO_SAMPLES;
+        if !(2..=max).contains(&self.steps) {
+            return Err(Error::setting(
+                "steps",
+                format!("{}: a demo needs 2..={max} steps", self.steps),
+            ));
+        }
+        if !(1..=100_000).contains(&self.count) {
+            return Err(Error::setting(
+                "count",
+                format!("{}: must lie in 1..=100000", self.count),
+            ));
+        }
+        if !(self.control_hz > 0.0 && self.control_hz <= 10_000.0) {
+            return Err(Error::setting(
+                "control_hz",
+                format!("{}: must lie in (0, 10000] Hz", self.control_hz),
+            ));
+        }
+        let distance = |v: f64| (0.0..=crate::env::MAX_RESET_NOISE_M).contains(&v);
+        if !distance(self.start_noise_m) || !distance(self.process_noise_m) {
+            return Err(Error::setting(
+                "start_noise_m",
+                "start_noise_m and process_noise_m must be distances in [0, 1] m",
+            ));
+        }
+        if !self
+            .ref_point_in_world
+            .iter()
+            .chain(&self.start_offset)
+            .all(|v| v.is_finite())
+        {
+            return Err(Error::setting(
+                "ref_point_in_world",
+                "ref_point_in_world and start_offset must be finite",
+            ));
+        }
+        Ok(())
+    }
+
     pub fn dataset_info(&self) -> DatasetInfo {
         DatasetInfo {
             skill: "reach".into(),

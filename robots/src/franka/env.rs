@@ -371,6 +371,7 @@ impl FrankaEnv {
 
 impl Env for FrankaEnv {
     fn reset(&mut self, seed: u64, options: &ResetOptions) -> kisgmm_core::Result<Observation> {
+        options.validate()?;
         Ok(self.reset_impl(seed, options)?)
     }
 

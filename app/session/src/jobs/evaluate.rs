@@ -10,7 +10,7 @@ use kisgmm_core::{
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
-use crate::jobs::{check_distance, check_positive};
+use crate::jobs::{check_count, check_distance};
 use crate::recording::{Driver, Episodes, RecordedEnv, Recording, RecordingKind, RerunSpec};
 use crate::watch::{Watch, WatchedEnv};
 
@@ -87,7 +87,7 @@ impl EvaluateSpec {
     }
 
     pub fn validate(&self) -> Result<()> {
-        check_positive("trials", self.trials)?;
+        check_count("trials", self.trials, kisgmm_core::MAX_TRIALS)?;
         if let Some(r) = &self.rerun {
             r.validate()?;
         }

@@ -24,7 +24,7 @@ pub struct FitSpec {
 impl FitSpec {
     /// Refuses a skill file that would land inside the dataset (over its manifest, say).
     pub fn validate(&self) -> Result<()> {
-        crate::jobs::check_positive("restarts", self.restarts)?;
+        crate::jobs::check_count("restarts", self.restarts, 1000)?;
         let dataset = std::fs::canonicalize(&self.demos).unwrap_or_else(|_| self.demos.clone());
         let parent = self.out.parent().filter(|p| !p.as_os_str().is_empty());
         let out_dir = parent.map_or_else(

@@ -33,14 +33,18 @@ pub(crate) fn run(spec: &JobSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     }
 }
 
-/// A distance argument: finite and not negative.
+/// A distance argument (a noise, a tolerance): finite, not negative, at most
+/// [`MAX_RESET_NOISE_M`](kisgmm_core::MAX_RESET_NOISE_M).
 pub(crate) fn check_distance(what: &str, v: f64) -> Result<()> {
-    if v.is_finite() && v >= 0.0 {
+    if (0.0..=kisgmm_core::MAX_RESET_NOISE_M).contains(&v) {
         Ok(())
     } else {
         Err(crate::error::Error::invalid(
             what,
-            format!("{v}: must be a finite distance >= 0 (m)"),
+            format!(
+                "{v}: must be a finite distance in [0, {}] m",
+                kisgmm_core::MAX_RESET_NOISE_M
+            ),
         ))
     }
 }
@@ -54,11 +58,18 @@ pub(crate) fn check_point(what: &str, p: [f64; 3]) -> Result<()> {
     }
 }
 
-/// A count argument: at least one.
-pub(crate) fn check_positive(what: &str, v: usize) -> Result<()> {
-    if v > 0 {
+/// A count argument: at least one and at most `max` (so that a typo cannot size an
+/// allocation: `--trials 1000000000000`).
+pub(crate) fn check_count(what: &str, v: usize, max: usize) -> Result<()> {
+    if (1..=max).contains(&v) {
         Ok(())
     } else {
-        Err(crate::error::Error::invalid(what, "must be at least 1"))
+        Err(crate::error::Error::invalid(
+            what,
+            format!("{v}: must lie in 1..={max}"),
+        ))
     }
 }
+
+/// The most demos one recording job appends, and episodes one robot evaluation runs.
+pub(crate) const MAX_DEMOS: usize = 100_000;

@@ -8,7 +8,7 @@ use kisgmm_core::{
 
 use crate::error::Result;
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
-use crate::jobs::{check_distance, check_positive};
+use crate::jobs::{MAX_DEMOS, check_count, check_distance};
 
 /// Where the demos come from.
 #[derive(Clone, Debug, PartialEq)]
@@ -53,7 +53,10 @@ impl RecordSpec {
     }
 
     pub fn validate(&self) -> Result<()> {
-        check_positive("count", self.count)?;
+        check_count("count", self.count, MAX_DEMOS)?;
+        if let DemoSource::Synthetic(c) = &self.source {
+            c.validate()?;
+        }
         if let DemoSource::Scripted { start_noise_m, .. } = &self.source {
             check_distance("start_noise_m", *start_noise_m)?;
         }

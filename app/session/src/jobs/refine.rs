@@ -6,7 +6,7 @@ use kisgmm_core::{CheckpointRef, JobConfig, Method, RunDir, Skill};
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobOutcome};
-use crate::jobs::check_positive;
+use crate::jobs::check_count;
 use crate::recording::RerunSpec;
 
 /// Refine the KIS-GMM run `source` (its checkpoint `checkpoint`) in `scene`, writing the
@@ -29,10 +29,14 @@ pub struct RefineSpec {
 
 impl RefineSpec {
     pub fn validate(&self) -> Result<()> {
-        check_positive("episodes", self.episodes)?;
-        check_positive("eval_every", self.eval_every)?;
-        check_positive("eval_trials", self.eval_trials)?;
-        check_positive("checkpoint_every", self.checkpoint_every)
+        check_count("episodes", self.episodes, kisgmm_core::MAX_TRAIN_EPISODES)?;
+        check_count("eval_every", self.eval_every, kisgmm_core::MAX_TRAIN_EPISODES)?;
+        check_count("eval_trials", self.eval_trials, kisgmm_core::MAX_TRIALS)?;
+        check_count(
+            "checkpoint_every",
+            self.checkpoint_every,
+            kisgmm_core::MAX_TRAIN_EPISODES,
+        )
     }
 }
 

@@ -19,7 +19,7 @@ use kisgmm_robots::franka::{
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
-use crate::jobs::{check_distance, check_point, check_positive};
+use crate::jobs::{MAX_DEMOS, check_count, check_distance, check_point};
 
 /// A key the operator pressed for a robot job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -102,7 +102,7 @@ impl RobotRecordSpec {
     }
 
     pub fn validate(&self) -> Result<()> {
-        check_positive("count", self.count)?;
+        check_count("count", self.count, MAX_DEMOS)?;
         if self.skill.trim().is_empty() {
             return Err(Error::invalid("skill", "give the skill's name"));
         }
@@ -151,7 +151,7 @@ impl RobotEvaluateSpec {
     }
 
     pub fn validate(&self) -> Result<()> {
-        check_positive("episodes", self.episodes)?;
+        check_count("episodes", self.episodes, MAX_DEMOS)?;
         check_distance("start_noise_m", self.start_noise_m)?;
         if let RobotSuccess::Reach { tolerance_m } = self.success {
             check_distance("reach_tolerance_m", tolerance_m)?;

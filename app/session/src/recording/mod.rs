@@ -79,7 +79,7 @@ impl RerunSpec {
     }
 
     pub fn validate(&self) -> Result<()> {
-        crate::jobs::check_positive("rerun every", self.every)
+        crate::jobs::check_count("rerun every", self.every, 1_000_000)
     }
 }
 
