@@ -203,4 +203,5 @@ fn every_bad_argument_is_an_error_naming_it() {
     for absent in ["s2", "r2", "ref", "l", "m", "x.png", "s.json", "t"] {
         assert!(!d.join(absent).exists(), "{absent} was written by a refused command");
     }
+    let _ = std::fs::remove_dir_all(d);
 }

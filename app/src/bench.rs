@@ -55,6 +55,21 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Long runs: resident memory at the start, once the replay buffer is full and at the end
+    /// of EPISODES training episodes of the drawer's SAC-GMM (its replay buffer sized to fill
+    /// in the first fifth), then over EPISODES evaluation episodes of its skill.
+    Soak {
+        #[arg(long, default_value_t = 10_000)]
+        episodes: usize,
+        /// kis-gmm also trains KEY from wrist frames (about ten times slower per episode).
+        #[arg(long, default_value = "sac-gmm")]
+        method: kisgmm_core::Method,
+        /// Where the soak's run goes (default: a temporary folder, removed after).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Simulation speed on one thread: env steps per second with and without the 84x84 wrist
     /// RGB-D render, one physics substep, one wrist render (scripted drawer episodes in A).
     Sim {
@@ -80,7 +95,164 @@ pub fn run(cmd: Command) -> Result<()> {
         Command::Key { repeats, json } => bench_key(repeats.max(1), json),
         Command::Gui { frames, alone, json } => bench_gui(frames.max(10), alone, json),
         Command::Tui { secs, json } => bench_tui(secs.max(1.0), json),
+        Command::Soak {
+            episodes,
+            method,
+            out,
+            json,
+        } => bench_soak(episodes, method, out, json),
     }
+}
+
+/// The process's resident memory now (MB), from /proc.
+fn resident_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Resident memory sampled through a job: at its first unit of work, at `mark`, at the end.
+#[derive(Debug, Default)]
+struct MemoryTrace {
+    start_mb: Option<f64>,
+    at_mark_mb: Option<f64>,
+    end_mb: Option<f64>,
+    peak_mb: f64,
+}
+
+impl MemoryTrace {
+    fn sample(&mut self, done: usize, mark: usize) {
+        let Some(mb) = resident_mb() else { return };
+        self.peak_mb = self.peak_mb.max(mb);
+        if self.start_mb.is_none() {
+            self.start_mb = Some(mb);
+        }
+        if done >= mark && self.at_mark_mb.is_none() {
+            self.at_mark_mb = Some(mb);
+        }
+        self.end_mb = Some(mb);
+    }
+
+    /// Growth from the mark to the end, in % of the mark.
+    fn growth_pct(&self) -> Option<f64> {
+        Some((self.end_mb? - self.at_mark_mb?) / self.at_mark_mb? * 100.0)
+    }
+
+    fn json(&self, mark: &str) -> serde_json::Value {
+        serde_json::json!({
+            "rss_start_mb": self.start_mb, format!("rss_{mark}_mb"): self.at_mark_mb,
+            "rss_end_mb": self.end_mb, "rss_peak_mb": self.peak_mb,
+            format!("growth_after_{mark}_pct"): self.growth_pct(),
+        })
+    }
+}
+
+fn bench_soak(episodes: usize, method: kisgmm_core::Method, out: Option<PathBuf>, json: bool) -> Result<()> {
+    use kisgmm_core::{Method, RefPointSource, ResetOptions, RunDir};
+    use kisgmm_session::{EvaluateSpec, JobEvent, JobSpec, PolicySpec, TrainSpec};
+    anyhow::ensure!(
+        (100..=kisgmm_core::MAX_TRIALS).contains(&episodes),
+        "--episodes {episodes} must lie in 100..={}",
+        kisgmm_core::MAX_TRIALS
+    );
+    kisgmm_core::tch::set_num_threads(1);
+    let tmp = out.is_none();
+    let dir = out.unwrap_or_else(|| std::env::temp_dir().join(format!("kisgmm-soak-{}", std::process::id())));
+    let run = dir.join("run");
+    let project = crate::gui::project_dir();
+    let mut spec = TrainSpec::new_run(&project.join("configs/drawer.toml"), run.clone())?;
+    let cfg = spec.config.as_mut().context("a new run has a config")?;
+    cfg.demos.fit_candidates = 1;
+    cfg.train.method = method;
+    cfg.train.image_features = method != Method::SacGmm;
+    cfg.train.episodes = episodes;
+    // One evaluation at the end and a checkpoint every tenth of the run: the soak measures
+    // the training loop, not evaluations or checkpoint writes.
+    cfg.train.eval_every = episodes;
+    cfg.train.eval_trials = 10;
+    cfg.train.checkpoint_every = (episodes / 10).max(1);
+    let decisions = cfg.train.sacgmm.decisions;
+    let capacity = (episodes * decisions / 5).max(1);
+    cfg.train.sacgmm.sac.replay_capacity = capacity.min(cfg.train.sacgmm.sac.replay_capacity);
+    let full_at = cfg.train.sacgmm.sac.replay_capacity.div_ceil(decisions);
+    let mut train = MemoryTrace::default();
+    let t = Instant::now();
+    let mut first_episode_secs = None;
+    crate::follow::follow(JobSpec::Train(spec), &mut |e, _| {
+        if let JobEvent::Train(kisgmm_core::TrainEvent::Episode { episode, .. }) = e {
+            if first_episode_secs.is_none() {
+                first_episode_secs = Some(t.elapsed().as_secs_f64());
+            }
+            train.sample(episode + 1, full_at);
+        }
+    })?;
+    let train_secs = t.elapsed().as_secs_f64() - first_episode_secs.unwrap_or(0.0);
+    // Evaluation: the fitted skill at the ground truth, as many episodes.
+    let mut eval = MemoryTrace::default();
+    let warm = 100.min(episodes);
+    let t = Instant::now();
+    crate::follow::follow(
+        JobSpec::Evaluate(EvaluateSpec {
+            scene: "A".into(),
+            skill: None,
+            policy: PolicySpec::Gmm {
+                skill_file: RunDir::new(&run).skill_path(),
+                ref_point: RefPointSource::GroundTruth,
+            },
+            trials: episodes,
+            seed: 0,
+            options: ResetOptions::default(),
+            watch: None,
+            rerun: None,
+        }),
+        &mut |e, _| {
+            if let JobEvent::Trial { trial, .. } = e {
+                eval.sample(trial + 1, warm);
+            }
+        },
+    )?;
+    let eval_secs = t.elapsed().as_secs_f64();
+    if tmp {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let train_growth = train.growth_pct().unwrap_or(f64::NAN);
+    let eval_growth = eval.growth_pct().unwrap_or(f64::NAN);
+    if json {
+        let mut v = serde_json::json!({
+            "bench": "soak", "method": method, "episodes": episodes,
+            "replay_capacity": capacity, "replay_full_at_episode": full_at,
+            "train_episodes_per_s": episodes as f64 / train_secs,
+            "eval_episodes_per_s": episodes as f64 / eval_secs,
+        });
+        v["train"] = train.json("replay_full");
+        v["eval"] = eval.json("warm");
+        v["eval"]["warm_episodes"] = warm.into();
+        println!("{v}");
+    } else {
+        let mb = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.0} MB"));
+        println!(
+            "training, {episodes} {method} episodes ({:.1}/s): resident {} at the start, {} with the replay buffer full (episode {full_at}), {} at the end: {train_growth:+.1}% after full",
+            episodes as f64 / train_secs,
+            mb(train.start_mb),
+            mb(train.at_mark_mb),
+            mb(train.end_mb)
+        );
+        println!(
+            "evaluation, {episodes} episodes ({:.1}/s): resident {} at the start, {} after {warm}, {} at the end: {eval_growth:+.1}% after {warm}",
+            episodes as f64 / eval_secs,
+            mb(eval.start_mb),
+            mb(eval.at_mark_mb),
+            mb(eval.end_mb)
+        );
+    }
+    Ok(())
 }
 
 fn bench_gmr(data: Option<PathBuf>, save: Option<PathBuf>, fits: usize, json: bool) -> Result<()> {

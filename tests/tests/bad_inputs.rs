@@ -837,3 +837,48 @@ fn demo_data_edits_stay_refused() {
     let (_, key, _) = load_error(d.path());
     assert_eq!(key, "ee_pos_in_world");
 }
+
+/// Random damage to a checkpoint's state or tensors: an error naming the damaged file (the
+/// state's fields, the tensors' recorded size and hash), never a panic.
+#[test]
+fn random_damage_to_a_checkpoint_is_an_error_naming_the_file() {
+    use kisgmm_core::tch::Tensor;
+    let dir = tempfile::tempdir().unwrap();
+    let tensors = vec![("w".to_string(), Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]))];
+    let state = serde_json::json!({ "episode": 7, "curve": [0.5, 0.75] });
+    let ck = kisgmm_core::write_checkpoint(dir.path(), "ep-000007", &tensors, &state).unwrap();
+    let files: Vec<PathBuf> = ["state.json", "tensors.safetensors"]
+        .iter()
+        .map(|f| ck.join(f))
+        .collect();
+    let good: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(f).unwrap()).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(27);
+    let mut refused = 0;
+    for round in 0..200 {
+        let which = round % 2;
+        let mut bytes = good[which].clone();
+        if round % 3 == 0 {
+            bytes.truncate(rng.gen_range(0..bytes.len()));
+        } else {
+            let i = rng.gen_range(0..bytes.len());
+            bytes[i] ^= 1 << rng.gen_range(0..8);
+        }
+        std::fs::write(&files[which], &bytes).unwrap();
+        match kisgmm_core::read_checkpoint::<serde_json::Value>(&ck) {
+            Ok(_) => {}
+            Err(Error::Invalid { path, field, problem }) => {
+                // Damage to the size or hash state.json records shows as a mismatch of the
+                // tensors, reported on them and naming state.json.
+                let mismatch = which == 0 && path == files[1] && problem.contains("state.json recorded");
+                assert!(path == files[which] || mismatch, "round {round}: {path:?}: {problem}");
+                assert!(is_clean_key(&field), "round {round}: `{field}`");
+                refused += 1;
+            }
+            Err(other) => panic!("round {round}: {other}"),
+        }
+        std::fs::write(&files[which], &good[which]).unwrap();
+    }
+    // Every change to the tensors is caught by the recorded size and hash; a flipped bit in
+    // the state's JSON can still be valid JSON (a digit for another).
+    assert!(refused >= 150, "{refused} of 200 refused");
+}

@@ -180,7 +180,7 @@ pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Check
             &tensor_path,
             "size",
             format!(
-                "{} bytes, the checkpoint recorded {} (truncated?)",
+                "{} bytes, {STATE} recorded {} (one of the two truncated or damaged)",
                 bytes.len(),
                 file.tensors_bytes
             ),
@@ -192,7 +192,7 @@ pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Check
             &tensor_path,
             "hash",
             format!(
-                "FNV-1a {hash}, the checkpoint recorded {} (corrupted)",
+                "FNV-1a {hash}, {STATE} recorded {} (one of the two corrupted)",
                 file.tensors_fnv1a64
             ),
         ));
