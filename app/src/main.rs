@@ -54,6 +54,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Run an experiment of the paper's protocol (experiments/*.toml): train, refine, evaluate, tabulate.
     Run(run::RunArgs),
+    /// Rebuild every table and figure of a results folder from its cells, and its report.md.
+    Report(run::ReportArgs),
     /// The real Franka robot over the FCI: check the link and limits, record demos by
     /// hand-guiding, evaluate a skill.
     #[command(subcommand)]
@@ -93,6 +95,7 @@ fn dispatch(command: Command) -> Result<()> {
         Command::Refine(a) => train::refine(a),
         Command::Train(a) => train::train(a),
         Command::Run(a) => run::run(a),
+        Command::Report(a) => run::report(a),
         Command::Info => info(),
         Command::Gui(a) => gui::run(a),
         Command::Tui(a) => gui::run_tui(a),

@@ -8,8 +8,8 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use kisgmm_core::nalgebra::Vector3;
 use kisgmm_core::{
-    Components, ConvergenceConfig, DemoDataset, EmConfig, LinearDemoConfig, RefPointSource, ResetOptions, Series,
-    Skill, SkillFitConfig, SkillKind, line_chart,
+    Chart, ChartKind, Components, ConvergenceConfig, Corner, DemoDataset, EmConfig, Line, LinearDemoConfig, PALETTE,
+    RefPointSource, ResetOptions, Series, Skill, SkillFitConfig, SkillKind, font_available, line_chart,
 };
 use kisgmm_session::{DemoSource, EvaluateSpec, FitSpec, JobEvent, JobOutcome, JobSpec, PolicySpec, RecordSpec};
 use serde::Serialize;
@@ -136,6 +136,33 @@ struct Summary {
     stochastic_end_dist_m: f64,
 }
 
+/// A path seen from above: (x, y) in world.
+fn top_view(path: &[Vector3<f64>]) -> Vec<(f64, f64)> {
+    path.iter().map(|p| (p[0], p[1])).collect()
+}
+
+/// Writes `<stem>.png` and `<stem>.svg` in a TrueType font; where no font is installed, the
+/// SVG alone with the older minimal charts.
+fn write_lines_chart(chart: &Chart, dir: &std::path::Path, stem: &str) -> Result<()> {
+    if font_available() {
+        return Ok(chart.write(dir, stem)?);
+    }
+    let ChartKind::Lines { lines, .. } = &chart.kind else {
+        anyhow::bail!("{stem}: not a line chart");
+    };
+    let series: Vec<Series> = lines
+        .iter()
+        .map(|l| Series {
+            name: l.name.clone(),
+            points: l.points.clone(),
+        })
+        .collect();
+    let equal = stem == "rollouts";
+    let svg = line_chart(&chart.title, &chart.x_label, &chart.y_label, &series, equal);
+    kisgmm_core::write_bytes_atomic(&dir.join(format!("{stem}.svg")), svg.as_bytes())?;
+    Ok(())
+}
+
 pub fn run(args: Args) -> Result<()> {
     let demo_dir = args.out.join("demos");
     let fresh = DemoDataset::summary(&demo_dir)?.is_none();
@@ -211,7 +238,7 @@ pub fn run(args: Args) -> Result<()> {
     ];
     let steps = 2 * skill.stats().demo_steps;
     let mut end_dists = Vec::new();
-    let mut series = Vec::new();
+    let mut lines = Vec::new();
     println!(
         "3. rollouts of {steps} steps ({:.2} s) from new starts:",
         steps as f64 * skill.dt_secs()
@@ -225,10 +252,7 @@ pub fn run(args: Args) -> Result<()> {
             "   start ({:+.3}, {:+.3}, {:+.3}) -> end ({:+.3}, {:+.3}, {:+.3}), {:.4} m from x*",
             s[0], s[1], s[2], end[0], end[1], end[2], d
         );
-        series.push(Series {
-            name: format!("rollout {i}"),
-            points: path.iter().map(|p| (p[0], p[1])).collect(),
-        });
+        lines.push(Line::new(format!("rollout {i}"), PALETTE[i % 5], 2, top_view(&path)));
     }
 
     // Re-anchor: the same skill at a displaced reference point.
@@ -246,52 +270,51 @@ pub fn run(args: Args) -> Result<()> {
         "4. moved x* by ({:+.2}, {:+.2}, {:+.2}) m: the rollout ends {moved_end:.4} m from the new x*, and follows the old one shifted to within {shift_err:.1e} m",
         shift[0], shift[1], shift[2]
     );
-    series.push(Series {
-        name: "moved x*".into(),
-        points: b.iter().map(|p| (p[0], p[1])).collect(),
-    });
+    lines.push(Line::new("x* moved", PALETTE[5], 2, top_view(&b)));
     let stoch = skill.rollout_stochastic(starts[0], steps, 0.7, args.seed);
     let stoch_end = (stoch[stoch.len() - 1] - skill.target_in_world()).norm();
     println!(
         "5. stochastic rollout (velocities sampled in the 70% confidence region, seed {}): ends {stoch_end:.4} m from x*",
         args.seed
     );
-    series.push(Series {
-        name: "stochastic".into(),
-        points: stoch.iter().map(|p| (p[0], p[1])).collect(),
-    });
-    for d in data.demos.iter().take(3) {
-        series.push(Series {
-            name: "demo".into(),
-            points: d.ee_pos_in_world.iter().map(|p| (p[0], p[1])).collect(),
-        });
+    lines.push(Line::new("stochastic", PALETTE[6], 2, top_view(&stoch)));
+    for (k, d) in data.demos.iter().take(3).enumerate() {
+        let mut demo = Line::new(
+            "demos",
+            PALETTE[7],
+            1,
+            d.ee_pos_in_world.iter().map(|p| (p[0], p[1])).collect(),
+        );
+        demo.in_legend = k == 0;
+        lines.push(demo);
     }
-    for (p, name) in [(x_star, "x*"), (x_star + shift, "moved x*")] {
-        series.push(Series {
-            name: name.into(),
-            points: vec![(p[0], p[1])],
-        });
+    for (p, name, color) in [(x_star, "x*", [0, 0, 0]), (x_star + shift, "x* moved", PALETTE[5])] {
+        lines.push(Line::new(name, color, 2, vec![(p[0], p[1])]));
     }
-    let svg = line_chart(
+    let ll = Line::new(
+        "penalised",
+        PALETTE[0],
+        2,
+        em_history.iter().enumerate().map(|(i, v)| (i as f64, *v)).collect(),
+    );
+    let rollouts = Chart::lines(
         "Skill rollouts (top view)",
         "x in world (m)",
         "y in world (m)",
-        &series,
+        lines,
         true,
-    );
-    kisgmm_core::write_bytes_atomic(&args.out.join("rollouts.svg"), svg.as_bytes())?;
-    let ll = Series {
-        name: "penalised".into(),
-        points: em_history.iter().enumerate().map(|(i, v)| (i as f64, *v)).collect(),
-    };
-    let svg = line_chart(
+    )
+    .with_legend(Corner::UpperRight);
+    let em = Chart::lines(
         "EM log-likelihood per sample",
         "iteration",
         "mean log-likelihood",
-        &[ll],
+        vec![ll],
         false,
     );
-    kisgmm_core::write_bytes_atomic(&args.out.join("em_loglik.svg"), svg.as_bytes())?;
+    for (chart, stem) in [(rollouts, "rollouts"), (em, "em_loglik")] {
+        write_lines_chart(&chart, &args.out, stem)?;
+    }
 
     let summary = Summary {
         components: skill.gmm().n_components(),
@@ -307,13 +330,13 @@ pub fn run(args: Args) -> Result<()> {
     };
     println!(
         "6. plots: {} and {}",
-        args.out.join("rollouts.svg").display(),
-        args.out.join("em_loglik.svg").display()
+        args.out.join("rollouts.png").display(),
+        args.out.join("em_loglik.png").display()
     );
     let sim = simulate(&args)?;
     kisgmm_session::write_run_record(&args.out, &(&args, &cfg), &(&summary, &sim))?;
     println!(
-        "8. wrote {} (skill.json, rollouts.svg, em_loglik.svg, the simulation's demos and skill, run.json)",
+        "8. wrote {} (skill.json, rollouts.png/.svg, em_loglik.png/.svg, the simulation's demos and skill, run.json)",
         args.out.display()
     );
     if !report.all_reached() {

@@ -107,3 +107,30 @@ pub fn run(a: RunArgs) -> Result<()> {
     println!("{table}");
     Ok(())
 }
+
+#[derive(Parser)]
+pub struct ReportArgs {
+    /// A results folder of `kisgmm run` (results/table1, results/figure2-quick).
+    results: PathBuf,
+    /// Where its skills and training jobs live (default: where the run recorded them).
+    #[arg(long)]
+    work: Option<PathBuf>,
+}
+
+/// `kisgmm report RESULTS_DIR`: every table and figure rebuilt from the folder's cells.
+pub fn report(a: ReportArgs) -> Result<()> {
+    let path = kisgmm_session::write_report(&a.results, a.work.as_deref())?;
+    let mut figures: Vec<String> = std::fs::read_dir(&a.results)?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".png"))
+        .collect();
+    figures.sort();
+    println!(
+        "wrote {} with {} figures: {}",
+        path.display(),
+        figures.len(),
+        figures.join(", ")
+    );
+    Ok(())
+}

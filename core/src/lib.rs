@@ -47,8 +47,8 @@ pub use error::{Error, Result};
 pub use job::{
     CheckpointRef, CurvePoint, DemoConfig, Evaluee, FIT_SELECTION_SEED, FitCandidate, Grounding, JobConfig, JobState,
     KeyTrainConfig, KeyView, KeyWatch, LOG_LIKELIHOOD_TIE_NATS, MAX_TRAIN_EPISODES, Method, PSEUDO_LABEL_WINDOW,
-    PrepareEvent, RunDir, SkillPreparation, TargetState, TrainConfig, TrainEvent, TrainJob, evaluate_in_scene,
-    prepare_skill, read_fit_selection, select_fit,
+    PrepareEvent, RunDir, SkillPreparation, TargetState, TrainConfig, TrainEvent, TrainJob, curve_chart,
+    evaluate_in_scene, prepare_skill, read_fit_selection, select_fit,
 };
 pub use math::{mean_std, median, wilson_interval};
 pub use nn::{
@@ -60,7 +60,10 @@ pub use protocol::{
     Cell, CellResult, ExperimentConfig, JobKind, MAX_RANDOM_LAYOUTS, Manifest, Model, PlannedStage, Protocol,
     ProtocolEvent, QuickProfile, RandomLayouts, Stage, StageId, TargetRefineConfig, random_layout_name,
 };
-pub use report::{Series, line_chart, line_chart_rgb, write_chart, write_png};
+pub use report::{
+    BarSeries, Bars, Chart, ChartKind, Corner, Guide, HeatMap, Line, PALETTE, Rgb, SUCCESS_RANGE, Series,
+    font_available, line_chart, line_chart_rgb, mean_over_seeds, write_chart, write_png,
+};
 pub use skill::{
     Components, Conditional, ConvergenceConfig, ConvergenceReport, EmConfig, Gmm, GmmFit, Gmr, LinearDemoConfig,
     SKILL_FORMAT, SKILL_VERSION, Skill, SkillFitConfig, SkillKind, SkillStats, fit_gmm, fit_gmm_with_progress,

@@ -208,7 +208,75 @@ fn the_runner_resumes_a_half_finished_experiment_to_the_same_table() {
         })
         .collect();
     assert_eq!(scratch, vec![(0, 4), (1, 5), (2, 6), (3, 7), (4, 8)], "{curves}");
+    the_tables_as_figures_show_every_cell(&exp, &whole);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Tables 1-2 as figures: one bar per model and scene at the cell's success, its whisker
+/// around it, the models' colours as in every figure, on the 0-100% axis; the heat map holds
+/// the same values; `kisgmm report` rebuilds the same table from the cells with the figures.
+fn the_tables_as_figures_show_every_cell(exp: &Path, whole: &Path) {
+    use kisgmm_core::{ChartKind, DisplacementLevel, Model};
+    let cfg = ExperimentConfig::load(exp).unwrap();
+    let protocol = Protocol::new(cfg.clone(), false, Arc::new(SimWorkbench::default()), whole);
+    let cells = protocol.cells().unwrap();
+    let columns: Vec<(String, DisplacementLevel)> = cfg
+        .scenes
+        .iter()
+        .map(|s| (s.clone(), DisplacementLevel::None))
+        .collect();
+    let charts = protocol.table_charts(&cells, &columns);
+    assert_eq!(charts.len(), 1);
+    let (skill, bars, heat) = &charts[0];
+    assert_eq!(*skill, SkillKind::Button);
+    assert_eq!(bars.y_range, (0.0, 100.0));
+    let (ChartKind::Bars(b), ChartKind::Heat(h)) = (&bars.kind, &heat.kind) else {
+        panic!("a bar chart and a heat map");
+    };
+    assert_eq!(b.groups, vec!["A".to_string(), "B".to_string()]);
+    assert_eq!(b.series.len(), cfg.models.len());
+    for (series, &model) in b.series.iter().zip(&cfg.models) {
+        assert_eq!(series.name, model.label());
+        assert_eq!(series.color, model.color());
+        for (g, scene) in cfg.scenes.iter().enumerate() {
+            let cell = cells.iter().find(|c| c.model == model && &c.scene == scene).unwrap();
+            let (v, lo, hi) = series.values[g].unwrap();
+            assert!((v - cell.success_rate * 100.0).abs() < 1e-9, "{model} in {scene}");
+            assert!(
+                lo <= v && v <= hi && (0.0..=100.0).contains(&lo) && hi <= 100.0,
+                "{lo} {v} {hi}"
+            );
+        }
+    }
+    let heat_values: Vec<Vec<Option<f64>>> = b
+        .series
+        .iter()
+        .map(|s| s.values.iter().map(|v| v.map(|v| v.0)).collect())
+        .collect();
+    assert_eq!(h.values, heat_values);
+    // One colour per model, the same in every figure, no two alike.
+    for (i, a) in Model::ALL.iter().enumerate() {
+        for b in &Model::ALL[i + 1..] {
+            assert_ne!(a.color(), b.color(), "{a} and {b}");
+        }
+    }
+    let table = read(&whole.join("table.md"));
+    let report = kisgmm_session::write_report(whole, None).unwrap();
+    assert_eq!(
+        read(&whole.join("table.md")),
+        table,
+        "the report rebuilds the same table"
+    );
+    let md = read(&report);
+    if kisgmm_core::font_available() {
+        for f in [
+            "table-button-bars.png",
+            "table-button-heat.png",
+            "curves-button-episodes.png",
+        ] {
+            assert!(whole.join(f).exists() && md.contains(f), "{f} in report.md");
+        }
+    }
 }
 
 #[test]

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use crate::data::{CheckpointPointer, read_checkpoint_state, read_pointer, write_bytes_atomic, write_pointer};
 use crate::error::{Error, Result};
 use crate::job::train::{CurvePoint, JobState};
-use crate::report::{Series, write_chart};
+use crate::report::{Chart, Line, PALETTE, Series, write_chart};
 
 /// Which of a run's checkpoints to load.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -227,6 +227,9 @@ impl RunDir {
             ));
         }
         write_bytes_atomic(&self.curve_csv_path(), csv.as_bytes())?;
+        if crate::report::font_available() {
+            return curve_chart(curve).write(&self.root, Self::CURVE);
+        }
         let series = vec![
             Series {
                 name: "eval success".into(),
@@ -369,5 +372,73 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("ep-000007") && e.contains("no such checkpoint"), "{e}");
+    }
+}
+
+/// A run's learning curve as a figure: the evaluated success with its 95% Wilson interval as
+/// a band, and the training episodes' success as a thin line, on the fixed 0-100% axis.
+pub fn curve_chart(curve: &[CurvePoint]) -> Chart {
+    let mut eval = Line::new(
+        "evaluated success (95% interval)",
+        PALETTE[0],
+        3,
+        curve
+            .iter()
+            .map(|p| (p.episode as f64, p.success_rate * 100.0))
+            .collect(),
+    );
+    eval.band = Some(
+        curve
+            .iter()
+            .map(|p| (p.episode as f64, p.ci95[0] * 100.0, p.ci95[1] * 100.0))
+            .collect(),
+    );
+    let train = Line::new(
+        "training episodes' success",
+        PALETTE[1],
+        1,
+        curve
+            .iter()
+            .filter_map(|p| p.train_success_rate.map(|r| (p.episode as f64, r * 100.0)))
+            .collect(),
+    );
+    Chart::success_lines("Learning curve", "training episodes", vec![eval, train], Vec::new())
+}
+
+#[cfg(test)]
+mod chart_tests {
+    use super::*;
+    use crate::report::ChartKind;
+
+    /// The run's curve: evaluated success with its Wilson band and training success, in %, on
+    /// the fixed 0-100% axis (a dip from 100 to 96 is drawn as the 4 points it is).
+    #[test]
+    fn the_learning_curve_chart_has_the_band_and_the_full_axis() {
+        let point = |episode, rate: f64, ci95, train| CurvePoint {
+            episode,
+            wall_secs: 0.0,
+            success_rate: rate,
+            ci95,
+            train_success_rate: train,
+            critic_loss: None,
+            key_loss: None,
+            key_error_m: None,
+            key_presence_accuracy: None,
+            key_anchor_error_m: None,
+            key_ready: true,
+        };
+        let curve = vec![
+            point(0, 1.0, [0.9, 1.0], None),
+            point(100, 0.96, [0.86, 0.99], Some(0.9)),
+        ];
+        let c = curve_chart(&curve);
+        assert_eq!(c.y_range, (0.0, 100.0));
+        let ChartKind::Lines { lines, .. } = &c.kind else {
+            panic!("a line chart")
+        };
+        assert_eq!(lines[0].points, vec![(0.0, 100.0), (100.0, 96.0)]);
+        assert_eq!(lines[0].band.as_ref().unwrap()[1], (100.0, 86.0, 99.0));
+        assert!(lines[1].width < lines[0].width);
+        assert_eq!(lines[1].points, vec![(100.0, 90.0)]);
     }
 }

@@ -11,7 +11,11 @@ pub fn wilson_interval(k: usize, n: usize) -> [f64; 2] {
     let denom = 1.0 + z * z / n;
     let centre = (p + z * z / (2.0 * n)) / denom;
     let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
-    [(centre - half).max(0.0), (centre + half).min(1.0)]
+    // At no successes (all successes) the bound is 0 (1) exactly; the subtraction leaves
+    // rounding above it (5.6e-17 at 0 of 10), which put a whisker's end above its bar.
+    let low = if k == 0 { 0.0 } else { (centre - half).max(0.0) };
+    let high = if k as f64 == n { 1.0 } else { (centre + half).min(1.0) };
+    [low, high]
 }
 
 /// The mean and the population standard deviation of `v` ((0, 0) when empty).
@@ -153,7 +157,18 @@ mod tests {
         assert!((lo - 0.6045).abs() < 1e-3 && (hi - 0.8413).abs() < 1e-3, "{lo} {hi}");
         assert_eq!(wilson_interval(0, 0), [0.0, 1.0]);
         let [lo, hi] = wilson_interval(10, 10);
-        assert!(hi > 1.0 - 1e-12 && (lo - 0.7225).abs() < 1e-3, "{lo}");
+        assert!(hi == 1.0 && (lo - 0.7225).abs() < 1e-3, "{lo}");
+    }
+
+    /// Regression: 0 of 10 gave a lower bound of 5.6e-17, above the 0% it bounds.
+    #[test]
+    fn wilson_interval_at_no_successes_starts_at_exactly_zero() {
+        for n in [1, 3, 10, 30, 100] {
+            let [lo, hi] = wilson_interval(0, n);
+            assert_eq!(lo, 0.0, "0 of {n}");
+            assert!(hi > 0.0 && hi < 1.0);
+            assert_eq!(wilson_interval(n, n)[1], 1.0, "{n} of {n}");
+        }
     }
 
     #[test]

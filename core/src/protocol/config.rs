@@ -63,6 +63,12 @@ impl Model {
         Model::ALL.into_iter().find(|m| m.name() == name)
     }
 
+    /// The model's colour, the same in every figure.
+    pub fn color(self) -> crate::report::Rgb {
+        let i = Model::ALL.iter().position(|&m| m == self).unwrap_or(0);
+        crate::report::PALETTE[i % crate::report::PALETTE.len()]
+    }
+
     /// The row label in tables.
     pub fn label(self) -> &'static str {
         match self {
@@ -220,6 +226,19 @@ impl ExperimentConfig {
             cfg.source_configs = path.parent().unwrap_or(Path::new(".")).join(&cfg.source_configs);
         }
         cfg.validate(path)?;
+        for &skill in &cfg.skills {
+            let p = cfg.source_config_path(skill);
+            JobConfig::load(&p).map_err(|e| Error::invalid(path, "source_configs", e.to_string()))?;
+        }
+        Ok(cfg)
+    }
+
+    /// Loads the copy of an experiment a results folder keeps (`<out>/experiment.toml`, as
+    /// run: the quick profile already applied), checked like an experiment file except for
+    /// its source configs, which a report does not need.
+    pub fn load_results(path: &Path) -> Result<ExperimentConfig> {
+        let cfg: ExperimentConfig = crate::data::load_toml(path)?;
+        cfg.validate(path)?;
         Ok(cfg)
     }
 
@@ -257,10 +276,6 @@ impl ExperimentConfig {
         }
         if self.models.is_empty() {
             return bad("models", "names no model");
-        }
-        for &skill in &self.skills {
-            let p = self.source_config_path(skill);
-            JobConfig::load(&p).map_err(|e| Error::invalid(path, "source_configs", e.to_string()))?;
         }
         let t = &self.target;
         for (key, v) in [

@@ -8,13 +8,16 @@ use serde::{Deserialize, Serialize};
 use crate::data::fsio::read_json_if_exists;
 use crate::data::write_bytes_atomic;
 use crate::env::DisplacementLevel;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::job::{CurvePoint, SkillPreparation};
 use crate::math::mean_std;
+use crate::math::wilson_interval;
 use crate::protocol::config::Model;
 use crate::protocol::plan::{self, JobKind, Stage};
 use crate::protocol::runner::Protocol;
-use crate::report::{Series, write_chart};
+use crate::report::{
+    BarSeries, Bars, Chart, Guide, HeatMap, Line, Series, font_available, mean_over_seeds, write_chart,
+};
 use crate::skill::SkillKind;
 
 /// One evaluated cell.
@@ -57,6 +60,9 @@ pub struct Manifest {
     pub last_run_secs: f64,
     pub total_secs: f64,
     pub runs: usize,
+    /// Where the run's skills and training jobs live (`kisgmm report` reads their curves).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub work_dir: Option<std::path::PathBuf>,
 }
 
 impl Manifest {
@@ -137,8 +143,142 @@ impl Protocol {
         if self.cfg.random_layouts.is_some() {
             md.push_str(&self.write_generalisation(&cells)?);
         }
+        if font_available() {
+            for chart_set in self.table_charts(&cells, &columns) {
+                let (skill, bars, heat) = chart_set;
+                bars.write(&self.out, &format!("table-{skill}-bars"))?;
+                heat.write(&self.out, &format!("table-{skill}-heat"))?;
+            }
+        }
         write_bytes_atomic(&self.out.join("table.md"), md.as_bytes())?;
         write_bytes_atomic(&self.out.join("table.csv"), csv.as_bytes())
+    }
+
+    /// Tables 1-2 as figures, per skill: a grouped bar chart (scenes or displacement levels as
+    /// groups, models by colour, the mean over seeds with the 95% Wilson interval of all their
+    /// trials as whiskers) and a heat map of the mean success (models by rows).
+    pub fn table_charts(
+        &self,
+        cells: &[CellResult],
+        columns: &[(String, DisplacementLevel)],
+    ) -> Vec<(SkillKind, Chart, Chart)> {
+        let label = |(s, d): &(String, DisplacementLevel)| {
+            if *d == DisplacementLevel::None {
+                s.clone()
+            } else {
+                format!("{s} {d}")
+            }
+        };
+        let groups: Vec<String> = columns.iter().map(label).collect();
+        let mut out = Vec::new();
+        for &skill in &self.cfg.skills {
+            let mut series = Vec::new();
+            let mut heat = Vec::new();
+            for &model in &self.cfg.models {
+                let values: Vec<Option<(f64, f64, f64)>> = columns
+                    .iter()
+                    .map(|(scene, d)| {
+                        let of: Vec<&CellResult> = cells
+                            .iter()
+                            .filter(|c| {
+                                c.skill == skill && c.model == model && &c.scene == scene && c.displacement == *d
+                            })
+                            .collect();
+                        if of.is_empty() {
+                            return None;
+                        }
+                        let mean = of.iter().map(|c| c.success_rate).sum::<f64>() / of.len() as f64;
+                        let trials: usize = of.iter().map(|c| c.trials).sum();
+                        let successes: f64 = of.iter().map(|c| c.success_rate * c.trials as f64).sum();
+                        let [lo, hi] = wilson_interval(successes.round() as usize, trials);
+                        Some((mean * 100.0, lo * 100.0, hi * 100.0))
+                    })
+                    .collect();
+                heat.push(values.iter().map(|v| v.map(|v| v.0)).collect());
+                series.push(BarSeries {
+                    name: model.label().into(),
+                    color: model.color(),
+                    values,
+                });
+            }
+            let what = if columns.iter().any(|c| c.1 != DisplacementLevel::None) {
+                "scene and displacement"
+            } else {
+                "scene"
+            };
+            let bars = Chart::success_bars(
+                &format!("{}: {skill}", self.cfg.name),
+                what,
+                Bars {
+                    groups: groups.clone(),
+                    series,
+                },
+            );
+            let map = Chart::success_heat(
+                &format!("{}: {skill}, success (%)", self.cfg.name),
+                HeatMap {
+                    rows: self.cfg.models.iter().map(|m| m.label().to_string()).collect(),
+                    columns: groups.clone(),
+                    values: heat,
+                },
+            );
+            out.push((skill, bars, map));
+        }
+        out
+    }
+
+    /// Rebuilds every table and figure of the results folder from its cells and its jobs'
+    /// curves (nothing is run), and writes `report.md` showing them in order.
+    pub fn write_report(&self) -> Result<std::path::PathBuf> {
+        self.write_tables()?;
+        self.write_curves()?;
+        let mut md = format!(
+            "# Report: {}
+
+",
+            self.cfg.name
+        );
+        let read = |f: &str| {
+            let path = self.out.join(f);
+            std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))
+        };
+        let table = read("table.md")?;
+        md.push_str(
+            "## Tables
+
+",
+        );
+        md.push_str(table.trim_start_matches(|c| c != '\n').trim_start());
+        md.push('\n');
+        let exists = |f: &str| self.out.join(f).exists();
+        for &skill in &self.cfg.skills {
+            let figures: Vec<String> = [
+                format!("table-{skill}-bars.png"),
+                format!("table-{skill}-heat.png"),
+                format!("curves-{skill}-episodes.png"),
+                format!("curves-{skill}-time.png"),
+                format!("generalisation-{skill}-worst.png"),
+            ]
+            .into_iter()
+            .filter(|f| exists(f))
+            .collect();
+            if figures.is_empty() {
+                continue;
+            }
+            md.push_str(&format!("\n## Figures: {skill}\n\n"));
+            for f in figures {
+                md.push_str(&format!("![{f}]({f})\n\n"));
+            }
+        }
+        if exists("curves.md") {
+            md.push_str("\n## Episodes to 90%\n\n");
+            let curves = read("curves.md")?;
+            md.push_str(curves.trim_start_matches(|c| c != '\n').trim_start());
+            md.push('\n');
+        }
+        let path = self.out.join("report.md");
+        write_bytes_atomic(&path, md.as_bytes())?;
+        Ok(path)
     }
 
     /// The random layouts' summary (`generalisation.md`, `generalisation.csv`, returned as
@@ -227,7 +367,42 @@ impl Protocol {
                     }
                 }
             }
-            if !series.is_empty() {
+            if !series.is_empty() && font_available() {
+                let mut lines = Vec::new();
+                for (i, (_, layout)) in zero_shot.iter().take(5).enumerate() {
+                    for &seed in &self.cfg.seeds {
+                        let curve = self
+                            .job_dir(skill, seed, &JobKind::Refine(layout.clone()))
+                            .read_curve()?;
+                        let mut line = Line::new(
+                            format!("{layout}, seed {seed}"),
+                            crate::report::PALETTE[i % crate::report::PALETTE.len()],
+                            2,
+                            curve
+                                .iter()
+                                .map(|p| (p.episode as f64, p.success_rate * 100.0))
+                                .collect(),
+                        );
+                        line.band = Some(
+                            curve
+                                .iter()
+                                .map(|p| (p.episode as f64, p.ci95[0] * 100.0, p.ci95[1] * 100.0))
+                                .collect(),
+                        );
+                        lines.push(line);
+                    }
+                }
+                Chart::success_lines(
+                    &format!("{skill}: refinement in the five layouts worst zero-shot"),
+                    "target episodes",
+                    lines,
+                    Vec::new(),
+                )
+                .write(&self.out, &format!("generalisation-{skill}-worst"))?;
+                md.push_str(&format!(
+                    "\nRefinement in the five layouts worst zero-shot: `generalisation-{skill}-worst.png`.\n"
+                ));
+            } else if !series.is_empty() {
                 write_chart(
                     &self.out,
                     &format!("generalisation-{skill}-worst"),
@@ -271,6 +446,7 @@ impl Protocol {
         );
         for &skill in &self.cfg.skills {
             let (mut by_episode, mut by_time) = (Vec::new(), Vec::new());
+            let mut figure: Vec<SeedCurve> = Vec::new();
             for &seed in &self.cfg.seeds {
                 for scene in &self.cfg.curves {
                     let mut reached = Vec::new();
@@ -303,7 +479,8 @@ impl Protocol {
                                 p.key_ready
                             ));
                         }
-                        let counted: Vec<&CurvePoint> = curve.iter().filter(|p| p.key_ready).collect();
+                        let (counted, pending): (Vec<&CurvePoint>, Vec<&CurvePoint>) =
+                            curve.iter().partition(|p| p.key_ready);
                         let first = counted.iter().find(|p| p.success_rate >= 0.9);
                         reached.push(first.map_or("none".to_string(), |p| p.episode.to_string()));
                         if scratch {
@@ -315,6 +492,26 @@ impl Protocol {
                             });
                         }
                         let name = format!("{run} in {scene}, seed {seed}");
+                        figure.push(SeedCurve {
+                            run,
+                            scene: scene.clone(),
+                            by_episode: counted
+                                .iter()
+                                .map(|p| ((p.episode + lead_episodes) as f64, p.success_rate * 100.0, p.ci95))
+                                .collect(),
+                            by_time: counted
+                                .iter()
+                                .map(|p| (p.wall_secs + lead_secs, p.success_rate * 100.0, p.ci95))
+                                .collect(),
+                            pending_by_episode: pending
+                                .iter()
+                                .map(|p| ((p.episode + lead_episodes) as f64, p.success_rate * 100.0))
+                                .collect(),
+                            pending_by_time: pending
+                                .iter()
+                                .map(|p| (p.wall_secs + lead_secs, p.success_rate * 100.0))
+                                .collect(),
+                        });
                         by_episode.push(Series {
                             name: name.clone(),
                             points: counted
@@ -337,6 +534,17 @@ impl Protocol {
                 }
             }
             let title = format!("{skill}: target refinement vs learning from scratch");
+            if font_available() {
+                figure_two(&title, "episodes in the scene", &figure, |c| {
+                    (&c.by_episode, &c.pending_by_episode)
+                })
+                .write(&self.out, &format!("curves-{skill}-episodes"))?;
+                figure_two(&title, "wall time in the scene (s)", &figure, |c| {
+                    (&c.by_time, &c.pending_by_time)
+                })
+                .write(&self.out, &format!("curves-{skill}-time"))?;
+                continue;
+            }
             write_chart(
                 &self.out,
                 &format!("curves-{skill}-episodes"),
@@ -356,5 +564,165 @@ impl Protocol {
         }
         write_bytes_atomic(&self.out.join("curves.csv"), csv.as_bytes())?;
         write_bytes_atomic(&self.out.join("curves.md"), md.as_bytes())
+    }
+}
+
+/// One seed's learning curve of one run kind in one scene: (x, success %, 95% interval).
+struct SeedCurve {
+    run: &'static str,
+    scene: String,
+    by_episode: Vec<(f64, f64, [f64; 2])>,
+    by_time: Vec<(f64, f64, [f64; 2])>,
+    /// Points evaluated before the run's KEY detector was accurate (learning from scratch
+    /// early on): shown dashed, not counted.
+    pending_by_episode: Vec<(f64, f64)>,
+    pending_by_time: Vec<(f64, f64)>,
+}
+
+/// One axis of a seed's curve: the counted points (x, success %, 95% interval as fractions)
+/// and the points shown but not counted (x, success %).
+type CurveAxis<'a> = (&'a Vec<(f64, f64, [f64; 2])>, &'a Vec<(f64, f64)>);
+
+/// Figure 2 as the paper draws it: per run kind (refinement, learning from scratch) and
+/// scene, the mean over seeds as a thick line with the band from the lowest to the highest
+/// seed (one seed: its 95% Wilson interval), each seed as a thin line, and the 90% line.
+fn figure_two(title: &str, x_label: &str, curves: &[SeedCurve], pick: impl Fn(&SeedCurve) -> CurveAxis<'_>) -> Chart {
+    let mut keys: Vec<(&'static str, String)> = Vec::new();
+    for c in curves {
+        if !keys.iter().any(|k| k.0 == c.run && k.1 == c.scene) {
+            keys.push((c.run, c.scene.clone()));
+        }
+    }
+    let mut lines = Vec::new();
+    for (run, scene) in keys {
+        let color = if run == "scratch" {
+            Model::Scratch.color()
+        } else {
+            Model::KisGmmRefined.color()
+        };
+        let label = if run == "scratch" {
+            "learning from scratch"
+        } else {
+            "KIS-GMM refinement"
+        };
+        let pending: Vec<&Vec<(f64, f64)>> = curves
+            .iter()
+            .filter(|c| c.run == run && c.scene == scene)
+            .map(|c| pick(c).1)
+            .filter(|c| !c.is_empty())
+            .collect();
+        for (i, seed) in pending.iter().enumerate() {
+            let mut dashed = Line::new(
+                format!("{label} in {scene} before its KEY is accurate (not counted)"),
+                color,
+                1,
+                seed.to_vec(),
+            );
+            dashed.dashed = true;
+            dashed.in_legend = i == 0;
+            lines.push(dashed);
+        }
+        let seeds: Vec<&Vec<(f64, f64, [f64; 2])>> = curves
+            .iter()
+            .filter(|c| c.run == run && c.scene == scene)
+            .map(|c| pick(c).0)
+            .filter(|c| !c.is_empty())
+            .collect();
+        match seeds.as_slice() {
+            [] => {}
+            [one] => {
+                let mut line = Line::new(
+                    format!("{label} in {scene} (95% interval)"),
+                    color,
+                    3,
+                    one.iter().map(|p| (p.0, p.1)).collect(),
+                );
+                line.band = Some(one.iter().map(|p| (p.0, p.2[0] * 100.0, p.2[1] * 100.0)).collect());
+                lines.push(line);
+            }
+            many => {
+                for seed in many {
+                    let mut thin = Line::new(String::new(), color, 1, seed.iter().map(|p| (p.0, p.1)).collect());
+                    thin.in_legend = false;
+                    lines.push(thin);
+                }
+                let points: Vec<Vec<(f64, f64)>> =
+                    many.iter().map(|c| c.iter().map(|p| (p.0, p.1)).collect()).collect();
+                let mean = mean_over_seeds(&points);
+                let mut line = Line::new(
+                    format!("{label} in {scene}, mean of {} seeds (range)", many.len()),
+                    color,
+                    3,
+                    mean.iter().map(|m| (m.0, m.1)).collect(),
+                );
+                line.band = Some(mean.iter().map(|m| (m.0, m.2, m.3)).collect());
+                lines.push(line);
+            }
+        }
+    }
+    Chart::success_lines(
+        title,
+        x_label,
+        lines,
+        vec![Guide {
+            y: 90.0,
+            label: "90%".into(),
+        }],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::ChartKind;
+
+    fn seed(run: &'static str, points: &[(f64, f64)], pending: &[(f64, f64)]) -> SeedCurve {
+        let counted: Vec<(f64, f64, [f64; 2])> = points.iter().map(|&(x, y)| (x, y, [0.25, 0.75])).collect();
+        SeedCurve {
+            run,
+            scene: "B".into(),
+            by_episode: counted.clone(),
+            by_time: counted,
+            pending_by_episode: pending.to_vec(),
+            pending_by_time: pending.to_vec(),
+        }
+    }
+
+    /// Figure 2's data: per seed a thin line, the mean over seeds with the seeds' range as
+    /// its band, one seed alone with its Wilson band, the points before KEY is accurate
+    /// dashed and out of the mean, the 90% guide, the 0-100% axis, the models' colours.
+    #[test]
+    fn figure_two_draws_the_mean_over_seeds_with_its_range() {
+        let curves = vec![
+            seed("refine", &[(0.0, 60.0), (50.0, 90.0)], &[]),
+            seed("refine", &[(0.0, 80.0), (50.0, 100.0)], &[]),
+            seed("scratch", &[(700.0, 50.0)], &[(600.0, 0.0), (650.0, 10.0)]),
+        ];
+        let chart = figure_two("t", "episodes", &curves, |c| (&c.by_episode, &c.pending_by_episode));
+        assert_eq!(chart.y_range, (0.0, 100.0));
+        assert_eq!(chart.x_range, (0.0, 700.0));
+        let ChartKind::Lines { lines, guides } = &chart.kind else {
+            panic!("a line chart");
+        };
+        assert_eq!(guides.iter().map(|g| g.y).collect::<Vec<_>>(), vec![90.0]);
+        let refine: Vec<&Line> = lines
+            .iter()
+            .filter(|l| l.color == Model::KisGmmRefined.color())
+            .collect();
+        assert_eq!(refine.len(), 3, "two seeds and their mean");
+        let mean = refine.iter().find(|l| l.in_legend).unwrap();
+        assert_eq!(mean.points, vec![(0.0, 70.0), (50.0, 95.0)]);
+        assert_eq!(
+            mean.band.as_deref(),
+            Some(&[(0.0, 60.0, 80.0), (50.0, 90.0, 100.0)][..])
+        );
+        assert!(refine.iter().filter(|l| !l.in_legend).all(|l| l.width == 1));
+        let scratch: Vec<&Line> = lines.iter().filter(|l| l.color == Model::Scratch.color()).collect();
+        let dashed = scratch.iter().find(|l| l.dashed).unwrap();
+        assert_eq!(dashed.points, vec![(600.0, 0.0), (650.0, 10.0)]);
+        assert!(dashed.band.is_none());
+        let alone = scratch.iter().find(|l| !l.dashed).unwrap();
+        assert_eq!(alone.points, vec![(700.0, 50.0)]);
+        assert_eq!(alone.band.as_deref(), Some(&[(700.0, 25.0, 75.0)][..]));
     }
 }

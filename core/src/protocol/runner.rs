@@ -450,10 +450,10 @@ impl Protocol {
         manifest.last_run_secs = secs;
         manifest.total_secs += secs;
         manifest.runs += 1;
+        manifest.work_dir = Some(self.work.clone());
         crate::data::fsio::write_json_atomic(&manifest_path, "manifest", &manifest)?;
         result?;
-        self.write_tables()?;
-        self.write_curves()?;
+        self.write_report()?;
         on_event(&ProtocolEvent::Finished {
             out: self.out.clone(),
             secs,

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use kisgmm_core::{ExperimentConfig, Protocol, ProtocolEvent, RandomLayouts, random_layout_name};
+use kisgmm_core::{ExperimentConfig, Manifest, Protocol, ProtocolEvent, RandomLayouts, random_layout_name};
 use kisgmm_sims::{Layout, SimWorkbench};
 
 use crate::error::{Error, Result};
@@ -144,4 +144,19 @@ fn random_layouts_bench(
 
 fn cancel_check(ctx: &JobCtx) -> Result<()> {
     ctx.cancel.check().map_err(Error::Engine)
+}
+
+/// Rebuilds every table and figure of the results folder `results` from its cells and its
+/// jobs' curves, without running anything, and writes its `report.md` (returned). The jobs
+/// are looked for in `work`, else where the run recorded them, else `<results>/work`.
+pub fn write_report(results: &Path, work: Option<&Path>) -> Result<PathBuf> {
+    let cfg = ExperimentConfig::load_results(&results.join("experiment.toml"))?;
+    let manifest = Manifest::load_or_default(&results.join("manifest.json"))?;
+    let work = work
+        .map(Path::to_path_buf)
+        .or(manifest.work_dir)
+        .unwrap_or_else(|| results.join("work"));
+    // The experiment as saved is the one that ran (its quick profile already applied).
+    let protocol = Protocol::new(cfg, false, Arc::new(SimWorkbench::default()), results).with_work_dir(&work);
+    Ok(protocol.write_report()?)
 }

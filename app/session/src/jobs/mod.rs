@@ -9,7 +9,7 @@ mod robot;
 mod train;
 
 pub use evaluate::{EvaluateSpec, PolicySpec};
-pub use experiment::ExperimentSpec;
+pub use experiment::{ExperimentSpec, write_report};
 pub use fit::{FitSpec, PrepareSpec};
 pub use record::{DemoSource, RecordSpec};
 pub use refine::RefineSpec;
