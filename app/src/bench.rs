@@ -219,8 +219,8 @@ fn bench_soak(episodes: usize, method: kisgmm_core::Method, out: Option<PathBuf>
         },
     )?;
     let eval_secs = t.elapsed().as_secs_f64();
-    if tmp {
-        let _ = std::fs::remove_dir_all(&dir);
+    if tmp && let Err(e) = std::fs::remove_dir_all(&dir) {
+        eprintln!("warning: could not remove the soak's folder {}: {e}", dir.display());
     }
     let train_growth = train.growth_pct().unwrap_or(f64::NAN);
     let eval_growth = eval.growth_pct().unwrap_or(f64::NAN);
