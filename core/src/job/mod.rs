@@ -15,5 +15,6 @@ pub use prepare::{
     FIT_SELECTION_SEED, FitCandidate, LOG_LIKELIHOOD_TIE_NATS, PrepareEvent, SkillPreparation, prepare_skill,
     read_fit_selection, select_fit,
 };
+pub(crate) use run_dir::evaluated_line;
 pub use run_dir::{CheckpointRef, RunDir, curve_chart};
 pub use train::{CurvePoint, JobState, PSEUDO_LABEL_WINDOW, TargetState, TrainEvent, TrainJob};

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use crate::data::{CheckpointPointer, read_checkpoint_state, read_pointer, write_bytes_atomic, write_pointer};
 use crate::error::{Error, Result};
 use crate::job::train::{CurvePoint, JobState};
-use crate::report::{Chart, Line, PALETTE, Series, write_chart};
+use crate::report::{Chart, Line, PALETTE, Rgb, Series, write_chart};
 
 /// Which of a run's checkpoints to load.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -375,24 +375,31 @@ mod tests {
     }
 }
 
-/// A run's learning curve as a figure: the evaluated success with its 95% Wilson interval as
-/// a band, and the training episodes' success as a thin line, on the fixed 0-100% axis.
-pub fn curve_chart(curve: &[CurvePoint]) -> Chart {
-    let mut eval = Line::new(
-        "evaluated success (95% interval)",
-        PALETTE[0],
-        3,
+/// A curve's evaluated success in % against episodes, with its 95% Wilson interval as the
+/// band.
+pub(crate) fn evaluated_line(name: impl Into<String>, color: Rgb, width: u32, curve: &[CurvePoint]) -> Line {
+    let mut line = Line::new(
+        name,
+        color,
+        width,
         curve
             .iter()
             .map(|p| (p.episode as f64, p.success_rate * 100.0))
             .collect(),
     );
-    eval.band = Some(
+    line.band = Some(
         curve
             .iter()
             .map(|p| (p.episode as f64, p.ci95[0] * 100.0, p.ci95[1] * 100.0))
             .collect(),
     );
+    line
+}
+
+/// A run's learning curve as a figure: the evaluated success with its 95% Wilson interval as
+/// a band, and the training episodes' success as a thin line, on the fixed 0-100% axis.
+pub fn curve_chart(curve: &[CurvePoint]) -> Chart {
+    let eval = evaluated_line("evaluated success (95% interval)", PALETTE[0], 3, curve);
     let train = Line::new(
         "training episodes' success",
         PALETTE[1],

@@ -374,22 +374,12 @@ impl Protocol {
                         let curve = self
                             .job_dir(skill, seed, &JobKind::Refine(layout.clone()))
                             .read_curve()?;
-                        let mut line = Line::new(
+                        lines.push(crate::job::evaluated_line(
                             format!("{layout}, seed {seed}"),
                             crate::report::PALETTE[i % crate::report::PALETTE.len()],
                             2,
-                            curve
-                                .iter()
-                                .map(|p| (p.episode as f64, p.success_rate * 100.0))
-                                .collect(),
-                        );
-                        line.band = Some(
-                            curve
-                                .iter()
-                                .map(|p| (p.episode as f64, p.ci95[0] * 100.0, p.ci95[1] * 100.0))
-                                .collect(),
-                        );
-                        lines.push(line);
+                            &curve,
+                        ));
                     }
                 }
                 Chart::success_lines(
