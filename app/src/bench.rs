@@ -392,7 +392,50 @@ fn drive(mut env: impl BenchEnv, steps: usize, render: bool) -> Result<(f64, kis
     Ok((done as f64 / busy.as_secs_f64(), env.sim().timing()))
 }
 
+/// One wrist frame rendered over and over at a fixed moment of a scripted drawer episode (the
+/// hand 20 steps in, over the desk with the drawer in view): the median and the least time of a
+/// render, free of the physics' share of the machine's noise, and a hash of the frame's bytes so
+/// that two builds can be checked to draw the same picture.
+fn render_fixed_frame(scene: &str, repeats: usize) -> Result<(f64, f64, u64, f64)> {
+    use kisgmm_core::nalgebra::Vector3;
+    use kisgmm_core::{Env, ResetOptions};
+    use std::hash::{Hash, Hasher};
+    let skill = kisgmm_core::SkillKind::Drawer;
+    let mut env = kisgmm_sims::SimWorkbench::default().sim_env(scene, skill)?;
+    // An episode's reset (the world built anew, the start pose solved, one settling step).
+    let mut resets = Vec::new();
+    for seed in 1..=30 {
+        let t = Instant::now();
+        env.reset(seed, &ResetOptions::default())?;
+        resets.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let obs = env.reset(0, &ResetOptions::default())?;
+    let mut expert = kisgmm_sims::ScriptedExpert::new(skill, &env.config().layout, env.ground_truth_ref_point());
+    let mut p = Vector3::from(obs.ee_pos_in_world);
+    for _ in 0..20 {
+        p = Vector3::from(env.step(&expert.act(&p))?.observation.ee_pos_in_world);
+    }
+    let frame = env.render_wrist()?;
+    let mut hasher = std::collections::hash_map::DefaultHasher::new();
+    frame.rgb.hash(&mut hasher);
+    frame.depth_m.iter().for_each(|d| d.to_bits().hash(&mut hasher));
+    let mut times = Vec::with_capacity(repeats);
+    for _ in 0..repeats {
+        let t = Instant::now();
+        std::hint::black_box(env.render_wrist()?);
+        times.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    let least = times.iter().copied().fold(f64::INFINITY, f64::min);
+    Ok((
+        kisgmm_core::median(times),
+        least,
+        hasher.finish(),
+        kisgmm_core::median(resets),
+    ))
+}
+
 fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
+    let (fixed_median_us, fixed_min_us, frame_hash, reset_ms) = render_fixed_frame(scene, 500)?;
     let (without, t_plain) = run_steps(scene, steps, false, None)?;
     // With the render, bare and recorded to an .rrd file (its writer threads included: they
     // share the cores with the simulation), in alternating rounds of the same episodes so that
@@ -455,6 +498,10 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
                 "rrd_bytes_per_step": rrd_bytes as f64 / recorded_steps,
                 "physics_substep_us": substep_us,
                 "render_wrist_us": render_us,
+                "render_fixed_frame_us_median": fixed_median_us,
+                "render_fixed_frame_us_min": fixed_min_us,
+                "render_fixed_frame_hash": format!("{frame_hash:016x}"),
+                "reset_ms_median": reset_ms,
             })
         );
     } else {
@@ -467,6 +514,10 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
             rrd_bytes as f64 / recorded_steps / 1e3
         );
         println!("one physics substep (240 Hz): {substep_us:.1} us; one wrist render: {render_us:.0} us");
+        println!(
+            "one wrist frame rendered 500 times: median {fixed_median_us:.0} us, least {fixed_min_us:.0} us (frame hash {frame_hash:016x})"
+        );
+        println!("one episode reset: median {reset_ms:.2} ms of 30");
     }
     Ok(())
 }

@@ -4,8 +4,10 @@
 //!
 //! Primary rays do not walk rapier's BVH: each frame lists the colliders in view with the
 //! pixel rectangle each can cover (its box corners projected, clipped at the near plane), and a
-//! depth buffer is filled collider by collider, boxes, cylinders and balls intersected in closed
-//! form, other shapes through parry. Noise textures are baked once per box face on a 2 mm grid.
+//! depth buffer is filled collider by collider, nearest first so that pixels already covered in
+//! front skip the colliders behind (ties keep the world's collider order, so the frame does not
+//! depend on the draw order); boxes eight pixels at a time, cylinders and balls in closed form,
+//! other shapes through parry. Noise textures are baked once per box face on a 2 mm grid.
 //! Shadow rays (static camera) go through rapier's query pipeline. A test in `env` checks the
 //! depth against one query-pipeline ray per pixel.
 use kisgmm_core::nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
@@ -109,30 +111,62 @@ fn noise3(p: Vector) -> f32 {
     lerp(lerp(x00, x10, ty), lerp(x01, x11, ty), tz)
 }
 
-/// Brightness factor of a texture at a point in the collider's own frame.
-fn texture(name: &str, p: Vector) -> f32 {
-    match name {
-        "wood" | "dark-wood" | "light-wood" => {
-            // Rings around an axis along x, wobbled by noise: wood grain.
-            let (freq, contrast) = match name {
-                "dark-wood" => (70.0, 0.28),
-                "light-wood" => (45.0, 0.14),
-                _ => (55.0, 0.22),
-            };
-            let wobble = noise3(p * 6.0) * 2.5 + noise3(p * 23.0) * 0.6;
-            let r = ((p.y + 0.31) * (p.y + 0.31) + (p.z + 0.53) * (p.z + 0.53)).sqrt() * freq + wobble * 3.0;
-            let ring = 0.5 + 0.5 * r.sin();
-            1.0 - contrast + contrast * ring * ring * ring + (noise3(p * Vector::new(4.0, 60.0, 60.0)) - 0.5) * 0.08
+/// A layout's texture name resolved once per frame and collider (not matched as a string at
+/// every pixel).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Pattern {
+    Wood { freq: f32, contrast: f32 },
+    Marble,
+    Checker,
+    Plain,
+}
+
+impl Pattern {
+    fn of(name: &str) -> Pattern {
+        match name {
+            "dark-wood" => Pattern::Wood {
+                freq: 70.0,
+                contrast: 0.28,
+            },
+            "light-wood" => Pattern::Wood {
+                freq: 45.0,
+                contrast: 0.14,
+            },
+            "wood" => Pattern::Wood {
+                freq: 55.0,
+                contrast: 0.22,
+            },
+            "marble" => Pattern::Marble,
+            "checker" => Pattern::Checker,
+            _ => Pattern::Plain,
         }
-        "marble" => {
-            let t = (p.x + p.y + p.z) * 12.0 + noise3(p * 8.0) * 6.0 + noise3(p * 30.0) * 1.5;
-            0.85 + 0.15 * (t.sin() * 0.5 + 0.5).sqrt()
+    }
+
+    /// Brightness factor at a point in the collider's own frame.
+    fn brightness(self, p: Vector) -> f32 {
+        match self {
+            Pattern::Wood { freq, contrast } => {
+                // Rings around an axis along x, wobbled by noise: wood grain.
+                let wobble = noise3(p * 6.0) * 2.5 + noise3(p * 23.0) * 0.6;
+                let r = ((p.y + 0.31) * (p.y + 0.31) + (p.z + 0.53) * (p.z + 0.53)).sqrt() * freq + wobble * 3.0;
+                let ring = 0.5 + 0.5 * r.sin();
+                1.0 - contrast + contrast * ring * ring * ring + (noise3(p * Vector::new(4.0, 60.0, 60.0)) - 0.5) * 0.08
+            }
+            Pattern::Marble => {
+                let t = (p.x + p.y + p.z) * 12.0 + noise3(p * 8.0) * 6.0 + noise3(p * 30.0) * 1.5;
+                0.85 + 0.15 * (t.sin() * 0.5 + 0.5).sqrt()
+            }
+            Pattern::Checker => {
+                let c = ((p.x / 0.25).floor() as i64 + (p.y / 0.25).floor() as i64).rem_euclid(2);
+                if c == 0 { 1.0 } else { 0.8 }
+            }
+            Pattern::Plain => 1.0,
         }
-        "checker" => {
-            let c = ((p.x / 0.25).floor() as i64 + (p.y / 0.25).floor() as i64).rem_euclid(2);
-            if c == 0 { 1.0 } else { 0.8 }
-        }
-        _ => 1.0,
+    }
+
+    /// Whether the pattern costs enough per point to be worth baking.
+    fn is_noise(self) -> bool {
+        matches!(self, Pattern::Wood { .. } | Pattern::Marble)
     }
 }
 
@@ -178,7 +212,7 @@ struct BakedFace {
 }
 
 impl BakedFace {
-    fn bake(name: &str, half: Vector, axis: usize, side: f32) -> Option<BakedFace> {
+    fn bake(pattern: Pattern, half: Vector, axis: usize, side: f32) -> Option<BakedFace> {
         let axes = [(axis + 1) % 3, (axis + 2) % 3];
         let min = [-half[axes[0]], -half[axes[1]]];
         let dims = axes.map(|a| (2.0 * half[a] / BAKE_SPACING_M).ceil() as usize + 2);
@@ -192,7 +226,7 @@ impl BakedFace {
                 p[axis] = side * half[axis];
                 p[axes[0]] = min[0] + i as f32 * BAKE_SPACING_M;
                 p[axes[1]] = min[1] + j as f32 * BAKE_SPACING_M;
-                values.push(texture(name, p));
+                values.push(pattern.brightness(p));
             }
         }
         Some(BakedFace {
@@ -207,18 +241,14 @@ impl BakedFace {
     fn sample(&self, p: Vector) -> f32 {
         let gx = ((p[self.axes[0]] - self.min[0]) / BAKE_SPACING_M).clamp(0.0, (self.dims[0] - 2) as f32);
         let gy = ((p[self.axes[1]] - self.min[1]) / BAKE_SPACING_M).clamp(0.0, (self.dims[1] - 2) as f32);
-        let (i, j) = (gx as usize, gy as usize);
+        // Through u32: a float-to-u64 conversion costs several times a float-to-u32 one on x86.
+        let (i, j) = (gx as u32 as usize, gy as u32 as usize);
         let (tx, ty) = (gx - i as f32, gy - j as f32);
         let at = |i: usize, j: usize| self.values[j * self.dims[0] + i];
         let top = at(i, j) + (at(i + 1, j) - at(i, j)) * tx;
         let bottom = at(i, j + 1) + (at(i + 1, j + 1) - at(i, j + 1)) * tx;
         top + (bottom - top) * ty
     }
-}
-
-/// Whether a texture costs enough per point to be worth baking.
-fn is_noise_texture(name: &str) -> bool {
-    matches!(name, "wood" | "dark-wood" | "light-wood" | "marble")
 }
 
 /// The baked faces of a box with this texture and these half extents, baked on first use.
@@ -232,7 +262,9 @@ fn baked_box(name: &str, half: Vector) -> std::sync::Arc<BakedBox> {
     map.entry(key)
         .or_insert_with(|| {
             std::sync::Arc::new(BakedBox {
-                faces: std::array::from_fn(|f| BakedFace::bake(name, half, f / 2, if f % 2 == 1 { 1.0 } else { -1.0 })),
+                faces: std::array::from_fn(|f| {
+                    BakedFace::bake(Pattern::of(name), half, f / 2, if f % 2 == 1 { 1.0 } else { -1.0 })
+                }),
             })
         })
         .clone()
@@ -352,6 +384,12 @@ struct Primitive<'a> {
     baked: Option<std::sync::Arc<BakedBox>>,
     /// Pixel rectangle [u0, u1) x [v0, v1) that can contain the collider.
     rect: [usize; 4],
+    /// No point of the collider is nearer than this along the optical axis (its box corners'
+    /// least depth, less a margin for rounding): a pixel already at most this deep keeps its hit.
+    depth_bound_m: f32,
+    /// The collider's place in the world's collider order: of two hits at exactly the same depth
+    /// the earlier collider's is kept, whatever order the colliders are drawn in.
+    rank: u32,
 }
 
 impl Primitive<'_> {
@@ -363,6 +401,8 @@ impl Primitive<'_> {
 /// The depth buffer being filled.
 struct Raster<'b> {
     width: usize,
+    /// Each drawn primitive's rank, by its index in the draw order.
+    ranks: &'b [u32],
     xs: &'b [f32],
     ys: &'b [f32],
     near: f32,
@@ -381,10 +421,13 @@ impl Raster<'_> {
             let row = p.dir0 + p.dir_y * self.ys[v];
             for u in u0..u1 {
                 let idx = v * self.width + u;
+                if self.depth[idx] < p.depth_bound_m {
+                    continue;
+                }
                 let dir = row + p.dir_x * self.xs[u];
                 if let Some((t_in, t_out, n)) = span(p.origin, dir) {
                     let t = t_in.max(self.near);
-                    if t_out >= self.near && t < self.depth[idx] {
+                    if t_out >= self.near && self.nearer(t, idx, p.rank) {
                         self.depth[idx] = t;
                         self.owner[idx] = index as u32;
                         // A ray starting inside sees the surface facing back along it.
@@ -395,11 +438,91 @@ impl Raster<'_> {
         }
     }
 
+    /// [`Raster::fill`] for a box, eight pixels of a row at a time: the slab test is written
+    /// lane by lane over arrays so that the compiler turns it into vector instructions. Every
+    /// lane does the same float operations in the same order as [`span`] does for its pixel, so
+    /// the frame is the same to the bit (`kisgmm bench sim` prints its hash); a box fills in
+    /// about half the time.
+    fn fill_cuboid(&mut self, p: &Primitive, index: usize, half: Vector) {
+        let [u0, u1, v0, v1] = p.rect;
+        let (o, dir_x) = (p.origin, p.dir_x);
+        // The slab planes' offsets from the camera, as `span` forms them.
+        let lo_planes = [-half.x - o.x, -half.y - o.y, -half.z - o.z];
+        let hi_planes = [half.x - o.x, half.y - o.y, half.z - o.z];
+        let dx = [dir_x.x, dir_x.y, dir_x.z];
+        for v in v0..v1 {
+            let row = p.dir0 + p.dir_y * self.ys[v];
+            let row = [row.x, row.y, row.z];
+            let mut u = u0;
+            while u < u1 {
+                let n = (u1 - u).min(LANES);
+                let first = v * self.width + u;
+                if self.depth[first..first + n].iter().all(|&d| d < p.depth_bound_m) {
+                    u += n;
+                    continue;
+                }
+                // `xs` is padded by LANES entries past the image, so a whole chunk is there.
+                let mut xk = [0.0f32; LANES];
+                xk.copy_from_slice(&self.xs[u..u + LANES]);
+                let mut d = [[0.0f32; LANES]; 3];
+                let mut t_in = [f32::NEG_INFINITY; LANES];
+                let mut t_out = [f32::INFINITY; LANES];
+                let mut axis = [0usize; LANES];
+                for a in 0..3 {
+                    for k in 0..LANES {
+                        let da = row[a] + dx[a] * xk[k];
+                        d[a][k] = da;
+                        let inv = 1.0 / da;
+                        let t1 = lo_planes[a] * inv;
+                        let t2 = hi_planes[a] * inv;
+                        let (lo, hi) = if t1 < t2 { (t1, t2) } else { (t2, t1) };
+                        if lo > t_in[k] {
+                            t_in[k] = lo;
+                            axis[k] = a;
+                        }
+                        t_out[k] = t_out[k].min(hi);
+                    }
+                }
+                for k in 0..n {
+                    let (t_in, t_out) = (t_in[k], t_out[k]);
+                    if t_in > t_out {
+                        continue;
+                    }
+                    let idx = first + k;
+                    let t = t_in.max(self.near);
+                    if t_out >= self.near && self.nearer(t, idx, p.rank) {
+                        let dir = Vector::new(d[0][k], d[1][k], d[2][k]);
+                        self.depth[idx] = t;
+                        self.owner[idx] = index as u32;
+                        self.normal[idx] = if t_in < self.near {
+                            -dir.normalize()
+                        } else {
+                            let mut n = Vector::ZERO;
+                            n[axis[k]] = -dir[axis[k]].signum();
+                            n
+                        };
+                    }
+                }
+                u += n;
+            }
+        }
+    }
+
+    /// Whether a hit at depth `t` by the primitive of this rank replaces the pixel's hit.
+    #[inline(always)]
+    fn nearer(&self, t: f32, idx: usize, rank: u32) -> bool {
+        let d = self.depth[idx];
+        t < d || (t == d && self.ranks.get(self.owner[idx] as usize).is_some_and(|&r| rank < r))
+    }
+
     fn fill_with_parry(&mut self, p: &Primitive, index: usize) {
         let [u0, u1, v0, v1] = p.rect;
         for v in v0..v1 {
             for u in u0..u1 {
                 let idx = v * self.width + u;
+                if self.depth[idx] < p.depth_bound_m {
+                    continue;
+                }
                 let dir = p.dir(self.xs[u], self.ys[v]);
                 let ray = Ray::new(p.origin + dir * self.near, dir);
                 let max_toi = self.depth[idx] - self.near;
@@ -481,7 +604,7 @@ fn gather<'a>(
         }
         let solid = Solid::of(collider.shape());
         let baked = match (solid, scene.materials.get(collider.user_data as usize)) {
-            (Solid::Cuboid { half }, Some(Material::Surface(s))) if is_noise_texture(&s.texture) => {
+            (Solid::Cuboid { half }, Some(Material::Surface(s))) if Pattern::of(&s.texture).is_noise() => {
                 Some(baked_box(&s.texture, half))
             }
             _ => None,
@@ -496,10 +619,22 @@ fn gather<'a>(
             solid,
             baked,
             rect,
+            depth_bound_m: z_lo.max(near) - DEPTH_BOUND_MARGIN_M,
+            rank: prims.len() as u32,
         });
     }
+    // Nearest first, so that farther colliders (the floor under the desk, the desk under the
+    // drawer) skip the pixels already covered in front of them.
+    prims.sort_by(|a, b| a.depth_bound_m.total_cmp(&b.depth_bound_m));
     prims
 }
+
+/// Pixels of a row that [`Raster::fill_cuboid`] tests together.
+const LANES: usize = 8;
+
+/// Rounding room in a collider's depth bound: its corners' depths and a ray's hit depth are
+/// computed along different paths in f32 (about 1e-7 m apart at the wrist camera's 0.1-1 m).
+const DEPTH_BOUND_MARGIN_M: f32 = 1e-4;
 
 /// What a camera sees: every collider, or all but the arm's links (the wrist camera).
 pub(crate) fn camera_filter(hide_arm: bool) -> QueryFilter<'static> {
@@ -580,7 +715,10 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
     let filter = camera_filter(state.hide_arm);
     let world_from_camera = pose_to_rapier(&cam.world_from_camera);
     let prims = gather(scene, cam, &filter, &world_from_camera);
-    let xs: Vec<f32> = (0..w).map(|u| ((u as f64 - k.cx) / k.fx) as f32).collect();
+    // Padded past the image for [`Raster::fill_cuboid`]'s last chunk of a row.
+    let xs: Vec<f32> = (0..w + LANES)
+        .map(|u| ((u.min(w.saturating_sub(1)) as f64 - k.cx) / k.fx) as f32)
+        .collect();
     let ys: Vec<f32> = (0..h).map(|v| ((v as f64 - k.cy) / k.fy) as f32).collect();
 
     // Visibility: depth and collider per pixel.
@@ -588,9 +726,11 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
     let mut depth = vec![far; w * h];
     let mut owner = vec![NONE; w * h];
     let mut normal = vec![Vector::Z; w * h];
+    let ranks: Vec<u32> = prims.iter().map(|p| p.rank).collect();
     for (i, p) in prims.iter().enumerate() {
         let mut raster = Raster {
             width: w,
+            ranks: &ranks,
             xs: &xs,
             ys: &ys,
             near,
@@ -600,7 +740,7 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
         };
         // One loop per kind of solid, so each inlines its own intersection.
         match p.solid {
-            Solid::Cuboid { half } => raster.fill(p, i, |o, d| span(Solid::Cuboid { half }, o, d)),
+            Solid::Cuboid { half } => raster.fill_cuboid(p, i, half),
             Solid::Cylinder { half_height, radius } => {
                 raster.fill(p, i, |o, d| span(Solid::Cylinder { half_height, radius }, o, d))
             }
@@ -630,8 +770,8 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
         scene.layout.button.led_off_color
     };
     // Per collider: how it looks, and the lights in its own frame.
-    enum Look<'a> {
-        Surface { color: [f32; 3], texture: &'a str },
+    enum Look {
+        Surface { color: [f32; 3], pattern: Pattern },
         Emissive([f32; 3]),
     }
     let looks: Vec<(Look, Vec<Vector>)> = prims
@@ -640,12 +780,12 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
             let look = match scene.materials.get(p.collider.user_data as usize) {
                 Some(Material::Surface(s)) => Look::Surface {
                     color: s.color.map(|c| c as f32),
-                    texture: &s.texture,
+                    pattern: Pattern::of(&s.texture),
                 },
                 Some(Material::Led) if state.led_on => Look::Emissive(led.map(|c| c as f32)),
                 Some(Material::Led) => Look::Surface {
                     color: led.map(|c| c as f32),
-                    texture: "",
+                    pattern: Pattern::Plain,
                 },
                 None => Look::Emissive([1.0, 0.0, 1.0]),
             };
@@ -665,13 +805,13 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
                     depth_m[idx] = t;
                     match look {
                         Look::Emissive(c) => *c,
-                        Look::Surface { color, texture: name } => {
+                        Look::Surface { color, pattern } => {
                             let local = p.origin + p.dir(xs[u], ys[v]) * t;
                             let n = normal[idx];
                             let face = n.abs().max_position() * 2 + (n.max_element() > 0.0) as usize;
                             let brightness = match p.baked.as_ref().and_then(|b| b.faces[face].as_ref()) {
                                 Some(baked) => baked.sample(local),
-                                None => texture(name, local),
+                                None => pattern.brightness(local),
                             };
                             let mut shade = ambient;
                             for (l, (l_world, intensity)) in lights_local.iter().zip(&lights) {
@@ -694,8 +834,12 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
                 }
                 _ => bg,
             };
-            for c in 0..3 {
-                rgb[idx * 3 + c] = gamma[(color[c].clamp(0.0, 1.0) * (GAMMA_STEPS - 1) as f32 + 0.5) as usize];
+            let px = &mut rgb[idx * 3..idx * 3 + 3];
+            for (out, c) in px.iter_mut().zip(color) {
+                // `as` saturates (and takes NaN to 0), so the index is in range without a check;
+                // through u32, as a float-to-u64 conversion costs several times more on x86.
+                let i = (c.clamp(0.0, 1.0) * (GAMMA_STEPS - 1) as f32 + 0.5) as u32 as usize;
+                *out = gamma[i.min(GAMMA_STEPS - 1)];
             }
         }
     }
@@ -735,6 +879,157 @@ mod tests {
             }
             Solid::Ball { radius } => p.length() <= radius,
             Solid::Other => false,
+        }
+    }
+
+    /// A pseudo-random stream in [-1, 1).
+    fn stream(mut seed: u32) -> impl FnMut() -> f32 {
+        move || {
+            seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
+        }
+    }
+
+    /// Buffers of a small raster (a width that is not a multiple of LANES, so rows end in a
+    /// part chunk), with depths prefilled at random so that some pixels are already covered.
+    struct Buffers {
+        xs: Vec<f32>,
+        ys: Vec<f32>,
+        depth: Vec<f32>,
+        owner: Vec<u32>,
+        normal: Vec<Vector>,
+    }
+
+    const W: usize = 37;
+    const H: usize = 23;
+
+    impl Buffers {
+        fn new(rnd: &mut impl FnMut() -> f32) -> Buffers {
+            Buffers {
+                xs: (0..W + LANES).map(|u| (u.min(W - 1) as f32 - 18.0) / 30.0).collect(),
+                ys: (0..H).map(|v| (v as f32 - 11.0) / 30.0).collect(),
+                depth: (0..W * H).map(|_| 0.3 + 0.5 * rnd().abs()).collect(),
+                owner: vec![u32::MAX; W * H],
+                normal: vec![Vector::Z; W * H],
+            }
+        }
+
+        fn raster<'b>(&'b mut self, ranks: &'b [u32]) -> Raster<'b> {
+            Raster {
+                width: W,
+                ranks,
+                xs: &self.xs,
+                ys: &self.ys,
+                near: 0.01,
+                depth: &mut self.depth,
+                owner: &mut self.owner,
+                normal: &mut self.normal,
+            }
+        }
+    }
+
+    fn primitive<'a>(collider: &'a Collider, rnd: &mut impl FnMut() -> f32, rank: u32) -> Primitive<'a> {
+        let rot = Rot3::from_scaled_axis(Vector::new(rnd(), rnd(), rnd()) * 2.0);
+        Primitive {
+            collider,
+            origin: Vector::new(rnd(), rnd(), rnd()) * 0.5,
+            dir0: rot * Vector::Z,
+            dir_x: rot * Vector::X,
+            dir_y: rot * Vector::Y,
+            solid: Solid::of(collider.shape()),
+            baked: None,
+            rect: [
+                (rnd().abs() * 10.0) as usize,
+                W - (rnd().abs() * 10.0) as usize,
+                (rnd().abs() * 6.0) as usize,
+                H - (rnd().abs() * 6.0) as usize,
+            ],
+            depth_bound_m: 0.2 * rnd().abs(),
+            rank,
+        }
+    }
+
+    /// The eight-lane box fill draws the same depths, owners and normals, to the bit, as the
+    /// per-pixel fill through `span`, including rays that start inside a box and pixels that
+    /// are already nearer.
+    #[test]
+    fn box_fill_in_lanes_matches_the_per_pixel_fill() {
+        let mut rnd = stream(7);
+        let ranks: Vec<u32> = (0..8).collect();
+        let colliders: Vec<Collider> = (0..8)
+            .map(|i| {
+                let half = Vector::new(
+                    0.05 + 0.3 * rnd().abs(),
+                    0.02 + 0.3 * rnd().abs(),
+                    0.01 + 0.2 * rnd().abs(),
+                );
+                // Two boxes hold the camera's centre, so their rays start inside.
+                let half = if i < 2 { half + Vector::splat(0.6) } else { half };
+                ColliderBuilder::cuboid(half.x, half.y, half.z).build()
+            })
+            .collect();
+        let prims: Vec<Primitive> = colliders
+            .iter()
+            .enumerate()
+            .map(|(i, c)| primitive(c, &mut rnd, i as u32))
+            .collect();
+        let mut lanes = Buffers::new(&mut stream(11));
+        let mut pixels = Buffers::new(&mut stream(11));
+        for (i, p) in prims.iter().enumerate() {
+            let Solid::Cuboid { half } = p.solid else {
+                unreachable!()
+            };
+            lanes.raster(&ranks).fill_cuboid(p, i, half);
+            pixels
+                .raster(&ranks)
+                .fill(p, i, |o, d| span(Solid::Cuboid { half }, o, d));
+        }
+        let drawn = lanes.owner.iter().filter(|&&o| o != u32::MAX).count();
+        assert!(drawn > W * H / 4, "only {drawn} pixels drawn");
+        assert_eq!(lanes.owner, pixels.owner);
+        let bits = |b: &Buffers| -> Vec<[u32; 4]> {
+            b.depth
+                .iter()
+                .zip(&b.normal)
+                .map(|(d, n)| [d.to_bits(), n.x.to_bits(), n.y.to_bits(), n.z.to_bits()])
+                .collect()
+        };
+        assert_eq!(bits(&lanes), bits(&pixels));
+    }
+
+    /// Two hits at exactly the same depth keep the earlier collider's, whichever is drawn
+    /// first (the renderer draws nearest first, not in the world's order).
+    #[test]
+    fn equal_depths_keep_the_earlier_collider_in_any_draw_order() {
+        let collider = ColliderBuilder::cuboid(0.2, 0.2, 0.2).build();
+        let facing = |rank: u32| Primitive {
+            collider: &collider,
+            origin: Vector::new(0.0, 0.0, -1.0),
+            dir0: Vector::Z,
+            dir_x: Vector::X,
+            dir_y: Vector::Y,
+            solid: Solid::of(collider.shape()),
+            baked: None,
+            rect: [0, W, 0, H],
+            depth_bound_m: 0.0,
+            rank,
+        };
+        for first_drawn in [0u32, 1] {
+            let (a, b) = (facing(first_drawn), facing(1 - first_drawn));
+            let ranks = [a.rank, b.rank];
+            let mut buf = Buffers::new(&mut stream(5));
+            buf.depth.fill(10.0);
+            let half = Vector::splat(0.2);
+            buf.raster(&ranks).fill_cuboid(&a, 0, half);
+            buf.raster(&ranks).fill_cuboid(&b, 1, half);
+            let drawn: Vec<u32> = buf.owner.iter().copied().filter(|&o| o != u32::MAX).collect();
+            assert!(!drawn.is_empty());
+            // The owner is the draw index of the rank-0 primitive.
+            let rank0_index = if first_drawn == 0 { 0 } else { 1 };
+            assert!(
+                drawn.iter().all(|&o| o == rank0_index),
+                "draw order {first_drawn}: {drawn:?}"
+            );
         }
     }
 

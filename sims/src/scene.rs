@@ -426,6 +426,22 @@ impl BarHandle {
     }
 }
 
+/// The Panda's URDF, parsed once per process: every episode's reset builds a new world, and
+/// parsing the XML was 4% of `kisgmm bench sim`'s time (the bodies built from it are the same).
+fn panda_urdf() -> Result<&'static rapier3d_urdf::urdf_rs::Robot> {
+    static PARSED: std::sync::OnceLock<std::result::Result<rapier3d_urdf::urdf_rs::Robot, String>> =
+        std::sync::OnceLock::new();
+    PARSED
+        .get_or_init(|| {
+            // Through the loader's own entry point, which cleans the XML before urdf-rs reads it.
+            UrdfRobot::from_str(PANDA_URDF, UrdfLoaderOptions::default(), Path::new("."))
+                .map(|(_, urdf)| urdf)
+                .map_err(|e| e.to_string())
+        })
+        .as_ref()
+        .map_err(|e| Error::Scene(format!("cannot load the Panda URDF (robots/urdf/panda.urdf): {e}")))
+}
+
 fn insert_panda(
     world: &mut PhysicsWorld,
     layout: &Layout,
@@ -455,8 +471,8 @@ fn insert_panda(
         .friction(0.8)
         .user_data(mat);
     opts.rigid_body_blueprint = opts.rigid_body_blueprint.gravity_scale(0.0).can_sleep(false);
-    let (robot, urdf) = UrdfRobot::from_str(PANDA_URDF, opts, Path::new("."))
-        .map_err(|e| Error::Scene(format!("cannot load the Panda URDF: {e}")))?;
+    let urdf = panda_urdf()?;
+    let robot = UrdfRobot::from_robot(urdf, opts, Path::new("."));
     let link_names: Vec<String> = robot
         .links
         .iter()
