@@ -401,8 +401,8 @@ impl Primitive<'_> {
 /// The depth buffer being filled.
 struct Raster<'b> {
     width: usize,
-    /// Each drawn primitive's rank, by its index in the draw order.
-    ranks: &'b [u32],
+    /// The primitives in draw order (a pixel's owner indexes them).
+    prims: &'b [Primitive<'b>],
     xs: &'b [f32],
     ys: &'b [f32],
     near: f32,
@@ -441,8 +441,8 @@ impl Raster<'_> {
     /// [`Raster::fill`] for a box, eight pixels of a row at a time: the slab test is written
     /// lane by lane over arrays so that the compiler turns it into vector instructions. Every
     /// lane does the same float operations in the same order as [`span`] does for its pixel, so
-    /// the frame is the same to the bit (`kisgmm bench sim` prints its hash); a box fills in
-    /// about half the time.
+    /// the frame is the same to the bit (`kisgmm bench sim` prints its hash). Measured with
+    /// that bench's fixed wrist frame: 334 us a frame before, 302 us with it (medians).
     fn fill_cuboid(&mut self, p: &Primitive, index: usize, half: Vector) {
         let [u0, u1, v0, v1] = p.rect;
         let (o, dir_x) = (p.origin, p.dir_x);
@@ -512,7 +512,7 @@ impl Raster<'_> {
     #[inline(always)]
     fn nearer(&self, t: f32, idx: usize, rank: u32) -> bool {
         let d = self.depth[idx];
-        t < d || (t == d && self.ranks.get(self.owner[idx] as usize).is_some_and(|&r| rank < r))
+        t < d || (t == d && self.prims.get(self.owner[idx] as usize).is_some_and(|q| rank < q.rank))
     }
 
     fn fill_with_parry(&mut self, p: &Primitive, index: usize) {
@@ -726,11 +726,10 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
     let mut depth = vec![far; w * h];
     let mut owner = vec![NONE; w * h];
     let mut normal = vec![Vector::Z; w * h];
-    let ranks: Vec<u32> = prims.iter().map(|p| p.rank).collect();
     for (i, p) in prims.iter().enumerate() {
         let mut raster = Raster {
             width: w,
-            ranks: &ranks,
+            prims: &prims,
             xs: &xs,
             ys: &ys,
             near,
@@ -914,10 +913,10 @@ mod tests {
             }
         }
 
-        fn raster<'b>(&'b mut self, ranks: &'b [u32]) -> Raster<'b> {
+        fn raster<'b>(&'b mut self, prims: &'b [Primitive<'b>]) -> Raster<'b> {
             Raster {
                 width: W,
-                ranks,
+                prims,
                 xs: &self.xs,
                 ys: &self.ys,
                 near: 0.01,
@@ -955,7 +954,6 @@ mod tests {
     #[test]
     fn box_fill_in_lanes_matches_the_per_pixel_fill() {
         let mut rnd = stream(7);
-        let ranks: Vec<u32> = (0..8).collect();
         let colliders: Vec<Collider> = (0..8)
             .map(|i| {
                 let half = Vector::new(
@@ -979,9 +977,9 @@ mod tests {
             let Solid::Cuboid { half } = p.solid else {
                 unreachable!()
             };
-            lanes.raster(&ranks).fill_cuboid(p, i, half);
+            lanes.raster(&prims).fill_cuboid(p, i, half);
             pixels
-                .raster(&ranks)
+                .raster(&prims)
                 .fill(p, i, |o, d| span(Solid::Cuboid { half }, o, d));
         }
         let drawn = lanes.owner.iter().filter(|&&o| o != u32::MAX).count();
@@ -1015,13 +1013,12 @@ mod tests {
             rank,
         };
         for first_drawn in [0u32, 1] {
-            let (a, b) = (facing(first_drawn), facing(1 - first_drawn));
-            let ranks = [a.rank, b.rank];
+            let prims = [facing(first_drawn), facing(1 - first_drawn)];
             let mut buf = Buffers::new(&mut stream(5));
             buf.depth.fill(10.0);
             let half = Vector::splat(0.2);
-            buf.raster(&ranks).fill_cuboid(&a, 0, half);
-            buf.raster(&ranks).fill_cuboid(&b, 1, half);
+            buf.raster(&prims).fill_cuboid(&prims[0], 0, half);
+            buf.raster(&prims).fill_cuboid(&prims[1], 1, half);
             let drawn: Vec<u32> = buf.owner.iter().copied().filter(|&o| o != u32::MAX).collect();
             assert!(!drawn.is_empty());
             // The owner is the draw index of the rank-0 primitive.
@@ -1051,11 +1048,7 @@ mod tests {
                 SharedShape::cuboid(0.1, 0.02, 0.05),
             ),
         ];
-        let mut seed = 1u32;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
-        };
+        let mut rnd = stream(1);
         for (solid, shape) in &shapes {
             let mut hits = 0;
             for _ in 0..1000 {
