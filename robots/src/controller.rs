@@ -101,7 +101,8 @@ impl CartesianVelocityController {
         };
         let (tcp, j) = self.model.jacobian(q);
         let p = tcp.translation.vector;
-        self.target_pos_in_base += v * dt_secs;
+        let advance = v * dt_secs;
+        self.target_pos_in_base += advance;
         let lag = self.target_pos_in_base - p;
         if lag.norm() > self.cfg.max_tracking_error_m {
             self.target_pos_in_base = p + lag * (self.cfg.max_tracking_error_m / lag.norm());
@@ -137,6 +138,19 @@ impl CartesianVelocityController {
         if ratio > 1.0 {
             qd /= ratio;
         }
+        // The target advances only as fast as these joint velocities move the TCP. Where the
+        // damped inverse, a position limit or the velocity scaling above cut the motion (near
+        // the shoulder singularity with the object close in front of the robot), a target
+        // advancing at the commanded speed ran up to `max_tracking_error_m` (3 cm) ahead, and
+        // when the skill slowed at the drawer handle the hand caught up at full gain, overshot
+        // and jammed. An arm blocked by contact (pulling a stiff door) still delivers its
+        // kinematic motion, so its target runs ahead as before and the lag is its force.
+        let delivered = (j * qd).fixed_rows::<3>(0).into_owned();
+        let asked = lin.norm_squared();
+        if asked > 1e-12 {
+            let fraction = (delivered.dot(&lin) / asked).clamp(0.0, 1.0);
+            self.target_pos_in_base -= advance * (1.0 - fraction);
+        }
         Ok(qd)
     }
 }
@@ -168,6 +182,37 @@ mod tests {
         assert!((moved - v).norm() < 2e-3, "moved {moved} for {v}");
         let tilt = (end.rotation * start.rotation.inverse()).angle();
         assert!(tilt < 1e-2, "orientation held: {tilt}");
+    }
+
+    /// Regression: with the drawer close in front of the robot the arm could not follow the
+    /// commanded speed, the position target ran 3 cm ahead and the hand overshot the handle.
+    #[test]
+    fn target_does_not_run_ahead_of_an_arm_that_cannot_follow() {
+        let model = PandaModel::new().unwrap();
+        let mut c = CartesianVelocityController::new(model.clone(), ControllerConfig::default());
+        let mut q = JointVector::from(READY_POSE_RAD);
+        c.reset(&q);
+        let dt = 1.0 / 240.0;
+        // Straight out and up until the arm is stretched and cannot go further.
+        let out = Vector3::new(0.5, 0.0, 0.3);
+        let mut worst_lag = 0.0f64;
+        for _ in 0..(4 * 240) {
+            let qd = c.command(&q, &out, dt).unwrap();
+            q += qd * dt;
+            let tcp = model.base_from_tcp(&q).translation.vector;
+            worst_lag = worst_lag.max((c.target_pos_in_base() - tcp).norm());
+        }
+        let stretched = model.base_from_tcp(&q).translation.vector;
+        assert!(stretched.norm() > 0.8, "the arm reached its boundary: {stretched}");
+        assert!(worst_lag < 0.01, "the target stayed with the hand: {worst_lag} m ahead");
+        // Reversed, the hand comes back at once instead of first unwinding a lead.
+        let back = -out.normalize() * 0.1;
+        for _ in 0..24 {
+            let qd = c.command(&q, &back, dt).unwrap();
+            q += qd * dt;
+        }
+        let moved = model.base_from_tcp(&q).translation.vector - stretched;
+        assert!(moved.dot(&back.normalize()) > 0.005, "moved back {moved}");
     }
 
     #[test]
