@@ -216,10 +216,19 @@ impl TrainConfig {
             ("color_jitter", det.color_jitter),
             ("color_mix_prob", det.color_mix_prob),
             ("rgb_dropout_prob", det.rgb_dropout_prob),
+            ("background_mix_prob", det.background_mix_prob),
             ("presence_threshold", det.presence_threshold),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return bad(&format!("key.detector.{key}"), format!("{p}: must lie in [0, 1]"));
+            }
+        }
+        for (key, v) in [
+            ("object_radius_m", det.object_radius_m),
+            ("object_below_m", det.object_below_m),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(&format!("key.detector.{key}"), format!("{v}: must lie in [0, 1] m"));
             }
         }
         for (key, v) in [("key.detector.lr", det.lr), ("encoder.lr", self.encoder.lr)] {

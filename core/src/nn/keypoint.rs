@@ -61,6 +61,15 @@ pub struct KeypointConfig {
     /// Probability that a training image's RGB is replaced by noise, its depth kept, so that
     /// the detector also learns to find the point from the geometry alone.
     pub rgb_dropout_prob: f64,
+    /// Probability that a training image's surroundings get a random colour mixing while the
+    /// object at the keypoint keeps its colour: the pixels whose point (from the depth) lies
+    /// within `object_radius_m` of the keypoint across the desk and no lower than
+    /// `object_below_m` under it are the object, the rest (desk, other objects, floor) is
+    /// recoloured. A detector that keys on its object's colour (the button) then also finds
+    /// it on a desk of that colour.
+    pub background_mix_prob: f64,
+    pub object_radius_m: f64,
+    pub object_below_m: f64,
     /// The number format of the convolutional trunk (weights stay f32 either way).
     pub precision: KeypointPrecision,
     pub seed: u64,
@@ -82,6 +91,9 @@ impl Default for KeypointConfig {
             channel_shuffle_prob: 0.0,
             color_mix_prob: 0.0,
             rgb_dropout_prob: 0.0,
+            background_mix_prob: 0.0,
+            object_radius_m: 0.035,
+            object_below_m: 0.01,
             precision: KeypointPrecision::F32,
             seed: 0,
         }
@@ -423,6 +435,76 @@ impl KeypointDetector {
         tch::no_grad(|| region.copy_(&noise));
     }
 
+    /// A random colour mixing (matrix [3, 3], offset [1, 3, 1, 1]): rows of non-negative or
+    /// negative blends (an inverted channel), each normalised to a gain of about one, and an
+    /// offset keeping the result in range.
+    fn random_colour_mix(&mut self, device: Device) -> (Tensor, Tensor) {
+        let mut m = [0f32; 9];
+        let mut offset = [0f32; 3];
+        for r in 0..3 {
+            let w: Vec<f32> = (0..3).map(|_| self.rng.gen_range(0.0f32..1.0)).collect();
+            let sum: f32 = w.iter().sum::<f32>().max(1e-3);
+            let invert = self.rng.r#gen::<f64>() < 0.25;
+            for c in 0..3 {
+                m[r * 3 + c] = if invert { -w[c] / sum } else { w[c] / sum };
+            }
+            offset[r] = if invert { 1.0 } else { self.rng.gen_range(-0.2f32..0.2) };
+        }
+        (
+            Tensor::from_slice(&m).view([3, 3]).to_device(device),
+            Tensor::from_slice(&offset).view([1, 3, 1, 1]).to_device(device),
+        )
+    }
+
+    /// The object's pixels in a frame [S * S], 1 where the pixel's point (back-projected from
+    /// the depth into the world) lies within `object_radius_m` of `target_in_world` across the
+    /// desk (x, y) and at most `object_below_m` below it: the object's own top and sides, with
+    /// its real outline as the border, not a disc a detector could learn to find.
+    fn object_mask(&self, frame: &CameraFrame, target_in_world: &[f64; 3]) -> Vec<f32> {
+        let k = frame.intrinsics;
+        let world_from_camera = row_major_to_matrix(&frame.world_from_camera);
+        let (w, h) = (k.width as usize, k.height as usize);
+        let r2 = self.cfg.object_radius_m.powi(2);
+        let floor_z = target_in_world[2] - self.cfg.object_below_m;
+        let mut mask = vec![0f32; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let z = frame.depth_m[v * w + u] as f64;
+                if !(z.is_finite() && z > 0.0) {
+                    continue;
+                }
+                let c = k.back_project([u as f64, v as f64], z);
+                let p = world_from_camera * Vector4::new(c[0], c[1], c[2], 1.0);
+                let d2 = (p.x - target_in_world[0]).powi(2) + (p.y - target_in_world[1]).powi(2);
+                if d2 <= r2 && p.z >= floor_z {
+                    mask[v * w + u] = 1.0;
+                }
+            }
+        }
+        mask
+    }
+
+    /// Background recolouring of one image [1, 4, S, S]: outside the object's pixels the RGB
+    /// goes through a random colour mixing (see `background_mix_prob`).
+    fn recolour_background(&mut self, x: &mut Tensor, frame: &CameraFrame, target_in_world: &[f64; 3]) {
+        // No draw from the generator when it is off: configs without it train as before.
+        if self.cfg.background_mix_prob <= 0.0 || self.rng.r#gen::<f64>() >= self.cfg.background_mix_prob {
+            return;
+        }
+        let (m, offset) = self.random_colour_mix(x.device());
+        let (w, h) = (frame.intrinsics.width as i64, frame.intrinsics.height as i64);
+        let mask = Tensor::from_slice(&self.object_mask(frame, target_in_world))
+            .view([1, 1, h, w])
+            .to_device(x.device());
+        let mut rgb = x.narrow(1, 0, 3);
+        let mixed =
+            tch::no_grad(|| (Tensor::einsum("rc,bcij->brij", &[&m, &rgb], None::<i64>) + &offset).clamp(0.0, 1.0));
+        tch::no_grad(|| {
+            let out = &rgb * &mask + mixed * (1.0 - &mask);
+            rgb.copy_(&out);
+        });
+    }
+
     /// Colour augmentation of one image [1, 4, S, S] (RGB only; depth is left alone).
     fn jitter_colour(&mut self, x: &mut Tensor) {
         let j = self.cfg.color_jitter as f32;
@@ -442,25 +524,8 @@ impl KeypointDetector {
                 order.shuffle(&mut self.rng);
                 Tensor::from_slice(&order).to_device(x.device())
             });
-        let mix = (self.cfg.color_mix_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.color_mix_prob).then(|| {
-            // Rows of non-negative or negative blends (an inverted channel), each normalised
-            // to a gain of about one, and an offset keeping the result in range.
-            let mut m = [0f32; 9];
-            let mut offset = [0f32; 3];
-            for r in 0..3 {
-                let w: Vec<f32> = (0..3).map(|_| self.rng.gen_range(0.0f32..1.0)).collect();
-                let sum: f32 = w.iter().sum::<f32>().max(1e-3);
-                let invert = self.rng.r#gen::<f64>() < 0.25;
-                for c in 0..3 {
-                    m[r * 3 + c] = if invert { -w[c] / sum } else { w[c] / sum };
-                }
-                offset[r] = if invert { 1.0 } else { self.rng.gen_range(-0.2f32..0.2) };
-            }
-            (
-                Tensor::from_slice(&m).view([3, 3]).to_device(x.device()),
-                Tensor::from_slice(&offset).view([1, 3, 1, 1]).to_device(x.device()),
-            )
-        });
+        let mix = (self.cfg.color_mix_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.color_mix_prob)
+            .then(|| self.random_colour_mix(x.device()));
         let dropout = self.cfg.rgb_dropout_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.rgb_dropout_prob;
         let noise = dropout.then(|| {
             let n: Vec<f32> = (0..rgb.numel()).map(|_| self.rng.r#gen::<f32>()).collect();
@@ -499,6 +564,7 @@ impl KeypointDetector {
                 let uv = k.project([p.x, p.y, p.z]).map(|(uv, _)| uv).filter(|_| vis);
                 x = x.unsqueeze(0);
                 self.jitter_colour(&mut x);
+                self.recolour_background(&mut x, s.frame, &s.target_in_world);
                 self.occlude(&mut x, uv);
                 x = x.squeeze_dim(0);
             }
@@ -827,6 +893,73 @@ mod tests {
             assert_eq!(rgb, vec![1, 2, 3], "not a permutation: {v:?}");
         }
         assert!(seen.len() >= 4, "only {} orders in 40 draws", seen.len());
+    }
+
+    /// The button's KEY keyed on its blue and lost it on blue desks: the surroundings change
+    /// colour, the object and the depth do not.
+    #[test]
+    fn background_recolouring_keeps_the_object_and_changes_the_rest() {
+        let k = CameraIntrinsics::from_fov(84, 84, 75.0);
+        // Looking straight down from 0.5 m over a desk at z = 0; a 1.5 cm high block of 5 x 5
+        // pixels in the middle.
+        let mut rgb = vec![60u8; 84 * 84 * 3];
+        let mut depth_m = vec![0.5f32; 84 * 84];
+        let block = |u: usize, v: usize| (40..=44).contains(&u) && (40..=44).contains(&v);
+        for v in 0..84 {
+            for u in 0..84 {
+                if block(u, v) {
+                    depth_m[v * 84 + u] = 0.485;
+                    rgb[(v * 84 + u) * 3..(v * 84 + u) * 3 + 3].copy_from_slice(&[40, 90, 190]);
+                }
+            }
+        }
+        let frame = CameraFrame {
+            intrinsics: k,
+            world_from_camera: [
+                1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.5, 0.0, 0.0, 0.0, 1.0,
+            ],
+            rgb,
+            depth_m,
+        };
+        let c = k.back_project([42.0, 42.0], 0.485);
+        let top_in_world = [c[0], -c[1], 0.5 - c[2]];
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                background_mix_prob: 1.0,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let mask = key.object_mask(&frame, &top_in_world);
+        for v in 0..84 {
+            for u in 0..84 {
+                assert_eq!(mask[v * 84 + u] > 0.5, block(u, v), "pixel ({u}, {v})");
+            }
+        }
+        let original = frame_tensor(&frame).unwrap().unsqueeze(0);
+        let mut desk_colours = std::collections::HashSet::new();
+        for _ in 0..10 {
+            let mut x = original.copy();
+            key.recolour_background(&mut x, &frame, &top_in_world);
+            let change = (&x - &original).abs();
+            assert!(
+                change.narrow(1, 3, 1).max().double_value(&[]) < 1e-6,
+                "the depth changed"
+            );
+            let object = change.narrow(2, 40, 5).narrow(3, 40, 5).max().double_value(&[]);
+            assert!(object < 1e-6, "the object's colour changed by {object}");
+            let desk: Vec<i64> = (0..3)
+                .map(|c| (x.double_value(&[0, c, 10, 10]) * 20.0).round() as i64)
+                .collect();
+            desk_colours.insert(desk);
+        }
+        assert!(
+            desk_colours.len() >= 8,
+            "{} desk colours in 10 recolourings",
+            desk_colours.len()
+        );
     }
 
     #[test]
