@@ -456,6 +456,13 @@ impl KeypointDetector {
         )
     }
 
+    /// RGB [1, 3, S, S] through a colour mixing of [`Self::random_colour_mix`]: per pixel
+    /// m * rgb + offset, kept in [0, 1].
+    fn mix_colours(mix: &(Tensor, Tensor), rgb: &Tensor) -> Tensor {
+        let (m, offset) = mix;
+        (Tensor::einsum("rc,bcij->brij", &[m, rgb], None::<i64>) + offset).clamp(0.0, 1.0)
+    }
+
     /// The object's pixels in a frame [S * S], 1 where the pixel's point (back-projected from
     /// the depth into the world) lies within `object_radius_m` of `target_in_world` across the
     /// desk (x, y) and at most `object_below_m` below it: the object's own top and sides, with
@@ -491,16 +498,14 @@ impl KeypointDetector {
         if self.cfg.background_mix_prob <= 0.0 || self.rng.r#gen::<f64>() >= self.cfg.background_mix_prob {
             return;
         }
-        let (m, offset) = self.random_colour_mix(x.device());
+        let mix = self.random_colour_mix(x.device());
         let (w, h) = (frame.intrinsics.width as i64, frame.intrinsics.height as i64);
         let mask = Tensor::from_slice(&self.object_mask(frame, target_in_world))
             .view([1, 1, h, w])
             .to_device(x.device());
         let mut rgb = x.narrow(1, 0, 3);
-        let mixed =
-            tch::no_grad(|| (Tensor::einsum("rc,bcij->brij", &[&m, &rgb], None::<i64>) + &offset).clamp(0.0, 1.0));
         tch::no_grad(|| {
-            let out = &rgb * &mask + mixed * (1.0 - &mask);
+            let out = &rgb * &mask + Self::mix_colours(&mix, &rgb) * (1.0 - &mask);
             rgb.copy_(&out);
         });
     }
@@ -537,9 +542,8 @@ impl KeypointDetector {
                 None => &rgb * gains,
             }
             .clamp(0.0, 1.0);
-            if let Some((m, offset)) = &mix {
-                // [1, 3, S, S] -> per pixel m * rgb + offset.
-                scaled = (Tensor::einsum("rc,bcij->brij", &[m, &scaled], None::<i64>) + offset).clamp(0.0, 1.0);
+            if let Some(mix) = &mix {
+                scaled = Self::mix_colours(mix, &scaled);
             }
             if let Some(n) = &noise {
                 scaled = n.shallow_clone();
