@@ -94,6 +94,15 @@ fn every_bad_argument_is_an_error_naming_it() {
         (format!("eval {skill} --scene Q"), &["Q.toml"]),
         (format!("eval {skill} --displacement far"), &["displacement", "far"]),
         (
+            format!("eval {skill} --yaw-max-deg 60"),
+            &["--yaw-max-deg", "60", "[0, 45]"],
+        ),
+        (format!("eval {skill} --yaw-max-deg NaN"), &["--yaw-max-deg", "NaN"]),
+        (
+            format!("eval {skill} --anchoring sideways"),
+            &["anchoring", "sideways", "point or pose"],
+        ),
+        (
             "eval --policy sac-gmm --run {d} --checkpoint ../../other-run/checkpoints/best".into(),
             &["checkpoint", "not a path"],
         ),

@@ -206,6 +206,7 @@ fn bench_soak(episodes: usize, method: kisgmm_core::Method, out: Option<PathBuf>
                 skill_file: RunDir::new(&run).skill_path(),
                 ref_point: RefPointSource::GroundTruth,
             },
+            anchoring: kisgmm_core::Anchoring::Point,
             trials: episodes,
             seed: 0,
             options: ResetOptions::default(),

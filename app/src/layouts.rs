@@ -183,6 +183,7 @@ fn map(skill: SkillKind, skill_file: &Path, scene: &str, trials: usize, step_m: 
                             skill_file: skill_file.to_path_buf(),
                             ref_point: RefPointSource::GroundTruth,
                         },
+                        anchoring: kisgmm_core::Anchoring::Point,
                         trials,
                         seed: 0,
                         options: ResetOptions::default(),

@@ -101,6 +101,7 @@ fn simulate(args: &Args) -> Result<SimSummary> {
                     skill_file: skill_file.clone(),
                     ref_point,
                 },
+                anchoring: kisgmm_core::Anchoring::Point,
                 trials,
                 seed: args.seed,
                 options: ResetOptions::default(),

@@ -4,7 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use kisgmm_core::{CheckpointRef, DisplacementLevel, Env, Method, RefPointSource, ResetOptions, SkillKind};
+use kisgmm_core::{
+    Anchoring, CheckpointRef, Displacement, DisplacementLevel, Env, MAX_DESK_YAW_RAD, Method, RefPointSource,
+    ResetOptions, SkillKind,
+};
 use kisgmm_session::{EvaluateSpec, JobEvent, JobOutcome, JobSpec, PolicySpec};
 use kisgmm_sims::{CameraKind, SimWorkbench, depth_to_rgb, write_png};
 
@@ -24,6 +27,10 @@ pub struct RenderArgs {
     /// Which skill's start pose the arm takes.
     #[arg(long, default_value = "drawer")]
     skill: SkillKind,
+    /// Turn the desk by this much about the vertical through its top's centre (degrees,
+    /// counter-clockwise seen from above).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    desk_yaw_deg: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Also write the depth image here.
@@ -37,6 +44,7 @@ pub fn render(a: RenderArgs) -> Result<()> {
     let mut env = SimWorkbench::default().sim_env(&a.scene, a.skill)?;
     let opts = ResetOptions {
         displacement: a.displacement.range(),
+        desk_yaw_rad: (a.desk_yaw_deg != 0.0).then(|| a.desk_yaw_deg.to_radians()),
         ..ResetOptions::default()
     };
     env.reset(a.seed, &opts)?;
@@ -111,6 +119,19 @@ pub struct EvalArgs {
     /// none, easy, medium or hard.
     #[arg(long, default_value = "none")]
     displacement: DisplacementLevel,
+    /// Also turn the desk by a random angle in [-D, D] degrees about the vertical through its
+    /// top's centre (up to 45; turns that would bring the desk within 15 cm of the robot's
+    /// base are drawn again).
+    #[arg(long, default_value_t = 0.0, value_name = "D")]
+    yaw_max_deg: f64,
+    /// Turn the desk by exactly this much instead (degrees, counter-clockwise seen from above).
+    #[arg(long, value_name = "A", conflicts_with = "yaw_max_deg", allow_hyphen_values = true)]
+    desk_yaw_deg: Option<f64>,
+    /// point (the paper: the skill moves with its object's reference point) or pose (it also
+    /// turns with the object: the ground truth's yaw, or for kis-gmm / key-gmm the handle's
+    /// yaw read from the wrist depth around KEY's point).
+    #[arg(long, default_value = "point")]
+    anchoring: Anchoring,
     /// Standard deviation of the start position per axis (m).
     #[arg(long, default_value_t = ResetOptions::default().start_noise_m)]
     start_noise_m: f64,
@@ -141,14 +162,29 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         },
     };
     let policy_name = policy.name();
+    if !(a.yaw_max_deg.is_finite() && (0.0..=MAX_DESK_YAW_RAD.to_degrees() + 1e-9).contains(&a.yaw_max_deg)) {
+        anyhow::bail!(
+            "--yaw-max-deg {}: must lie in [0, {:.0}] degrees",
+            a.yaw_max_deg,
+            MAX_DESK_YAW_RAD.to_degrees()
+        );
+    }
+    let yaw_max_rad = a.yaw_max_deg.to_radians().min(MAX_DESK_YAW_RAD);
+    let displacement = match (a.displacement.range(), yaw_max_rad > 0.0) {
+        (Some(d), true) => Some(d.with_yaw(yaw_max_rad)),
+        (None, true) => Some(Displacement::turn(yaw_max_rad)),
+        (d, false) => d,
+    };
     let spec = JobSpec::Evaluate(EvaluateSpec {
         scene: a.scene.clone(),
         skill: a.skill,
         policy,
+        anchoring: a.anchoring,
         trials: a.trials,
         seed: a.seed,
         options: ResetOptions {
-            displacement: a.displacement.range(),
+            displacement,
+            desk_yaw_rad: a.desk_yaw_deg.map(f64::to_radians),
             start_noise_m: a.start_noise_m,
             ref_point_noise_m: a.ref_point_noise_m,
             ..ResetOptions::default()
@@ -183,20 +219,29 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                 .map_or("-".into(), |a| format!("{:.2} cm", a * 100.0))
         );
     }
+    if let Some(y) = report.key.yaw_error_rad {
+        eprintln!(
+            "the handle's yaw read around KEY's point: mean error {:.1} degrees",
+            y.to_degrees()
+        );
+    }
     if a.json {
         println!(
             "{}",
             serde_json::json!({
                 "scene": a.scene, "skill": skill, "policy": policy_name, "ref_point": a.ref_point,
-                "grounding": grounding, "displacement": a.displacement, "seed": a.seed,
+                "grounding": grounding, "displacement": a.displacement, "yaw_max_deg": a.yaw_max_deg,
+                "desk_yaw_deg": a.desk_yaw_deg,
+                "anchoring": a.anchoring, "seed": a.seed,
                 "success_rate": report.success_rate, "ci95": report.ci95, "trials": report.trials,
                 "key": report.key,
             })
         );
     } else {
         println!(
-            "{policy_name} {skill} in scene {} (grounded at {grounding}): {:.0}% of {} trials succeeded (95% CI {:.0}-{:.0}%)",
+            "{policy_name} {skill} in scene {} (grounded at {grounding}, {}-anchored): {:.0}% of {} trials succeeded (95% CI {:.0}-{:.0}%)",
             a.scene,
+            a.anchoring,
             report.success_rate * 100.0,
             a.trials,
             report.ci95[0] * 100.0,

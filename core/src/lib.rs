@@ -28,8 +28,8 @@ mod report;
 mod skill;
 
 pub use agent::{
-    Decision, DecisionWatch, EvalReport, GmmDeltaConfig, KeyAccuracy, MAX_TRIALS, NoPerception, Perception, Policy,
-    RefPointSource, SacGmmAgent, SacGmmConfig, SacGmmState, SkillPolicy, TrialResult, check_trials, evaluate,
+    Anchoring, Decision, DecisionWatch, EvalReport, GmmDeltaConfig, KeyAccuracy, MAX_TRIALS, NoPerception, Perception,
+    Policy, RefPointSource, SacGmmAgent, SacGmmConfig, SacGmmState, SkillPolicy, TrialResult, check_trials, evaluate,
 };
 pub use data::{
     ARRAYS, ArraySpec, Checkpoint, CheckpointPointer, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary,
@@ -40,8 +40,8 @@ pub use data::{
 };
 pub use env::{
     Action, CameraFrame, CameraIntrinsics, CancelToken, DemoRequest, Displacement, DisplacementLevel, Env,
-    GripperCommand, GroundTruthProbe, MAX_RESET_NOISE_M, Observation, RecordSummary, ResetOptions, StepResult,
-    TargetEnv, Workbench,
+    GripperCommand, GroundTruthProbe, MAX_DESK_YAW_RAD, MAX_RESET_NOISE_M, MAX_YAW_RATE_RAD_S, Observation,
+    RecordSummary, ResetOptions, StepResult, TargetEnv, Workbench, hand_yaw_rad, hand_yaw_rate_toward,
 };
 pub use error::{Error, Result};
 pub use job::{
@@ -54,7 +54,8 @@ pub use math::{mean_std, median, wilson_interval};
 pub use nn::{
     Adam, AlphaConfig, Batch, EncoderConfig, Heatmap, ImageEncoder, KeypointAggregate, KeypointConfig,
     KeypointDetector, KeypointPrecision, KeypointPrediction, KeypointSample, PseudoLabels, ReplayBuffer, Sac,
-    SacConfig, SacLosses, back_project, compute_device, depth_under, soft_argmax, torch_summary,
+    SacConfig, SacLosses, YawAverage, back_project, compute_device, depth_under, handle_yaw_rad, soft_argmax,
+    torch_summary,
 };
 pub use protocol::{
     Cell, CellResult, ExperimentConfig, JobKind, MAX_RANDOM_LAYOUTS, Manifest, Model, PlannedStage, Protocol,

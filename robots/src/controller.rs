@@ -85,6 +85,13 @@ impl CartesianVelocityController {
         self.target_pos_in_base
     }
 
+    /// Turns the orientation target by `yaw_rad` about the base's vertical (a commanded turn
+    /// of the hand, integrated step by step like the position target).
+    pub fn turn_target(&mut self, yaw_rad: f64) {
+        self.target_rot_in_base =
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad) * self.target_rot_in_base;
+    }
+
     /// Joint velocities that move the TCP at `v_in_base` (m/s) for `dt_secs`.
     pub fn command(&mut self, q: &JointVector, v_in_base: &Vector3<f64>, dt_secs: f64) -> Result<JointVector> {
         if !v_in_base.iter().all(|v| v.is_finite()) {

@@ -1,6 +1,6 @@
 //! The simulated environment: a scene from a layout, the Panda under the shared Cartesian
 //! controller, 30 Hz control over 240 Hz physics, sparse success.
-use kisgmm_core::nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use kisgmm_core::nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use kisgmm_core::{Action, CameraFrame, CameraIntrinsics, Env, GripperCommand, Observation, ResetOptions, StepResult};
 use kisgmm_robots::{ARM_DOF, CartesianVelocityController, ControllerConfig, JointVector, PandaModel, READY_POSE_RAD};
 use rand::{Rng, SeedableRng};
@@ -109,8 +109,9 @@ pub struct SimEnv {
     diverged: bool,
     /// The observation the last step returned (what a diverged step returns again).
     last_obs: Option<Observation>,
-    /// Where the desk was moved this episode.
+    /// Where the desk was moved this episode, and how far it was turned (rad).
     desk_offset: Option<Vector3<f64>>,
+    desk_yaw_rad: f64,
     /// This episode started with the hand turned half a turn (its wrist camera looking away).
     start_turned: bool,
 }
@@ -151,6 +152,7 @@ impl SimEnv {
             diverged: false,
             last_obs: None,
             desk_offset: None,
+            desk_yaw_rad: 0.0,
             start_turned: false,
         })
     }
@@ -173,6 +175,12 @@ impl SimEnv {
     /// The skill's reference point now (ground truth), with the object as placed at reset.
     pub fn ground_truth_ref_point(&self) -> Vector3<f64> {
         self.ref_point
+    }
+
+    /// How far the skill's object is turned about the vertical this episode (rad; the desk's
+    /// turn, ground truth).
+    pub fn ground_truth_yaw_rad(&self) -> f64 {
+        self.desk_yaw_rad
     }
 
     /// Drawer opening (m), door angle (rad), button depth (m), LED state.
@@ -244,6 +252,11 @@ impl SimEnv {
     /// The desk's offset from the layout's place this episode (x, y in the world, m).
     pub fn desk_offset_m(&self) -> [f64; 2] {
         self.desk_offset.map_or([0.0, 0.0], |o| [o.x, o.y])
+    }
+
+    /// The desk's turn this episode (rad, counter-clockwise seen from above).
+    pub fn desk_yaw_rad(&self) -> f64 {
+        self.desk_yaw_rad
     }
 
     /// Whether this episode started with the hand turned half a turn about the tool axis (the
@@ -357,6 +370,8 @@ impl SimEnv {
             gripper_width_m: width,
             wrist,
             ref_point_in_world: Some([self.ref_point.x, self.ref_point.y, self.ref_point.z]),
+            // A round button has no heading: its pose is its point.
+            ref_yaw_rad: (self.cfg.skill != SkillKind::Button).then_some(self.desk_yaw_rad),
         })
     }
 
@@ -419,6 +434,7 @@ impl SimEnv {
         &self,
         world_from_base: &Isometry3<f64>,
         ref_point: Vector3<f64>,
+        yaw_rad: f64,
         q0: &JointVector,
         rot_in_base: &UnitQuaternion<f64>,
     ) -> bool {
@@ -430,9 +446,15 @@ impl SimEnv {
             arm.upper_rad[i] -= margin;
         }
         let base_from_world = world_from_base.inverse();
-        let expert = ScriptedExpert::new(self.cfg.skill, &self.cfg.layout, ref_point);
+        let expert = ScriptedExpert::turned(self.cfg.skill, &self.cfg.layout, ref_point, yaw_rad);
         let mut q = *q0;
         let mut from = self.model.base_from_tcp(q0).translation.vector;
+        // The expert turns the hand with a turned object (the base stands upright).
+        let rot_in_base = &if yaw_rad == 0.0 {
+            *rot_in_base
+        } else {
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad) * rot_in_base
+        };
         for w in expert.waypoints() {
             let to = base_from_world * Point3::from(*w);
             let n = ((to.coords - from).norm() / PATH_STEP_M).ceil().max(1.0) as usize;
@@ -449,15 +471,19 @@ impl SimEnv {
         true
     }
 
-    /// Whether the desk, moved by `offset`, keeps `BASE_CLEARANCE_M` between its footprint
-    /// and the robot's base.
-    fn desk_clears_base(&self, offset: &Vector3<f64>) -> bool {
+    /// Whether the desk, moved by `offset` and turned by `yaw_rad` about its top's centre,
+    /// keeps `BASE_CLEARANCE_M` between its footprint and the robot's base.
+    fn desk_clears_base(&self, offset: &Vector3<f64>, yaw_rad: f64) -> bool {
         let desk = &self.cfg.layout.desk;
         let base = self.cfg.layout.robot.base_pos_in_world;
-        let gap = |axis: usize| {
-            let c = desk.top_center_in_world[axis] + offset[axis];
-            ((base[axis] - c).abs() - desk.size_m[axis] / 2.0).max(0.0)
-        };
+        // The base in the desk's frame (its axes turned with it).
+        let rel = Vector3::new(
+            base[0] - (desk.top_center_in_world[0] + offset[0]),
+            base[1] - (desk.top_center_in_world[1] + offset[1]),
+            0.0,
+        );
+        let rel = Rotation3::from_axis_angle(&Vector3::z_axis(), -yaw_rad) * rel;
+        let gap = |axis: usize| (rel[axis].abs() - desk.size_m[axis] / 2.0).max(0.0);
         gap(0).hypot(gap(1)) >= BASE_CLEARANCE_M
     }
 
@@ -479,9 +505,15 @@ impl SimEnv {
                         return Err(Error::Scene(format!("desk offset ({x}, {y}) m is not finite")));
                     }
                     let offset = Vector3::new(x, y, 0.0);
-                    if !self.desk_clears_base(&offset) {
+                    let yaw = options.desk_yaw_rad.unwrap_or(0.0);
+                    if !self.desk_clears_base(&offset, yaw) {
+                        let turned = if yaw == 0.0 {
+                            String::new()
+                        } else {
+                            format!(" and turned by {:.0} degrees", yaw.to_degrees())
+                        };
                         return Err(Error::Scene(format!(
-                            "a desk moved by ({x:.2}, {y:.2}) m comes within {BASE_CLEARANCE_M} m of the robot's base"
+                            "a desk moved by ({x:.2}, {y:.2}) m{turned} comes within {BASE_CLEARANCE_M} m of the robot's base"
                         )));
                     }
                     offset
@@ -493,9 +525,16 @@ impl SimEnv {
                 }
                 (None, None) => Vector3::zeros(),
             };
+            // The turn: as asked, else drawn from the displacement's range (none unless it
+            // has one: the paper's levels only move the desk, and draw no number for it).
+            let desk_yaw_rad = match (options.desk_yaw_rad, options.displacement) {
+                (Some(yaw), _) => yaw,
+                (None, Some(d)) if d.yaw_max_rad > 0.0 => rng.gen_range(-d.yaw_max_rad..=d.yaw_max_rad),
+                _ => 0.0,
+            };
             // A desk pushed into the robot's base would make the physics blow up: displace
             // it again (the base stands clear of the desk in every layout).
-            if random && placement_attempt < MAX_PLACEMENTS && !self.desk_clears_base(&desk_offset) {
+            if random && placement_attempt < MAX_PLACEMENTS && !self.desk_clears_base(&desk_offset, desk_yaw_rad) {
                 placement_attempt += 1;
                 continue;
             }
@@ -507,12 +546,18 @@ impl SimEnv {
             };
             let placement = Placement {
                 desk_offset,
+                desk_yaw_rad,
                 object_offset,
                 object: Some(self.cfg.skill),
             };
             // Where the skill's reference point will be, from a scene built with the arm at rest.
             let probe = Scene::build(&self.cfg.layout, &placement, &ready, self.model.finger_max_m * 2.0)?;
-            let ref_point = Self::anchor(&probe.parts, self.cfg.skill) + Vector3::from(sk.ref_point_offset_m);
+            // The offset is the object's own: it turns with the desk.
+            let ref_point = if desk_yaw_rad == 0.0 {
+                Self::anchor(&probe.parts, self.cfg.skill) + Vector3::from(sk.ref_point_offset_m)
+            } else {
+                Self::anchor(&probe.parts, self.cfg.skill) + placement.turn() * Vector3::from(sk.ref_point_offset_m)
+            };
             // A start the arm cannot reach (rare, at the noise's tails) is drawn again.
             let mut attempt = 0;
             let found = loop {
@@ -540,6 +585,7 @@ impl SimEnv {
                             || !self.task_path_reachable(
                                 &probe.robot.world_from_base,
                                 ref_point,
+                                desk_yaw_rad,
                                 &start.q,
                                 &start.rot_in_base,
                             )) =>
@@ -580,6 +626,7 @@ impl SimEnv {
         self.success = false;
         self.ref_point = ref_point;
         self.desk_offset = Some(placement.desk_offset);
+        self.desk_yaw_rad = placement.desk_yaw_rad;
         self.start_turned = start_turned;
         self.diverged = false;
         let obs = self.observe()?;
@@ -602,6 +649,10 @@ impl SimEnv {
         for _ in 0..self.cfg.substeps {
             let scene = self.scene.as_mut().ok_or_else(|| Error::Scene("no scene".into()))?;
             let (q, _, _) = scene.joint_state();
+            if action.ee_yaw_rate_rad_s != 0.0 {
+                // The base stands upright: its vertical is the world's.
+                self.controller.turn_target(action.ee_yaw_rate_rad_s * dt);
+            }
             let qd = self.controller.command(&q, &v_base, dt)?;
             scene.drive(&self.model, &qd, finger);
             let t = std::time::Instant::now();

@@ -1,7 +1,7 @@
 //! Scripted experts: one per skill, driven by the ground-truth reference point, that work in
 //! every scene. They produce the demonstrations the GMM skills are fitted to.
 use kisgmm_core::nalgebra::{Rotation3, Vector3};
-use kisgmm_core::{Action, GripperCommand};
+use kisgmm_core::{Action, GripperCommand, Observation, hand_yaw_rad, hand_yaw_rate_toward};
 
 use kisgmm_core::SkillKind;
 
@@ -29,6 +29,9 @@ pub struct ScriptedExpert {
     next: usize,
     gripper: GripperCommand,
     steps_after_success: usize,
+    /// The object's turn: the hand turns with it, from the yaw it had at the first step.
+    yaw_rad: f64,
+    hand_home_yaw_rad: Option<f64>,
     pub max_speed_m_s: f64,
     pub gain_per_s: f64,
 }
@@ -36,9 +39,20 @@ pub struct ScriptedExpert {
 impl ScriptedExpert {
     /// The expert for `skill` in `layout`, for a reference point at `ref_point_in_world`.
     pub fn new(skill: SkillKind, layout: &Layout, ref_point_in_world: Vector3<f64>) -> Self {
+        Self::turned(skill, layout, ref_point_in_world, 0.0)
+    }
+
+    /// The expert for an object turned by `yaw_rad` about the vertical (the desk turned):
+    /// its path turns with the object about the reference point.
+    pub fn turned(skill: SkillKind, layout: &Layout, ref_point_in_world: Vector3<f64>, yaw_rad: f64) -> Self {
         let sk = layout.skill(skill);
+        let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_rad);
         // The object anchor (handle centre or button top) the waypoints are defined from.
-        let anchor = ref_point_in_world - Vector3::from(sk.ref_point_offset_m);
+        let anchor = if yaw_rad == 0.0 {
+            ref_point_in_world - Vector3::from(sk.ref_point_offset_m)
+        } else {
+            ref_point_in_world - turn * Vector3::from(sk.ref_point_offset_m)
+        };
         let (waypoints, tolerances) = match skill {
             SkillKind::Drawer => {
                 // Fingertips down into the gap between the handle bar and the drawer front, then pull.
@@ -82,6 +96,11 @@ impl ScriptedExpert {
                 (w, tol)
             }
         };
+        let waypoints = if yaw_rad == 0.0 {
+            waypoints
+        } else {
+            waypoints.into_iter().map(|w| anchor + turn * (w - anchor)).collect()
+        };
         let n = waypoints.len();
         let precise = (0..n)
             .map(|i| skill != SkillKind::Door || i < 2 || i + 1 == n)
@@ -97,6 +116,8 @@ impl ScriptedExpert {
             } else {
                 0
             },
+            yaw_rad,
+            hand_home_yaw_rad: None,
             max_speed_m_s: 0.4,
             gain_per_s: 8.0,
         }
@@ -145,7 +166,21 @@ impl ScriptedExpert {
         };
         Action {
             ee_vel_in_world: [v.x, v.y, v.z],
+            ee_yaw_rate_rad_s: 0.0,
             gripper: self.gripper,
         }
+    }
+
+    /// The command for the hand as `obs` shows it: [`ScriptedExpert::act`], and for a
+    /// turned object the turn of the hand with it (from the yaw the hand had at the first
+    /// call; an unturned object's expert holds the hand as it is).
+    pub fn act_observed(&mut self, obs: &Observation) -> Action {
+        let mut a = self.act(&Vector3::from(obs.ee_pos_in_world));
+        if self.yaw_rad != 0.0 {
+            let now = hand_yaw_rad(obs.ee_quat_in_world);
+            let home = *self.hand_home_yaw_rad.get_or_insert(now);
+            a.ee_yaw_rate_rad_s = hand_yaw_rate_toward(home + self.yaw_rad, now);
+        }
+        a
     }
 }

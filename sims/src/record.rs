@@ -1,5 +1,4 @@
 //! Recording scripted demonstrations into the dataset format.
-use kisgmm_core::nalgebra::Vector3;
 use kisgmm_core::{
     CameraIntrinsics, CancelToken, DatasetInfo, DatasetWriter, Demo, Env, Observation, RecordSummary, ResetOptions,
     WristFrames,
@@ -28,13 +27,17 @@ pub fn dataset_info(env: &SimEnv, images: bool) -> DatasetInfo {
 /// With `options.render` the wrist RGB-D frames are recorded too.
 pub fn record_demo(env: &mut SimEnv, seed: u64, options: &ResetOptions) -> Result<Option<Demo>> {
     let first = env.reset(seed, options)?;
-    let mut expert = ScriptedExpert::new(env.config().skill, &env.config().layout, env.ground_truth_ref_point());
+    let mut expert = ScriptedExpert::turned(
+        env.config().skill,
+        &env.config().layout,
+        env.ground_truth_ref_point(),
+        env.ground_truth_yaw_rad(),
+    );
     let dt = 1.0 / env.control_hz();
     let mut observations: Vec<Observation> = vec![first];
     let mut succeeded_at = None;
     for step in 0..env.max_steps() {
-        let p = Vector3::from(observations[observations.len() - 1].ee_pos_in_world);
-        let r = env.step(&expert.act(&p))?;
+        let r = env.step(&expert.act_observed(&observations[observations.len() - 1]))?;
         observations.push(r.observation);
         if r.success && succeeded_at.is_none() {
             succeeded_at = Some(step);

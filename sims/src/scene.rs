@@ -3,7 +3,7 @@
 //! as a multibody driven by joint motors.
 use std::path::Path;
 
-use kisgmm_core::nalgebra::{Isometry3, Vector3};
+use kisgmm_core::nalgebra::{Isometry3, Rotation3, Vector3};
 #[cfg(test)]
 use kisgmm_robots::TCP_FROM_FLANGE_M;
 use kisgmm_robots::{ARM_DOF, JointVector, PANDA_URDF, PandaModel};
@@ -40,10 +40,15 @@ pub(crate) struct Parts {
     /// The 6 m floor (viewers with their own ground leave it out).
     pub floor: ColliderHandle,
     pub drawer: RigidBodyHandle,
-    pub drawer_closed_y: f64,
+    /// The drawer body's place when closed, and the direction it slides out (-y turned with
+    /// the desk).
+    pub drawer_closed: Vector3<f64>,
+    pub drawer_opens_along: Vector3<f64>,
     pub button: RigidBodyHandle,
     pub button_top_z: f64,
     pub door: RigidBodyHandle,
+    /// The desk's turn (the closed door's yaw).
+    pub desk_yaw_rad: f64,
     /// Anchor points of each skill's object (handle centres, button top), at reset.
     pub drawer_handle: Vector3<f64>,
     pub button_top: Vector3<f64>,
@@ -72,9 +77,45 @@ pub(crate) struct Scene {
 pub(crate) struct Placement {
     /// The desk and everything on it move by this (the displacement study).
     pub desk_offset: Vector3<f64>,
+    /// The desk and everything on it turn by this about the vertical through the desk top's
+    /// centre (rad, counter-clockwise seen from above), before the offset.
+    pub desk_yaw_rad: f64,
     /// The skill's object moves by this in addition (noise on the reference point).
     pub object_offset: Vector3<f64>,
     pub object: Option<SkillKind>,
+}
+
+impl Placement {
+    /// Where the point the layout puts at `p_in_layout`, moved by `then` (in the desk's
+    /// frame), lands in the world. An unturned desk adds the offset first and then `then`,
+    /// as before turns existed: the same f64 sums, so the same physics to the bit.
+    pub fn place(&self, layout: &Layout, p_in_layout: Vector3<f64>, then: &[Vector3<f64>]) -> Vector3<f64> {
+        if self.desk_yaw_rad == 0.0 {
+            return then.iter().fold(p_in_layout + self.desk_offset, |p, d| p + d);
+        }
+        let pivot = v3(layout.desk.top_center_in_world);
+        let p = then.iter().fold(p_in_layout, |p, d| p + d);
+        pivot + self.desk_offset + self.turn() * (p - pivot)
+    }
+
+    /// The desk's turn, as a rotation of the world.
+    pub fn turn(&self) -> Rotation3<f64> {
+        Rotation3::from_axis_angle(&Vector3::z_axis(), self.desk_yaw_rad)
+    }
+
+    fn turn_to_rapier(&self) -> Rotation {
+        Rotation::from_rotation_z(self.desk_yaw_rad as f32)
+    }
+
+    /// A joint whose first body is the ground and whose second sits turned with the desk:
+    /// the ground's joint frame turned the same way, so that the joint starts at rest.
+    fn turn_joint(&self, joint: impl Into<GenericJoint>) -> GenericJoint {
+        let mut j: GenericJoint = joint.into();
+        if self.desk_yaw_rad != 0.0 {
+            j.local_frame1.rotation = self.turn_to_rapier() * j.local_frame1.rotation;
+        }
+        j
+    }
 }
 
 fn groups(member: Group, filter: Group) -> InteractionGroups {
@@ -108,7 +149,9 @@ impl Scene {
             materials.push(m);
             (materials.len() - 1) as u128
         };
-        let off = placement.desk_offset;
+        let place = |p: Vector3<f64>, then: &[Vector3<f64>]| placement.place(layout, p, then);
+        let turn = placement.turn();
+        let turn_r = placement.turn_to_rapier();
         let obj = |k: SkillKind| {
             if placement.object == Some(k) {
                 placement.object_offset
@@ -128,7 +171,7 @@ impl Scene {
             Some(ground),
         );
         let d = &layout.desk;
-        let top = v3(d.top_center_in_world) + off;
+        let top = place(v3(d.top_center_in_world), &[]);
         let desk_mat = material(Material::Surface(d.surface.clone()));
         world.insert_collider(
             ColliderBuilder::cuboid(
@@ -137,6 +180,7 @@ impl Scene {
                 (d.size_m[2] / 2.0) as f32,
             )
             .translation(vec_to_rapier(&(top - Vector3::new(0.0, 0.0, d.size_m[2] / 2.0))))
+            .rotation(turn_r.to_scaled_axis())
             .collision_groups(groups(G_STATIC, G_ROBOT | G_ARM))
             .user_data(desk_mat),
             Some(ground),
@@ -144,9 +188,14 @@ impl Scene {
 
         // Drawer: a box sliding out of the desk front along -y, handle bar along x.
         let dr = &layout.drawer;
-        let front = v3(dr.front_center_in_world) + off + obj(SkillKind::Drawer);
-        let center = front + Vector3::new(0.0, dr.size_m[1] / 2.0 + 0.002, 0.0);
-        let drawer = insert_slider(&mut world, &center);
+        let center = place(
+            v3(dr.front_center_in_world),
+            &[
+                obj(SkillKind::Drawer),
+                Vector3::new(0.0, dr.size_m[1] / 2.0 + 0.002, 0.0),
+            ],
+        );
+        let drawer = insert_slider(&mut world, &center, placement.desk_yaw_rad);
         let drawer_mat = material(Material::Surface(dr.surface.clone()));
         let handle_mat = material(Material::Surface(dr.handle_surface.clone()));
         world.insert_collider(
@@ -177,14 +226,14 @@ impl Scene {
             .motor_velocity(0.0, 1.0)
             .motor_max_force(dr.friction_n as f32)
             .motor_model(MotorModel::ForceBased);
-        world.insert_impulse_joint(ground, drawer, drawer_joint);
+        world.insert_impulse_joint(ground, drawer, placement.turn_joint(drawer_joint));
 
         // Button: a cylinder on a vertical prismatic joint, pushed back up by a spring.
         let b = &layout.button;
-        let btop = v3(b.top_center_in_world) + off + obj(SkillKind::Button);
+        let btop = place(v3(b.top_center_in_world), &[obj(SkillKind::Button)]);
         let half_h = 0.0125;
         let bcenter = btop - Vector3::new(0.0, 0.0, half_h);
-        let button = insert_slider(&mut world, &bcenter);
+        let button = insert_slider(&mut world, &bcenter, 0.0);
         let button_mat = material(Material::Surface(b.surface.clone()));
         world.insert_collider(
             ColliderBuilder::cylinder(half_h as f32, b.radius_m as f32)
@@ -204,9 +253,10 @@ impl Scene {
         let led_mat = material(Material::Led);
         world.insert_collider(
             ColliderBuilder::ball(b.led_radius_m as f32)
-                .translation(vec_to_rapier(
-                    &(v3(b.led_center_in_world) + off + obj(SkillKind::Button)),
-                ))
+                .translation(vec_to_rapier(&place(
+                    v3(b.led_center_in_world),
+                    &[obj(SkillKind::Button)],
+                )))
                 .collision_groups(groups(G_STATIC, G_ROBOT | G_ARM))
                 .user_data(led_mat),
             Some(ground),
@@ -214,20 +264,23 @@ impl Scene {
 
         // Cabinet with a door hinged at its left edge; the handle bar runs along x.
         let c = &layout.door;
-        let cab_bottom = v3(c.cabinet_bottom_center_in_world) + off + obj(SkillKind::Door);
+        let cab_bottom = place(v3(c.cabinet_bottom_center_in_world), &[obj(SkillKind::Door)]);
         let cs = c.cabinet_size_m;
         let cab_mat = material(Material::Surface(c.cabinet_surface.clone()));
         world.insert_collider(
             ColliderBuilder::cuboid((cs[0] / 2.0) as f32, (cs[1] / 2.0) as f32, (cs[2] / 2.0) as f32)
                 .translation(vec_to_rapier(&(cab_bottom + Vector3::new(0.0, 0.0, cs[2] / 2.0))))
+                .rotation(turn_r.to_scaled_axis())
                 .collision_groups(groups(G_STATIC, G_ROBOT | G_ARM))
                 .user_data(cab_mat),
             Some(ground),
         );
-        let hinge = cab_bottom + Vector3::new(-cs[0] / 2.0, -cs[1] / 2.0 - c.thickness_m / 2.0 - 0.002, cs[2] / 2.0);
+        let hinge =
+            cab_bottom + turn * Vector3::new(-cs[0] / 2.0, -cs[1] / 2.0 - c.thickness_m / 2.0 - 0.002, cs[2] / 2.0);
         let door = world.insert_body(
             RigidBodyBuilder::dynamic()
                 .translation(vec_to_rapier(&hinge))
+                .rotation(turn_r.to_scaled_axis())
                 .can_sleep(false),
         );
         let door_mat = material(Material::Surface(c.surface.clone()));
@@ -262,18 +315,20 @@ impl Scene {
             .motor_velocity(0.0, 1.0)
             .motor_max_force(c.friction_nm as f32)
             .motor_model(MotorModel::ForceBased);
-        world.insert_impulse_joint(ground, door, door_joint);
+        world.insert_impulse_joint(ground, door, placement.turn_joint(door_joint));
 
         let parts = Parts {
             floor,
             drawer,
-            drawer_closed_y: center.y,
+            drawer_closed: center,
+            drawer_opens_along: turn * Vector3::new(0.0, -1.0, 0.0),
             button,
             button_top_z: btop.z,
             door,
-            drawer_handle: center + handle_local,
+            desk_yaw_rad: placement.desk_yaw_rad,
+            drawer_handle: center + turn * handle_local,
             button_top: btop,
-            door_handle: hinge + dhandle_local,
+            door_handle: hinge + turn * dhandle_local,
         };
         let robot_mat = material(Material::Surface(Surface {
             color: [0.92, 0.92, 0.92],
@@ -338,10 +393,18 @@ impl Scene {
 
     /// How far the drawer is open (m).
     pub fn drawer_opening_m(&self) -> f64 {
-        self.world
-            .bodies
-            .get(self.parts.drawer)
-            .map_or(0.0, |b| self.parts.drawer_closed_y - b.translation().y as f64)
+        self.world.bodies.get(self.parts.drawer).map_or(0.0, |b| {
+            let moved = Vector3::new(
+                b.translation().x as f64,
+                b.translation().y as f64,
+                b.translation().z as f64,
+            ) - self.parts.drawer_closed;
+            if self.parts.desk_yaw_rad == 0.0 {
+                -moved.y
+            } else {
+                moved.dot(&self.parts.drawer_opens_along)
+            }
+        })
     }
 
     /// How deep the button is pressed (m).
@@ -356,7 +419,13 @@ impl Scene {
     pub fn door_angle_rad(&self) -> f64 {
         self.world.bodies.get(self.parts.door).map_or(0.0, |b| {
             let x = b.rotation() * Vector::X;
-            -(x.y as f64).atan2(x.x as f64)
+            let turned = -(x.y as f64).atan2(x.x as f64);
+            if self.parts.desk_yaw_rad == 0.0 {
+                return turned;
+            }
+            // Relative to the closed door, which faces the way the desk turned.
+            let a = turned + self.parts.desk_yaw_rad;
+            (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
         })
     }
 
@@ -377,11 +446,13 @@ impl Scene {
     }
 }
 
-/// A dynamic body at `center` that cannot rotate: it moves only along its prismatic joint.
-fn insert_slider(world: &mut PhysicsWorld, center: &Vector3<f64>) -> RigidBodyHandle {
+/// A dynamic body at `center`, turned by `yaw_rad` about the vertical, that cannot rotate: it
+/// moves only along its prismatic joint.
+fn insert_slider(world: &mut PhysicsWorld, center: &Vector3<f64>, yaw_rad: f64) -> RigidBodyHandle {
     world.insert_body(
         RigidBodyBuilder::dynamic()
             .translation(vec_to_rapier(center))
+            .rotation(Vector::new(0.0, 0.0, yaw_rad as f32))
             .can_sleep(false)
             .enabled_rotations(false, false, false),
     )

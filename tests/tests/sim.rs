@@ -22,6 +22,7 @@ fn displaced(level: &str) -> ResetOptions {
 fn hold() -> Action {
     Action {
         ee_vel_in_world: [0.0, 0.0, 0.0],
+        ee_yaw_rate_rad_s: 0.0,
         gripper: GripperCommand::Close,
     }
 }
@@ -83,6 +84,7 @@ fn the_button_springs_back_and_switches_the_led_on_the_way_down() {
     for _ in 0..30 {
         e.step(&Action {
             ee_vel_in_world: [0.0, 0.0, 0.15],
+            ee_yaw_rate_rad_s: 0.0,
             gripper: GripperCommand::Close,
         })
         .unwrap();
@@ -512,4 +514,125 @@ fn every_drawer_start_holds_the_skills_orientation_not_a_half_turned_hand() {
             .collect();
         assert!(turned.is_empty(), "{scene} {level}: starts {turned:?} turned away");
     }
+}
+
+fn turned(yaw_rad: f64, render: bool) -> ResetOptions {
+    ResetOptions {
+        desk_yaw_rad: Some(yaw_rad),
+        render,
+        ..ResetOptions::default()
+    }
+}
+
+#[test]
+fn a_turned_desk_turns_every_object_and_its_reference_point_with_it() {
+    let yaw = 0.4_f64;
+    let layout = Layout::load_scene("A").unwrap();
+    let pivot = Vector3::from(layout.desk.top_center_in_world);
+    let r = kisgmm_core::nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
+    for skill in SkillKind::ALL {
+        let mut e = env("A", skill);
+        let at_rest = e.reset(0, &ResetOptions::default()).unwrap();
+        assert_eq!(at_rest.ref_yaw_rad, (skill != SkillKind::Button).then_some(0.0));
+        let unturned = e.ground_truth_ref_point();
+        let first = e.reset(0, &turned(yaw, false)).unwrap();
+        let expected = pivot + r * (unturned - pivot);
+        assert!((e.ground_truth_ref_point() - expected).norm() < 1e-9, "{skill}");
+        // The round button has no heading; the handles turn with the desk.
+        assert_eq!(
+            first.ref_yaw_rad,
+            (skill != SkillKind::Button).then_some(yaw),
+            "{skill}"
+        );
+        assert_eq!(e.desk_yaw_rad(), yaw);
+        // Joints built turned start at rest: nothing opens or springs by itself.
+        for _ in 0..30 {
+            e.step(&hold()).unwrap();
+        }
+        let (drawer, door, button, led) = e.object_state().unwrap();
+        assert!(
+            drawer.abs() < 1e-3 && door.abs() < 1e-3 && button.abs() < 2e-3 && !led,
+            "{skill}: {drawer} {door} {button}"
+        );
+    }
+    // Past 45 degrees is refused, naming the option.
+    let mut e = env("A", SkillKind::Drawer);
+    let err = e.reset(0, &turned(1.0, false)).unwrap_err().to_string();
+    assert!(err.contains("desk_yaw_rad"), "{err}");
+    let range = ResetOptions {
+        displacement: Some(kisgmm_core::Displacement::turn(-0.1)),
+        ..ResetOptions::default()
+    };
+    let err = e.reset(0, &range).unwrap_err().to_string();
+    assert!(err.contains("yaw_max_rad"), "{err}");
+}
+
+#[test]
+fn the_expert_works_a_desk_turned_30_degrees_only_by_turning_the_hand_with_it() {
+    for (skill, deg) in [
+        (SkillKind::Drawer, 30.0_f64),
+        (SkillKind::Drawer, -20.0),
+        (SkillKind::Door, -30.0),
+        (SkillKind::Door, 30.0),
+    ] {
+        let mut e = env("A", skill);
+        let opts = turned(deg.to_radians(), false);
+        for seed in 0..3 {
+            let demo = record_demo(&mut e, seed, &opts).unwrap();
+            assert!(
+                demo.is_some(),
+                "{skill} at {deg} degrees, seed {seed}: the expert failed"
+            );
+        }
+    }
+    // The cause the hand's turn fixes: held as in scene A, its body runs into the turned
+    // drawer's front before the fingers reach the handle (measured: 0 of 20 at 20 and 30
+    // degrees, 20 of 20 turning).
+    let mut e = env("A", SkillKind::Drawer);
+    let opts = turned(30f64.to_radians(), false);
+    let mut ok = 0;
+    for seed in 0..3 {
+        let first = e.reset(seed, &opts).unwrap();
+        let mut x = kisgmm_sims::ScriptedExpert::turned(
+            SkillKind::Drawer,
+            &e.config().layout,
+            e.ground_truth_ref_point(),
+            e.ground_truth_yaw_rad(),
+        );
+        let mut p = Vector3::from(first.ee_pos_in_world);
+        for _ in 0..e.max_steps() {
+            let r = e.step(&x.act(&p)).unwrap();
+            p = Vector3::from(r.observation.ee_pos_in_world);
+            if r.done {
+                ok += r.success as usize;
+                break;
+            }
+        }
+    }
+    assert_eq!(ok, 0, "a hand held unturned worked the turned drawer");
+}
+
+#[test]
+fn the_handles_yaw_is_read_from_the_wrist_depth_within_3_degrees() {
+    for skill in [SkillKind::Drawer, SkillKind::Door] {
+        for deg in [-20.0_f64, 0.0, 25.0] {
+            let mut e = env("A", skill);
+            let obs = e.reset(1, &turned(deg.to_radians(), true)).unwrap();
+            let frame = obs.wrist.as_ref().unwrap();
+            let est = kisgmm_core::handle_yaw_rad(frame, &e.ground_truth_ref_point())
+                .unwrap_or_else(|| panic!("{skill} at {deg}: no handle seen"));
+            assert!(
+                (est.to_degrees() - deg).abs() < 3.0,
+                "{skill} at {deg}: read {:.1}",
+                est.to_degrees()
+            );
+        }
+    }
+    // The button's round top gives no heading.
+    let mut e = env("A", SkillKind::Button);
+    let obs = e.reset(1, &turned(0.3, true)).unwrap();
+    assert_eq!(
+        kisgmm_core::handle_yaw_rad(obs.wrist.as_ref().unwrap(), &e.ground_truth_ref_point()),
+        None
+    );
 }

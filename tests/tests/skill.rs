@@ -144,3 +144,94 @@ fn same_seed_same_skill_from_a_dataset_on_disk() {
     );
     let _: &Gmm = a.gmm();
 }
+
+#[test]
+fn a_turned_skill_frame_turns_the_whole_field_about_the_reference_point() {
+    let skill = fitted(0);
+    let x_star = skill.ref_point_in_world();
+    let yaw = 0.5_f64;
+    let turned = skill.with_ref_yaw_rad(yaw);
+    let r = kisgmm_core::nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..50 {
+        let d = Vector3::new(
+            rng.gen_range(-0.15..0.15),
+            rng.gen_range(-0.15..0.15),
+            rng.gen_range(-0.1..0.1),
+        );
+        // The turned field at the turned position is the field turned.
+        let v = turned.velocity(&(x_star + r * d));
+        let expected = r * skill.velocity(&(x_star + d));
+        assert!((v - expected).norm() < 1e-12, "{v} vs {expected}");
+        let (mean, cov) = turned.velocity_distribution(&(x_star + r * d));
+        let (m0, c0) = skill.velocity_distribution(&(x_star + d));
+        assert!((mean - r * m0).norm() < 1e-12);
+        let c = Matrix3::from_row_slice(&cov);
+        let c_expected = r.matrix() * Matrix3::from_row_slice(&c0) * r.matrix().transpose();
+        assert!((c - c_expected).norm() < 1e-12);
+    }
+    // Unturned is the skill itself, exactly; re-anchoring and a new mixture keep the turn.
+    let back = turned.with_ref_yaw_rad(0.0);
+    let p = x_star + Vector3::new(0.05, -0.03, 0.02);
+    assert_eq!(back.velocity(&p), skill.velocity(&p));
+    assert_eq!(turned.with_ref_point_in_world(p).ref_yaw_rad(), yaw);
+    assert_eq!(turned.with_gmm(turned.gmm().clone()).unwrap().ref_yaw_rad(), yaw);
+}
+
+#[test]
+fn a_pose_anchored_policy_turns_with_the_ground_truth_yaw_and_a_point_anchored_one_does_not() {
+    use kisgmm_core::{Anchoring, GripperCommand, Observation, Policy, RefPointSource, SkillPolicy};
+    let skill = fitted(0);
+    // A hand pointing down (tool z along -z) with its x axis along world x.
+    let down = [1.0, 0.0, 0.0, 0.0];
+    let obs = |yaw: Option<f64>| Observation {
+        ee_pos_in_world: [0.05, -0.1, 0.5],
+        ee_quat_in_world: down,
+        joint_pos_rad: vec![0.0; 7],
+        joint_vel_rad_s: vec![0.0; 7],
+        gripper_width_m: 0.0,
+        wrist: None,
+        ref_point_in_world: Some([0.0, 0.0, 0.4]),
+        ref_yaw_rad: yaw,
+    };
+    let first = obs(Some(0.4));
+    let mut point = SkillPolicy::new(skill.clone(), RefPointSource::GroundTruth, GripperCommand::Close);
+    point.reset(&first).unwrap();
+    assert_eq!(point.skill().ref_yaw_rad(), 0.0);
+    assert_eq!(point.act(&first).unwrap().ee_yaw_rate_rad_s, 0.0);
+    let mut pose = SkillPolicy::new(skill.clone(), RefPointSource::GroundTruth, GripperCommand::Close)
+        .with_anchoring(Anchoring::Pose);
+    pose.reset(&first).unwrap();
+    assert_eq!(pose.skill().ref_yaw_rad(), 0.4);
+    // The hand turns toward the object's yaw (counter-clockwise), capped.
+    let a = pose.act(&first).unwrap();
+    assert!(
+        a.ee_yaw_rate_rad_s > 1.0 && a.ee_yaw_rate_rad_s <= 1.5,
+        "{}",
+        a.ee_yaw_rate_rad_s
+    );
+    // An object without a heading (no ground-truth yaw): the pose is the point, the hand holds.
+    let round = obs(None);
+    let mut pose = SkillPolicy::new(skill.clone(), RefPointSource::GroundTruth, GripperCommand::Close)
+        .with_anchoring(Anchoring::Pose);
+    pose.reset(&round).unwrap();
+    assert_eq!(pose.skill().ref_yaw_rad(), 0.0);
+    let (a, b) = (pose.act(&round).unwrap(), point.act(&round).unwrap());
+    assert_eq!(a, b);
+}
+
+#[test]
+fn the_hand_yaw_is_the_heading_of_its_x_axis() {
+    // Pointing down, then turned about the vertical by 0.3 rad.
+    let down = kisgmm_core::nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let turned = kisgmm_core::nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3) * down;
+    let q = |u: kisgmm_core::nalgebra::UnitQuaternion<f64>| [u.i, u.j, u.k, u.w];
+    assert!(kisgmm_core::hand_yaw_rad(q(down)).abs() < 1e-12);
+    assert!((kisgmm_core::hand_yaw_rad(q(turned)) - 0.3).abs() < 1e-12);
+    // The short way round, capped.
+    assert!((kisgmm_core::hand_yaw_rate_toward(0.1, 0.0) - 0.4).abs() < 1e-12);
+    // From -3.1 to 3.1 rad is 0.083 rad clockwise, not 6.2 counter-clockwise.
+    let r = kisgmm_core::hand_yaw_rate_toward(3.1, -3.1);
+    assert!((r - 4.0 * (6.2 - std::f64::consts::TAU)).abs() < 1e-9, "{r}");
+    assert_eq!(kisgmm_core::hand_yaw_rate_toward(1.0, 0.0), 1.5);
+}

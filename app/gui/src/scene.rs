@@ -158,6 +158,14 @@ impl ScenePanel {
         }
     }
 
+    /// Where the scene's desk is moved (x, y) and how far it is turned (rad).
+    pub fn set_desk_pose(&mut self, offset: [f64; 2], yaw_rad: f64, notices: &mut Notices) {
+        if let Some(l) = &mut self.live {
+            notices.report(l.set_desk_pose(offset, yaw_rad));
+            self.dirty = true;
+        }
+    }
+
     /// The skill drawn over the views and played.
     pub fn set_skill(&mut self, name: String, skill: Skill) {
         self.skill = Some((name, skill));

@@ -214,6 +214,41 @@ fn a_tiny_training_launched_from_the_form_gains_curve_points() {
 }
 
 #[test]
+fn the_turn_slider_turns_the_desk_and_the_pose_box_anchors_played_skills_at_the_pose() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut h = harness(ws.path());
+    h.state_mut().tab = Tab::Transfer;
+    h.run_steps(3);
+    h.get_by_role_and_label(egui::accesskit::Role::Slider, "turn (deg)")
+        .set_value_accesskit(-20.0);
+    h.run_steps(3);
+    let s = h.state().scene().live().unwrap().state();
+    assert!(
+        (s.desk_yaw_rad.to_degrees() + 20.0).abs() < 1e-6,
+        "{} {:?}",
+        s.desk_yaw_rad,
+        h.state().notices.errors().collect::<Vec<_>>()
+    );
+    assert_eq!(s.anchoring, kisgmm_session::types::Anchoring::Point);
+    h.get_by_label("turn the skill with the object (pose-anchored)").click();
+    h.run_steps(2);
+    let s = h.state().scene().live().unwrap().state();
+    assert_eq!(s.anchoring, kisgmm_session::types::Anchoring::Pose);
+    // Turned the other way its near corner would come into the robot's base (it stands at
+    // the desk's front left): refused, the desk stays where it was.
+    h.get_by_role_and_label(egui::accesskit::Role::Slider, "turn (deg)")
+        .set_value_accesskit(30.0);
+    h.run_steps(3);
+    let s = h.state().scene().live().unwrap().state();
+    assert!((s.desk_yaw_rad.to_degrees() + 20.0).abs() < 1e-6, "{}", s.desk_yaw_rad);
+    assert!(h.state().notices.errors().any(|e| e.contains("turned by 30 degrees")));
+    // "centre" puts the desk back unturned.
+    h.get_by_label("centre").click();
+    h.run_steps(3);
+    assert_eq!(h.state().scene().live().unwrap().state().desk_yaw_rad, 0.0);
+}
+
+#[test]
 fn the_desk_slider_moves_the_desk_in_the_scene() {
     let ws = tempfile::tempdir().unwrap();
     let mut h = harness(ws.path());

@@ -236,7 +236,11 @@ impl Tour {
                         };
                         app.transfer.select_run(&mut c, "button-kis-gmm-tour");
                         app.transfer.offset = [0.06, -0.04];
-                        app.scene.set_desk_offset(app.transfer.offset, c.notices);
+                        // Turned too, and played pose-anchored (the button's pose is its point).
+                        app.transfer.yaw_deg = -15.0;
+                        app.transfer.pose_anchored = true;
+                        app.scene
+                            .set_desk_pose(app.transfer.offset, app.transfer.yaw_deg.to_radians(), c.notices);
                         app.transfer.trials = 5;
                         app.transfer.start_run(&mut c, &mut app.scene);
                         return false;

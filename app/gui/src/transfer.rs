@@ -7,7 +7,10 @@
 use std::sync::Arc;
 
 use egui::{RichText, Ui};
-use kisgmm_session::types::{CheckpointRef, DisplacementLevel, Method, RefPointSource, ResetOptions, wilson_interval};
+use kisgmm_session::types::{
+    Anchoring, CheckpointRef, DisplacementLevel, MAX_DESK_YAW_RAD, Method, RefPointSource, ResetOptions,
+    wilson_interval,
+};
 use kisgmm_session::{
     Anchor, EvaluateSpec, JobId, JobSpec, LiveFrame, PolicySpec, RefineSpec, RunEntry, Session, Watch, WatchRequest,
     preset_desk_offset, run_checkpoints,
@@ -38,6 +41,11 @@ struct GmmPlay {
 
 pub struct TransferPanel {
     pub offset: [f64; 2],
+    /// The desk's turn about the vertical (degrees, counter-clockwise seen from above).
+    pub yaw_deg: f64,
+    /// Played and evaluated skills turn with the object (pose-anchored) instead of only
+    /// moving with it.
+    pub pose_anchored: bool,
     pub preset_seed: u64,
     pub policy: PolicyChoice,
     runs: Vec<RunEntry>,
@@ -58,6 +66,8 @@ impl TransferPanel {
     pub fn new() -> TransferPanel {
         TransferPanel {
             offset: [0.0, 0.0],
+            yaw_deg: 0.0,
+            pose_anchored: false,
             preset_seed: 0,
             policy: PolicyChoice::Gmm(Anchor::GroundTruth),
             runs: Vec::new(),
@@ -91,6 +101,14 @@ impl TransferPanel {
         Vec::new()
     }
 
+    fn anchoring(&self) -> Anchoring {
+        if self.pose_anchored {
+            Anchoring::Pose
+        } else {
+            Anchoring::Point
+        }
+    }
+
     fn selected_run(&self) -> Option<&RunEntry> {
         self.run.and_then(|i| self.runs.get(i))
     }
@@ -99,14 +117,18 @@ impl TransferPanel {
         scene.scene_picker(ui, c);
         ui.separator();
         ui.label(RichText::new("Desk").strong());
-        let before = self.offset;
+        let before = (self.offset, self.yaw_deg);
         ui.add(egui::Slider::new(&mut self.offset[0], -0.3..=0.3).text("x offset (m)"))
             .on_hover_text("Move the desk and everything on it along the world's x");
         ui.add(egui::Slider::new(&mut self.offset[1], -0.3..=0.3).text("y offset (m)"))
             .on_hover_text("Move the desk along the world's y (toward the robot: negative)");
+        let max_deg = MAX_DESK_YAW_RAD.to_degrees().floor();
+        ui.add(egui::Slider::new(&mut self.yaw_deg, -max_deg..=max_deg).text("turn (deg)"))
+            .on_hover_text("Turn the desk and everything on it about the vertical through the desk top's centre (counter-clockwise seen from above: positive)");
         ui.horizontal(|ui| {
             if ui.button("centre").on_hover_text("The desk where the layout puts it").clicked() {
                 self.offset = [0.0, 0.0];
+                self.yaw_deg = 0.0;
             }
             for level in [DisplacementLevel::Easy, DisplacementLevel::Medium, DisplacementLevel::Hard] {
                 let r = level.range().map_or((0.0, 0.0), |r| (r.min_m, r.max_m));
@@ -125,11 +147,25 @@ impl TransferPanel {
                 }
             }
         });
-        if self.offset != before {
-            scene.set_desk_offset(self.offset, c.notices);
+        if (self.offset, self.yaw_deg) != before {
+            scene.set_desk_pose(self.offset, self.yaw_deg.to_radians(), c.notices);
             if let Some(live) = scene.live() {
                 // A placement the arm cannot work in stays where it was: show where it is.
-                self.offset = live.state().desk_offset_m;
+                let s = live.state();
+                self.offset = s.desk_offset_m;
+                self.yaw_deg = s.desk_yaw_rad.to_degrees();
+            }
+        }
+        if ui
+            .checkbox(&mut self.pose_anchored, "turn the skill with the object (pose-anchored)")
+            .on_hover_text(
+                "Point-anchored (the paper): the motion moves with the reference point but keeps the demos' directions. \
+                 Pose-anchored: it also turns with the object, by the ground truth's yaw, or where grounded at KEY or a mark by the handle's yaw read from the wrist depth around the point",
+            )
+            .changed()
+        {
+            if let Some(l) = scene.live.as_mut() {
+                l.set_anchoring(self.anchoring());
             }
         }
         ui.separator();
@@ -297,10 +333,12 @@ impl TransferPanel {
                             RefPointSource::Demo
                         },
                     },
+                    anchoring: self.anchoring(),
                     trials: self.trials,
                     seed: 0,
                     options: ResetOptions {
                         desk_offset_m: Some(self.offset),
+                        desk_yaw_rad: Some(self.yaw_deg.to_radians()),
                         ..ResetOptions::default()
                     },
                     watch: Some(self.watch.clone()),
@@ -312,6 +350,7 @@ impl TransferPanel {
 
     /// The GMM's episodes: the next starts when the last ended.
     fn step_gmm(&mut self, c: &mut Ctx, scene: &mut ScenePanel) {
+        let anchoring = self.anchoring();
         let Some(p) = &mut self.play else { return };
         if scene.live().is_some_and(|l| l.state().playing) {
             return;
@@ -330,6 +369,7 @@ impl TransferPanel {
         p.left -= 1;
         p.seed += 1;
         if let (Some(l), Some((_, s))) = (scene.live.as_mut(), &scene.skill) {
+            l.set_anchoring(anchoring);
             if c.notices.report(l.reset(p.seed)).is_some() && c.notices.report(l.play(s, scene.anchor)).is_some() {
                 p.started = true;
             } else {

@@ -44,10 +44,10 @@ pub use workspace::{
 /// itself).
 pub mod types {
     pub use kisgmm_core::{
-        CellResult, CheckpointRef, Components, CurvePoint, DatasetSummary, Demo, DemoDataset, DisplacementLevel,
-        EvalReport, GripperCommand, Grounding, Heatmap, JobConfig, KeyView, MarkedRefPoint, Method, Model,
-        PlannedStage, ProtocolEvent, RefPointSource, ResetOptions, SacLosses, Skill, SkillKind, StageId, TrainEvent,
-        TrashedDemo, TrialResult, wilson_interval,
+        Anchoring, CellResult, CheckpointRef, Components, CurvePoint, DatasetSummary, Demo, DemoDataset,
+        DisplacementLevel, EvalReport, GripperCommand, Grounding, Heatmap, JobConfig, KeyView, MAX_DESK_YAW_RAD,
+        MarkedRefPoint, Method, Model, PlannedStage, ProtocolEvent, RefPointSource, ResetOptions, SacLosses, Skill,
+        SkillKind, StageId, TrainEvent, TrashedDemo, TrialResult, wilson_interval,
     };
     /// The robot's side: its config, state and episode logs.
     pub use kisgmm_robots::franka::{ArmState, EpisodeLog, EpisodeOutcome, RobotConfig, RobotReport};

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use kisgmm_core::nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use kisgmm_core::{
-    Action, CameraFrame, DatasetWriter, Demo, Env, GripperCommand, MIN_DEMO_STEPS, MarkedRefPoint, Observation, Policy,
-    RefPointSource, ResetOptions, Skill, SkillKind, SkillPolicy,
+    Action, Anchoring, CameraFrame, DatasetWriter, Demo, Env, GripperCommand, MIN_DEMO_STEPS, MarkedRefPoint,
+    Observation, Policy, RefPointSource, ResetOptions, Skill, SkillKind, SkillPolicy,
 };
 use kisgmm_sims::{CameraKind, CameraModel, SimEnv, SimWorkbench, dataset_info, demo_from_observations};
 
@@ -213,6 +213,10 @@ pub struct LiveState {
     pub skill: SkillKind,
     pub seed: u64,
     pub desk_offset_m: [f64; 2],
+    /// The desk's turn about the vertical (rad, counter-clockwise seen from above).
+    pub desk_yaw_rad: f64,
+    /// Whether a played skill turns with the object (pose-anchored) or only moves with it.
+    pub anchoring: Anchoring,
     /// Control steps since the reset.
     pub step: usize,
     pub success: bool,
@@ -251,6 +255,8 @@ pub struct LiveScene {
     env: SimEnv,
     seed: u64,
     desk_offset_m: [f64; 2],
+    desk_yaw_rad: f64,
+    anchoring: Anchoring,
     obs: Observation,
     step: usize,
     success: bool,
@@ -265,7 +271,7 @@ impl LiveScene {
     /// The scene `scene` (a layout name or file) set up for `skill`, reset with seed 0.
     pub fn open(scene: &str, skill: SkillKind) -> Result<LiveScene> {
         let mut env = SimWorkbench::default().live_env(scene, skill, LIVE_MAX_STEPS)?;
-        let obs = env.reset(0, &Self::options([0.0, 0.0]))?;
+        let obs = env.reset(0, &Self::options([0.0, 0.0], 0.0))?;
         Ok(LiveScene {
             scene: scene.to_string(),
             skill,
@@ -273,6 +279,8 @@ impl LiveScene {
             env,
             seed: 0,
             desk_offset_m: [0.0, 0.0],
+            desk_yaw_rad: 0.0,
+            anchoring: Anchoring::Point,
             obs,
             step: 0,
             success: false,
@@ -283,9 +291,10 @@ impl LiveScene {
         })
     }
 
-    fn options(desk_offset_m: [f64; 2]) -> ResetOptions {
+    fn options(desk_offset_m: [f64; 2], desk_yaw_rad: f64) -> ResetOptions {
         ResetOptions {
             desk_offset_m: Some(desk_offset_m),
+            desk_yaw_rad: Some(desk_yaw_rad),
             render: true,
             ..ResetOptions::default()
         }
@@ -301,13 +310,14 @@ impl LiveScene {
 
     /// Starts a new episode (seed `seed`, the desk where it is); a recording stops unkept.
     pub fn reset(&mut self, seed: u64) -> Result<()> {
-        self.reset_with(seed, self.desk_offset_m)
+        self.reset_with(seed, self.desk_offset_m, self.desk_yaw_rad)
     }
 
-    fn reset_with(&mut self, seed: u64, desk_offset_m: [f64; 2]) -> Result<()> {
-        let obs = self.env.reset(seed, &Self::options(desk_offset_m))?;
+    fn reset_with(&mut self, seed: u64, desk_offset_m: [f64; 2], desk_yaw_rad: f64) -> Result<()> {
+        let obs = self.env.reset(seed, &Self::options(desk_offset_m, desk_yaw_rad))?;
         self.seed = seed;
         self.desk_offset_m = desk_offset_m;
+        self.desk_yaw_rad = desk_yaw_rad;
         self.trail = vec![obs.ee_pos_in_world];
         self.obs = obs;
         self.step = 0;
@@ -320,14 +330,26 @@ impl LiveScene {
     /// Moves the desk to `offset_m` (x, y from the layout's place) and starts a new episode
     /// there; a placement the arm cannot work in is an error and the desk stays.
     pub fn set_desk_offset(&mut self, offset_m: [f64; 2]) -> Result<()> {
-        let (seed, before) = (self.seed, self.desk_offset_m);
-        match self.reset_with(seed, offset_m) {
+        self.set_desk_pose(offset_m, self.desk_yaw_rad)
+    }
+
+    /// Moves the desk to `offset_m` and turns it by `yaw_rad` about the vertical through its
+    /// top's centre, and starts a new episode there; a placement the arm cannot work in (or a
+    /// turn past [`kisgmm_core::MAX_DESK_YAW_RAD`]) is an error and the desk stays.
+    pub fn set_desk_pose(&mut self, offset_m: [f64; 2], yaw_rad: f64) -> Result<()> {
+        let (seed, before, yaw_before) = (self.seed, self.desk_offset_m, self.desk_yaw_rad);
+        match self.reset_with(seed, offset_m, yaw_rad) {
             Ok(()) => Ok(()),
             Err(e) => {
-                self.reset_with(seed, before)?;
+                self.reset_with(seed, before, yaw_before)?;
                 Err(e)
             }
         }
+    }
+
+    /// Whether skills played from now on turn with the object (pose) or only move with it.
+    pub fn set_anchoring(&mut self, anchoring: Anchoring) {
+        self.anchoring = anchoring;
     }
 
     fn apply(&mut self, action: &Action) -> Result<()> {
@@ -364,6 +386,7 @@ impl LiveScene {
         let v = if d.norm() > 1.0 { d.normalize() } else { d } * speed;
         self.apply(&Action {
             ee_vel_in_world: [v.x, v.y, v.z],
+            ee_yaw_rate_rad_s: 0.0,
             gripper: cmd.gripper,
         })
     }
@@ -381,10 +404,25 @@ impl LiveScene {
             ),
         };
         self.reset(self.seed)?;
-        let skill = match anchor_at {
+        let mut skill = match anchor_at {
             Some(p) => skill.with_ref_point_in_world(Vector3::from(p)),
             None => skill.clone(),
         };
+        if self.anchoring == Anchoring::Pose {
+            // The ground truth's turn; at a marked point, the handle's read from the wrist
+            // depth around it (none seen: unturned); the demos' point keeps the demos' frame.
+            let yaw = match (anchor, anchor_at) {
+                (Anchor::GroundTruth, _) => self.env.ground_truth_yaw_rad(),
+                (Anchor::Marked, Some(p)) => self
+                    .obs
+                    .wrist
+                    .as_ref()
+                    .and_then(|f| kisgmm_core::handle_yaw_rad(f, &Vector3::from(p)))
+                    .unwrap_or(0.0),
+                _ => 0.0,
+            };
+            skill.set_ref_yaw_rad(yaw);
+        }
         let mut policy = SkillPolicy::new(skill, RefPointSource::Demo, self.skill.gripper());
         policy.reset(&self.obs)?;
         self.player = Some(policy);
@@ -495,6 +533,8 @@ impl LiveScene {
             skill: self.skill,
             seed: self.seed,
             desk_offset_m: self.desk_offset_m,
+            desk_yaw_rad: self.desk_yaw_rad,
+            anchoring: self.anchoring,
             step: self.step,
             success: self.success,
             ee_pos_in_world: self.obs.ee_pos_in_world,

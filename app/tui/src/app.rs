@@ -4,7 +4,8 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use kisgmm_session::types::{
-    CheckpointRef, DisplacementLevel, GripperCommand, Method, RefPointSource, ResetOptions, SkillKind, TrashedDemo,
+    Anchoring, CheckpointRef, DisplacementLevel, GripperCommand, Method, RefPointSource, ResetOptions, SkillKind,
+    TrashedDemo,
 };
 use kisgmm_session::{
     DatasetEntry, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PolicySpec, RenderedView, RerunSink,
@@ -676,6 +677,7 @@ impl App {
             scene: scene.clone(),
             skill,
             policy,
+            anchoring: Anchoring::Point,
             trials: self.trials,
             seed: 0,
             options: ResetOptions {

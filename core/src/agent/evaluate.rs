@@ -25,6 +25,10 @@ pub struct KeyAccuracy {
     pub presence_accuracy: Option<f64>,
     /// Mean 3-D error (m) of the running average that grounds a KEY-grounded skill.
     pub anchor_error_m: Option<f64>,
+    /// Mean error (rad) of the handle's yaw read around the running average, where a
+    /// pose-anchored skill is grounded at KEY and the object has a heading.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw_error_rad: Option<f64>,
 }
 
 /// Success over trials, with a 95% Wilson interval, and KEY's accuracy where it ran.

@@ -7,6 +7,6 @@ pub(crate) mod refine;
 pub(crate) mod sacgmm;
 
 pub use evaluate::{EvalReport, KeyAccuracy, MAX_TRIALS, TrialResult, check_trials, evaluate};
-pub use policy::{Policy, RefPointSource, SkillPolicy};
+pub use policy::{Anchoring, Policy, RefPointSource, SkillPolicy};
 pub use refine::GmmDeltaConfig;
 pub use sacgmm::{Decision, DecisionWatch, NoPerception, Perception, SacGmmAgent, SacGmmConfig, SacGmmState};

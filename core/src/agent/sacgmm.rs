@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::evaluate::TrialResult;
-use crate::agent::policy::{Policy, RefPointSource, SkillPolicy};
+use crate::agent::policy::{Anchoring, Policy, RefPointSource, SkillPolicy};
 use crate::agent::refine::GmmDeltaConfig;
 use crate::env::{Env, GripperCommand, Observation, ResetOptions};
 use crate::error::{Error, Result};
@@ -110,6 +110,7 @@ pub struct SacGmmAgent {
     decisions_seen: usize,
     pub last_losses: Option<SacLosses>,
     watch: Option<DecisionWatch>,
+    anchoring: Anchoring,
 }
 
 /// One decision of an episode, as a viewer sees it.
@@ -141,8 +142,15 @@ impl DecisionWatch {
     }
 }
 
-fn features(obs: &Observation, ref_point: &Vector3<f64>, extra: &[f32]) -> Vec<f32> {
-    let mut f: Vec<f32> = (0..3).map(|i| (obs.ee_pos_in_world[i] - ref_point[i]) as f32).collect();
+/// SAC's state: the hand relative to the anchor, in the skill's frame (turned back by the
+/// anchor's yaw where the skill is pose-anchored; the world's axes, exactly, at yaw 0), then
+/// the perception's features.
+fn features(obs: &Observation, ref_point: &Vector3<f64>, yaw_rad: f64, extra: &[f32]) -> Vec<f32> {
+    let mut x = Vector3::from(obs.ee_pos_in_world) - ref_point;
+    if yaw_rad != 0.0 {
+        x = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), -yaw_rad) * x;
+    }
+    let mut f: Vec<f32> = x.iter().map(|v| *v as f32).collect();
     f.extend_from_slice(extra);
     f
 }
@@ -176,6 +184,11 @@ pub trait Perception {
     /// At the end of an episode, with its outcome.
     fn end_episode(&mut self, _success: bool) -> Result<()> {
         Ok(())
+    }
+    /// The object's yaw (rad) as perceived so far this episode, for a pose-anchored skill;
+    /// None keeps the yaw the episode started with.
+    fn anchor_yaw_rad(&self) -> Option<f64> {
+        None
     }
 }
 
@@ -227,7 +240,14 @@ impl SacGmmAgent {
             decisions_seen: 0,
             last_losses: None,
             watch: None,
+            anchoring: Anchoring::Point,
         })
+    }
+
+    /// Whether episodes anchor the skill at the object's point or its pose (the skill's frame
+    /// turned with the ground truth's or the perception's yaw).
+    pub fn set_anchoring(&mut self, anchoring: Anchoring) {
+        self.anchoring = anchoring;
     }
 
     /// Queue every decision taken from now on to `watch` (None: stop).
@@ -307,18 +327,24 @@ impl SacGmmAgent {
             ));
         }
         let mut obs = env.reset(seed, options)?;
-        let mut policy = SkillPolicy::new(self.initial.clone(), self.ref_point, self.gripper);
+        let mut policy =
+            SkillPolicy::new(self.initial.clone(), self.ref_point, self.gripper).with_anchoring(self.anchoring);
         policy.reset(&obs)?;
+        let hand_home_yaw_rad = crate::env::hand_yaw_rad(obs.ee_quat_in_world);
         let mut anchor = policy.skill().ref_point_in_world();
+        let mut yaw = policy.skill().ref_yaw_rad();
+        let pose = self.anchoring == Anchoring::Pose;
+        let perceived_yaw = |p: &dyn Perception, yaw: f64| if pose { p.anchor_yaw_rad().unwrap_or(yaw) } else { yaw };
         perception.begin_episode();
         let (mut extra, a0) = perception.decision(env, &obs, 0)?;
         if let Some(a) = a0 {
             anchor = a;
+            yaw = perceived_yaw(perception, yaw);
         }
         let mut steps = 0;
         let mut success = false;
         for d in 0..self.cfg.decisions {
-            let s = features(&obs, &anchor, &extra);
+            let s = features(&obs, &anchor, yaw, &extra);
             let action: Vec<f32> = if learn && self.decisions_seen < self.cfg.warmup_decisions {
                 self.random_action(seed, d)
             } else {
@@ -335,15 +361,21 @@ impl SacGmmAgent {
                     mean_deltas: (0..before.n_components())
                         .map(|k| before.mean(k).iter().zip(after.mean(k)).map(|(a, b)| b - a).collect())
                         .collect(),
-                    skill: refined.with_ref_point_in_world(anchor),
+                    skill: refined.with_ref_point_in_world(anchor).with_ref_yaw_rad(yaw),
                 });
             }
             // The segment's skill, anchored where KEY (or the env) puts the reference point.
-            let gripper = self.gripper;
-            let hold = |anchor: Vector3<f64>| {
-                SkillPolicy::new(refined.with_ref_point_in_world(anchor), RefPointSource::Demo, gripper)
+            let (gripper, anchoring) = (self.gripper, self.anchoring);
+            let hold = |anchor: Vector3<f64>, yaw: f64| {
+                SkillPolicy::new(
+                    refined.with_ref_point_in_world(anchor).with_ref_yaw_rad(yaw),
+                    RefPointSource::Demo,
+                    gripper,
+                )
+                .with_anchoring(anchoring)
+                .with_hand_home_yaw_rad(hand_home_yaw_rad)
             };
-            let mut held = hold(anchor);
+            let mut held = hold(anchor, yaw);
             held.reset(&obs)?;
             let mut reward = 0.0;
             let mut done = false;
@@ -362,7 +394,8 @@ impl SacGmmAgent {
                 if k + 1 < self.cfg.steps_per_decision {
                     if let Some(a) = perception.between_decisions(env, &obs, steps)? {
                         anchor = a;
-                        held = hold(anchor);
+                        yaw = perceived_yaw(perception, yaw);
+                        held = hold(anchor, yaw);
                         held.reset(&obs)?;
                     }
                 }
@@ -373,11 +406,17 @@ impl SacGmmAgent {
                 extra = e;
                 if let Some(a) = a {
                     anchor = a;
+                    yaw = perceived_yaw(perception, yaw);
                 }
             }
             if learn {
-                self.buffer
-                    .push(&s, &action, reward, &features(&obs, &anchor, &extra), success || last)?;
+                self.buffer.push(
+                    &s,
+                    &action,
+                    reward,
+                    &features(&obs, &anchor, yaw, &extra),
+                    success || last,
+                )?;
                 self.decisions_seen += 1;
                 if self.decisions_seen >= self.cfg.warmup_decisions {
                     for _ in 0..self.cfg.updates_per_decision {

@@ -20,28 +20,63 @@ pub enum GripperCommand {
 pub struct Action {
     /// Commanded TCP velocity, m/s.
     pub ee_vel_in_world: [f64; 3],
+    /// Commanded turn of the hand about the world's vertical, rad/s (counter-clockwise seen
+    /// from above); 0 holds the orientation the episode started with. A pose-anchored skill
+    /// turns the hand with its object.
+    pub ee_yaw_rate_rad_s: f64,
     pub gripper: GripperCommand,
 }
+
+/// The fastest turn of the hand an action may command (rad/s).
+pub const MAX_YAW_RATE_RAD_S: f64 = 2.0;
 
 impl Action {
     pub fn velocity(ee_vel_in_world: [f64; 3]) -> Self {
         Action {
             ee_vel_in_world,
+            ee_yaw_rate_rad_s: 0.0,
             gripper: GripperCommand::Open,
         }
     }
 
-    /// Refuses non-finite commands (an error, never a panic).
+    /// Refuses non-finite commands and turns faster than [`MAX_YAW_RATE_RAD_S`] (an error,
+    /// never a panic).
     pub fn validate(&self) -> Result<()> {
-        if self.ee_vel_in_world.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err(Error::arg(
+        if !self.ee_vel_in_world.iter().all(|v| v.is_finite()) {
+            return Err(Error::arg(
                 "action",
                 format!("ee_vel_in_world {:?} is not finite", self.ee_vel_in_world),
-            ))
+            ));
         }
+        if !(self.ee_yaw_rate_rad_s.abs() <= MAX_YAW_RATE_RAD_S) {
+            return Err(Error::arg(
+                "action",
+                format!(
+                    "ee_yaw_rate_rad_s {}: must lie in [-{MAX_YAW_RATE_RAD_S}, {MAX_YAW_RATE_RAD_S}] rad/s",
+                    self.ee_yaw_rate_rad_s
+                ),
+            ));
+        }
+        Ok(())
     }
+}
+
+/// The hand's yaw (rad): the heading of its x axis on the desk plane. For a hand pointing
+/// down, turning it about the vertical by `a` changes this by `a`.
+pub fn hand_yaw_rad(ee_quat_in_world: [f64; 4]) -> f64 {
+    let [x, y, z, w] = ee_quat_in_world;
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+    let axis = q * nalgebra::Vector3::x();
+    axis.y.atan2(axis.x)
+}
+
+/// The yaw rate (rad/s) that turns a hand at yaw `now_rad` toward `target_rad` the short way
+/// round: proportional, 4/s, capped at 1.5 rad/s (a 30-degree turn takes about half a second,
+/// well inside an approach).
+pub fn hand_yaw_rate_toward(target_rad: f64, now_rad: f64) -> f64 {
+    let pi = std::f64::consts::PI;
+    let err = (target_rad - now_rad + pi).rem_euclid(2.0 * pi) - pi;
+    (4.0 * err).clamp(-1.5, 1.5)
 }
 
 /// One rendered camera frame with its camera model.
@@ -69,6 +104,10 @@ pub struct Observation {
     pub wrist: Option<CameraFrame>,
     /// Ground truth of the skill's reference point, where the scene has it.
     pub ref_point_in_world: Option<[f64; 3]>,
+    /// Ground truth of the skill's object's turn about the vertical (rad, counter-clockwise
+    /// seen from above, 0 as its layout sets it down), where the scene has it and the object
+    /// has a heading (a round button has none).
+    pub ref_yaw_rad: Option<f64>,
 }
 
 /// The outcome of one step.
@@ -83,27 +122,48 @@ pub struct StepResult {
 }
 
 /// Random displacement of the scene relative to the robot: a distance drawn in
-/// `min_m..max_m` in a random direction on the desk plane.
+/// `min_m..max_m` in a random direction on the desk plane, and a turn of the desk about the
+/// vertical through its top's centre drawn in `-yaw_max_rad..=yaw_max_rad`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Displacement {
     pub min_m: f64,
     pub max_m: f64,
+    /// The paper's levels move the desk without turning it (0).
+    #[serde(default)]
+    pub yaw_max_rad: f64,
 }
 
 impl Displacement {
     pub const EASY: Displacement = Displacement {
         min_m: 0.0,
         max_m: 0.10,
+        yaw_max_rad: 0.0,
     };
     pub const MEDIUM: Displacement = Displacement {
         min_m: 0.10,
         max_m: 0.20,
+        yaw_max_rad: 0.0,
     };
     pub const HARD: Displacement = Displacement {
         min_m: 0.20,
         max_m: 0.30,
+        yaw_max_rad: 0.0,
     };
+
+    /// No move, only a turn of up to `yaw_max_rad` either way.
+    pub fn turn(yaw_max_rad: f64) -> Self {
+        Displacement {
+            min_m: 0.0,
+            max_m: 0.0,
+            yaw_max_rad,
+        }
+    }
+
+    /// This range with turns of up to `yaw_max_rad` either way.
+    pub fn with_yaw(self, yaw_max_rad: f64) -> Self {
+        Displacement { yaw_max_rad, ..self }
+    }
 }
 
 /// The paper's desk-displacement levels (Table 2), parsed once where they enter (an argument,
@@ -175,6 +235,10 @@ pub struct ResetOptions {
     /// displacement: a front-end's sliders. A placement the arm cannot work in is an error.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub desk_offset_m: Option<[f64; 2]>,
+    /// The desk turned by exactly this much about the vertical through its top's centre (rad,
+    /// counter-clockwise seen from above) instead of a random turn: a front-end's slider.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub desk_yaw_rad: Option<f64>,
     /// Render the wrist camera into each observation.
     pub render: bool,
 }
@@ -186,6 +250,7 @@ impl Default for ResetOptions {
             ref_point_noise_m: 0.0,
             displacement: None,
             desk_offset_m: None,
+            desk_yaw_rad: None,
             render: false,
         }
     }
@@ -195,8 +260,13 @@ impl Default for ResetOptions {
 /// metre is beyond any desk the arm can reach; more is a typo, not a study.
 pub const MAX_RESET_NOISE_M: f64 = 1.0;
 
+/// The largest turn of the desk a reset takes (rad, either way): 45 degrees; past it the
+/// handles face away from an arm that stands in front of the desk.
+pub const MAX_DESK_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
+
 impl Displacement {
-    /// Checks the range: finite, 0 <= min_m <= max_m <= [`MAX_RESET_NOISE_M`].
+    /// Checks the range: finite, 0 <= min_m <= max_m <= [`MAX_RESET_NOISE_M`], and
+    /// 0 <= yaw_max_rad <= [`MAX_DESK_YAW_RAD`].
     pub fn validate(&self) -> Result<()> {
         let ok = |v: f64| (0.0..=MAX_RESET_NOISE_M).contains(&v);
         if !(ok(self.min_m) && ok(self.max_m) && self.min_m <= self.max_m) {
@@ -206,6 +276,12 @@ impl Displacement {
                     "{}..{} m: needs 0 <= min_m <= max_m <= {MAX_RESET_NOISE_M}",
                     self.min_m, self.max_m
                 ),
+            ));
+        }
+        if !(0.0..=MAX_DESK_YAW_RAD).contains(&self.yaw_max_rad) {
+            return Err(Error::setting(
+                "displacement.yaw_max_rad",
+                format!("{}: must lie in [0, {MAX_DESK_YAW_RAD:.4}] rad", self.yaw_max_rad),
             ));
         }
         Ok(())
@@ -235,6 +311,14 @@ impl ResetOptions {
                 return Err(Error::setting(
                     "desk_offset_m",
                     format!("({x}, {y}) m: each must lie in [-{MAX_RESET_NOISE_M}, {MAX_RESET_NOISE_M}] m"),
+                ));
+            }
+        }
+        if let Some(yaw) = self.desk_yaw_rad {
+            if !(yaw.abs() <= MAX_DESK_YAW_RAD) {
+                return Err(Error::setting(
+                    "desk_yaw_rad",
+                    format!("{yaw}: must lie in [-{MAX_DESK_YAW_RAD:.4}, {MAX_DESK_YAW_RAD:.4}] rad"),
                 ));
             }
         }

@@ -10,8 +10,8 @@ pub(crate) mod workbench;
 pub use camera::CameraIntrinsics;
 pub use cancel::CancelToken;
 pub use contract::{
-    Action, CameraFrame, Displacement, DisplacementLevel, Env, GripperCommand, MAX_RESET_NOISE_M, Observation,
-    ResetOptions, StepResult,
+    Action, CameraFrame, Displacement, DisplacementLevel, Env, GripperCommand, MAX_DESK_YAW_RAD, MAX_RESET_NOISE_M,
+    MAX_YAW_RATE_RAD_S, Observation, ResetOptions, StepResult, hand_yaw_rad, hand_yaw_rate_toward,
 };
 pub use target::{GroundTruthProbe, TargetEnv};
 pub use workbench::{DemoRequest, RecordSummary, Workbench};

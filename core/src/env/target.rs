@@ -21,16 +21,21 @@ pub struct TargetEnv<E> {
 /// The ground truth a [`TargetEnv`] withheld from its last observation, for measurement
 /// (KEY's error in a target scene) by the harness only.
 #[derive(Clone, Debug, Default)]
-pub struct GroundTruthProbe(std::sync::Arc<std::sync::Mutex<Option<[f64; 3]>>>);
+pub struct GroundTruthProbe(std::sync::Arc<std::sync::Mutex<(Option<[f64; 3]>, Option<f64>)>>);
 
 impl GroundTruthProbe {
     /// The reference point behind the latest observation, if the scene has one.
     pub fn latest(&self) -> Option<[f64; 3]> {
-        *self.0.lock().unwrap_or_else(|e| e.into_inner())
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).0
     }
 
-    fn set(&self, p: Option<[f64; 3]>) {
-        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = p;
+    /// The object's yaw behind the latest observation, if the scene has one.
+    pub fn latest_yaw_rad(&self) -> Option<f64> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).1
+    }
+
+    fn set(&self, p: Option<[f64; 3]>, yaw_rad: Option<f64>) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = (p, yaw_rad);
     }
 }
 
@@ -47,7 +52,7 @@ impl<E: Env> TargetEnv<E> {
     }
 
     fn withhold(&self, mut obs: Observation) -> Observation {
-        self.probe.set(obs.ref_point_in_world.take());
+        self.probe.set(obs.ref_point_in_world.take(), obs.ref_yaw_rad.take());
         obs
     }
 }

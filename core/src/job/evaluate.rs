@@ -2,7 +2,7 @@
 //! grounded at the ground truth meets the scene as a target: wrapped in a [`TargetEnv`], its
 //! ground truth kept aside only to measure KEY. The protocol's cells and the front-ends'
 //! evaluations all go through [`evaluate_in_scene`].
-use crate::agent::{EvalReport, RefPointSource, SkillPolicy, TrialResult, evaluate};
+use crate::agent::{Anchoring, EvalReport, RefPointSource, SkillPolicy, TrialResult, evaluate};
 use crate::env::{CancelToken, Env, GripperCommand, GroundTruthProbe, ResetOptions, TargetEnv};
 use crate::error::Result;
 use crate::job::config::Grounding;
@@ -15,6 +15,7 @@ pub enum Evaluee<'a> {
     Skill {
         skill: &'a Skill,
         ref_point: RefPointSource,
+        anchoring: Anchoring,
         gripper: GripperCommand,
     },
     /// A trained job with its checkpoint loaded, grounded as asked.
@@ -52,9 +53,10 @@ pub fn evaluate_in_scene(
         Evaluee::Skill {
             skill,
             ref_point,
+            anchoring,
             gripper,
         } => {
-            let mut policy = SkillPolicy::new(skill.clone(), ref_point, gripper);
+            let mut policy = SkillPolicy::new(skill.clone(), ref_point, gripper).with_anchoring(anchoring);
             evaluate(env, &mut policy, trials, seed, options, cancel, on_trial)
         }
         Evaluee::Job { job, grounding } => {

@@ -8,7 +8,9 @@ use crate::agent::{KeyAccuracy, Perception};
 use crate::data::checkpoint::tensor;
 use crate::env::{CameraFrame, CameraIntrinsics, Env, GroundTruthProbe, Observation};
 use crate::error::{Error, Result};
-use crate::nn::{Heatmap, ImageEncoder, KeypointDetector, KeypointPrediction, PseudoLabels};
+use crate::nn::{
+    Heatmap, ImageEncoder, KeypointDetector, KeypointPrediction, PseudoLabels, YawAverage, handle_yaw_rad,
+};
 
 /// Labelled wrist frames for KEY, a ring of fixed capacity.
 pub(crate) struct FrameSet {
@@ -144,6 +146,9 @@ pub(crate) struct KeyMetrics {
     /// The running average's error at each observation (the anchor a KEY-grounded skill uses).
     anchor_err_sum: f64,
     anchor_n: usize,
+    /// The episode's yaw estimate's error at each observation that had one.
+    yaw_err_sum: f64,
+    yaw_n: usize,
     presence_ok: usize,
     frames: usize,
 }
@@ -155,6 +160,7 @@ impl KeyMetrics {
             error_m: (self.err_n > 0).then(|| self.err_sum / self.err_n as f64),
             presence_accuracy: (self.frames > 0).then(|| self.presence_ok as f64 / self.frames as f64),
             anchor_error_m: (self.anchor_n > 0).then(|| self.anchor_err_sum / self.anchor_n as f64),
+            yaw_error_rad: (self.yaw_n > 0).then(|| self.yaw_err_sum / self.yaw_n as f64),
         }
     }
 }
@@ -168,6 +174,10 @@ pub(crate) struct JobPerception {
     pub(crate) learning: bool,
     /// Anchor the skill at KEY's running average.
     pub(crate) anchor_at_key: bool,
+    /// Also read the handle's yaw from the depth around KEY's running average (a
+    /// pose-anchored skill), and this episode's mean of it.
+    pub(crate) anchor_pose: bool,
+    pub(crate) yaw: YawAverage,
     /// KEY also predicts every this many control steps between decisions (0: only at them).
     pub(crate) observe_every_steps: usize,
     /// KEY observes only before this control step (0: always).
@@ -192,7 +202,16 @@ impl Perception for JobPerception {
         if let Some(k) = &mut self.key {
             k.reset_average();
         }
+        self.yaw = YawAverage::default();
         self.pending.clear();
+    }
+
+    fn anchor_yaw_rad(&self) -> Option<f64> {
+        if self.anchor_at_key && self.anchor_pose {
+            self.yaw.mean()
+        } else {
+            None
+        }
     }
 
     fn end_episode(&mut self, success: bool) -> Result<()> {
@@ -285,6 +304,11 @@ impl JobPerception {
         if let (Some(w), Some(a)) = (&self.watch, avg) {
             w.update(|v| v.running_average = Some([a.x, a.y, a.z]));
         }
+        if let (true, Some(a)) = (self.anchor_pose, avg) {
+            if let Some(y) = handle_yaw_rad(frame, &a) {
+                self.yaw.push(y);
+            }
+        }
         if self.learning {
             // In a target scene frames wait for a pseudo-label, even where an env would
             // offer its ground truth.
@@ -308,6 +332,14 @@ impl JobPerception {
             if let Some(a) = avg {
                 m.anchor_err_sum += (a - Vector3::from(gt)).norm();
                 m.anchor_n += 1;
+            }
+            let gt_yaw = obs
+                .ref_yaw_rad
+                .or_else(|| self.probe.as_ref().and_then(|p| p.latest_yaw_rad()));
+            if let (true, Some(est), Some(truth)) = (self.anchor_pose, self.yaw.mean(), gt_yaw) {
+                let pi = std::f64::consts::PI;
+                m.yaw_err_sum += ((est - truth + pi).rem_euclid(2.0 * pi) - pi).abs();
+                m.yaw_n += 1;
             }
         }
         Ok(Some(pred))

@@ -156,6 +156,8 @@ impl TrainJob {
             },
             learning: true,
             anchor_at_key: false,
+            anchor_pose: false,
+            yaw: Default::default(),
             observe_every_steps: cfg.key.observe_every_steps,
             observe_until_step: cfg.key.observe_until_step,
             metrics: KeyMetrics::default(),
@@ -268,6 +270,14 @@ impl TrainJob {
 
     pub fn set_key_watch(&mut self, watch: Option<crate::job::perception::KeyWatch>) {
         self.perception.watch = watch;
+    }
+
+    /// Anchors the skill at the object's point (as trained) or at its pose: the skill's frame
+    /// turned with the ground truth's yaw, or where grounded at KEY with the handle's yaw read
+    /// from the depth around KEY's point. Evaluations after this call use it.
+    pub fn set_anchoring(&mut self, anchoring: crate::agent::Anchoring) {
+        self.agent.set_anchoring(anchoring);
+        self.perception.anchor_pose = anchoring == crate::agent::Anchoring::Pose;
     }
 
     /// The live pseudo-labels from `state` (at a load, or when a refinement starts).

@@ -1,10 +1,12 @@
 //! The neural networks, on tch: where they run, Adam with saveable state, Soft Actor-Critic
-//! with its replay buffer, the image encoder and the KEY keypoint detector.
+//! with its replay buffer, the image encoder, the KEY keypoint detector and the handle's yaw
+//! read from the depth around KEY's point.
 pub(crate) mod adam;
 pub(crate) mod encoder;
 pub(crate) mod keypoint;
 pub(crate) mod sac;
 pub(crate) mod torch;
+pub(crate) mod yaw;
 
 pub use adam::Adam;
 pub use encoder::{EncoderConfig, ImageEncoder};
@@ -14,3 +16,4 @@ pub use keypoint::{
 };
 pub use sac::{AlphaConfig, Batch, ReplayBuffer, Sac, SacConfig, SacLosses};
 pub use torch::{compute_device, torch_summary};
+pub use yaw::{YawAverage, handle_yaw_rad};

@@ -27,6 +27,9 @@ pub enum Model {
     KisGmmRefined,
     /// The whole source procedure run in the scene itself, with its ground truth.
     Scratch,
+    /// KIS-GMM trained in the source, grounded at KEY's point and the handle's yaw read
+    /// around it in each scene: the skill's frame and the hand turn with the object.
+    KisGmmPose,
 }
 
 impl std::fmt::Display for Model {
@@ -36,7 +39,8 @@ impl std::fmt::Display for Model {
 }
 
 impl Model {
-    pub const ALL: [Model; 7] = [
+    /// In table order; a model's colour is its place here, so new models go last.
+    pub const ALL: [Model; 8] = [
         Model::Gmm,
         Model::SacGmmGt,
         Model::SacGmm,
@@ -44,6 +48,7 @@ impl Model {
         Model::KisGmmZeroShot,
         Model::KisGmmRefined,
         Model::Scratch,
+        Model::KisGmmPose,
     ];
 
     pub fn name(self) -> &'static str {
@@ -55,6 +60,7 @@ impl Model {
             Model::KisGmmZeroShot => "kis-gmm-zero-shot",
             Model::KisGmmRefined => "kis-gmm-refined",
             Model::Scratch => "scratch",
+            Model::KisGmmPose => "kis-gmm-pose",
         }
     }
 
@@ -79,6 +85,7 @@ impl Model {
             Model::KisGmmZeroShot => "KIS-GMM zero-shot",
             Model::KisGmmRefined => "KIS-GMM refined",
             Model::Scratch => "From scratch",
+            Model::KisGmmPose => "KIS-GMM pose-anchored zero-shot",
         }
     }
 }
@@ -189,6 +196,10 @@ pub struct ExperimentConfig {
     /// Desk displacement levels evaluated in every scene: none, easy, medium, hard.
     #[serde(default = "default_displacements")]
     pub displacements: Vec<DisplacementLevel>,
+    /// Every cell's desk also turns by a random angle in [-D, D] degrees about the vertical
+    /// through its top's centre (0: the paper's unturned desks).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub desk_yaw_max_deg: f64,
     pub models: Vec<Model>,
     /// The source job config of each skill: `<source_configs>/<skill>.toml`, relative to
     /// the experiment file.
@@ -204,6 +215,10 @@ pub struct ExperimentConfig {
     pub curves: Vec<String>,
     #[serde(default)]
     pub quick: QuickProfile,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn default_eval_seed() -> u64 {
@@ -276,6 +291,13 @@ impl ExperimentConfig {
         }
         if self.models.is_empty() {
             return bad("models", "names no model");
+        }
+        let max_deg = crate::env::MAX_DESK_YAW_RAD.to_degrees();
+        if !(0.0..=max_deg + 1e-9).contains(&self.desk_yaw_max_deg) {
+            return bad(
+                "desk_yaw_max_deg",
+                &format!("{}: must lie in [0, {max_deg:.0}] degrees", self.desk_yaw_max_deg),
+            );
         }
         let t = &self.target;
         for (key, v) in [

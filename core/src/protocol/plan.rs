@@ -136,7 +136,7 @@ pub struct PlannedStage {
 pub(crate) fn source_method(model: Model) -> Option<Method> {
     match model {
         Model::SacGmm | Model::SacGmmGt => Some(Method::SacGmm),
-        Model::KisGmmZeroShot | Model::KisGmmRefined | Model::Scratch => Some(Method::KisGmm),
+        Model::KisGmmZeroShot | Model::KisGmmPose | Model::KisGmmRefined | Model::Scratch => Some(Method::KisGmm),
         Model::KeyGmm => Some(Method::KeyGmm),
         Model::Gmm => None,
     }

@@ -286,8 +286,14 @@ impl Protocol {
         on_trial: &mut dyn FnMut(&crate::agent::TrialResult),
     ) -> Result<CellResult> {
         let started = std::time::Instant::now();
+        let yaw_max_rad = self.cfg.desk_yaw_max_deg.to_radians().min(crate::env::MAX_DESK_YAW_RAD);
+        let displacement = match (c.displacement.range(), yaw_max_rad > 0.0) {
+            (Some(d), true) => Some(d.with_yaw(yaw_max_rad)),
+            (None, true) => Some(crate::env::Displacement::turn(yaw_max_rad)),
+            (d, false) => d,
+        };
         let options = ResetOptions {
-            displacement: c.displacement.range(),
+            displacement,
             ..ResetOptions::default()
         };
         let trials = self.cfg.trials;
@@ -299,6 +305,7 @@ impl Protocol {
                 let what = Evaluee::Skill {
                     skill: &s,
                     ref_point: RefPointSource::Demo,
+                    anchoring: crate::agent::Anchoring::Point,
                     gripper: c.skill.gripper(),
                 };
                 evaluate_in_scene(env, what, trials, self.cfg.eval_seed, &options, cancel, on_trial)?
@@ -307,6 +314,9 @@ impl Protocol {
                 let (mut job, cfg) = self.open_job(c.skill, c.seed, &kind, cancel, &mut no_prepare)?;
                 let dir = self.job_dir(c.skill, c.seed, &kind);
                 job.load_checkpoint(&dir.checkpoint(&CheckpointRef::BestWithin(cfg.train.episodes))?)?;
+                if c.model == Model::KisGmmPose {
+                    job.set_anchoring(crate::agent::Anchoring::Pose);
+                }
                 let grounding = match c.model {
                     // The baseline that is given the ground truth.
                     Model::SacGmmGt => Grounding::GroundTruth,

@@ -89,6 +89,10 @@ pub struct SkillStats {
 pub struct Skill {
     name: String,
     ref_point_in_world: Vector3<f64>,
+    /// How far the skill's frame is turned about the vertical through x* (rad): 0 as the
+    /// demos were recorded; a pose-anchored skill turns with its object. Not stored in the
+    /// skill file (it is where the object stands in one episode, not part of the skill).
+    ref_yaw_rad: f64,
     dt_secs: f64,
     gmm: Gmm,
     gmr: Gmr,
@@ -193,6 +197,7 @@ impl Skill {
         Ok(Skill {
             name: name.to_string(),
             ref_point_in_world,
+            ref_yaw_rad: 0.0,
             dt_secs,
             gmm,
             gmr,
@@ -232,32 +237,77 @@ impl Skill {
         s
     }
 
+    /// How far the skill's frame is turned about the vertical through x* (rad).
+    pub fn ref_yaw_rad(&self) -> f64 {
+        self.ref_yaw_rad
+    }
+
+    /// Turns the skill's frame about the vertical through x*: the whole motion turns with the
+    /// object it was demonstrated on (a pose-anchored skill).
+    pub fn set_ref_yaw_rad(&mut self, yaw_rad: f64) {
+        self.ref_yaw_rad = yaw_rad;
+    }
+
+    /// The same skill with its frame turned by `yaw_rad` about the vertical through x*.
+    pub fn with_ref_yaw_rad(&self, yaw_rad: f64) -> Skill {
+        let mut s = self.clone();
+        s.ref_yaw_rad = yaw_rad;
+        s
+    }
+
     /// The same skill with another mixture (same dimension), for refinement agents.
     pub fn with_gmm(&self, gmm: Gmm) -> Result<Skill> {
-        Skill::from_gmm(
+        let mut s = Skill::from_gmm(
             &self.name,
             gmm,
             self.ref_point_in_world,
             self.dt_secs,
             self.stats.clone(),
-        )
+        )?;
+        s.ref_yaw_rad = self.ref_yaw_rad;
+        Ok(s)
+    }
+
+    /// The turn of the skill's frame (None when it is not turned: the world's axes, exactly).
+    fn frame_turn(&self) -> Option<nalgebra::Rotation3<f64>> {
+        (self.ref_yaw_rad != 0.0).then(|| nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), self.ref_yaw_rad))
+    }
+
+    /// A world position in the skill's frame: relative to x*, turned back by the frame's yaw.
+    fn in_skill_frame(&self, pos_in_world: &Vector3<f64>) -> Vector3<f64> {
+        let x = pos_in_world - self.ref_point_in_world;
+        self.frame_turn().map_or(x, |r| r.inverse() * x)
     }
 
     /// The commanded velocity (m/s) at a position in the world: the GMR conditional mean.
     pub fn velocity(&self, pos_in_world: &Vector3<f64>) -> Vector3<f64> {
-        let x = pos_in_world - self.ref_point_in_world;
+        let x = self.in_skill_frame(pos_in_world);
         let mut v = [0.0; 3];
         self.gmr.mean_into(x.as_slice(), &mut v);
-        Vector3::from(v)
+        let v = Vector3::from(v);
+        self.frame_turn().map_or(v, |r| r * v)
     }
 
     /// Mean and covariance (row-major 3x3) of p(xdot | x) at a position in the world.
     pub fn velocity_distribution(&self, pos_in_world: &Vector3<f64>) -> (Vector3<f64>, [f64; 9]) {
-        let x = pos_in_world - self.ref_point_in_world;
+        let x = self.in_skill_frame(pos_in_world);
         let c = self.gmr.conditional(x.as_slice());
+        let mean = Vector3::new(c.mean[0], c.mean[1], c.mean[2]);
+        let Some(r) = self.frame_turn() else {
+            let mut cov = [0.0; 9];
+            cov.copy_from_slice(&c.covariance);
+            return (mean, cov);
+        };
+        // Turned into the world: R S R^T.
+        let s = nalgebra::Matrix3::from_row_slice(&c.covariance[..9]);
+        let m = r.matrix() * s * r.matrix().transpose();
         let mut cov = [0.0; 9];
-        cov.copy_from_slice(&c.covariance);
-        (Vector3::new(c.mean[0], c.mean[1], c.mean[2]), cov)
+        for i in 0..3 {
+            for j in 0..3 {
+                cov[i * 3 + j] = m[(i, j)];
+            }
+        }
+        (r * mean, cov)
     }
 
     /// A velocity drawn from p(xdot | x) inside its `confidence` region (e.g. 0.7: the

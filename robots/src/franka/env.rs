@@ -116,6 +116,7 @@ fn obs_of(s: &ArmState, gripper_width_m: f64) -> Observation {
         wrist: None,
         // No ground truth on a real robot: a skill is grounded at a marked point.
         ref_point_in_world: None,
+        ref_yaw_rad: None,
     }
 }
 
@@ -330,6 +331,14 @@ impl FrankaEnv {
         self.check_cancel()?;
         let s = self.link.state()?;
         let dt = self.period.as_secs_f64();
+        if action.ee_yaw_rate_rad_s != 0.0 {
+            // The robot's loop follows translations only (the hand holds its orientation), so
+            // a skill that turns the hand is refused before anything moves.
+            self.link.command(Command::Hold);
+            return Err(Error::Unsupported(
+                "turn the hand (a pose-anchored skill): its velocity loop follows translations only; evaluate point-anchored skills on it".into(),
+            ));
+        }
         if let Err(e) = self.safety.check(action.ee_vel_in_world, s.pos_m, dt) {
             // A refused command never reaches the link: the hand stops smoothly instead.
             self.link.command(Command::Hold);

@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use kisgmm_core::{
-    CheckpointRef, DecisionWatch, Env, Evaluee, Grounding, KeyWatch, Method, RefPointSource, ResetOptions, RunDir,
-    Skill, SkillKind, TrainJob, evaluate_in_scene,
+    Anchoring, CheckpointRef, DecisionWatch, Env, Evaluee, Grounding, KeyWatch, Method, RefPointSource, ResetOptions,
+    RunDir, Skill, SkillKind, TrainJob, evaluate_in_scene,
 };
 
 use crate::error::{Error, Result};
@@ -66,6 +66,9 @@ pub struct EvaluateSpec {
     /// The skill; None: the skill file's or the run's. Given, it must agree with them.
     pub skill: Option<SkillKind>,
     pub policy: PolicySpec,
+    /// At the object's point (the paper's skills) or its pose (the skill's frame turned with
+    /// the object's yaw: the ground truth's, or read around KEY's point).
+    pub anchoring: Anchoring,
     pub trials: usize,
     pub seed: u64,
     pub options: ResetOptions,
@@ -155,6 +158,7 @@ fn evaluate(spec: &EvaluateSpec, slot: &mut Option<Recording>, ctx: &JobCtx) -> 
             let what = Evaluee::Skill {
                 skill: &s,
                 ref_point: *ref_point,
+                anchoring: spec.anchoring,
                 gripper: kind.gripper(),
             };
             (
@@ -169,6 +173,7 @@ fn evaluate(spec: &EvaluateSpec, slot: &mut Option<Recording>, ctx: &JobCtx) -> 
             ..
         } => {
             let (mut job, cfg) = TrainJob::open(&RunDir::new(run), checkpoint)?;
+            job.set_anchoring(spec.anchoring);
             if cfg.train.method != *method {
                 return Err(Error::invalid(
                     "policy",
