@@ -103,6 +103,14 @@ fn every_bad_argument_is_an_error_naming_it() {
             &["anchoring", "sideways", "point or pose"],
         ),
         (
+            format!("eval {skill} --anchoring pose --ref-point demo"),
+            &["anchoring", "demos' reference point"],
+        ),
+        (
+            format!("eval {skill} --desk-yaw-deg 30"),
+            &["turned by 30 degrees", "robot's base"],
+        ),
+        (
             "eval --policy sac-gmm --run {d} --checkpoint ../../other-run/checkpoints/best".into(),
             &["checkpoint", "not a path"],
         ),

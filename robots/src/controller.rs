@@ -44,6 +44,11 @@ impl Default for ControllerConfig {
     }
 }
 
+/// How far a commanded turn may take the orientation target ahead of the hand (rad): twice
+/// the lag of a hand following the fastest commanded turn (1.5 rad/s over the 10/s
+/// orientation gain: 0.15 rad).
+const MAX_TURN_LAG_RAD: f64 = 0.3;
+
 /// Turns commanded TCP velocities into joint velocities. It integrates the command into a
 /// position target and holds the orientation it was reset with.
 #[derive(Clone, Debug)]
@@ -86,10 +91,17 @@ impl CartesianVelocityController {
     }
 
     /// Turns the orientation target by `yaw_rad` about the base's vertical (a commanded turn
-    /// of the hand, integrated step by step like the position target).
-    pub fn turn_target(&mut self, yaw_rad: f64) {
-        self.target_rot_in_base =
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad) * self.target_rot_in_base;
+    /// of the hand, integrated step by step like the position target). Like the position
+    /// target it does not wind up: a turn that would take it farther than
+    /// [`MAX_TURN_LAG_RAD`] from the hand at joint positions `q` (a wrist at its limit) is not
+    /// taken.
+    pub fn turn_target(&mut self, q: &JointVector, yaw_rad: f64) {
+        let turned = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad) * self.target_rot_in_base;
+        let hand = self.model.base_from_tcp(q).rotation;
+        let lag = turned.angle_to(&hand);
+        if lag <= MAX_TURN_LAG_RAD || lag < self.target_rot_in_base.angle_to(&hand) {
+            self.target_rot_in_base = turned;
+        }
     }
 
     /// Joint velocities that move the TCP at `v_in_base` (m/s) for `dt_secs`.

@@ -504,19 +504,7 @@ impl SimEnv {
                     if !(x.is_finite() && y.is_finite()) {
                         return Err(Error::Scene(format!("desk offset ({x}, {y}) m is not finite")));
                     }
-                    let offset = Vector3::new(x, y, 0.0);
-                    let yaw = options.desk_yaw_rad.unwrap_or(0.0);
-                    if !self.desk_clears_base(&offset, yaw) {
-                        let turned = if yaw == 0.0 {
-                            String::new()
-                        } else {
-                            format!(" and turned by {:.0} degrees", yaw.to_degrees())
-                        };
-                        return Err(Error::Scene(format!(
-                            "a desk moved by ({x:.2}, {y:.2}) m{turned} comes within {BASE_CLEARANCE_M} m of the robot's base"
-                        )));
-                    }
-                    offset
+                    Vector3::new(x, y, 0.0)
                 }
                 (None, Some(d)) => {
                     let dist = rng.gen_range(d.min_m..=d.max_m);
@@ -527,16 +515,30 @@ impl SimEnv {
             };
             // The turn: as asked, else drawn from the displacement's range (none unless it
             // has one: the paper's levels only move the desk, and draw no number for it).
-            let desk_yaw_rad = match (options.desk_yaw_rad, options.displacement) {
-                (Some(yaw), _) => yaw,
-                (None, Some(d)) if d.yaw_max_rad > 0.0 => rng.gen_range(-d.yaw_max_rad..=d.yaw_max_rad),
-                _ => 0.0,
+            let (desk_yaw_rad, yaw_drawn) = match (options.desk_yaw_rad, options.displacement) {
+                (Some(yaw), _) => (yaw, false),
+                (None, Some(d)) if d.yaw_max_rad > 0.0 => (rng.gen_range(-d.yaw_max_rad..=d.yaw_max_rad), true),
+                _ => (0.0, false),
             };
             // A desk pushed into the robot's base would make the physics blow up: displace
-            // it again (the base stands clear of the desk in every layout).
-            if random && placement_attempt < MAX_PLACEMENTS && !self.desk_clears_base(&desk_offset, desk_yaw_rad) {
-                placement_attempt += 1;
-                continue;
+            // (or turn) it again (the base stands clear of the unmoved, unturned desk in every
+            // layout); a placement asked for exactly is an error.
+            if !self.desk_clears_base(&desk_offset, desk_yaw_rad) {
+                if (random || yaw_drawn) && placement_attempt < MAX_PLACEMENTS {
+                    placement_attempt += 1;
+                    continue;
+                }
+                if !random {
+                    let (x, y) = (desk_offset.x, desk_offset.y);
+                    let turned = if desk_yaw_rad == 0.0 {
+                        String::new()
+                    } else {
+                        format!(" and turned by {:.0} degrees", desk_yaw_rad.to_degrees())
+                    };
+                    return Err(Error::Scene(format!(
+                        "a desk moved by ({x:.2}, {y:.2}) m{turned} comes within {BASE_CLEARANCE_M} m of the robot's base"
+                    )));
+                }
             }
             let n = options.ref_point_noise_m;
             let object_offset = if n > 0.0 {
@@ -651,7 +653,7 @@ impl SimEnv {
             let (q, _, _) = scene.joint_state();
             if action.ee_yaw_rate_rad_s != 0.0 {
                 // The base stands upright: its vertical is the world's.
-                self.controller.turn_target(action.ee_yaw_rate_rad_s * dt);
+                self.controller.turn_target(&q, action.ee_yaw_rate_rad_s * dt);
             }
             let qd = self.controller.command(&q, &v_base, dt)?;
             scene.drive(&self.model, &qd, finger);

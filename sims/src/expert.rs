@@ -43,7 +43,8 @@ impl ScriptedExpert {
     }
 
     /// The expert for an object turned by `yaw_rad` about the vertical (the desk turned):
-    /// its path turns with the object about the reference point.
+    /// its path turns with the object about the object's anchor (the handle's centre or the
+    /// button's top), and [`ScriptedExpert::act_observed`] turns the hand with it.
     pub fn turned(skill: SkillKind, layout: &Layout, ref_point_in_world: Vector3<f64>, yaw_rad: f64) -> Self {
         let sk = layout.skill(skill);
         let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_rad);

@@ -394,16 +394,16 @@ impl Scene {
     /// How far the drawer is open (m).
     pub fn drawer_opening_m(&self) -> f64 {
         self.world.bodies.get(self.parts.drawer).map_or(0.0, |b| {
+            if self.parts.desk_yaw_rad == 0.0 {
+                // As before turns existed, to the bit (and the sign of a zero).
+                return self.parts.drawer_closed.y - b.translation().y as f64;
+            }
             let moved = Vector3::new(
                 b.translation().x as f64,
                 b.translation().y as f64,
                 b.translation().z as f64,
             ) - self.parts.drawer_closed;
-            if self.parts.desk_yaw_rad == 0.0 {
-                -moved.y
-            } else {
-                moved.dot(&self.parts.drawer_opens_along)
-            }
+            moved.dot(&self.parts.drawer_opens_along)
         })
     }
 

@@ -97,3 +97,57 @@ fn the_desk_moves_by_its_sliders_and_a_placement_into_the_robot_is_refused() {
     assert!(e.contains("robot's base"), "{e}");
     assert_eq!(live.state().desk_offset_m, [0.05, 0.08], "the desk stays where it was");
 }
+
+#[test]
+fn a_pose_anchored_skill_turns_the_hand_with_a_turned_desk_and_a_point_anchored_one_holds_it() {
+    use kisgmm_core::{Anchoring, LinearDemoConfig, Skill, SkillFitConfig, hand_yaw_rad, linear_system_demos};
+    use kisgmm_session::Anchor;
+    let cfg = LinearDemoConfig::default();
+    let skill = Skill::fit(
+        "drawer",
+        &linear_system_demos(&cfg),
+        cfg.control_hz,
+        &SkillFitConfig::default(),
+    )
+    .unwrap()
+    .0;
+    let turn_of = |anchoring: Anchoring| {
+        let mut live = LiveScene::open("A", SkillKind::Drawer).unwrap();
+        live.set_desk_pose([0.0, 0.0], -0.3).unwrap();
+        live.set_anchoring(anchoring);
+        live.play(&skill, Anchor::GroundTruth).unwrap();
+        let home = hand_yaw_rad(live.state().ee_quat_in_world);
+        for _ in 0..20 {
+            live.step_player().unwrap();
+        }
+        hand_yaw_rad(live.state().ee_quat_in_world) - home
+    };
+    let pose = turn_of(Anchoring::Pose);
+    assert!(
+        (pose + 0.3).abs() < 0.05,
+        "pose-anchored: the hand turned {pose:.3} rad, not -0.3"
+    );
+    let point = turn_of(Anchoring::Point);
+    assert!(point.abs() < 0.02, "point-anchored: the hand turned {point:.3} rad");
+}
+
+#[test]
+fn an_episode_recorded_on_a_turned_desk_is_not_kept() {
+    let mut live = LiveScene::open("A", SkillKind::Drawer).unwrap();
+    live.set_desk_pose([0.0, 0.0], -0.2).unwrap();
+    live.start_recording();
+    for _ in 0..12 {
+        live.teleop(&TeleopCommand {
+            direction: [0.0, 0.0, -1.0],
+            frame: TeleopFrame::World,
+            speed_m_s: 0.05,
+            gripper: GripperCommand::Close,
+        })
+        .unwrap();
+    }
+    live.stop_recording().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let e = live.keep(&dir.path().join("demos")).unwrap_err().to_string();
+    assert!(e.contains("turned by -11 degrees") && e.contains("no yaw"), "{e}");
+    assert!(!dir.path().join("demos").exists(), "nothing was written");
+}

@@ -526,7 +526,9 @@ fn turned(yaw_rad: f64, render: bool) -> ResetOptions {
 
 #[test]
 fn a_turned_desk_turns_every_object_and_its_reference_point_with_it() {
-    let yaw = 0.4_f64;
+    // Clockwise: turned the other way past 18 degrees, the desk's front left corner comes
+    // within 15 cm of the robot's base.
+    let yaw = -0.4_f64;
     let layout = Layout::load_scene("A").unwrap();
     let pivot = Vector3::from(layout.desk.top_center_in_world);
     let r = kisgmm_core::nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
@@ -557,8 +559,14 @@ fn a_turned_desk_turns_every_object_and_its_reference_point_with_it() {
     }
     // Past 45 degrees is refused, naming the option.
     let mut e = env("A", SkillKind::Drawer);
-    let err = e.reset(0, &turned(1.0, false)).unwrap_err().to_string();
+    let err = e.reset(0, &turned(-1.0, false)).unwrap_err().to_string();
     assert!(err.contains("desk_yaw_rad"), "{err}");
+    // A turn that brings the desk into the robot's base, too.
+    let err = e.reset(0, &turned(0.4, false)).unwrap_err().to_string();
+    assert!(
+        err.contains("turned by 23 degrees") && err.contains("robot's base"),
+        "{err}"
+    );
     let range = ResetOptions {
         displacement: Some(kisgmm_core::Displacement::turn(-0.1)),
         ..ResetOptions::default()
@@ -568,12 +576,12 @@ fn a_turned_desk_turns_every_object_and_its_reference_point_with_it() {
 }
 
 #[test]
-fn the_expert_works_a_desk_turned_30_degrees_only_by_turning_the_hand_with_it() {
+fn the_expert_works_a_turned_desk_only_by_turning_the_hand_with_it() {
     for (skill, deg) in [
-        (SkillKind::Drawer, 30.0_f64),
-        (SkillKind::Drawer, -20.0),
+        (SkillKind::Drawer, -20.0_f64),
+        (SkillKind::Drawer, 15.0),
         (SkillKind::Door, -30.0),
-        (SkillKind::Door, 30.0),
+        (SkillKind::Door, 15.0),
     ] {
         let mut e = env("A", skill);
         let opts = turned(deg.to_radians(), false);
@@ -586,10 +594,10 @@ fn the_expert_works_a_desk_turned_30_degrees_only_by_turning_the_hand_with_it() 
         }
     }
     // The cause the hand's turn fixes: held as in scene A, its body runs into the turned
-    // drawer's front before the fingers reach the handle (measured: 0 of 20 at 20 and 30
-    // degrees, 20 of 20 turning).
+    // drawer's front before the fingers reach the handle (measured: 0 of 20 at -20 degrees,
+    // 20 of 20 turning).
     let mut e = env("A", SkillKind::Drawer);
-    let opts = turned(30f64.to_radians(), false);
+    let opts = turned(-20f64.to_radians(), false);
     let mut ok = 0;
     for seed in 0..3 {
         let first = e.reset(seed, &opts).unwrap();
@@ -615,7 +623,9 @@ fn the_expert_works_a_desk_turned_30_degrees_only_by_turning_the_hand_with_it() 
 #[test]
 fn the_handles_yaw_is_read_from_the_wrist_depth_within_3_degrees() {
     for skill in [SkillKind::Drawer, SkillKind::Door] {
-        for deg in [-20.0_f64, 0.0, 25.0] {
+        // (At -30 the drawer swings so close to the robot that some starts do not see its
+        // handle's top.)
+        for deg in [-20.0_f64, -10.0, 0.0, 15.0] {
             let mut e = env("A", skill);
             let obs = e.reset(1, &turned(deg.to_radians(), true)).unwrap();
             let frame = obs.wrist.as_ref().unwrap();

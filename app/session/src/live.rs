@@ -409,10 +409,11 @@ impl LiveScene {
             None => skill.clone(),
         };
         if self.anchoring == Anchoring::Pose {
-            // The ground truth's turn; at a marked point, the handle's read from the wrist
-            // depth around it (none seen: unturned); the demos' point keeps the demos' frame.
+            // The ground truth's turn (none for the round button: its pose is its point); at
+            // a marked point, the handle's read from the wrist depth around it (none seen:
+            // unturned); the demos' point keeps the demos' frame.
             let yaw = match (anchor, anchor_at) {
-                (Anchor::GroundTruth, _) => self.env.ground_truth_yaw_rad(),
+                (Anchor::GroundTruth, _) => self.obs.ref_yaw_rad.unwrap_or(0.0),
                 (Anchor::Marked, Some(p)) => self
                     .obs
                     .wrist
@@ -423,7 +424,8 @@ impl LiveScene {
             };
             skill.set_ref_yaw_rad(yaw);
         }
-        let mut policy = SkillPolicy::new(skill, RefPointSource::Demo, self.skill.gripper());
+        let mut policy =
+            SkillPolicy::new(skill, RefPointSource::Demo, self.skill.gripper()).with_anchoring(self.anchoring);
         policy.reset(&self.obs)?;
         self.player = Some(policy);
         Ok(())
@@ -562,6 +564,21 @@ impl LiveScene {
         self.recording = Some(vec![self.obs.clone()]);
     }
 
+    /// Whether the episode waiting to be kept may be: a demo stores its reference point but
+    /// no yaw, so one recorded on a turned desk would be fitted in the wrong frame.
+    fn check_keepable(&self) -> Result<()> {
+        if self.desk_yaw_rad != 0.0 {
+            return Err(Error::invalid(
+                "keep",
+                format!(
+                    "the desk is turned by {:.0} degrees and a demo stores no yaw: record demos on an unturned desk",
+                    self.desk_yaw_rad.to_degrees()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Stops recording; the episode waits to be kept or discarded. Returns its steps.
     pub fn stop_recording(&mut self) -> Result<usize> {
         let rec = self
@@ -595,6 +612,7 @@ impl LiveScene {
     /// Appends the pending episode to the dataset in `dir` (created if needed), with the
     /// operator's marked point recorded in its manifest; returns the demo's file.
     pub fn keep(&mut self, dir: &Path) -> Result<PathBuf> {
+        self.check_keepable()?;
         let demo = self.pending_demo()?;
         let mut writer = DatasetWriter::open_or_create(dir, dataset_info(&self.env, demo.wrist.is_some()))?;
         let path = writer.append(&demo)?;

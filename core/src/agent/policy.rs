@@ -83,9 +83,11 @@ pub struct SkillPolicy {
     /// Pose: at the ground truth the skill's frame also turns with the object's yaw, and the
     /// hand turns with the skill's frame.
     pub anchoring: Anchoring,
-    /// The hand's yaw the demos were recorded with (taken at the first reset where not given):
-    /// a pose-anchored skill holds the hand at it turned by the skill's frame.
+    /// The hand's yaw at the episode's start (read at each reset unless given): a
+    /// pose-anchored skill turns the hand from it by the skill's frame's yaw (every episode
+    /// starts with the hand as the demos held it).
     hand_home_yaw_rad: Option<f64>,
+    hand_home_given: bool,
     pub gripper: GripperCommand,
     /// Commands are capped at this speed.
     pub max_speed_m_s: f64,
@@ -99,6 +101,7 @@ impl SkillPolicy {
             ref_point,
             anchoring: Anchoring::Point,
             hand_home_yaw_rad: None,
+            hand_home_given: false,
             gripper,
             max_speed_m_s: 0.4,
         }
@@ -108,6 +111,7 @@ impl SkillPolicy {
     /// policy made again mid-episode, whose first observation has the hand already turned).
     pub fn with_hand_home_yaw_rad(mut self, yaw_rad: f64) -> Self {
         self.hand_home_yaw_rad = Some(yaw_rad);
+        self.hand_home_given = true;
         self
     }
 
@@ -126,7 +130,7 @@ impl SkillPolicy {
 impl Policy for SkillPolicy {
     fn reset(&mut self, first: &Observation) -> Result<()> {
         self.skill = self.source_skill.clone();
-        if self.hand_home_yaw_rad.is_none() {
+        if !self.hand_home_given {
             self.hand_home_yaw_rad = Some(hand_yaw_rad(first.ee_quat_in_world));
         }
         if self.ref_point == RefPointSource::GroundTruth {

@@ -250,8 +250,14 @@ impl Perception for JobPerception {
                 .as_ref()
                 .and_then(|k| k.running_average())
                 .unwrap_or_else(|| Vector3::from(obs.ee_pos_in_world));
+            // In the skill's frame, like the first three features: turned back by the yaw
+            // where the skill is pose-anchored (the world's axes, exactly, otherwise).
+            let mut d = Vector3::from(obs.ee_pos_in_world) - est;
+            if let Some(yaw) = self.anchor_yaw_rad().filter(|y| *y != 0.0) {
+                d = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), -yaw) * d;
+            }
             for i in 0..3 {
-                extra.push((obs.ee_pos_in_world[i] - est[i]) as f32);
+                extra.push(d[i] as f32);
             }
             extra.push(pred.presence as f32);
             anchor = self.key_anchor();
@@ -337,8 +343,9 @@ impl JobPerception {
                 .ref_yaw_rad
                 .or_else(|| self.probe.as_ref().and_then(|p| p.latest_yaw_rad()));
             if let (true, Some(est), Some(truth)) = (self.anchor_pose, self.yaw.mean(), gt_yaw) {
-                let pi = std::f64::consts::PI;
-                m.yaw_err_sum += ((est - truth + pi).rem_euclid(2.0 * pi) - pi).abs();
+                // Axes: a half turn apart is no error.
+                let half = std::f64::consts::FRAC_PI_2;
+                m.yaw_err_sum += ((est - truth + half).rem_euclid(2.0 * half) - half).abs();
                 m.yaw_n += 1;
             }
         }

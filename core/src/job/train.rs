@@ -274,7 +274,8 @@ impl TrainJob {
 
     /// Anchors the skill at the object's point (as trained) or at its pose: the skill's frame
     /// turned with the ground truth's yaw, or where grounded at KEY with the handle's yaw read
-    /// from the depth around KEY's point. Evaluations after this call use it.
+    /// from the depth around KEY's point. Every episode after this call uses it, evaluations
+    /// and training alike (the protocol and the front-ends set it on evaluations only).
     pub fn set_anchoring(&mut self, anchoring: crate::agent::Anchoring) {
         self.agent.set_anchoring(anchoring);
         self.perception.anchor_pose = anchoring == crate::agent::Anchoring::Pose;

@@ -372,7 +372,8 @@ impl Skill {
         out
     }
 
-    /// Where rollouts should end: x* plus the demos' mean end offset.
+    /// Where rollouts should end: x* plus the demos' mean end offset (in the demos' frame: a
+    /// turned frame does not turn it, nor the start statistics).
     pub fn target_in_world(&self) -> Vector3<f64> {
         self.ref_point_in_world + Vector3::from(self.stats.goal_offset)
     }

@@ -91,6 +91,12 @@ impl EvaluateSpec {
 
     pub fn validate(&self) -> Result<()> {
         check_count("trials", self.trials, kisgmm_core::MAX_TRIALS)?;
+        if self.anchoring == Anchoring::Pose && self.policy.grounding() == Grounding::Demo {
+            return Err(Error::invalid(
+                "anchoring",
+                "pose needs the object's yaw, which the demos' reference point does not give: ground the skill at the ground truth or at KEY (kis-gmm, key-gmm)",
+            ));
+        }
         if let Some(r) = &self.rerun {
             r.validate()?;
         }
