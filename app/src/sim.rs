@@ -5,8 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use kisgmm_core::{
-    Anchoring, CheckpointRef, Displacement, DisplacementLevel, Env, MAX_DESK_YAW_RAD, Method, RefPointSource,
-    ResetOptions, SkillKind,
+    Anchoring, CheckpointRef, DisplacementLevel, Env, MAX_DESK_YAW_RAD, Method, RefPointSource, ResetOptions, SkillKind,
 };
 use kisgmm_session::{EvaluateSpec, JobEvent, JobOutcome, JobSpec, PolicySpec};
 use kisgmm_sims::{CameraKind, SimWorkbench, depth_to_rgb, write_png};
@@ -169,12 +168,10 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             MAX_DESK_YAW_RAD.to_degrees()
         );
     }
-    let yaw_max_rad = a.yaw_max_deg.to_radians().min(MAX_DESK_YAW_RAD);
-    let displacement = match (a.displacement.range(), yaw_max_rad > 0.0) {
-        (Some(d), true) => Some(d.with_yaw(yaw_max_rad)),
-        (None, true) => Some(Displacement::turn(yaw_max_rad)),
-        (d, false) => d,
-    };
+    // The minimum absorbs the rounding of 45 degrees into radians.
+    let displacement = a
+        .displacement
+        .range_turned(a.yaw_max_deg.to_radians().min(MAX_DESK_YAW_RAD));
     let spec = JobSpec::Evaluate(EvaluateSpec {
         scene: a.scene.clone(),
         skill: a.skill,

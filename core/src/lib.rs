@@ -42,6 +42,7 @@ pub use env::{
     Action, CameraFrame, CameraIntrinsics, CancelToken, DemoRequest, Displacement, DisplacementLevel, Env,
     GripperCommand, GroundTruthProbe, MAX_DESK_YAW_RAD, MAX_RESET_NOISE_M, MAX_YAW_RATE_RAD_S, Observation,
     RecordSummary, ResetOptions, StepResult, TargetEnv, Workbench, hand_yaw_rad, hand_yaw_rate_toward,
+    rotation_from_xyzw,
 };
 pub use error::{Error, Result};
 pub use job::{
@@ -50,7 +51,7 @@ pub use job::{
     PrepareEvent, RunDir, SkillPreparation, TargetState, TrainConfig, TrainEvent, TrainJob, curve_chart,
     evaluate_in_scene, prepare_skill, read_fit_selection, select_fit,
 };
-pub use math::{mean_std, median, wilson_interval};
+pub use math::{mean_std, median, turn_about_vertical, wilson_interval, wrap_angle_rad};
 pub use nn::{
     Adam, AlphaConfig, Batch, EncoderConfig, Heatmap, ImageEncoder, KeypointAggregate, KeypointConfig,
     KeypointDetector, KeypointPrecision, KeypointPrediction, KeypointSample, PseudoLabels, ReplayBuffer, Sac,

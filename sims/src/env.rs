@@ -554,12 +554,10 @@ impl SimEnv {
             };
             // Where the skill's reference point will be, from a scene built with the arm at rest.
             let probe = Scene::build(&self.cfg.layout, &placement, &ready, self.model.finger_max_m * 2.0)?;
-            // The offset is the object's own: it turns with the desk.
-            let ref_point = if desk_yaw_rad == 0.0 {
-                Self::anchor(&probe.parts, self.cfg.skill) + Vector3::from(sk.ref_point_offset_m)
-            } else {
-                Self::anchor(&probe.parts, self.cfg.skill) + placement.turn() * Vector3::from(sk.ref_point_offset_m)
-            };
+            // The offset is the object's own: it turns with the desk (unturned, the identity,
+            // which leaves it as it is to the bit).
+            let ref_point =
+                Self::anchor(&probe.parts, self.cfg.skill) + placement.turn() * Vector3::from(sk.ref_point_offset_m);
             // A start the arm cannot reach (rare, at the noise's tails) is drawn again.
             let mut attempt = 0;
             let found = loop {

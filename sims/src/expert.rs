@@ -49,11 +49,8 @@ impl ScriptedExpert {
         let sk = layout.skill(skill);
         let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_rad);
         // The object anchor (handle centre or button top) the waypoints are defined from.
-        let anchor = if yaw_rad == 0.0 {
-            ref_point_in_world - Vector3::from(sk.ref_point_offset_m)
-        } else {
-            ref_point_in_world - turn * Vector3::from(sk.ref_point_offset_m)
-        };
+        // (Unturned, `turn` is the identity, which leaves a vector as it is to the bit.)
+        let anchor = ref_point_in_world - turn * Vector3::from(sk.ref_point_offset_m);
         let (waypoints, tolerances) = match skill {
             SkillKind::Drawer => {
                 // Fingertips down into the gap between the handle bar and the drawer front, then pull.

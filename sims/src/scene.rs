@@ -424,8 +424,7 @@ impl Scene {
                 return turned;
             }
             // Relative to the closed door, which faces the way the desk turned.
-            let a = turned + self.parts.desk_yaw_rad;
-            (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+            kisgmm_core::wrap_angle_rad(turned + self.parts.desk_yaw_rad)
         })
     }
 

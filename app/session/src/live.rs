@@ -373,10 +373,7 @@ impl LiveScene {
         let d = Vector3::from(cmd.direction).map(|v| if v.is_finite() { v.clamp(-1.0, 1.0) } else { 0.0 });
         let d = match cmd.frame {
             TeleopFrame::World => d,
-            TeleopFrame::Hand => {
-                let [x, y, z, w] = self.obs.ee_quat_in_world;
-                UnitQuaternion::from_quaternion(kisgmm_core::nalgebra::Quaternion::new(w, x, y, z)) * d
-            }
+            TeleopFrame::Hand => kisgmm_core::rotation_from_xyzw(self.obs.ee_quat_in_world) * d,
         };
         let speed = if cmd.speed_m_s.is_finite() {
             cmd.speed_m_s.clamp(0.0, TeleopCommand::MAX_SPEED_M_S)

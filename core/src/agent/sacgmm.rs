@@ -146,10 +146,7 @@ impl DecisionWatch {
 /// anchor's yaw where the skill is pose-anchored; the world's axes, exactly, at yaw 0), then
 /// the perception's features.
 fn features(obs: &Observation, ref_point: &Vector3<f64>, yaw_rad: f64, extra: &[f32]) -> Vec<f32> {
-    let mut x = Vector3::from(obs.ee_pos_in_world) - ref_point;
-    if yaw_rad != 0.0 {
-        x = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), -yaw_rad) * x;
-    }
+    let x = crate::math::turn_about_vertical(Vector3::from(obs.ee_pos_in_world) - ref_point, -yaw_rad);
     let mut f: Vec<f32> = x.iter().map(|v| *v as f32).collect();
     f.extend_from_slice(extra);
     f

@@ -61,12 +61,16 @@ impl Action {
     }
 }
 
+/// The rotation an observation's (x, y, z, w) quaternion stands for.
+pub fn rotation_from_xyzw(q: [f64; 4]) -> nalgebra::UnitQuaternion<f64> {
+    let [x, y, z, w] = q;
+    nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z))
+}
+
 /// The hand's yaw (rad): the heading of its x axis on the desk plane. For a hand pointing
 /// down, turning it about the vertical by `a` changes this by `a`.
 pub fn hand_yaw_rad(ee_quat_in_world: [f64; 4]) -> f64 {
-    let [x, y, z, w] = ee_quat_in_world;
-    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
-    let axis = q * nalgebra::Vector3::x();
+    let axis = rotation_from_xyzw(ee_quat_in_world) * nalgebra::Vector3::x();
     axis.y.atan2(axis.x)
 }
 
@@ -74,9 +78,7 @@ pub fn hand_yaw_rad(ee_quat_in_world: [f64; 4]) -> f64 {
 /// round: proportional, 4/s, capped at 1.5 rad/s (a 30-degree turn takes about half a second,
 /// well inside an approach).
 pub fn hand_yaw_rate_toward(target_rad: f64, now_rad: f64) -> f64 {
-    let pi = std::f64::consts::PI;
-    let err = (target_rad - now_rad + pi).rem_euclid(2.0 * pi) - pi;
-    (4.0 * err).clamp(-1.5, 1.5)
+    (4.0 * crate::math::wrap_angle_rad(target_rad - now_rad)).clamp(-1.5, 1.5)
 }
 
 /// One rendered camera frame with its camera model.
@@ -159,11 +161,6 @@ impl Displacement {
             yaw_max_rad,
         }
     }
-
-    /// This range with turns of up to `yaw_max_rad` either way.
-    pub fn with_yaw(self, yaw_max_rad: f64) -> Self {
-        Displacement { yaw_max_rad, ..self }
-    }
 }
 
 /// The paper's desk-displacement levels (Table 2), parsed once where they enter (an argument,
@@ -202,6 +199,16 @@ impl DisplacementLevel {
             DisplacementLevel::Easy => Some(Displacement::EASY),
             DisplacementLevel::Medium => Some(Displacement::MEDIUM),
             DisplacementLevel::Hard => Some(Displacement::HARD),
+        }
+    }
+
+    /// The level's range with the desk also turned by up to `yaw_max_rad` either way (None:
+    /// neither moved nor turned).
+    pub fn range_turned(self, yaw_max_rad: f64) -> Option<Displacement> {
+        match (self.range(), yaw_max_rad > 0.0) {
+            (Some(d), true) => Some(Displacement { yaw_max_rad, ..d }),
+            (None, true) => Some(Displacement::turn(yaw_max_rad)),
+            (d, false) => d,
         }
     }
 }

@@ -11,7 +11,7 @@ pub use camera::CameraIntrinsics;
 pub use cancel::CancelToken;
 pub use contract::{
     Action, CameraFrame, Displacement, DisplacementLevel, Env, GripperCommand, MAX_DESK_YAW_RAD, MAX_RESET_NOISE_M,
-    MAX_YAW_RATE_RAD_S, Observation, ResetOptions, StepResult, hand_yaw_rad, hand_yaw_rate_toward,
+    MAX_YAW_RATE_RAD_S, Observation, ResetOptions, StepResult, hand_yaw_rad, hand_yaw_rate_toward, rotation_from_xyzw,
 };
 pub use target::{GroundTruthProbe, TargetEnv};
 pub use workbench::{DemoRequest, RecordSummary, Workbench};

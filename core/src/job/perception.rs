@@ -8,6 +8,8 @@ use crate::agent::{KeyAccuracy, Perception};
 use crate::data::checkpoint::tensor;
 use crate::env::{CameraFrame, CameraIntrinsics, Env, GroundTruthProbe, Observation};
 use crate::error::{Error, Result};
+use crate::math::turn_about_vertical;
+use crate::nn::yaw::fold_half_turn;
 use crate::nn::{
     Heatmap, ImageEncoder, KeypointDetector, KeypointPrediction, PseudoLabels, YawAverage, handle_yaw_rad,
 };
@@ -252,10 +254,10 @@ impl Perception for JobPerception {
                 .unwrap_or_else(|| Vector3::from(obs.ee_pos_in_world));
             // In the skill's frame, like the first three features: turned back by the yaw
             // where the skill is pose-anchored (the world's axes, exactly, otherwise).
-            let mut d = Vector3::from(obs.ee_pos_in_world) - est;
-            if let Some(yaw) = self.anchor_yaw_rad().filter(|y| *y != 0.0) {
-                d = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), -yaw) * d;
-            }
+            let d = turn_about_vertical(
+                Vector3::from(obs.ee_pos_in_world) - est,
+                -self.anchor_yaw_rad().unwrap_or(0.0),
+            );
             for i in 0..3 {
                 extra.push(d[i] as f32);
             }
@@ -344,8 +346,7 @@ impl JobPerception {
                 .or_else(|| self.probe.as_ref().and_then(|p| p.latest_yaw_rad()));
             if let (true, Some(est), Some(truth)) = (self.anchor_pose, self.yaw.mean(), gt_yaw) {
                 // Axes: a half turn apart is no error.
-                let half = std::f64::consts::FRAC_PI_2;
-                m.yaw_err_sum += ((est - truth + half).rem_euclid(2.0 * half) - half).abs();
+                m.yaw_err_sum += fold_half_turn(est - truth).abs();
                 m.yaw_n += 1;
             }
         }

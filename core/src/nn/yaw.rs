@@ -82,7 +82,7 @@ fn principal_yaw(points: &[Vector3<f64>]) -> Option<f64> {
 }
 
 /// An axis' angle folded into (-pi/2, pi/2].
-fn fold_half_turn(a: f64) -> f64 {
+pub(crate) fn fold_half_turn(a: f64) -> f64 {
     let pi = std::f64::consts::PI;
     let mut a = a % pi;
     if a <= -pi / 2.0 {

@@ -286,14 +286,10 @@ impl Protocol {
         on_trial: &mut dyn FnMut(&crate::agent::TrialResult),
     ) -> Result<CellResult> {
         let started = std::time::Instant::now();
+        // The minimum absorbs the rounding of 45 degrees into radians.
         let yaw_max_rad = self.cfg.desk_yaw_max_deg.to_radians().min(crate::env::MAX_DESK_YAW_RAD);
-        let displacement = match (c.displacement.range(), yaw_max_rad > 0.0) {
-            (Some(d), true) => Some(d.with_yaw(yaw_max_rad)),
-            (None, true) => Some(crate::env::Displacement::turn(yaw_max_rad)),
-            (d, false) => d,
-        };
         let options = ResetOptions {
-            displacement,
+            displacement: c.displacement.range_turned(yaw_max_rad),
             ..ResetOptions::default()
         };
         let trials = self.cfg.trials;
