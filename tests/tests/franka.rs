@@ -102,7 +102,6 @@ fn norm(v: [f64; 3]) -> f64 {
 }
 
 #[test]
-#[ignore = "franka-sim 1.1.7 loses its y axis after a few episodes (the hand runs off in -y under +y commands and stalls); run it with --ignored to see"]
 fn a_gmm_skill_drives_the_simulated_robot_to_its_reference_point_20_episodes_in_a_row() {
     let _one = serial();
     let sim = FrankaSim::start();
@@ -128,6 +127,7 @@ fn a_gmm_skill_drives_the_simulated_robot_to_its_reference_point_20_episodes_in_
         start_noise_m: 0.01,
         ..ResetOptions::default()
     };
+    let mut reached = Vec::new();
     for episode in 0..20 {
         let path = dir.path().join(format!("ep-{episode:04}.json"));
         let log = run_logged_episode(&mut env, &mut policy, episode, episode as u64, &opts, &path, &|| {}).unwrap();
@@ -148,7 +148,11 @@ fn a_gmm_skill_drives_the_simulated_robot_to_its_reference_point_20_episodes_in_
         );
         assert!(d <= 0.01, "episode {episode}: {d:.4} m");
         assert!(path.exists());
+        reached.push((log.steps.len(), d));
     }
+    let steps: Vec<usize> = reached.iter().map(|r| r.0).collect();
+    let worst_m = reached.iter().map(|r| r.1).fold(0.0, f64::max);
+    eprintln!("20 episodes reached x*: steps {steps:?}, the farthest end {worst_m:.4} m from x*");
     let peaks = env.peaks();
     println!("{peaks:?}");
     assert!(
@@ -444,7 +448,6 @@ fn hand_guided_demos_go_into_the_dataset_at_the_control_rate_anchored_where_the_
 }
 
 #[test]
-#[ignore = "its second and third resets meet franka-sim 1.1.7's lost y axis (the hand runs off under y commands) about one run in three; run it with --ignored"]
 fn a_skill_is_evaluated_on_the_robot_through_the_session_and_the_operator_judges_each_episode() {
     let _one = serial();
     let sim = FrankaSim::start();
