@@ -7,7 +7,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use kisgmm_session::{
-    JobEvent, JobOutcome, JobSpec, Operator, OperatorKey, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, check_robot,
+    DemoInput, JobEvent, JobOutcome, JobSpec, Operator, OperatorKey, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess,
+    check_robot,
 };
 
 use crate::follow::{follow, line};
@@ -178,6 +179,8 @@ fn record(a: RecordArgs) -> Result<()> {
             count: a.count,
             out: a.out.clone(),
             ref_point_in_world,
+            // Keyboard teleop needs single key presses: the terminal workbench's Robot screen.
+            input: DemoInput::Guiding,
             operator,
         }),
         &mut show_robot,

@@ -1,7 +1,8 @@
 //! The real-robot env against a simulated Franka (franka-sim's FCI server on loopback,
 //! started and stopped by each test): a GMM skill reaches its reference point on it, the
 //! safety layer keeps bad commands from the link, a lost link stops the episode at once and
-//! keeps it, a stale command brings the hand to a smooth stop.
+//! keeps it, a stale command brings the hand to a smooth stop, keyboard teleop (through the
+//! session and through the terminal workbench's keys) drives the hand and records demos.
 use std::time::{Duration, Instant};
 
 use kisgmm_core::nalgebra::Vector3;
@@ -14,8 +15,8 @@ use kisgmm_robots::franka::{
     StartConfig, run_logged_episode,
 };
 use kisgmm_session::{
-    JobEvent, JobOutcome, JobSpec, Operator, OperatorKey, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess,
-    Session,
+    DemoInput, JobEvent, JobOutcome, JobSpec, Operator, OperatorKey, RobotEvaluateSpec, RobotEvent, RobotRecordSpec,
+    RobotSuccess, Session,
 };
 use kisgmm_tests::FrankaSim;
 
@@ -379,6 +380,7 @@ fn hand_guided_demos_go_into_the_dataset_at_the_control_rate_anchored_where_the_
             count: 2,
             out: out.clone(),
             ref_point_in_world: None,
+            input: DemoInput::Guiding,
             operator: operator.clone(),
         }))
         .unwrap();
@@ -527,4 +529,211 @@ fn a_skill_is_evaluated_on_the_robot_through_the_session_and_the_operator_judges
             log.steps.len()
         );
     }
+}
+
+#[test]
+fn keyboard_teleop_jogs_the_hand_through_the_safety_layer_stops_at_the_wall_and_records_demos() {
+    let _one = serial();
+    let sim = FrankaSim::start();
+    let start = home(&sim);
+    let dir = tempfile::tempdir().unwrap();
+    let config_file = dir.path().join("robot.toml");
+    let cfg = config(&sim, start);
+    let wall_x = cfg.safety.workspace_max_m[0];
+    cfg.save(&config_file).unwrap();
+    let out = dir.path().join("datasets/teleop");
+    let x_star = [start[0], start[1] - 0.1, start[2] - 0.05];
+    let operator = Operator::default();
+    let mut job = Session::simulated()
+        .start_detached(JobSpec::RobotRecord(RobotRecordSpec {
+            config: config_file,
+            skill: "reach".into(),
+            count: 2,
+            out: out.clone(),
+            ref_point_in_world: Some(x_star),
+            input: DemoInput::Keyboard,
+            operator: operator.clone(),
+        }))
+        .unwrap();
+    // A held key as a terminal reports it: a press every 50 ms.
+    let hold = |operator: &Operator, v_m_s: [f64; 3], ms: u64| {
+        for _ in 0..ms / 50 {
+            operator.jog(v_m_s);
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    let keys = {
+        let operator = operator.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(1500));
+            // Toward the +x wall 0.2 m away at 0.2 m/s for 2.5 s: it stops there, no error.
+            hold(&operator, [0.2, 0.0, 0.0], 2500);
+            std::thread::sleep(Duration::from_millis(500));
+            // A demo: 0.6 s of -y at 0.1 m/s, then at rest.
+            operator.press(OperatorKey::Begin);
+            hold(&operator, [0.0, -0.1, 0.0], 600);
+            std::thread::sleep(Duration::from_millis(300));
+            operator.press(OperatorKey::End);
+            // One dropped, one of half a second at rest.
+            operator.press(OperatorKey::Begin);
+            std::thread::sleep(Duration::from_millis(300));
+            operator.press(OperatorKey::Redo);
+            std::thread::sleep(Duration::from_millis(200));
+            operator.press(OperatorKey::Begin);
+            std::thread::sleep(Duration::from_millis(500));
+            operator.press(OperatorKey::End);
+        })
+    };
+    let mut hand = Vec::new();
+    let mut saved = Vec::new();
+    drive(&mut job, &mut |e| match e {
+        JobEvent::Robot(RobotEvent::Hand { pos_m, .. }) => hand.push(*pos_m),
+        JobEvent::Robot(RobotEvent::DemoSaved { steps, .. }) => saved.push(*steps),
+        _ => {}
+    });
+    keys.join().unwrap();
+    let JobOutcome::Recorded { summary, .. } = job.wait().unwrap() else {
+        panic!("not a recording");
+    };
+    assert_eq!((summary.recorded, summary.failures), (2, 1), "{summary:?}");
+    // The jog reached the wall and stopped inside the box (the loop brakes within its
+    // stopping distance of it).
+    let max_x = hand.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max);
+    eprintln!(
+        "hand samples {}, farthest x {:.4} m (wall {wall_x:.4}); demos {saved:?}",
+        hand.len(),
+        max_x
+    );
+    assert!(
+        max_x > wall_x - 0.06 && max_x <= wall_x + 0.003,
+        "farthest x {max_x} vs the wall {wall_x}"
+    );
+    // About 0.9 s and 0.5 s at 30 Hz.
+    assert!(
+        (20..=36).contains(&saved[0]) && (10..=20).contains(&saved[1]),
+        "{saved:?}"
+    );
+    let data = kisgmm_core::DemoDataset::load(&out).unwrap();
+    assert_eq!(data.demos.len(), 2);
+    let d = &data.demos[0];
+    assert_eq!(d.ref_point_in_world, x_star);
+    let (first, last) = (d.ee_pos_in_world[0], d.ee_pos_in_world[d.len() - 1]);
+    let moved = [last[0] - first[0], last[1] - first[1], last[2] - first[2]];
+    eprintln!("demo 0 moved {moved:?} m");
+    // 0.6 s of presses and the last one's 0.2 s hold at 0.1 m/s, less the ramps: about 7.5 cm.
+    assert!((-0.095..=-0.04).contains(&moved[1]), "{moved:?}");
+    assert!(moved[0].abs() < 0.015 && moved[2].abs() < 0.015, "{moved:?}");
+    for demo in &data.demos {
+        assert_eq!(demo.joint_pos_rad.len(), 7 * demo.len());
+        for w in demo.ee_pos_in_world.windows(2) {
+            assert!(
+                norm([w[1][0] - w[0][0], w[1][1] - w[0][1], w[1][2] - w[0][2]]) < 0.01,
+                "{w:?}"
+            );
+        }
+    }
+    // The second demo was recorded at rest.
+    let d = &data.demos[1];
+    let (first, last) = (d.ee_pos_in_world[0], d.ee_pos_in_world[d.len() - 1]);
+    assert!(norm([last[0] - first[0], last[1] - first[1], last[2] - first[2]]) < 0.01);
+}
+
+/// The terminal workbench's Robot screen as an operator uses it over SSH: k starts keyboard
+/// teleop, held arrow keys move the hand (the screen shows where it is), t touches the
+/// reference point, b / e record a demo into the workspace's dataset, c ends the job.
+#[test]
+fn the_terminal_workbench_teleops_the_simulated_robot_by_keyboard_and_records_a_demo() {
+    use kisgmm_tui::{App, Screen};
+    use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+    let _one = serial();
+    let sim = FrankaSim::start();
+    let start = home(&sim);
+    let ws = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(ws.path().join("robots")).unwrap();
+    config(&sim, start).save(&ws.path().join("robots/sim.toml")).unwrap();
+    let project = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    let mut app = App::new(ws.path(), &project).unwrap();
+    app.screen = Screen::Robot;
+    assert!(
+        app.robot_configs[0].ends_with("robots/sim.toml"),
+        "{:?}",
+        app.robot_configs
+    );
+    let text = |app: &App| {
+        let mut t = ratatui::Terminal::new(ratatui::backend::TestBackend::new(80, 24)).unwrap();
+        t.draw(|f| kisgmm_tui::render(f, app)).unwrap();
+        let buf = t.backend().buffer().clone();
+        (0..24)
+            .map(|y| (0..80).map(|x| buf[(x, y)].symbol().to_string()).collect::<String>())
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let key = |app: &mut App, code: KeyCode| app.key(KeyEvent::new(code, KeyModifiers::NONE));
+    // Events for `ms`, with `code` pressed every 50 ms (a held key's repeats) if given.
+    let run = |app: &mut App, code: Option<KeyCode>, ms: u64| {
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_millis(ms) {
+            if let Some(c) = code {
+                app.key(KeyEvent::new(c, KeyModifiers::NONE));
+            }
+            app.tick();
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    let hand = |app: &App| app.robot_view().and_then(|v| v.robot_hand).map(|(p, _)| p);
+    key(&mut app, KeyCode::Char('k'));
+    let t = Instant::now();
+    while hand(&app).is_none() {
+        assert!(t.elapsed() < Duration::from_secs(30), "no hand shown:\n{}", text(&app));
+        run(&mut app, None, 100);
+    }
+    let before = hand(&app).unwrap();
+    // One second of the right arrow at the default 0.1 m/s: about 10 cm in +x.
+    run(&mut app, Some(KeyCode::Right), 1000);
+    run(&mut app, None, 600);
+    let after = hand(&app).unwrap();
+    let screen = text(&app);
+    eprintln!("{screen}");
+    eprintln!(
+        "right arrow for 1 s: {:.4} m in x, {:.4} in y",
+        after[0] - before[0],
+        after[1] - before[1]
+    );
+    assert!(
+        (0.06..=0.13).contains(&(after[0] - before[0])),
+        "{before:?} -> {after:?}"
+    );
+    assert!((after[1] - before[1]).abs() < 0.01 && (after[2] - before[2]).abs() < 0.01);
+    assert!(
+        screen.contains("hand (") && screen.contains("jog 0.100 m/s") && screen.contains("arrows x/y"),
+        "{screen}"
+    );
+    // Touch here, then a demo: half a second of the down arrow (-y), then at rest.
+    key(&mut app, KeyCode::Char('t'));
+    run(&mut app, None, 300);
+    key(&mut app, KeyCode::Char('b'));
+    run(&mut app, Some(KeyCode::Down), 500);
+    run(&mut app, None, 400);
+    assert!(text(&app).contains("recording"), "{}", text(&app));
+    key(&mut app, KeyCode::Char('e'));
+    run(&mut app, None, 500);
+    key(&mut app, KeyCode::Char('c'));
+    let t = Instant::now();
+    while !app.robot_view().is_some_and(|v| v.status.is_over()) {
+        assert!(t.elapsed() < Duration::from_secs(30), "the job did not end");
+        run(&mut app, None, 100);
+    }
+    let dir = ws.path().join(format!("datasets/{}", app.robot_dataset_name()));
+    let data = kisgmm_core::DemoDataset::load(&dir).unwrap();
+    assert_eq!(data.demos.len(), 1);
+    let d = &data.demos[0];
+    let touched = kisgmm_core::DemoDataset::summary(&dir)
+        .unwrap()
+        .unwrap()
+        .marked_ref_point
+        .unwrap();
+    assert_eq!(d.ref_point_in_world, touched.pos_in_world);
+    let (first, last) = (d.ee_pos_in_world[0], d.ee_pos_in_world[d.len() - 1]);
+    eprintln!("demo: {} steps, moved {:.4} m in y", d.len(), last[1] - first[1]);
+    assert!((-0.08..=-0.03).contains(&(last[1] - first[1])), "{first:?} -> {last:?}");
 }

@@ -20,8 +20,9 @@ mod workspace;
 pub use error::{Error, Result};
 pub use job::{JobEvent, JobHandle, JobId, JobKind, JobOutcome, JobSpec, Unit};
 pub use jobs::{
-    DemoSource, EvaluateSpec, ExperimentSpec, FitSpec, Operator, OperatorKey, PolicySpec, PrepareSpec, RecordSpec,
-    RefineSpec, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess, TrainSpec, check_robot, write_report,
+    DemoInput, DemoSource, EvaluateSpec, ExperimentSpec, FitSpec, JOG_HOLD, Operator, OperatorKey, PolicySpec,
+    PrepareSpec, RecordSpec, RefineSpec, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess, TrainSpec,
+    check_robot, write_report,
 };
 pub use live::{
     Anchor, LiveScene, LiveState, ObjectState, OrbitCamera, RenderedView, TeleopCommand, TeleopFrame, View,

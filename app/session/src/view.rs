@@ -88,6 +88,9 @@ pub struct JobView {
     pub outcome: Option<JobOutcome>,
     /// The latest frame of a watched evaluation.
     pub frame: Option<std::sync::Arc<crate::watch::LiveFrame>>,
+    /// A robot job under keyboard teleop: where the hand is (m, base frame) and the samples of
+    /// the demo being recorded (None: not recording).
+    pub robot_hand: Option<([f64; 3], Option<usize>)>,
     /// The last lines of the job's log (at most [`JobView::LOG_LINES`]).
     pub log: VecDeque<String>,
     pub started: Instant,
@@ -118,6 +121,7 @@ impl JobView {
             cells: Vec::new(),
             outcome: None,
             frame: None,
+            robot_hand: None,
             log: VecDeque::new(),
             started: Instant::now(),
             elapsed_secs: 0.0,
@@ -226,6 +230,11 @@ impl JobView {
 
     fn apply_robot(&mut self, r: &RobotEvent) {
         match r {
+            // Several a second: shown, not logged.
+            RobotEvent::Hand { pos_m, recording_steps } => {
+                self.robot_hand = Some((*pos_m, *recording_steps));
+                return;
+            }
             RobotEvent::Prompt(p) => self.phase = p.clone(),
             // Judged episodes count; a redone or aborted one does not.
             RobotEvent::Episode { outcome, .. }

@@ -8,10 +8,10 @@ use kisgmm_session::types::{
     TrashedDemo,
 };
 use kisgmm_session::{
-    DatasetEntry, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PolicySpec, RenderedView, RerunSink,
-    RerunSpec, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, RunEntry, Session, TeleopCommand, TeleopFrame,
-    TrainSpec, View, Workspace, files_with_extension, load_dataset, load_job_config, preset_desk_offset, restore_demo,
-    trash_demo,
+    DatasetEntry, DemoInput, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PolicySpec, RenderedView,
+    RerunSink, RerunSpec, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, RunEntry, Session, TeleopCommand,
+    TeleopFrame, TrainSpec, View, Workspace, files_with_extension, load_dataset, load_job_config, preset_desk_offset,
+    restore_demo, trash_demo,
 };
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
@@ -59,7 +59,7 @@ impl Screen {
             Screen::Train => "up/down config  t tiny  s start  p pause  u resume  x stop",
             Screen::Transfer => "[] scene 0-3 level arrows desk p policy up/dn run +- trials enter",
             Screen::Datasets => "up/down dataset  v validate  d trash demo  u undo",
-            Screen::Robot => "up/dn robot g guide-record t touch b begin e end  f fit v eval y/n/r judge c cancel",
+            Screen::Robot => "g/k guide/keys t touch b/e demo f fit v eval y/n/r c",
         }
     }
 }
@@ -170,8 +170,23 @@ pub struct App {
     pub robot_configs: Vec<PathBuf>,
     pub robot_index: usize,
     pub robot_job: Option<JobId>,
+    /// The running robot job records by keyboard teleop (the arrows jog the hand).
+    pub robot_teleop: bool,
+    /// The gripper under keyboard teleop on the robot (open to start, as a reset leaves it).
+    pub robot_gripper: GripperCommand,
     /// The operator's keys reach the running robot job through this.
     pub operator: Operator,
+}
+
+/// What the Robot screen starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum RobotJob {
+    /// Demos by hand-guiding.
+    Guided,
+    /// Demos by keyboard teleop.
+    Keyboard,
+    /// The fitted skill evaluated at the touched point.
+    Evaluate,
 }
 
 /// Control steps one teleop key press moves (a held key's repeats keep it moving).
@@ -220,6 +235,8 @@ impl App {
             robot_configs: robot_configs(root, project),
             robot_index: 0,
             robot_job: None,
+            robot_teleop: false,
+            robot_gripper: GripperCommand::Open,
             operator: Operator::default(),
         };
         app.open_scene();
@@ -759,6 +776,9 @@ impl App {
     }
 
     fn robot_key(&mut self, k: KeyEvent) {
+        if self.robot_teleop && self.robot_busy() && self.robot_jog(k.code) {
+            return;
+        }
         let key = match k.code {
             KeyCode::Up => {
                 self.robot_index = self.robot_index.saturating_sub(1);
@@ -781,11 +801,15 @@ impl App {
                 None
             }
             KeyCode::Char('g') => {
-                self.start_robot(true);
+                self.start_robot(RobotJob::Guided);
+                None
+            }
+            KeyCode::Char('k') => {
+                self.start_robot(RobotJob::Keyboard);
                 None
             }
             KeyCode::Char('v') => {
-                self.start_robot(false);
+                self.start_robot(RobotJob::Evaluate);
                 None
             }
             KeyCode::Char('f') => {
@@ -801,14 +825,54 @@ impl App {
             if self.robot_busy() {
                 self.operator.press(key);
             } else {
-                self.note(true, "no robot job is running: g records, v evaluates");
+                self.note(true, "no robot job is running: g or k records, v evaluates");
             }
         }
     }
 
-    /// Starts a guided recording (`record`) or an evaluation of the fitted skill at the
-    /// touched reference point on the selected robot.
-    fn start_robot(&mut self, record: bool) {
+    /// Keyboard teleop on the robot: the arrows jog the hand in x and y of the base frame,
+    /// PageUp / PageDown in z, space stops it, o opens or closes the gripper, + and - set the
+    /// speed. Whether the key was one of these.
+    fn robot_jog(&mut self, code: KeyCode) -> bool {
+        let dir = match code {
+            KeyCode::Right => [1.0, 0.0, 0.0],
+            KeyCode::Left => [-1.0, 0.0, 0.0],
+            KeyCode::Up => [0.0, 1.0, 0.0],
+            KeyCode::Down => [0.0, -1.0, 0.0],
+            KeyCode::PageUp => [0.0, 0.0, 1.0],
+            KeyCode::PageDown => [0.0, 0.0, -1.0],
+            KeyCode::Char(' ') => {
+                self.operator.stop_jog();
+                return true;
+            }
+            KeyCode::Char('o') => {
+                self.robot_gripper = match self.robot_gripper {
+                    GripperCommand::Open => GripperCommand::Close,
+                    GripperCommand::Close => GripperCommand::Open,
+                };
+                self.operator.set_gripper(self.robot_gripper);
+                self.note(false, format!("gripper {:?}", self.robot_gripper));
+                return true;
+            }
+            KeyCode::Char('+') | KeyCode::Char('=') => {
+                self.speed_m_s = (self.speed_m_s * 1.25).min(TeleopCommand::MAX_SPEED_M_S);
+                self.note(false, format!("jog speed {:.3} m/s", self.speed_m_s));
+                return true;
+            }
+            KeyCode::Char('-') => {
+                self.speed_m_s = (self.speed_m_s / 1.25).max(0.01);
+                self.note(false, format!("jog speed {:.3} m/s", self.speed_m_s));
+                return true;
+            }
+            _ => return false,
+        };
+        self.operator.jog(dir.map(|c| c * self.speed_m_s));
+        true
+    }
+
+    /// Starts a recording (hand-guided or by keyboard teleop) or an evaluation of the fitted
+    /// skill at the touched reference point on the selected robot.
+    fn start_robot(&mut self, what: RobotJob) {
         if self.robot_busy() {
             self.note(true, "a robot job is running: c cancels it");
             return;
@@ -822,13 +886,19 @@ impl App {
         };
         let name = self.robot_dataset_name();
         self.operator = Operator::default();
-        let spec = if record {
+        self.operator.set_gripper(self.robot_gripper);
+        let spec = if what != RobotJob::Evaluate {
             JobSpec::RobotRecord(RobotRecordSpec {
                 config,
                 skill: self.skill.to_string(),
                 count: 10,
                 out: self.ws.dataset_dir(&name),
                 ref_point_in_world: None,
+                input: if what == RobotJob::Keyboard {
+                    DemoInput::Keyboard
+                } else {
+                    DemoInput::Guiding
+                },
                 operator: self.operator.clone(),
             })
         } else {
@@ -866,6 +936,7 @@ impl App {
         let r = self.session.start(spec);
         if let Some(id) = self.report(r) {
             self.robot_job = Some(id);
+            self.robot_teleop = what == RobotJob::Keyboard;
             self.note(false, format!("job {id} on the robot"));
         }
     }

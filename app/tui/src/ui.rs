@@ -628,8 +628,9 @@ fn datasets(f: &mut Frame, area: Rect, app: &App) {
 
 fn robot(f: &mut Frame, area: Rect, app: &App) {
     let [left, right] = Layout::horizontal([Constraint::Percentage(40), Constraint::Percentage(60)]).areas(area);
-    // The job's box holds its title, status, a two-line prompt, progress and the tally.
-    let [list, job] = Layout::vertical([Constraint::Min(4), Constraint::Length(9)]).areas(left);
+    // The job's box holds its title, status, a two-line prompt, progress, the hand under
+    // keyboard teleop with the jog keys, and the tally.
+    let [list, job] = Layout::vertical([Constraint::Min(3), Constraint::Length(13)]).areas(left);
     let items: Vec<ListItem> = app
         .robot_configs
         .iter()
@@ -650,10 +651,7 @@ fn robot(f: &mut Frame, area: Rect, app: &App) {
         &mut state,
     );
     let name = app.robot_dataset_name();
-    let mut text = vec![Line::from(format!(
-        "skill {}: datasets/{name}, skills/{name}.json",
-        app.skill
-    ))];
+    let mut text = vec![Line::from(format!("{}: datasets/{name}", app.skill))];
     match app.robot_view() {
         Some(v) => {
             text.push(Line::from(Span::styled(
@@ -667,6 +665,21 @@ fn robot(f: &mut Frame, area: Rect, app: &App) {
             if let Some((done, total, unit)) = v.progress {
                 text.push(Line::from(format!("{done}/{total} {}", unit.name())));
             }
+            if let Some((p, recording)) = v.robot_hand {
+                let rec = recording.map_or_else(String::new, |n| format!(", recording {n} steps"));
+                text.push(Line::from(format!(
+                    "hand ({:.3}, {:.3}, {:.3}) m{rec}",
+                    p[0], p[1], p[2]
+                )));
+            }
+            if app.robot_teleop && !v.status.is_over() {
+                text.push(Line::from(format!(
+                    "jog {:.3} m/s, gripper {:?}",
+                    app.speed_m_s, app.robot_gripper
+                )));
+                text.push(Line::from("arrows x/y, PgUp/PgDn z,"));
+                text.push(Line::from("space stops, o gripper, +/- speed"));
+            }
             if v.trials.done > 0 {
                 text.push(Line::from(format!(
                     "{} of {} judged episodes succeeded",
@@ -674,7 +687,9 @@ fn robot(f: &mut Frame, area: Rect, app: &App) {
                 )));
             }
         }
-        None => text.push(Line::from("g records demos by hand-guiding, v evaluates the skill")),
+        None => text.push(Line::from(
+            "g records demos by hand-guiding, k by keyboard teleop (up/down pick a robot), v evaluates the skill",
+        )),
     }
     f.render_widget(
         Paragraph::new(text)

@@ -106,6 +106,54 @@ pub struct RobotReport {
     pub config: RobotConfig,
 }
 
+/// A demo on the robot being sampled at the control rate: the hand's pose, the gripper and
+/// the joints at each tick, anchored at the reference point.
+pub struct DemoRecorder {
+    demo: Demo,
+    control_hz: f64,
+}
+
+impl DemoRecorder {
+    pub fn new(ref_point_in_world: [f64; 3], control_hz: f64) -> DemoRecorder {
+        DemoRecorder {
+            demo: Demo {
+                t_secs: Vec::new(),
+                ee_pos_in_world: Vec::new(),
+                ee_quat_in_world: Vec::new(),
+                gripper_width_m: Vec::new(),
+                n_joints: 7,
+                joint_pos_rad: Vec::new(),
+                ref_point_in_world,
+                wrist: None,
+            },
+            control_hz,
+        }
+    }
+
+    /// One sample: the arm's state and the gripper's width at this tick.
+    pub fn push(&mut self, s: &ArmState, gripper_width_m: f64) {
+        let d = &mut self.demo;
+        d.t_secs.push(d.t_secs.len() as f64 / self.control_hz);
+        d.ee_pos_in_world.push(s.pos_m);
+        d.ee_quat_in_world.push(s.quat);
+        d.gripper_width_m.push(gripper_width_m);
+        d.joint_pos_rad.extend_from_slice(&s.q_rad);
+    }
+
+    /// Samples so far.
+    pub fn len(&self) -> usize {
+        self.demo.t_secs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.demo.t_secs.is_empty()
+    }
+
+    pub fn finish(self) -> Demo {
+        self.demo
+    }
+}
+
 fn obs_of(s: &ArmState, gripper_width_m: f64) -> Observation {
     Observation {
         ee_pos_in_world: s.pos_m,
@@ -178,30 +226,72 @@ impl FrankaEnv {
     /// anchored at `ref_point_in_world`. A lost link is an error, and the demo being
     /// recorded goes with it.
     pub fn record_guided(&mut self, ref_point_in_world: [f64; 3], done: &dyn Fn() -> bool) -> Result<Demo> {
-        let mut demo = Demo {
-            t_secs: Vec::new(),
-            ee_pos_in_world: Vec::new(),
-            ee_quat_in_world: Vec::new(),
-            gripper_width_m: Vec::new(),
-            n_joints: 7,
-            joint_pos_rad: Vec::new(),
-            ref_point_in_world,
-            wrist: None,
-        };
+        let mut demo = DemoRecorder::new(ref_point_in_world, self.cfg.robot.control_hz);
         let mut tick = Instant::now();
         loop {
             let s = self.link.state()?;
-            demo.t_secs.push(demo.t_secs.len() as f64 / self.cfg.robot.control_hz);
-            demo.ee_pos_in_world.push(s.pos_m);
-            demo.ee_quat_in_world.push(s.quat);
-            demo.gripper_width_m.push(self.width());
-            demo.joint_pos_rad.extend_from_slice(&s.q_rad);
+            demo.push(&s, self.width());
             if done() {
-                return Ok(demo);
+                return Ok(demo.finish());
             }
             tick += self.period;
             self.wait(tick)?;
         }
+    }
+
+    /// One control tick of keyboard teleop: the operator's velocity `v_m_s` confined to
+    /// the workspace box and the speed limit ([`Safety::confine`]: a jog into a wall stops at
+    /// it), passed through the same safety check as a skill's command, handed to the 1 kHz
+    /// loop (a zero velocity holds the hand where it comes to rest), the hand told `gripper`;
+    /// then the wait for the next tick. Returns the state after it. A refused command (not
+    /// finite) stops the hand and is an error, as in [`Env::step`].
+    pub fn teleop_tick(&mut self, v_m_s: [f64; 3], gripper: GripperCommand) -> Result<ArmState> {
+        self.check_cancel()?;
+        let s = self.link.state()?;
+        let dt = self.period.as_secs_f64();
+        let v = self.safety.confine(v_m_s, s.pos_m, dt);
+        if let Err(e) = self.safety.check(v, s.pos_m, dt) {
+            self.link.command(Command::Hold);
+            return Err(e);
+        }
+        self.link.command(if v == [0.0; 3] {
+            Command::Hold
+        } else {
+            Command::Velocity {
+                v_m_s: v,
+                at: Instant::now(),
+            }
+        });
+        self.command_hand(gripper);
+        self.next_control_tick()?;
+        self.link.state()
+    }
+
+    /// The Franka Hand told to open or close (nothing without a hand).
+    fn command_hand(&self, gripper: GripperCommand) {
+        if let Some(h) = &self.hand {
+            h.command(match gripper {
+                GripperCommand::Open => OPEN_WIDTH_M,
+                GripperCommand::Close => 0.0,
+            });
+        }
+    }
+
+    /// Waits for the next control tick. Behind by more than a tick, the clock starts again
+    /// from now.
+    fn next_control_tick(&mut self) -> Result<()> {
+        let now = Instant::now();
+        if self.next_tick + self.period < now {
+            self.next_tick = now;
+        }
+        self.wait(self.next_tick)?;
+        self.next_tick += self.period;
+        Ok(())
+    }
+
+    /// The Franka Hand's width now (m; 0 without a hand).
+    pub fn gripper_width_m(&self) -> f64 {
+        self.width()
     }
 
     /// The flag that cancels a reset or a step of this env (a job's cancel).
@@ -348,19 +438,8 @@ impl FrankaEnv {
             v_m_s: action.ee_vel_in_world,
             at: Instant::now(),
         });
-        if let Some(h) = &self.hand {
-            h.command(match action.gripper {
-                GripperCommand::Open => OPEN_WIDTH_M,
-                GripperCommand::Close => 0.0,
-            });
-        }
-        // The control rate: behind by more than a tick, the clock starts again from now.
-        let now = Instant::now();
-        if self.next_tick + self.period < now {
-            self.next_tick = now;
-        }
-        self.wait(self.next_tick)?;
-        self.next_tick += self.period;
+        self.command_hand(action.gripper);
+        self.next_control_tick()?;
         self.steps += 1;
         let s = self.link.state()?;
         let observation = obs_of(&s, self.width());

@@ -9,7 +9,7 @@ mod link;
 mod motion;
 
 pub use config::{Connection, Realtime, ReflexConfig, RobotConfig, SafetyConfig, StartConfig};
-pub use env::{FrankaEnv, OperatorVerdict, ReachDetector, RobotReport, SuccessDetector, Verdict};
+pub use env::{DemoRecorder, FrankaEnv, OperatorVerdict, ReachDetector, RobotReport, SuccessDetector, Verdict};
 pub use episode::{EpisodeLog, EpisodeOutcome, LoggedStep, run_logged_episode};
 pub use link::{ArmState, Peaks};
 pub use motion::{Interpolator, Safety};

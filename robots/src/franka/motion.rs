@@ -69,6 +69,28 @@ impl Safety {
         speed_m_s * speed_m_s / (2.0 * a) + speed_m_s * a / j
     }
 
+    /// A teleop velocity made one the check passes on the box: each component that would
+    /// take the hand (counting its stop) out of the workspace, by the same rule as
+    /// [`Safety::check`], is zeroed, and the whole is scaled under the speed limit. A jog into
+    /// a wall stops at the wall instead of ending the operator's session; a velocity that is
+    /// not finite is left as it is, for the check to refuse.
+    pub fn confine(&self, v_m_s: [f64; 3], pos_m: [f64; 3], dt_secs: f64) -> [f64; 3] {
+        let mut v = v_m_s;
+        let speed = norm(v);
+        if speed > self.cfg.max_speed_m_s {
+            v = v.map(|c| c * self.cfg.max_speed_m_s / speed);
+        }
+        for i in 0..3 {
+            let stop = self.stopping_distance_m(v[i].abs());
+            let next = pos_m[i] + v[i] * dt_secs;
+            let (lo, hi) = (self.cfg.workspace_min_m[i], self.cfg.workspace_max_m[i]);
+            if (next - stop < lo && v[i] < 0.0) || (next + stop > hi && v[i] > 0.0) {
+                v[i] = 0.0;
+            }
+        }
+        v
+    }
+
     /// The loop's last guard, at every tick: no target pushing outward on an axis where the
     /// hand, moving at `v_now_m_s`, would need all the room left to stop.
     pub fn keep_inside(&self, target_m_s: [f64; 3], pos_m: [f64; 3], v_now_m_s: [f64; 3]) -> [f64; 3] {
@@ -200,6 +222,32 @@ mod tests {
         assert!(s.check([0.0, 0.0, 0.05], near_top, 1.0 / 30.0).is_ok());
         assert_eq!(s.keep_inside([0.0, 0.0, 0.2], near_top, [0.0, 0.0, 0.2])[2], 0.0);
         assert!((s.stopping_distance_m(0.2) - 0.03).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_teleop_jog_is_confined_to_what_the_check_passes() {
+        let s = safety();
+        let dt = 1.0 / 30.0;
+        // Inside and slow: unchanged.
+        assert_eq!(s.confine([0.1, 0.0, -0.05], [0.4, 0.0, 0.4], dt), [0.1, 0.0, -0.05]);
+        // Too fast: scaled to the limit, direction kept.
+        let v = s.confine([0.3, 0.4, 0.0], [0.4, 0.0, 0.4], dt);
+        assert!(
+            (norm(v) - 0.25).abs() < 1e-12 && (v[1] / v[0] - 4.0 / 3.0).abs() < 1e-12,
+            "{v:?}"
+        );
+        // Into the top 2 cm away at 0.2 m/s: that axis stops, the others go on, and the
+        // check passes what is left.
+        let near_top = [0.4, 0.0, 0.68];
+        let v = s.confine([0.1, 0.0, 0.2], near_top, dt);
+        assert_eq!(v, [0.1, 0.0, 0.0]);
+        assert!(s.check(v, near_top, dt).is_ok());
+        // Away from the wall is kept; outside, back in is kept.
+        assert_eq!(s.confine([0.0, 0.0, -0.2], near_top, dt), [0.0, 0.0, -0.2]);
+        assert_eq!(s.confine([0.1, 0.0, 0.0], [0.15, 0.0, 0.4], dt), [0.1, 0.0, 0.0]);
+        // Not finite stays not finite, and the check refuses it.
+        let v = s.confine([f64::NAN, 0.0, 0.0], [0.4, 0.0, 0.4], dt);
+        assert!(s.check(v, [0.4, 0.0, 0.4], dt).is_err());
     }
 
     #[test]

@@ -13,7 +13,10 @@ pub use experiment::{ExperimentSpec, write_report};
 pub use fit::{FitSpec, PrepareSpec};
 pub use record::{DemoSource, RecordSpec};
 pub use refine::RefineSpec;
-pub use robot::{Operator, OperatorKey, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess, check_robot};
+pub use robot::{
+    DemoInput, JOG_HOLD, Operator, OperatorKey, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess,
+    check_robot,
+};
 pub use train::TrainSpec;
 
 use crate::error::Result;

@@ -5,7 +5,7 @@
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use kisgmm_core::nalgebra::Vector3;
 use kisgmm_core::{
@@ -13,7 +13,7 @@ use kisgmm_core::{
     SkillPolicy,
 };
 use kisgmm_robots::franka::{
-    EpisodeOutcome, FrankaEnv, OperatorVerdict, ReachDetector, RobotConfig, SuccessDetector, Verdict,
+    DemoRecorder, EpisodeOutcome, FrankaEnv, OperatorVerdict, ReachDetector, RobotConfig, SuccessDetector, Verdict,
     run_logged_episode,
 };
 
@@ -39,11 +39,12 @@ pub enum OperatorKey {
 }
 
 /// The operator's side of a robot job: a front-end presses keys, the job takes them in
-/// order. Clones share the queue.
+/// order; in keyboard teleop it also jogs the hand. Clones share the queue and the jog.
 #[derive(Clone, Debug, Default)]
 pub struct Operator {
     keys: Arc<Mutex<VecDeque<OperatorKey>>>,
     verdict: OperatorVerdict,
+    jog: Arc<Mutex<Jog>>,
 }
 
 impl PartialEq for Operator {
@@ -51,6 +52,31 @@ impl PartialEq for Operator {
         Arc::ptr_eq(&self.keys, &other.keys)
     }
 }
+
+/// The hand's teleop command as the operator last set it.
+#[derive(Clone, Copy, Debug)]
+struct Jog {
+    v_m_s: [f64; 3],
+    /// The velocity holds until then (None: at rest).
+    until: Option<Instant>,
+    gripper: GripperCommand,
+}
+
+impl Default for Jog {
+    fn default() -> Jog {
+        Jog {
+            v_m_s: [0.0; 3],
+            until: None,
+            gripper: GripperCommand::Open,
+        }
+    }
+}
+
+/// How long one jog (a key press) keeps the hand moving. A terminal reports presses and
+/// their repeats, never releases, so a jog ends by itself: a held key's repeats (about 30 a
+/// second once they start) keep it going, a tap moves the hand this long (1 cm at 0.05 m/s),
+/// and the 1 kHz loop ramps every start and stop within the acceleration and jerk limits.
+pub const JOG_HOLD: Duration = Duration::from_millis(200);
 
 impl Operator {
     /// A key pressed. A verdict reaches the running episode at once; the others queue.
@@ -66,6 +92,39 @@ impl Operator {
         }
     }
 
+    /// Keyboard teleop: the hand moves at `v_m_s` (base frame) for [`JOG_HOLD`] from now,
+    /// replacing any jog before (the safety layer confines it to the workspace box and the
+    /// speed limit).
+    pub fn jog(&self, v_m_s: [f64; 3]) {
+        let mut j = self.jog_state();
+        j.v_m_s = v_m_s;
+        j.until = Some(Instant::now() + JOG_HOLD);
+    }
+
+    /// Keyboard teleop: the hand stops now.
+    pub fn stop_jog(&self) {
+        self.jog_state().until = None;
+    }
+
+    /// Keyboard teleop: the gripper to open or close.
+    pub fn set_gripper(&self, gripper: GripperCommand) {
+        self.jog_state().gripper = gripper;
+    }
+
+    /// The teleop command at `now`: the jog's velocity while it holds, else rest.
+    fn jog_at(&self, now: Instant) -> ([f64; 3], GripperCommand) {
+        let j = *self.jog_state();
+        let v = match j.until {
+            Some(until) if now < until => j.v_m_s,
+            _ => [0.0; 3],
+        };
+        (v, j.gripper)
+    }
+
+    fn jog_state(&self) -> std::sync::MutexGuard<'_, Jog> {
+        self.jog.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
     fn queue(&self) -> std::sync::MutexGuard<'_, VecDeque<OperatorKey>> {
         self.keys.lock().unwrap_or_else(|e| e.into_inner())
     }
@@ -75,8 +134,19 @@ impl Operator {
     }
 }
 
-/// Demos on the robot by hand-guiding: the arm in guiding mode, each demo begun and ended
-/// by the operator's keys and sampled at the control rate, appended to the dataset `out`.
+/// How the operator moves the hand while recording demos on the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum DemoInput {
+    /// Hand-guiding: the robot's guiding mode, the operator moves the hand.
+    #[default]
+    Guiding,
+    /// Keyboard teleop: the operator's jogs ([`Operator::jog`]) drive the hand through the
+    /// safety layer at the control rate.
+    Keyboard,
+}
+
+/// Demos on the robot by hand-guiding or keyboard teleop, each begun and ended by the
+/// operator's keys and sampled at the control rate, appended to the dataset `out`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RobotRecordSpec {
     /// The robot's TOML file.
@@ -88,15 +158,20 @@ pub struct RobotRecordSpec {
     /// The reference point, marked or measured beforehand (base frame, m); None: the
     /// operator touches it with the hand (key `Touch`) before the first demo.
     pub ref_point_in_world: Option<[f64; 3]>,
+    pub input: DemoInput,
     pub operator: Operator,
 }
 
 impl RobotRecordSpec {
     pub(crate) fn title(&self) -> String {
         format!(
-            "record {} {} demos on the robot -> {}",
+            "record {} {} demos on the robot ({}) -> {}",
             self.count,
             self.skill,
+            match self.input {
+                DemoInput::Guiding => "hand-guided",
+                DemoInput::Keyboard => "keyboard teleop",
+            },
             self.out.display()
         )
     }
@@ -169,6 +244,12 @@ pub enum RobotEvent {
     Prompt(String),
     /// The operator touched the reference point.
     Touched { pos_m: [f64; 3] },
+    /// Keyboard teleop, a few times a second: where the hand is, and the samples of the demo
+    /// being recorded (None: not recording). Shown, not logged.
+    Hand {
+        pos_m: [f64; 3],
+        recording_steps: Option<usize>,
+    },
     /// A demo was saved.
     DemoSaved { path: PathBuf, steps: usize },
     /// An episode ended and was saved.
@@ -188,6 +269,10 @@ impl std::fmt::Display for RobotEvent {
             RobotEvent::Connected { address, pos_m } => write!(f, "connected to {address}; the hand at {}", p3(pos_m)),
             RobotEvent::Prompt(p) => write!(f, "> {p}"),
             RobotEvent::Touched { pos_m } => write!(f, "reference point touched at {}", p3(pos_m)),
+            RobotEvent::Hand { pos_m, recording_steps } => match recording_steps {
+                Some(n) => write!(f, "the hand at {}, recording ({n} steps)", p3(pos_m)),
+                None => write!(f, "the hand at {}", p3(pos_m)),
+            },
             RobotEvent::DemoSaved { path, steps } => write!(f, "saved {} ({steps} steps)", path.display()),
             RobotEvent::Episode {
                 episode,
@@ -212,6 +297,9 @@ fn connect(config: &std::path::Path, detector: Box<dyn SuccessDetector>, ctx: &J
     Ok(env)
 }
 
+/// How often keyboard teleop tells the front-end where the hand is.
+const HAND_SHOWN_EVERY: Duration = Duration::from_millis(200);
+
 /// How often a waiting job looks at the operator's keys and the cancel flag.
 const KEY_POLL: Duration = Duration::from_millis(10);
 
@@ -234,15 +322,40 @@ pub(crate) fn record(spec: &RobotRecordSpec, ctx: &JobCtx) -> Result<JobOutcome>
         in_dataset: writer.len(),
     };
     let mut ref_point = spec.ref_point_in_world;
-    env.guide(true)?;
+    let keyboard = spec.input == DemoInput::Keyboard;
+    if keyboard {
+        env.hold();
+    } else {
+        env.guide(true)?;
+    }
     ctx.progress(0, spec.count, Unit::Demos);
+    let moves = if keyboard { "drive" } else { "guide" };
     let prompt = |ref_point: Option<[f64; 3]>| {
         ctx.emit(JobEvent::Robot(RobotEvent::Prompt(match ref_point {
-            None => "guide the hand onto the reference point and press touch".into(),
-            Some(_) => "guide the hand to the start, press begin, demonstrate, press end".into(),
+            None => format!("{moves} the hand onto the reference point and press touch"),
+            Some(_) => format!("{moves} the hand to the start, press begin, demonstrate, press end"),
         })));
     };
     prompt(ref_point);
+    // Keyboard teleop: the demo being recorded, sampled at each control tick.
+    let mut teleop_demo: Option<DemoRecorder> = None;
+    let mut last_shown = Instant::now();
+    let save = |demo: kisgmm_core::Demo, summary: &mut RecordSummary, writer: &mut DatasetWriter| -> Result<()> {
+        if demo.len() < 2 {
+            summary.failures += 1;
+            ctx.emit(JobEvent::Log("demo dropped (under two samples)".into()));
+            return Ok(());
+        }
+        let path = writer.append(&demo)?;
+        summary.recorded += 1;
+        summary.in_dataset = writer.len();
+        ctx.emit(JobEvent::Robot(RobotEvent::DemoSaved {
+            path,
+            steps: demo.len(),
+        }));
+        ctx.progress(summary.recorded, spec.count, Unit::Demos);
+        Ok(())
+    };
     let result = (|| -> Result<()> {
         while summary.recorded < spec.count {
             ctx.cancel.check()?;
@@ -259,6 +372,26 @@ pub(crate) fn record(spec: &RobotRecordSpec, ctx: &JobCtx) -> Result<JobOutcome>
                     }))?;
                     ctx.emit(JobEvent::Robot(RobotEvent::Touched { pos_m: p }));
                     prompt(ref_point);
+                }
+                Some(OperatorKey::Begin) if keyboard => match ref_point {
+                    None => prompt(ref_point),
+                    Some(x_star) => {
+                        ctx.emit(JobEvent::Log("recording".into()));
+                        teleop_demo = Some(DemoRecorder::new(x_star, kisgmm_core::Env::control_hz(&env)));
+                    }
+                },
+                Some(OperatorKey::End) if keyboard => {
+                    if let Some(demo) = teleop_demo.take() {
+                        save(demo.finish(), &mut summary, &mut writer)?;
+                        prompt(ref_point);
+                    }
+                }
+                Some(OperatorKey::Redo) if keyboard => {
+                    if teleop_demo.take().is_some() {
+                        summary.failures += 1;
+                        ctx.emit(JobEvent::Log("demo dropped".into()));
+                        prompt(ref_point);
+                    }
                 }
                 Some(OperatorKey::Begin) => {
                     let Some(x_star) = ref_point else {
@@ -277,15 +410,8 @@ pub(crate) fn record(spec: &RobotRecordSpec, ctx: &JobCtx) -> Result<JobOutcome>
                         ended.get().is_some()
                     })?;
                     ctx.cancel.check()?;
-                    if ended.get() == Some(OperatorKey::End) && demo.len() >= 2 {
-                        let path = writer.append(&demo)?;
-                        summary.recorded += 1;
-                        summary.in_dataset = writer.len();
-                        ctx.emit(JobEvent::Robot(RobotEvent::DemoSaved {
-                            path,
-                            steps: demo.len(),
-                        }));
-                        ctx.progress(summary.recorded, spec.count, Unit::Demos);
+                    if ended.get() == Some(OperatorKey::End) {
+                        save(demo, &mut summary, &mut writer)?;
                     } else {
                         summary.failures += 1;
                         ctx.emit(JobEvent::Log("demo dropped".into()));
@@ -294,13 +420,33 @@ pub(crate) fn record(spec: &RobotRecordSpec, ctx: &JobCtx) -> Result<JobOutcome>
                 }
                 // Keys meant for an episode, or an End with nothing begun.
                 Some(_) => {}
-                None => std::thread::sleep(KEY_POLL),
+                None if !keyboard => std::thread::sleep(KEY_POLL),
+                None => {}
+            }
+            if keyboard {
+                // One control tick of the operator's jog; the tick paces the loop.
+                let (v_m_s, gripper) = spec.operator.jog_at(Instant::now());
+                let s = env.teleop_tick(v_m_s, gripper)?;
+                if let Some(demo) = teleop_demo.as_mut() {
+                    demo.push(&s, env.gripper_width_m());
+                }
+                if last_shown.elapsed() >= HAND_SHOWN_EVERY {
+                    last_shown = Instant::now();
+                    ctx.emit(JobEvent::Robot(RobotEvent::Hand {
+                        pos_m: s.pos_m,
+                        recording_steps: teleop_demo.as_ref().map(DemoRecorder::len),
+                    }));
+                }
             }
         }
         Ok(())
     })();
     // The arm is taken back from the operator whatever happened (a dead link ignores it).
-    let _ = env.guide(false);
+    if keyboard {
+        env.hold();
+    } else {
+        let _ = env.guide(false);
+    }
     result?;
     Ok(JobOutcome::Recorded {
         dataset: spec.out.clone(),
@@ -458,5 +604,24 @@ mod tests {
             free_episode_path(dir.path(), 1, &mut tries).file_name().unwrap(),
             "ep-0001.json"
         );
+    }
+
+    #[test]
+    fn a_jog_holds_for_its_time_then_the_hand_rests_and_a_stop_ends_it_at_once() {
+        let op = Operator::default();
+        let now = Instant::now();
+        assert_eq!(op.jog_at(now), ([0.0; 3], GripperCommand::Open));
+        op.jog([0.1, 0.0, 0.0]);
+        let t = Instant::now();
+        assert_eq!(op.jog_at(t).0, [0.1, 0.0, 0.0]);
+        assert_eq!(op.jog_at(t + JOG_HOLD + Duration::from_millis(1)).0, [0.0; 3]);
+        // The front-end's clone and the job's share the jog; a new jog replaces the last.
+        let job_side = op.clone();
+        op.jog([0.0, -0.05, 0.0]);
+        assert_eq!(job_side.jog_at(Instant::now()).0, [0.0, -0.05, 0.0]);
+        op.stop_jog();
+        assert_eq!(job_side.jog_at(Instant::now()).0, [0.0; 3]);
+        op.set_gripper(GripperCommand::Close);
+        assert_eq!(job_side.jog_at(Instant::now()).1, GripperCommand::Close);
     }
 }
