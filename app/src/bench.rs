@@ -533,7 +533,9 @@ fn bench_key(repeats: usize, json: bool) -> Result<()> {
 }
 
 fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize, json: bool) -> Result<()> {
-    use kisgmm_core::{CameraFrame, CameraIntrinsics, KeypointConfig, KeypointDetector, KeypointSample, tch};
+    use kisgmm_core::{
+        CameraFrame, CameraIntrinsics, KeypointConfig, KeypointDetector, KeypointPrecision, KeypointSample, tch,
+    };
     // The drawer's augmentation (configs/drawer.toml), so the training step costs what it does
     // in the jobs.
     let cfg = KeypointConfig {
@@ -590,6 +592,8 @@ fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize
             serde_json::json!({
                 "bench": "key",
                 "precision": name,
+                // What `auto` (the configs' choice) computes in on this machine.
+                "auto_resolves_to": serde_json::to_value(KeypointPrecision::Auto.resolve(tch::Device::Cpu))?,
                 "key_infer_ms": infer,
                 "key_train_step_ms": train_aug,
                 "key_train_step_no_augment_ms": train_plain,

@@ -113,6 +113,36 @@ pub enum KeypointPrecision {
     /// (`kisgmm bench key`); a CPU without bfloat16 instructions emulates them, so check
     /// `kisgmm bench key` there first.
     Bf16,
+    /// Bf16 where the device computes bfloat16 natively (a CUDA GPU; a CPU with AMX-BF16 or
+    /// AVX512-BF16, read from Linux's CPU flags), f32 elsewhere. Emulated bfloat16 is slow:
+    /// on a 2-core AMD EPYC without those instructions `kisgmm bench key` timed a training
+    /// step at 445 ms in bf16 against 90 ms in f32 (inference 5.7 against 0.9 ms).
+    Auto,
+}
+
+impl KeypointPrecision {
+    /// The precision the trunk computes in on `device` (`Auto` resolved; the others as
+    /// they are).
+    pub fn resolve(self, device: Device) -> KeypointPrecision {
+        match self {
+            KeypointPrecision::Auto if device.is_cuda() || cpu_has_native_bf16() => KeypointPrecision::Bf16,
+            KeypointPrecision::Auto => KeypointPrecision::F32,
+            p => p,
+        }
+    }
+}
+
+/// Whether this CPU has bfloat16 arithmetic in hardware (AMX-BF16 or AVX512-BF16), from the
+/// flags Linux lists; false where they cannot be read.
+fn cpu_has_native_bf16() -> bool {
+    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *HAS.get_or_init(|| {
+        std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|info| {
+            info.lines()
+                .find(|l| l.starts_with("flags"))
+                .is_some_and(|l| l.split_whitespace().any(|f| f == "amx_bf16" || f == "avx512_bf16"))
+        })
+    })
 }
 
 /// How KEY's confident predictions over an episode make one estimate of the point.
@@ -223,6 +253,8 @@ pub struct KeypointSample<'a> {
 /// The detector.
 pub struct KeypointDetector {
     cfg: KeypointConfig,
+    /// `cfg.precision` resolved for the device (never `Auto`).
+    trunk_precision: KeypointPrecision,
     device: Device,
     vs: nn::VarStore,
     /// Convolutions (each followed by a ReLU) and their strides.
@@ -272,6 +304,7 @@ impl KeypointDetector {
         let opt = Adam::new(&vs, cfg.lr);
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6e7);
         Ok(KeypointDetector {
+            trunk_precision: cfg.precision.resolve(device),
             cfg,
             device,
             vs,
@@ -288,14 +321,19 @@ impl KeypointDetector {
         &self.cfg
     }
 
+    /// What the trunk computes in on this device (the config's precision, `Auto` resolved).
+    pub fn trunk_precision(&self) -> KeypointPrecision {
+        self.trunk_precision
+    }
+
     pub fn var_store(&self) -> &nn::VarStore {
         &self.vs
     }
 
     /// The trunk's features [B, C, S/4, S/4] (f32) of images [B, 4, S, S].
     fn features(&self, x: &Tensor) -> Tensor {
-        match self.cfg.precision {
-            KeypointPrecision::F32 => self
+        match self.trunk_precision {
+            KeypointPrecision::F32 | KeypointPrecision::Auto => self
                 .trunk
                 .iter()
                 .fold(x.shallow_clone(), |h, (conv, _)| h.apply(conv).relu()),
@@ -789,6 +827,44 @@ mod tests {
     #[test]
     fn key_loss_falls_on_a_fixed_batch_with_a_bf16_trunk() {
         loss_falls_on_a_fixed_batch(KeypointPrecision::Bf16);
+    }
+
+    #[test]
+    fn auto_precision_is_bf16_only_where_the_device_computes_it_natively() {
+        assert_eq!(KeypointPrecision::F32.resolve(Device::Cpu), KeypointPrecision::F32);
+        assert_eq!(KeypointPrecision::Bf16.resolve(Device::Cpu), KeypointPrecision::Bf16);
+        assert_eq!(
+            KeypointPrecision::Auto.resolve(Device::Cuda(0)),
+            KeypointPrecision::Bf16
+        );
+        let expected = if cpu_has_native_bf16() {
+            KeypointPrecision::Bf16
+        } else {
+            KeypointPrecision::F32
+        };
+        assert_eq!(KeypointPrecision::Auto.resolve(Device::Cpu), expected);
+        let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        assert_eq!(
+            cpu_has_native_bf16(),
+            flags.contains(" amx_bf16") || flags.contains(" avx512_bf16"),
+            "the flags line decides"
+        );
+        let key = KeypointDetector::new(
+            KeypointConfig {
+                precision: KeypointPrecision::Auto,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        assert_eq!(key.trunk_precision(), expected);
+        assert_eq!(
+            key.config().precision,
+            KeypointPrecision::Auto,
+            "the config stays as given"
+        );
+        let parsed: KeypointPrecision = serde_json::from_str("\"auto\"").unwrap();
+        assert_eq!(parsed, KeypointPrecision::Auto);
     }
 
     #[test]
