@@ -363,6 +363,24 @@ fn drive(job: &mut kisgmm_session::JobHandle, on: &mut dyn FnMut(&JobEvent)) {
     }
 }
 
+/// What a finished recording job reports.
+fn recorded(job: kisgmm_session::JobHandle) -> kisgmm_core::RecordSummary {
+    let JobOutcome::Recorded { summary, .. } = job.wait().unwrap() else {
+        panic!("not a recording");
+    };
+    summary
+}
+
+/// A demo sampled at the control rate moves under 1 cm from one sample to the next.
+fn assert_no_jumps(demo: &kisgmm_core::Demo) {
+    for w in demo.ee_pos_in_world.windows(2) {
+        assert!(
+            norm([w[1][0] - w[0][0], w[1][1] - w[0][1], w[1][2] - w[0][2]]) < 0.01,
+            "{w:?}"
+        );
+    }
+}
+
 #[test]
 fn hand_guided_demos_go_into_the_dataset_at_the_control_rate_anchored_where_the_hand_touched() {
     let _one = serial();
@@ -412,9 +430,7 @@ fn hand_guided_demos_go_into_the_dataset_at_the_control_rate_anchored_where_the_
         _ => {}
     });
     keys.join().unwrap();
-    let JobOutcome::Recorded { summary, .. } = job.wait().unwrap() else {
-        panic!("not a recording");
-    };
+    let summary = recorded(job);
     assert_eq!((summary.recorded, summary.failures), (2, 1), "{summary:?}");
     // 30 Hz: about 30 steps in the second, about 15 in the half second.
     assert!(
@@ -438,12 +454,7 @@ fn hand_guided_demos_go_into_the_dataset_at_the_control_rate_anchored_where_the_
                 "{p:?} vs {start:?}"
             );
         }
-        for w in demo.ee_pos_in_world.windows(2) {
-            assert!(
-                norm([w[1][0] - w[0][0], w[1][1] - w[0][1], w[1][2] - w[0][2]]) < 0.01,
-                "{w:?}"
-            );
-        }
+        assert_no_jumps(demo);
         let dt = demo.t_secs[1] - demo.t_secs[0];
         assert!((dt - 1.0 / 30.0).abs() < 1e-9);
     }
@@ -592,9 +603,7 @@ fn keyboard_teleop_jogs_the_hand_through_the_safety_layer_stops_at_the_wall_and_
         _ => {}
     });
     keys.join().unwrap();
-    let JobOutcome::Recorded { summary, .. } = job.wait().unwrap() else {
-        panic!("not a recording");
-    };
+    let summary = recorded(job);
     assert_eq!((summary.recorded, summary.failures), (2, 1), "{summary:?}");
     // The jog reached the wall and stopped inside the box (the loop brakes within its
     // stopping distance of it).
@@ -625,12 +634,7 @@ fn keyboard_teleop_jogs_the_hand_through_the_safety_layer_stops_at_the_wall_and_
     assert!(moved[0].abs() < 0.015 && moved[2].abs() < 0.015, "{moved:?}");
     for demo in &data.demos {
         assert_eq!(demo.joint_pos_rad.len(), 7 * demo.len());
-        for w in demo.ee_pos_in_world.windows(2) {
-            assert!(
-                norm([w[1][0] - w[0][0], w[1][1] - w[0][1], w[1][2] - w[0][2]]) < 0.01,
-                "{w:?}"
-            );
-        }
+        assert_no_jumps(demo);
     }
     // The second demo was recorded at rest.
     let d = &data.demos[1];

@@ -458,10 +458,7 @@ impl App {
                 Some(l.reset(self.seed).map(|()| "new episode".into()))
             }
             KeyCode::Char('g') => {
-                self.gripper = match self.gripper {
-                    GripperCommand::Open => GripperCommand::Close,
-                    GripperCommand::Close => GripperCommand::Open,
-                };
+                self.gripper = toggled(self.gripper);
                 None
             }
             KeyCode::Char('h') => {
@@ -472,11 +469,11 @@ impl App {
                 None
             }
             KeyCode::Char('+') | KeyCode::Char('=') => {
-                self.speed_m_s = (self.speed_m_s * 1.25).min(TeleopCommand::MAX_SPEED_M_S);
+                self.step_speed(true);
                 None
             }
             KeyCode::Char('-') => {
-                self.speed_m_s = (self.speed_m_s / 1.25).max(0.01);
+                self.step_speed(false);
                 None
             }
             _ => None,
@@ -830,6 +827,16 @@ impl App {
         }
     }
 
+    /// The teleop speed (simulated hand and robot jogs alike) a step up or down, within
+    /// 0.01 m/s and the teleop limit.
+    fn step_speed(&mut self, faster: bool) {
+        self.speed_m_s = if faster {
+            (self.speed_m_s * 1.25).min(TeleopCommand::MAX_SPEED_M_S)
+        } else {
+            (self.speed_m_s / 1.25).max(0.01)
+        };
+    }
+
     /// Keyboard teleop on the robot: the arrows jog the hand in x and y of the base frame,
     /// PageUp / PageDown in z, space stops it, o opens or closes the gripper, + and - set the
     /// speed. Whether the key was one of these.
@@ -846,21 +853,13 @@ impl App {
                 return true;
             }
             KeyCode::Char('o') => {
-                self.robot_gripper = match self.robot_gripper {
-                    GripperCommand::Open => GripperCommand::Close,
-                    GripperCommand::Close => GripperCommand::Open,
-                };
+                self.robot_gripper = toggled(self.robot_gripper);
                 self.operator.set_gripper(self.robot_gripper);
                 self.note(false, format!("gripper {:?}", self.robot_gripper));
                 return true;
             }
-            KeyCode::Char('+') | KeyCode::Char('=') => {
-                self.speed_m_s = (self.speed_m_s * 1.25).min(TeleopCommand::MAX_SPEED_M_S);
-                self.note(false, format!("jog speed {:.3} m/s", self.speed_m_s));
-                return true;
-            }
-            KeyCode::Char('-') => {
-                self.speed_m_s = (self.speed_m_s / 1.25).max(0.01);
+            KeyCode::Char(c @ ('+' | '=' | '-')) => {
+                self.step_speed(c != '-');
                 self.note(false, format!("jog speed {:.3} m/s", self.speed_m_s));
                 return true;
             }
@@ -939,6 +938,14 @@ impl App {
             self.robot_teleop = what == RobotJob::Keyboard;
             self.note(false, format!("job {id} on the robot"));
         }
+    }
+}
+
+/// The other gripper command (a key toggles it).
+fn toggled(g: GripperCommand) -> GripperCommand {
+    match g {
+        GripperCommand::Open => GripperCommand::Close,
+        GripperCommand::Close => GripperCommand::Open,
     }
 }
 

@@ -250,10 +250,7 @@ impl FrankaEnv {
         let s = self.link.state()?;
         let dt = self.period.as_secs_f64();
         let v = self.safety.confine(v_m_s, s.pos_m, dt);
-        if let Err(e) = self.safety.check(v, s.pos_m, dt) {
-            self.link.command(Command::Hold);
-            return Err(e);
-        }
+        self.checked(v, s.pos_m, dt)?;
         self.link.command(if v == [0.0; 3] {
             Command::Hold
         } else {
@@ -265,6 +262,14 @@ impl FrankaEnv {
         self.command_hand(gripper);
         self.next_control_tick()?;
         self.link.state()
+    }
+
+    /// The safety check on a velocity about to be commanded: a refused one never reaches the
+    /// link, and the hand stops smoothly instead.
+    fn checked(&self, v_m_s: [f64; 3], pos_m: [f64; 3], dt_secs: f64) -> Result<()> {
+        self.safety
+            .check(v_m_s, pos_m, dt_secs)
+            .inspect_err(|_| self.link.command(Command::Hold))
     }
 
     /// The Franka Hand told to open or close (nothing without a hand).
@@ -429,11 +434,7 @@ impl FrankaEnv {
                 "turn the hand (a pose-anchored skill): its velocity loop follows translations only; evaluate point-anchored skills on it".into(),
             ));
         }
-        if let Err(e) = self.safety.check(action.ee_vel_in_world, s.pos_m, dt) {
-            // A refused command never reaches the link: the hand stops smoothly instead.
-            self.link.command(Command::Hold);
-            return Err(e);
-        }
+        self.checked(action.ee_vel_in_world, s.pos_m, dt)?;
         self.link.command(Command::Velocity {
             v_m_s: action.ee_vel_in_world,
             at: Instant::now(),
