@@ -95,7 +95,7 @@ fn point(v: &[f64], flag: &str) -> Result<[f64; 3]> {
 }
 
 /// The operator's keys from standard input, one letter per line, for as long as it is open.
-fn keys_from_stdin(operator: Operator) {
+pub(crate) fn keys_from_stdin(operator: Operator) {
     std::thread::spawn(move || {
         let mut line = String::new();
         while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {

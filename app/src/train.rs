@@ -52,6 +52,9 @@ fn show_training(e: &JobEvent, bar: &ProgressBar, last_eval: &mut Option<f64>) {
             sac.map_or("-".into(), |l| format!("{:.4}", l.critic)),
             key_loss.map_or("-".into(), |l| format!("{l:.4}")),
         )),
+        // A run on the robot: its connection and the operator's prompts.
+        JobEvent::Robot(r) => line(bar, r.to_string()),
+        JobEvent::Log(l) => line(bar, l),
         JobEvent::Train(TrainEvent::Trial { trial, trials, .. }) => {
             bar.set_message(format!("evaluating: trial {trial} of {trials}"))
         }
@@ -109,6 +112,19 @@ pub fn train(a: TrainArgs) -> Result<()> {
     };
     spec.stop_after = a.stop_after;
     spec.rerun = a.rerun.spec(10)?;
+    let cfg = match &spec.config {
+        Some(c) => Some(c.clone()),
+        // A resumed run's own config (the job reports a broken one).
+        None => kisgmm_session::load_job_config(&kisgmm_session::types::RunDir::new(&spec.out).config_path()).ok(),
+    };
+    if let Some(robot) = cfg.and_then(|c| c.robot) {
+        if robot.success == kisgmm_session::RobotSuccess::Operator {
+            let operator = kisgmm_session::Operator::default();
+            crate::robot::keys_from_stdin(operator.clone());
+            println!("a run on the robot: type s (success) or f (failure) and Enter while an episode runs");
+            spec.operator = Some(operator);
+        }
+    }
     let mut last_eval = None;
     summarise(follow(JobSpec::Train(spec), &mut |e, bar| {
         show_training(e, bar, &mut last_eval)

@@ -48,8 +48,8 @@ pub use error::{Error, Result};
 pub use job::{
     CheckpointRef, CurvePoint, DemoConfig, Evaluee, FIT_SELECTION_SEED, FitCandidate, Grounding, JobConfig, JobState,
     KeyTrainConfig, KeyView, KeyWatch, LOG_LIKELIHOOD_TIE_NATS, MAX_TRAIN_EPISODES, Method, PSEUDO_LABEL_WINDOW,
-    PrepareEvent, RunDir, SkillPreparation, TargetState, TrainConfig, TrainEvent, TrainJob, curve_chart,
-    evaluate_in_scene, prepare_skill, read_fit_selection, select_fit,
+    PrepareEvent, ROBOT_SCENE, RobotJobConfig, RobotSuccess, RunDir, SkillPreparation, TargetState, TrainConfig,
+    TrainEvent, TrainJob, curve_chart, evaluate_in_scene, prepare_skill, read_fit_selection, select_fit,
 };
 pub use math::{mean_std, median, turn_about_vertical, wilson_interval, wrap_angle_rad};
 pub use nn::{

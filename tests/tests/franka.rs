@@ -741,3 +741,125 @@ fn the_terminal_workbench_teleops_the_simulated_robot_by_keyboard_and_records_a_
     eprintln!("demo: {} steps, moved {:.4} m in y", d.len(), last[1] - first[1]);
     assert!((-0.08..=-0.03).contains(&(last[1] - first[1])), "{first:?} -> {last:?}");
 }
+
+#[test]
+fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_point_and_resumes_after_a_stop() {
+    use kisgmm_core::{DatasetInfo, DatasetWriter, MarkedRefPoint, RobotJobConfig, RobotSuccess, RunDir};
+    use kisgmm_session::TrainSpec;
+    let _one = serial();
+    let sim = FrankaSim::start();
+    let start = home(&sim);
+    let dir = tempfile::tempdir().unwrap();
+    // A dataset as `robot record` leaves it: demos that end at x*, the point it marks.
+    let demo_cfg = LinearDemoConfig::default();
+    let x_star: [f64; 3] = std::array::from_fn(|i| start[i] - demo_cfg.start_offset[i]);
+    let demos = linear_system_demos(&LinearDemoConfig {
+        ref_point_in_world: x_star,
+        ..demo_cfg.clone()
+    });
+    let dataset = dir.path().join("datasets/robot-drawer");
+    let mut writer = DatasetWriter::open_or_create(
+        &dataset,
+        DatasetInfo {
+            skill: "drawer".into(),
+            scene: "robot".into(),
+            control_hz: demo_cfg.control_hz,
+            robot: "panda".into(),
+            camera: None,
+        },
+    )
+    .unwrap();
+    for d in &demos {
+        writer.append(d).unwrap();
+    }
+    writer
+        .set_marked_ref_point(Some(MarkedRefPoint {
+            pos_in_world: x_star,
+            camera: "touch".into(),
+            pixel: [0.0, 0.0],
+        }))
+        .unwrap();
+    let mut robot_cfg = config(&sim, start);
+    robot_cfg.safety.workspace_min_m[2] = x_star[2] - 0.05;
+    let robot_file = dir.path().join("robot.toml");
+    robot_cfg.save(&robot_file).unwrap();
+    // The shipped robot config, made short: success by a reach, 4 episodes, evaluations of 2.
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/robot-drawer.toml");
+    let mut cfg = kisgmm_core::JobConfig::load(&shipped).unwrap();
+    cfg.robot = Some(RobotJobConfig {
+        config: robot_file,
+        demos: dataset,
+        ref_point_in_world: None,
+        success: RobotSuccess::Reach { tolerance_m: 0.01 },
+    });
+    cfg.demos.count = demos.len();
+    cfg.demos.components = "3".into();
+    cfg.train.episodes = 4;
+    cfg.train.eval_every = 2;
+    cfg.train.eval_trials = 2;
+    cfg.train.sacgmm.warmup_decisions = 4;
+    cfg.train.sacgmm.sac.batch_size = 8;
+    let out = dir.path().join("runs/robot-drawer");
+    // An operator-judged run from a front-end without operator keys is refused before
+    // anything connects or is written.
+    let mut judged = cfg.clone();
+    judged.robot.as_mut().unwrap().success = RobotSuccess::Operator;
+    let refused = Session::simulated()
+        .start_detached(JobSpec::Train(TrainSpec {
+            config: Some(judged),
+            out: dir.path().join("runs/judged"),
+            stop_after: None,
+            rerun: None,
+            operator: None,
+        }))
+        .unwrap()
+        .wait()
+        .expect_err("no operator keys");
+    assert!(refused.to_string().contains("robot.success"), "{refused}");
+    assert!(!dir.path().join("runs/judged").exists());
+
+    let train = |spec: TrainSpec| {
+        let mut job = Session::simulated().start_detached(JobSpec::Train(spec)).unwrap();
+        let mut connected = 0;
+        drive(&mut job, &mut |e| {
+            if let JobEvent::Robot(RobotEvent::Connected { .. }) = e {
+                connected += 1;
+            }
+        });
+        assert_eq!(connected, 1);
+        let JobOutcome::Trained { episodes, best, .. } = job.wait().unwrap() else {
+            panic!("not a training");
+        };
+        (episodes, best)
+    };
+    let t = Instant::now();
+    let (episodes, _) = train(TrainSpec {
+        config: Some(cfg.clone()),
+        out: out.clone(),
+        stop_after: Some(2),
+        rerun: None,
+        operator: None,
+    });
+    assert_eq!(episodes, 2);
+    let mut resumed = TrainSpec::resume(out.clone()).unwrap();
+    resumed.stop_after = None;
+    let (episodes, best) = train(resumed);
+    assert_eq!(episodes, 4);
+    let run = RunDir::new(&out);
+    let curve = run.read_curve().unwrap();
+    let points: Vec<(usize, f64)> = curve.iter().map(|p| (p.episode, p.success_rate)).collect();
+    eprintln!(
+        "robot training: curve {points:?}, best {best:?}, {:.0} s in all",
+        t.elapsed().as_secs_f64()
+    );
+    assert_eq!(points.iter().map(|p| p.0).collect::<Vec<_>>(), vec![0, 2, 4]);
+    // Grounded at the marked point, the unrefined skill reaches it from both starts.
+    assert_eq!(points[0].1, 1.0, "{points:?}");
+    // The run folder is a training run like a scene's: its config (with the robot), the
+    // skill fitted to the robot's demos, grounded where the dataset marks x*.
+    let saved = kisgmm_core::JobConfig::load(&run.config_path()).unwrap();
+    assert_eq!(saved, cfg);
+    let skill = Skill::load(&run.skill_path()).unwrap();
+    assert_eq!(skill.gmm().n_components(), 3);
+    assert!(run.checkpoint(&kisgmm_core::CheckpointRef::Best).unwrap().exists());
+}

@@ -215,10 +215,7 @@ impl ScenePanel {
                 self.dirty = true;
             }
             if pressed(Key::G) {
-                self.gripper = match self.gripper {
-                    GripperCommand::Open => GripperCommand::Close,
-                    GripperCommand::Close => GripperCommand::Open,
-                };
+                self.gripper = self.gripper.toggled();
             }
             if pressed(Key::F) {
                 self.frame = match self.frame {
@@ -227,10 +224,10 @@ impl ScenePanel {
                 };
             }
             if pressed(Key::Plus) || pressed(Key::Equals) {
-                self.speed_m_s = (self.speed_m_s * 1.25).min(TeleopCommand::MAX_SPEED_M_S);
+                self.speed_m_s = TeleopCommand::stepped_speed(self.speed_m_s, true);
             }
             if pressed(Key::Minus) {
-                self.speed_m_s = (self.speed_m_s / 1.25).max(0.01);
+                self.speed_m_s = TeleopCommand::stepped_speed(self.speed_m_s, false);
             }
             if pressed(Key::Space) {
                 if live.state().playing {
@@ -620,9 +617,12 @@ impl ScenePanel {
                 .on_hover_text("Keys move the hand along its own axes");
         });
         ui.add(
-            egui::Slider::new(&mut self.speed_m_s, 0.01..=TeleopCommand::MAX_SPEED_M_S)
-                .text("speed (m/s)")
-                .logarithmic(true),
+            egui::Slider::new(
+                &mut self.speed_m_s,
+                TeleopCommand::MIN_SPEED_M_S..=TeleopCommand::MAX_SPEED_M_S,
+            )
+            .text("speed (m/s)")
+            .logarithmic(true),
         )
         .on_hover_text("How fast a held key moves the hand");
         ui.horizontal(|ui| {

@@ -90,6 +90,8 @@ impl TrainPanel {
             out,
             stop_after: None,
             rerun: None,
+            // The desktop app takes no operator keys: a robot run it starts tells success by a reach.
+            operator: None,
         }));
     }
 

@@ -195,6 +195,18 @@ pub struct TeleopCommand {
 impl TeleopCommand {
     /// The fastest a teleop command may move the hand.
     pub const MAX_SPEED_M_S: f64 = 0.4;
+    /// The slowest teleop speed a front-end offers.
+    pub const MIN_SPEED_M_S: f64 = 0.01;
+
+    /// A teleop speed one step (a quarter) faster or slower, within the offered range: what
+    /// a front-end's + and - keys do.
+    pub fn stepped_speed(speed_m_s: f64, faster: bool) -> f64 {
+        if faster {
+            (speed_m_s * 1.25).min(TeleopCommand::MAX_SPEED_M_S)
+        } else {
+            (speed_m_s / 1.25).max(TeleopCommand::MIN_SPEED_M_S)
+        }
+    }
 }
 
 /// The drawer, door and button.
@@ -631,6 +643,23 @@ impl LiveScene {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn teleop_speed_steps_stay_in_the_offered_range_and_the_gripper_key_toggles() {
+        let mut v = 0.05;
+        v = TeleopCommand::stepped_speed(v, true);
+        assert!((v - 0.0625).abs() < 1e-12);
+        for _ in 0..50 {
+            v = TeleopCommand::stepped_speed(v, true);
+        }
+        assert_eq!(v, TeleopCommand::MAX_SPEED_M_S);
+        for _ in 0..50 {
+            v = TeleopCommand::stepped_speed(v, false);
+        }
+        assert_eq!(v, TeleopCommand::MIN_SPEED_M_S);
+        assert_eq!(GripperCommand::Open.toggled(), GripperCommand::Close);
+        assert_eq!(GripperCommand::Close.toggled().toggled(), GripperCommand::Close);
+    }
 
     #[test]
     fn an_orbit_camera_turns_zooms_and_recentres_about_its_target() {

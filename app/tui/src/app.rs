@@ -4,8 +4,8 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use kisgmm_session::types::{
-    Anchoring, CheckpointRef, DisplacementLevel, GripperCommand, Method, RefPointSource, ResetOptions, SkillKind,
-    TrashedDemo,
+    Anchoring, CheckpointRef, DisplacementLevel, GripperCommand, Method, RefPointSource, ResetOptions, RunDir,
+    SkillKind, TrashedDemo,
 };
 use kisgmm_session::{
     DatasetEntry, DemoInput, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PolicySpec, RenderedView,
@@ -458,7 +458,7 @@ impl App {
                 Some(l.reset(self.seed).map(|()| "new episode".into()))
             }
             KeyCode::Char('g') => {
-                self.gripper = toggled(self.gripper);
+                self.gripper = self.gripper.toggled();
                 None
             }
             KeyCode::Char('h') => {
@@ -537,10 +537,10 @@ impl App {
             }
             KeyCode::Char('u') => {
                 let out = self.run_dir();
+                let on_robot = load_job_config(&RunDir::new(&out).config_path()).is_ok_and(|c| c.robot.is_some());
                 let r = TrainSpec::resume(out);
                 if let Some(spec) = self.report(r) {
-                    let r = self.start_job(JobSpec::Train(spec));
-                    self.train_job = self.report(r);
+                    self.start_train(spec, on_robot);
                 }
             }
             _ => {}
@@ -592,13 +592,32 @@ impl App {
             self.note(true, format!("{} holds a run: u resumes it", out.display()));
             return;
         }
-        let r = self.start_job(JobSpec::Train(TrainSpec {
-            config: Some(cfg),
-            out,
-            stop_after: None,
-            rerun: None,
-        }));
+        let on_robot = cfg.robot.is_some();
+        self.start_train(
+            TrainSpec {
+                config: Some(cfg),
+                out,
+                stop_after: None,
+                rerun: None,
+                operator: None,
+            },
+            on_robot,
+        );
+    }
+
+    /// Starts a training job. One on the robot takes the operator's keys from the Robot
+    /// screen (y / n judge its episodes, c cancels) and shows its prompts there.
+    fn start_train(&mut self, mut spec: TrainSpec, on_robot: bool) {
+        spec.operator = Some(self.operator.clone());
+        let r = self.start_job(JobSpec::Train(spec));
         self.train_job = self.report(r);
+        if on_robot && self.train_job.is_some() {
+            self.robot_job = self.train_job;
+            self.note(
+                false,
+                "a run on the robot: judge its episodes on the Robot screen (F7), y success, n failure",
+            );
+        }
     }
 
     fn transfer_key(&mut self, k: KeyEvent) {
@@ -830,11 +849,7 @@ impl App {
     /// The teleop speed (simulated hand and robot jogs alike) a step up or down, within
     /// 0.01 m/s and the teleop limit.
     fn step_speed(&mut self, faster: bool) {
-        self.speed_m_s = if faster {
-            (self.speed_m_s * 1.25).min(TeleopCommand::MAX_SPEED_M_S)
-        } else {
-            (self.speed_m_s / 1.25).max(0.01)
-        };
+        self.speed_m_s = TeleopCommand::stepped_speed(self.speed_m_s, faster);
     }
 
     /// Keyboard teleop on the robot: the arrows jog the hand in x and y of the base frame,
@@ -853,7 +868,7 @@ impl App {
                 return true;
             }
             KeyCode::Char('o') => {
-                self.robot_gripper = toggled(self.robot_gripper);
+                self.robot_gripper = self.robot_gripper.toggled();
                 self.operator.set_gripper(self.robot_gripper);
                 self.note(false, format!("gripper {:?}", self.robot_gripper));
                 return true;
@@ -942,13 +957,6 @@ impl App {
 }
 
 /// The other gripper command (a key toggles it).
-fn toggled(g: GripperCommand) -> GripperCommand {
-    match g {
-        GripperCommand::Open => GripperCommand::Close,
-        GripperCommand::Close => GripperCommand::Open,
-    }
-}
-
 /// The robot configs the Robot screen offers: the workspace's `robots/*.toml`, then the
 /// project's examples.
 fn robot_configs(root: &Path, project: &Path) -> Vec<PathBuf> {

@@ -15,6 +15,16 @@ pub enum GripperCommand {
     Close,
 }
 
+impl GripperCommand {
+    /// The other command: what a front-end's gripper key does.
+    pub fn toggled(self) -> GripperCommand {
+        match self {
+            GripperCommand::Open => GripperCommand::Close,
+            GripperCommand::Close => GripperCommand::Open,
+        }
+    }
+}
+
 /// One control step's command.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Action {

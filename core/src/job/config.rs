@@ -1,6 +1,6 @@
 //! What a training job is told: the model it trains, where its skill is anchored, the
 //! settings of SAC-GMM and KEY, and the job config file (scene, skill, demos, training).
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -332,18 +332,87 @@ pub struct JobConfig {
     pub skill: SkillKind,
     pub demos: DemoConfig,
     pub train: TrainConfig,
+    /// The robot the job runs on instead of a simulated scene (with `scene = "robot"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<RobotJobConfig>,
+}
+
+/// The scene name of a job on the robot.
+pub const ROBOT_SCENE: &str = "robot";
+
+/// How success is told on the robot, where no scene knows it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum RobotSuccess {
+    /// The operator's key (success, failure; in an evaluation also redo) ends each episode;
+    /// none by its last step is a failure.
+    Operator,
+    /// The hand within `tolerance_m` of the reference point (a reach).
+    Reach { tolerance_m: f64 },
+}
+
+/// A job on the robot: its connection and limits, the demos recorded on it, the reference
+/// point its skill is grounded at, and how success is told. No camera is configured on the
+/// robot yet, so the job trains SAC-GMM at the marked point (KEY needs the wrist RGB-D).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotJobConfig {
+    /// The robot's TOML file (connection, safety limits, start); relative paths from the job
+    /// config's folder.
+    pub config: PathBuf,
+    /// The dataset recorded on the robot (`kisgmm robot record`); its first `demos.count`
+    /// demos are fitted.
+    pub demos: PathBuf,
+    /// The reference point in the robot's base frame (m); none: the point the dataset marks
+    /// (touched while recording).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ref_point_in_world: Option<[f64; 3]>,
+    pub success: RobotSuccess,
+}
+
+impl RobotJobConfig {
+    /// The paths made absolute against `base` (the job config's folder), so that the copy
+    /// saved in a run folder names the same files.
+    fn resolved(mut self, base: &Path) -> RobotJobConfig {
+        self.config = base.join(&self.config);
+        self.demos = base.join(&self.demos);
+        self
+    }
+}
+
+impl RobotSuccess {
+    /// Checks a reach's tolerance: a positive distance up to [`MAX_RESET_NOISE_M`].
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        match *self {
+            RobotSuccess::Operator => Ok(()),
+            RobotSuccess::Reach { tolerance_m } => {
+                if tolerance_m > 0.0 && tolerance_m <= crate::env::MAX_RESET_NOISE_M {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "{tolerance_m}: a reach tolerance must lie in (0, {}] m",
+                        crate::env::MAX_RESET_NOISE_M
+                    ))
+                }
+            }
+        }
+    }
 }
 
 impl JobConfig {
-    /// Loads and validates a job config; errors name the file and the field.
+    /// Loads and validates a job config; errors name the file and the field. A robot's
+    /// paths are taken from the config file's folder.
     pub fn load(path: &Path) -> Result<JobConfig> {
-        let cfg: JobConfig = crate::data::load_toml(path)?;
+        let mut cfg: JobConfig = crate::data::load_toml(path)?;
+        let base = path.parent().unwrap_or(Path::new(""));
+        cfg.robot = cfg.robot.map(|r| r.resolved(base));
         cfg.validate(path)?;
         Ok(cfg)
     }
 
     /// Checks the config as loading does; `path` names it in the errors.
     pub fn validate(&self, path: &Path) -> Result<()> {
+        self.validate_robot(path)?;
         self.components()
             .map_err(|e| Error::invalid(path, "demos.components", e.to_string()))?;
         self.train.validate().map_err(|e| e.in_file(path, "train"))?;
@@ -367,6 +436,67 @@ impl JobConfig {
         Ok(())
     }
 
+    /// A robot job's own rules: the scene says so, the method needs no camera, one GMM fit.
+    fn validate_robot(&self, path: &Path) -> Result<()> {
+        let Some(robot) = &self.robot else {
+            if self.scene == ROBOT_SCENE {
+                return Err(Error::invalid(
+                    path,
+                    "robot",
+                    "scene robot needs a [robot] section: the robot's config, the demos recorded on it, how success is told",
+                ));
+            }
+            return Ok(());
+        };
+        if self.scene != ROBOT_SCENE {
+            return Err(Error::invalid(
+                path,
+                "scene",
+                format!(
+                    "`{}`: a job with a [robot] section runs on the robot; set scene = \"robot\"",
+                    self.scene
+                ),
+            ));
+        }
+        if self.train.uses_key() {
+            return Err(Error::invalid(
+                path,
+                "train.method",
+                format!(
+                    "{}: KEY needs the wrist RGB-D camera, and no camera is configured on the robot yet; train sac-gmm, grounded at the marked reference point",
+                    self.train.method
+                ),
+            ));
+        }
+        if self.train.image_features {
+            return Err(Error::invalid(
+                path,
+                "train.image_features",
+                "image features need the wrist camera, and no camera is configured on the robot yet",
+            ));
+        }
+        if self.demos.fit_candidates > 1 {
+            return Err(Error::invalid(
+                path,
+                "demos.fit_candidates",
+                "choosing among GMM fits rolls each out in a simulated scene; on the robot fit one (1)",
+            ));
+        }
+        if let Some(p) = robot.ref_point_in_world {
+            if !p.iter().all(|x| x.is_finite()) {
+                return Err(Error::invalid(
+                    path,
+                    "robot.ref_point_in_world",
+                    format!("{p:?} is not a point"),
+                ));
+            }
+        }
+        robot
+            .success
+            .validate()
+            .map_err(|e| Error::invalid(path, "robot.success.tolerance_m", e))
+    }
+
     pub fn components(&self) -> Result<Components> {
         self.demos.components.parse()
     }
@@ -375,5 +505,110 @@ impl JobConfig {
     pub fn save(&self, path: &Path) -> Result<()> {
         let text = toml::to_string_pretty(self).map_err(|e| Error::arg("job config", e.to_string()))?;
         crate::data::write_bytes_atomic(path, text.as_bytes())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn robot_config_text() -> String {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/robot-drawer.toml");
+        std::fs::read_to_string(path).unwrap()
+    }
+
+    /// The error of loading `text` written as `configs/x.toml` in a temporary folder.
+    fn load_text(text: &str) -> (tempfile::TempDir, Result<JobConfig>) {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("configs")).unwrap();
+        let p = dir.path().join("configs/x.toml");
+        std::fs::write(&p, text).unwrap();
+        let r = JobConfig::load(&p);
+        (dir, r)
+    }
+
+    #[test]
+    fn a_robot_job_config_loads_with_its_paths_from_the_config_folder_and_its_saved_copy_names_the_same_files() {
+        let (dir, cfg) = load_text(&robot_config_text());
+        let cfg = cfg.unwrap();
+        let robot = cfg.robot.clone().unwrap();
+        assert_eq!(cfg.scene, ROBOT_SCENE);
+        assert_eq!(robot.config, dir.path().join("configs/../robots/configs/panda.toml"));
+        assert_eq!(robot.demos, dir.path().join("configs/../datasets/robot-drawer"));
+        assert_eq!(robot.success, RobotSuccess::Operator);
+        // The copy a run keeps, loaded from another folder, still names those files.
+        let elsewhere = dir.path().join("runs/r");
+        std::fs::create_dir_all(&elsewhere).unwrap();
+        cfg.save(&elsewhere.join("config.toml")).unwrap();
+        assert_eq!(JobConfig::load(&elsewhere.join("config.toml")).unwrap(), cfg);
+    }
+
+    #[test]
+    fn a_robot_job_refuses_what_needs_a_camera_or_a_simulated_scene_naming_the_field() {
+        let text = robot_config_text();
+        let reach = text.replace(
+            "success = { kind = \"operator\" }",
+            "success = { kind = \"reach\", tolerance_m = 0.02 }",
+        );
+        let (_d, ok) = load_text(&reach);
+        assert_eq!(
+            ok.unwrap().robot.unwrap().success,
+            RobotSuccess::Reach { tolerance_m: 0.02 }
+        );
+        let cases = [
+            (
+                text.replace("method = \"sac-gmm\"", "method = \"kis-gmm\""),
+                "train.method",
+                "camera",
+            ),
+            (
+                text.replace("method = \"sac-gmm\"", "method = \"key-gmm\""),
+                "train.method",
+                "camera",
+            ),
+            (
+                text.replace("image_features = false", "image_features = true"),
+                "train.image_features",
+                "camera",
+            ),
+            (
+                text.replace("scene = \"robot\"", "scene = \"A\""),
+                "scene",
+                "runs on the robot",
+            ),
+            (
+                text.replace("count = 10\n", "count = 10\nfit_candidates = 3\n"),
+                "demos.fit_candidates",
+                "fit one",
+            ),
+            (
+                reach.replace("tolerance_m = 0.02", "tolerance_m = -1.0"),
+                "robot.success.tolerance_m",
+                "-1",
+            ),
+            (
+                text.replace("success = { kind = \"operator\" }", "success = { kind = \"guess\" }"),
+                "robot.success",
+                "guess",
+            ),
+            (
+                text.replace(
+                    "# ref_point_in_world = [0.52, -0.08, 0.21]",
+                    "ref_point_in_world = [0.5, nan, 0.2]",
+                ),
+                "robot.ref_point_in_world",
+                "not a point",
+            ),
+            (
+                text.split("[robot]").next().unwrap().to_string(),
+                "robot",
+                "needs a [robot] section",
+            ),
+        ];
+        for (bad, key, says) in cases {
+            let (_d, r) = load_text(&bad);
+            let msg = r.expect_err(key).to_string();
+            assert!(msg.contains(key) && msg.contains(says), "{key}: {msg}");
+        }
     }
 }

@@ -8,7 +8,10 @@ pub(crate) mod prepare;
 pub(crate) mod run_dir;
 pub(crate) mod train;
 
-pub use config::{DemoConfig, Grounding, JobConfig, KeyTrainConfig, MAX_TRAIN_EPISODES, Method, TrainConfig};
+pub use config::{
+    DemoConfig, Grounding, JobConfig, KeyTrainConfig, MAX_TRAIN_EPISODES, Method, ROBOT_SCENE, RobotJobConfig,
+    RobotSuccess, TrainConfig,
+};
 pub use evaluate::{Evaluee, evaluate_in_scene};
 pub use perception::{KeyView, KeyWatch};
 pub use prepare::{

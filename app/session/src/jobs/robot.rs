@@ -7,10 +7,12 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+pub use kisgmm_core::RobotSuccess;
 use kisgmm_core::nalgebra::Vector3;
 use kisgmm_core::{
-    DatasetInfo, DatasetWriter, GripperCommand, RecordSummary, RefPointSource, ResetOptions, Skill, SkillKind,
-    SkillPolicy,
+    Action, DatasetInfo, DatasetWriter, DemoDataset, EmConfig, Env, GripperCommand, JobConfig, Observation,
+    RecordSummary, RefPointSource, ResetOptions, RobotJobConfig, RunDir, Skill, SkillFitConfig, SkillKind, SkillPolicy,
+    StepResult,
 };
 use kisgmm_robots::franka::{
     DemoRecorder, EpisodeOutcome, FrankaEnv, OperatorVerdict, ReachDetector, RobotConfig, SuccessDetector, Verdict,
@@ -18,7 +20,7 @@ use kisgmm_robots::franka::{
 };
 
 use crate::error::{Error, Result};
-use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
+use crate::job::{Emitter, JobCtx, JobEvent, JobOutcome, Unit};
 use crate::jobs::{MAX_DEMOS, check_count, check_distance, check_point};
 
 /// A key the operator pressed for a robot job.
@@ -186,16 +188,6 @@ impl RobotRecordSpec {
             None => Ok(()),
         }
     }
-}
-
-/// How success is told on the robot.
-#[derive(Clone, Debug, PartialEq)]
-pub enum RobotSuccess {
-    /// The operator's key (success, failure, redo) ends each episode; none by its last
-    /// step is a failure.
-    Operator,
-    /// The hand within `tolerance_m` of the reference point (a reach).
-    Reach { tolerance_m: f64 },
 }
 
 /// A GMM skill on the robot anchored at a marked reference point, over `episodes` episodes
@@ -559,6 +551,203 @@ pub(crate) fn evaluate(spec: &RobotEvaluateSpec, ctx: &JobCtx) -> Result<JobOutc
         failures,
         redone,
     })
+}
+
+/// The robot as a training job sees it. The robot knows no ground truth, so the reference
+/// point the operator marked (or touched) stands in for it: a source-scene job grounds its
+/// skill there. Commands are slowed to just under the safety layer's speed limit, as a
+/// robot evaluation's skill is, so that a refined mixture's faster command is slowed rather
+/// than refused (the safety layer still checks every one). An operator-judged episode is
+/// announced as it starts.
+struct MarkedRobot {
+    env: FrankaEnv,
+    ref_point_in_world: [f64; 3],
+    max_speed_m_s: f64,
+    /// Where the prompt to judge each episode goes (None: success is told by a reach).
+    judge: Option<Emitter>,
+}
+
+impl MarkedRobot {
+    fn marked(&self, mut obs: Observation) -> Observation {
+        obs.ref_point_in_world = Some(self.ref_point_in_world);
+        obs
+    }
+}
+
+impl Env for MarkedRobot {
+    fn reset(&mut self, seed: u64, options: &ResetOptions) -> kisgmm_core::Result<Observation> {
+        let obs = self.env.reset(seed, options)?;
+        if let Some(judge) = &self.judge {
+            judge.send(JobEvent::Robot(RobotEvent::Prompt(
+                "an episode runs: judge it with success or failure".into(),
+            )));
+        }
+        Ok(self.marked(obs))
+    }
+
+    fn step(&mut self, action: &Action) -> kisgmm_core::Result<StepResult> {
+        let mut a = *action;
+        let v = a.ee_vel_in_world;
+        let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        if speed > self.max_speed_m_s {
+            a.ee_vel_in_world = v.map(|c| c * self.max_speed_m_s / speed);
+        }
+        let mut r = self.env.step(&a)?;
+        r.observation = self.marked(r.observation);
+        Ok(r)
+    }
+
+    fn control_hz(&self) -> f64 {
+        self.env.control_hz()
+    }
+
+    fn max_steps(&self) -> usize {
+        self.env.max_steps()
+    }
+}
+
+/// The skill of a robot training run: the run's own once it has one, else fitted to the
+/// first `demos.count` demos of the dataset recorded on the robot and saved in the run.
+fn robot_skill(cfg: &JobConfig, robot: &RobotJobConfig, run: &RunDir, ctx: &JobCtx) -> Result<Skill> {
+    let path = run.skill_path();
+    if path.exists() {
+        return Ok(Skill::load(&path)?);
+    }
+    let data = DemoDataset::load(&robot.demos)?;
+    let wanted = cfg.skill.to_string();
+    if data.info.skill != wanted {
+        return Err(Error::invalid(
+            "robot.demos",
+            format!(
+                "{} holds {} demos, the config trains the {wanted} skill",
+                robot.demos.display(),
+                data.info.skill
+            ),
+        ));
+    }
+    if data.demos.len() < cfg.demos.count {
+        return Err(Error::invalid(
+            "demos.count",
+            format!(
+                "{} demos asked for, {} holds {}: record more (kisgmm robot record) or ask for fewer",
+                cfg.demos.count,
+                robot.demos.display(),
+                data.demos.len()
+            ),
+        ));
+    }
+    let fit = SkillFitConfig {
+        components: cfg.components()?,
+        em: EmConfig {
+            seed: cfg.demos.fit_seed,
+            ..EmConfig::default()
+        },
+    };
+    let (skill, _) = Skill::fit(&wanted, &data.demos[..cfg.demos.count], data.info.control_hz, &fit)?;
+    skill.save(&path)?;
+    ctx.emit(JobEvent::Log(format!(
+        "fitted {} components to {} demos of {}",
+        skill.gmm().n_components(),
+        cfg.demos.count,
+        robot.demos.display()
+    )));
+    Ok(skill)
+}
+
+/// Refuses a robot run that cannot start: its episodes judged by the operator and no operator
+/// keys with it, or no dataset (or no reference point) where the config says.
+pub(crate) fn check_robot_run(robot: &RobotJobConfig, operator: Option<&Operator>) -> Result<()> {
+    if robot.success == RobotSuccess::Operator && operator.is_none() {
+        return Err(no_judge());
+    }
+    robot_ref_point(robot).map(|_| ())
+}
+
+/// The reference point a robot run is grounded at: the config's, else the one its dataset
+/// marks.
+fn robot_ref_point(robot: &RobotJobConfig) -> Result<[f64; 3]> {
+    let Some(summary) = DemoDataset::summary(&robot.demos)? else {
+        return Err(Error::invalid(
+            "robot.demos",
+            format!(
+                "{} holds no dataset: record the demos on the robot first (kisgmm robot record)",
+                robot.demos.display()
+            ),
+        ));
+    };
+    let p = match robot.ref_point_in_world {
+        Some(p) => p,
+        None => summary.marked_ref_point.map(|m| m.pos_in_world).ok_or_else(|| {
+            Error::invalid(
+                "robot.ref_point_in_world",
+                format!(
+                    "{} marks no reference point: touch it while recording, or give ref_point_in_world",
+                    robot.demos.display()
+                ),
+            )
+        })?,
+    };
+    check_point("robot.ref_point_in_world", p)?;
+    Ok(p)
+}
+
+fn no_judge() -> Error {
+    Error::invalid(
+        "robot.success",
+        "the operator judges this run's episodes, and this front-end passes no operator keys: run it with `kisgmm train` or the terminal workbench, or tell success by a reach",
+    )
+}
+
+/// A training run on the robot (`scene = "robot"`): SAC-GMM from the demos recorded on it,
+/// grounded at the marked reference point, success told by the operator or by a reach. A
+/// lost link or a reflex ends the job with its error; the run keeps its latest checkpoint and
+/// resumes once the operator has recovered the robot.
+pub(crate) fn train(
+    cfg: &JobConfig,
+    robot: &RobotJobConfig,
+    run: &RunDir,
+    stop_after: Option<usize>,
+    operator: Option<&Operator>,
+    ctx: &JobCtx,
+) -> Result<JobOutcome> {
+    let x_star = robot_ref_point(robot)?;
+    let detector: Box<dyn SuccessDetector> = match (&robot.success, operator) {
+        (RobotSuccess::Operator, Some(op)) => Box::new(op.verdict.clone()),
+        (RobotSuccess::Operator, None) => return Err(no_judge()),
+        (RobotSuccess::Reach { tolerance_m }, _) => Box::new(ReachDetector {
+            target_m: x_star,
+            tolerance_m: *tolerance_m,
+        }),
+    };
+    let skill = robot_skill(cfg, robot, run, ctx)?;
+    let mut env = connect(&robot.config, detector, ctx)?;
+    env.set_cancel(ctx.cancel.clone());
+    let max_speed_m_s = env.report()?.config.safety.max_speed_m_s * 0.95;
+    let judge = matches!(robot.success, RobotSuccess::Operator).then(|| ctx.emitter());
+    let env = MarkedRobot {
+        env,
+        ref_point_in_world: x_star,
+        max_speed_m_s,
+        judge,
+    };
+    let outcome = crate::jobs::train::train_in(
+        cfg,
+        run,
+        stop_after,
+        crate::jobs::train::Start::Source(skill.with_ref_point_in_world(Vector3::from(x_star))),
+        Box::new(env),
+        None,
+        ctx,
+    );
+    if let Err(e) = &outcome {
+        if !e.is_cancelled() {
+            ctx.emit(JobEvent::Robot(RobotEvent::Prompt(format!(
+                "the run keeps its latest checkpoint: recover the robot (its pilot buttons or Desk), then resume {}",
+                run.path().display()
+            ))));
+        }
+    }
+    outcome
 }
 
 /// Connects to the robot of `config`, reads its state and closes again: what `robot check`

@@ -1,12 +1,13 @@
 //! Training in the source scene from a job config: the skill stage (demos, the GMM), then
 //! SAC-GMM (+ KEY) with evaluations, checkpoints and the curve files; a new run or one
 //! resumed from its latest checkpoint.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use kisgmm_core::{DecisionWatch, Env, JobConfig, KeyWatch, RunDir, TrainEvent, TrainJob, prepare_skill};
+use kisgmm_core::{DecisionWatch, Env, JobConfig, KeyWatch, RunDir, Skill, TrainEvent, TrainJob, prepare_skill};
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
+use crate::jobs::Operator;
 use crate::recording::{CurveLog, Driver, EpisodeClock, Episodes, RecordedEnv, Recording, RecordingKind, RerunSpec};
 
 /// A training run: a new one in `out` from `config`, or `out` resumed.
@@ -20,6 +21,9 @@ pub struct TrainSpec {
     /// Record the run for the rerun viewer: its curves, and the steps of every
     /// `every`-th training episode.
     pub rerun: Option<RerunSpec>,
+    /// Where the operator's keys come from, for a run on the robot whose episodes the
+    /// operator judges (None: such a run is refused).
+    pub operator: Option<Operator>,
 }
 
 impl TrainSpec {
@@ -40,6 +44,7 @@ impl TrainSpec {
             out,
             stop_after: None,
             rerun: None,
+            operator: None,
         })
     }
 
@@ -57,6 +62,7 @@ impl TrainSpec {
             out,
             stop_after: None,
             rerun: None,
+            operator: None,
         })
     }
 
@@ -77,14 +83,27 @@ impl TrainSpec {
 pub(crate) fn run(spec: &TrainSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     let run = RunDir::new(&spec.out);
     let cfg = match &spec.config {
-        Some(cfg) => {
-            run.create()?;
-            cfg.save(&run.config_path())?;
-            crate::provenance::write_run_record(run.path(), cfg, &serde_json::json!({ "seed": cfg.train.seed }))?;
-            cfg.clone()
-        }
+        Some(cfg) => cfg.clone(),
         None => JobConfig::load(&run.config_path())?,
     };
+    // What a run on the robot cannot do is refused before its folder is made.
+    if let Some(robot) = &cfg.robot {
+        if spec.rerun.is_some() {
+            return Err(Error::invalid(
+                "rerun",
+                "a run on the robot is not recorded for rerun yet (a recording draws the simulated scene)",
+            ));
+        }
+        crate::jobs::robot::check_robot_run(robot, spec.operator.as_ref())?;
+    }
+    if spec.config.is_some() {
+        run.create()?;
+        cfg.save(&run.config_path())?;
+        crate::provenance::write_run_record(run.path(), &cfg, &serde_json::json!({ "seed": cfg.train.seed }))?;
+    }
+    if let Some(robot) = &cfg.robot {
+        return crate::jobs::robot::train(&cfg, robot, &run, spec.stop_after, spec.operator.as_ref(), ctx);
+    }
     train_run(
         &cfg,
         &run,
@@ -110,7 +129,8 @@ pub(crate) fn train_run(
 ) -> Result<JobOutcome> {
     let Some(rerun) = rerun else {
         let env = ctx.bench.env(&cfg.scene, cfg.skill)?;
-        return train_in(cfg, run, stop_after, target, env, None, ctx);
+        let start = start_of(cfg, run, target, ctx)?;
+        return train_in(cfg, run, stop_after, start, env, None, ctx);
     };
     rerun.validate()?;
     let rec = Recording::open(&rerun.sink, title, RecordingKind::Training)?;
@@ -129,7 +149,8 @@ pub(crate) fn train_run(
             key: watches.1.clone(),
         }),
     );
-    let outcome = train_in(cfg, run, stop_after, target, Box::new(env), Some((&log, watches)), ctx);
+    let outcome = start_of(cfg, run, target, ctx)
+        .and_then(|start| train_in(cfg, run, stop_after, start, Box::new(env), Some((&log, watches)), ctx));
     // What was recorded is kept whether or not the run finished.
     let finished = rec.finish();
     let outcome = outcome?;
@@ -137,24 +158,45 @@ pub(crate) fn train_run(
     Ok(outcome)
 }
 
-fn train_in(
+/// How a training job starts: a source-scene job with its skill, or a refinement from a
+/// source checkpoint.
+pub(crate) enum Start<'a> {
+    Source(Skill),
+    Target { skill: &'a Skill, source: &'a Path },
+}
+
+/// The start of a simulated job: the source skill prepared in the scene (demos, fits), or the
+/// target refinement as given.
+fn start_of<'a>(
+    cfg: &JobConfig,
+    run: &RunDir,
+    target: Option<(&'a Skill, &'a Path)>,
+    ctx: &JobCtx,
+) -> Result<Start<'a>> {
+    Ok(match target {
+        None => Start::Source(prepare_skill(&*ctx.bench, cfg, run, &ctx.cancel, &mut |e| {
+            ctx.emit(JobEvent::Prepare(e.clone()))
+        })?),
+        Some((skill, source)) => Start::Target { skill, source },
+    })
+}
+
+pub(crate) fn train_in(
     cfg: &JobConfig,
     run: &RunDir,
     stop_after: Option<usize>,
-    target: Option<(&kisgmm_core::Skill, &std::path::Path)>,
+    start: Start<'_>,
     env: Box<dyn Env>,
     recording: Option<(&CurveLog, (DecisionWatch, KeyWatch))>,
     ctx: &JobCtx,
 ) -> Result<JobOutcome> {
     let gripper = cfg.skill.gripper();
-    let mut job = match target {
-        None => {
-            let skill = prepare_skill(&*ctx.bench, cfg, run, &ctx.cancel, &mut |e| {
-                ctx.emit(JobEvent::Prepare(e.clone()))
-            })?;
-            TrainJob::resume(cfg.train.clone(), skill, gripper, run.path())?
+    let target = matches!(start, Start::Target { .. });
+    let mut job = match start {
+        Start::Source(skill) => TrainJob::resume(cfg.train.clone(), skill, gripper, run.path())?,
+        Start::Target { skill, source } => {
+            TrainJob::target(cfg.train.clone(), skill.clone(), gripper, source, run.path())?
         }
-        Some((skill, source)) => TrainJob::target(cfg.train.clone(), skill.clone(), gripper, source, run.path())?,
     };
     let curves = recording.map(|(log, (decisions, key))| {
         job.set_decision_watch(Some(decisions));
@@ -172,7 +214,7 @@ fn train_in(
             ctx.progress(*episode, total, Unit::Episodes);
         }
     };
-    if target.is_some() {
+    if target {
         // The target scene: no ground truth reaches the job; the probe only measures KEY.
         let (mut env, probe) = kisgmm_core::TargetEnv::new(env);
         job.set_ground_truth_probe(Some(probe));
