@@ -192,11 +192,16 @@ mod tests {
             let p = entry.unwrap().path();
             if p.extension().is_some_and(|e| e == "toml") {
                 let cfg = JobConfig::load(&p).unwrap();
-                assert_eq!(cfg.skill.name(), p.file_stem().unwrap().to_str().unwrap());
+                // A scene's config is named after its skill, a robot's `robot-<skill>`.
+                let name = match cfg.robot {
+                    Some(_) => format!("robot-{}", cfg.skill.name()),
+                    None => cfg.skill.name().to_string(),
+                };
+                assert_eq!(name, p.file_stem().unwrap().to_str().unwrap());
                 n += 1;
             }
         }
-        assert_eq!(n, 3);
+        assert_eq!(n, 4);
         let bad = tempfile_path("kisgmm-bad-job.toml");
         let text = std::fs::read_to_string(dir.join("drawer.toml"))
             .unwrap()
