@@ -152,7 +152,7 @@ impl Workbench {
             session: Session::simulated().with_workspace(ws.clone()),
             datasets: DatasetsPanel::new(&ws),
             skill: SkillPanel::new(&ws),
-            train: TrainPanel::new(project),
+            train: TrainPanel::new(project, &ws),
             transfer: TransferPanel::new(),
             experiments: ExperimentsPanel::new(project, &ws),
             ws,

@@ -146,7 +146,7 @@ fn a_tiny_training_launched_from_the_form_gains_curve_points() {
     let mut h = harness(ws.path());
     h.state_mut().tab = Tab::Refine;
     h.run_steps(2);
-    h.get_by_label("button.toml").click();
+    h.get_by_label("button.toml (example)").click();
     h.run_steps(2);
     {
         let f = h.state_mut().train.form_mut().unwrap();

@@ -8,7 +8,7 @@ use egui::{RichText, Ui};
 use egui_plot::{FilledArea, Legend, Line, Plot, PlotPoints};
 use kisgmm_session::types::{CurvePoint, JobConfig, Method, SacLosses, SkillKind};
 use kisgmm_session::{
-    JobId, JobSpec, RunEntry, TrainSpec, files_with_extension, load_job_config, run_checkpoints, validate_job_config,
+    JobId, JobSpec, RunEntry, TrainSpec, Workspace, load_job_config, run_checkpoints, validate_job_config,
 };
 
 use crate::app::Ctx;
@@ -29,9 +29,9 @@ pub struct TrainPanel {
 }
 
 impl TrainPanel {
-    pub fn new(project: &Path) -> TrainPanel {
+    pub fn new(project: &Path, ws: &Workspace) -> TrainPanel {
         TrainPanel {
-            configs: files_with_extension(&project.join("configs"), "toml"),
+            configs: ws.job_configs(project),
             config_path: None,
             form: None,
             form_error: None,
@@ -106,9 +106,8 @@ impl TrainPanel {
         ui.label(RichText::new("Config").strong());
         let mut load = None;
         for p in &self.configs {
-            let name = p.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
             if ui
-                .selectable_label(self.config_path.as_deref() == Some(p), name)
+                .selectable_label(self.config_path.as_deref() == Some(p), c.ws.config_label(p))
                 .on_hover_text(format!("Load {} into the form", p.display()))
                 .clicked()
             {

@@ -81,6 +81,7 @@ impl Workspace {
     pub const RESULTS: &'static str = "results";
     pub const LAYOUTS: &'static str = "layouts";
     pub const RECORDINGS: &'static str = "recordings";
+    pub const CONFIGS: &'static str = "configs";
 
     /// Opens (creating its folders) the workspace at `root`.
     pub fn open(root: &Path) -> Result<Workspace> {
@@ -125,6 +126,37 @@ impl Workspace {
 
     pub fn run_dir(&self, name: &str) -> RunDir {
         RunDir::new(self.root.join(Self::RUNS).join(name))
+    }
+
+    /// The job configs a Train screen offers: the workspace's own `configs/*.toml` first (a
+    /// person's configs, and every robot job, whose dataset and robot file live in this
+    /// workspace), then the project's examples (`project/configs`), each file once.
+    pub fn job_configs(&self, project: &Path) -> Vec<PathBuf> {
+        let mut out = files_with_extension(&self.root.join(Self::CONFIGS), "toml");
+        let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+            (Ok(a), Ok(b)) => a == b,
+            _ => a == b,
+        };
+        for p in files_with_extension(&project.join(Self::CONFIGS), "toml") {
+            if !out.iter().any(|q| same(q, &p)) {
+                out.push(p);
+            }
+        }
+        out
+    }
+
+    /// How a front-end names a config file it lists: its file name, marked `(example)` where
+    /// it is not the workspace's own (two files may share a name: the workspace's robot job
+    /// and the project's example of it).
+    pub fn config_label(&self, path: &Path) -> String {
+        let name = path
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().to_string());
+        let own = match (path.canonicalize(), self.root.canonicalize()) {
+            (Ok(p), Ok(root)) => p.starts_with(root),
+            _ => path.starts_with(&self.root),
+        };
+        if own { name } else { format!("{name} (example)") }
     }
 
     /// Layout files a person made for this workspace.
@@ -292,4 +324,49 @@ pub fn preset_desk_offset(level: DisplacementLevel, seed: u64) -> [f64; 2] {
     let dist = range.min_m + (range.max_m - range.min_m) * frac(s * 0.618_033_988_75);
     let angle = std::f64::consts::TAU * frac(s * 0.754_877_666_25);
     [dist * angle.cos(), dist * angle.sin()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A robot job's config lives in the workspace (its paths point at the workspace's dataset
+    /// and robot file); the Train screens listed only the project's `configs/`, so the TUI
+    /// started the project's example of the same name, whose dataset does not exist.
+    #[test]
+    fn train_screens_list_the_workspaces_own_configs_before_the_projects_examples() {
+        let project = tempfile::tempdir().unwrap();
+        let root = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(project.path().join("configs")).unwrap();
+        for name in ["drawer.toml", "robot-drawer.toml"] {
+            std::fs::write(project.path().join("configs").join(name), "").unwrap();
+        }
+        std::fs::create_dir_all(root.path().join("configs")).unwrap();
+        std::fs::write(root.path().join("configs/robot-drawer.toml"), "").unwrap();
+        std::fs::write(root.path().join("configs/notes.txt"), "").unwrap();
+        let ws = Workspace::open(root.path()).unwrap();
+        let listed = ws.job_configs(project.path());
+        assert_eq!(
+            listed,
+            vec![
+                root.path().join("configs/robot-drawer.toml"),
+                project.path().join("configs/drawer.toml"),
+                project.path().join("configs/robot-drawer.toml"),
+            ]
+        );
+        let labels: Vec<String> = listed.iter().map(|p| ws.config_label(p)).collect();
+        assert_eq!(
+            labels,
+            [
+                "robot-drawer.toml",
+                "drawer.toml (example)",
+                "robot-drawer.toml (example)"
+            ]
+        );
+        // A workspace that is the project lists each file once, as its own.
+        let same = Workspace::open(project.path()).unwrap();
+        let listed = same.job_configs(project.path());
+        assert_eq!(listed.len(), 2);
+        assert!(listed.iter().all(|p| !same.config_label(p).contains("example")));
+    }
 }

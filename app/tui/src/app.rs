@@ -196,6 +196,7 @@ impl App {
     /// The workbench over the workspace at `root`, with the project's configs and experiments.
     pub fn new(root: &Path, project: &Path) -> kisgmm_session::Result<App> {
         let ws = Workspace::open(root)?;
+        let configs = ws.job_configs(project);
         let mut app = App {
             screen: Screen::Dashboard,
             session: Session::simulated().with_workspace(ws.clone()),
@@ -215,7 +216,7 @@ impl App {
             dataset_name: "teleop-drawer-A".into(),
             seed: 0,
             cursor: [42.0, 42.0],
-            configs: files_with_extension(&project.join("configs"), "toml"),
+            configs,
             config_index: 0,
             tiny: true,
             train_job: None,

@@ -11,7 +11,7 @@ use ratatui::widgets::{
 };
 
 use kisgmm_session::types::wilson_interval;
-use kisgmm_session::{JobStatus, JobView, RenderedView, TeleopFrame};
+use kisgmm_session::{JobKind, JobStatus, JobView, RenderedView, TeleopFrame};
 
 use crate::app::{App, Screen};
 
@@ -404,11 +404,12 @@ fn keypoint(f: &mut Frame, area: Rect, app: &App) {
 }
 
 fn train(f: &mut Frame, area: Rect, app: &App) {
-    let [left, right] = Layout::horizontal([Constraint::Length(28), Constraint::Min(20)]).areas(area);
+    // 31 columns: the longest shipped name with its mark, "robot-drawer.toml (example)", in its box.
+    let [left, right] = Layout::horizontal([Constraint::Length(31), Constraint::Min(20)]).areas(area);
     let items: Vec<ListItem> = app
         .configs
         .iter()
-        .map(|p| ListItem::new(p.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string())))
+        .map(|p| ListItem::new(app.ws.config_label(p)))
         .collect();
     let mut state = ListState::default().with_selected(Some(app.config_index));
     let [configs, info] = Layout::vertical([Constraint::Min(3), Constraint::Length(5)]).areas(left);
@@ -635,12 +636,7 @@ fn robot(f: &mut Frame, area: Rect, app: &App) {
         .robot_configs
         .iter()
         // The file's name (the full path overflows a narrow terminal).
-        .map(|p| {
-            ListItem::new(
-                p.file_name()
-                    .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned()),
-            )
-        })
+        .map(|p| ListItem::new(app.ws.config_label(p)))
         .collect();
     let mut state = ListState::default().with_selected((!app.robot_configs.is_empty()).then_some(app.robot_index));
     f.render_stateful_widget(
@@ -681,8 +677,11 @@ fn robot(f: &mut Frame, area: Rect, app: &App) {
                 text.push(Line::from("space stops, o gripper, +/- speed"));
             }
             if v.trials.done > 0 {
+                // A training job's tally is its current evaluation's; its training episodes
+                // are judged too but show in the curve (F4).
+                let what = if v.kind == JobKind::Train { "evaluation: " } else { "" };
                 text.push(Line::from(format!(
-                    "{} of {} judged episodes succeeded",
+                    "{what}{} of {} judged episodes succeeded",
                     v.trials.successes, v.trials.done
                 )));
             }
