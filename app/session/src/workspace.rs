@@ -152,9 +152,12 @@ impl Workspace {
         let name = path
             .file_name()
             .map_or(String::new(), |n| n.to_string_lossy().to_string());
-        let own = match (path.canonicalize(), self.root.canonicalize()) {
-            (Ok(p), Ok(root)) => p.starts_with(root),
-            _ => path.starts_with(&self.root),
+        // The workspace's own are the files in its `configs/` (not anything below its root: a
+        // workspace may hold the project's checkout).
+        let dir = self.root.join(Self::CONFIGS);
+        let own = match (path.parent().map(Path::canonicalize), dir.canonicalize()) {
+            (Some(Ok(parent)), Ok(dir)) => parent == dir,
+            _ => path.parent() == Some(dir.as_path()),
         };
         if own { name } else { format!("{name} (example)") }
     }
@@ -368,5 +371,11 @@ mod tests {
         let listed = same.job_configs(project.path());
         assert_eq!(listed.len(), 2);
         assert!(listed.iter().all(|p| !same.config_label(p).contains("example")));
+        // A workspace holding the project's checkout still marks the project's examples.
+        let checkout = root.path().join("kisgmm");
+        std::fs::create_dir_all(checkout.join("configs")).unwrap();
+        std::fs::write(checkout.join("configs/door.toml"), "").unwrap();
+        let listed = ws.job_configs(&checkout);
+        assert_eq!(ws.config_label(&listed[1]), "door.toml (example)");
     }
 }
