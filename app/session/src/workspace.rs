@@ -82,6 +82,7 @@ impl Workspace {
     pub const LAYOUTS: &'static str = "layouts";
     pub const RECORDINGS: &'static str = "recordings";
     pub const CONFIGS: &'static str = "configs";
+    pub const ROBOTS: &'static str = "robots";
 
     /// Opens (creating its folders) the workspace at `root`.
     pub fn open(root: &Path) -> Result<Workspace> {
@@ -152,13 +153,16 @@ impl Workspace {
         let name = path
             .file_name()
             .map_or(String::new(), |n| n.to_string_lossy().to_string());
-        // The workspace's own are the files in its `configs/` (not anything below its root: a
-        // workspace may hold the project's checkout).
-        let dir = self.root.join(Self::CONFIGS);
-        let own = match (path.parent().map(Path::canonicalize), dir.canonicalize()) {
-            (Some(Ok(parent)), Ok(dir)) => parent == dir,
-            _ => path.parent() == Some(dir.as_path()),
-        };
+        // The workspace's own are the files in its `configs/` (job configs) and `robots/`
+        // (robot configs), not anything below its root: a workspace may hold the project's
+        // checkout.
+        let own = [Self::CONFIGS, Self::ROBOTS].iter().any(|sub| {
+            let dir = self.root.join(sub);
+            match (path.parent().map(Path::canonicalize), dir.canonicalize()) {
+                (Some(Ok(parent)), Ok(dir)) => parent == dir,
+                _ => path.parent() == Some(dir.as_path()),
+            }
+        });
         if own { name } else { format!("{name} (example)") }
     }
 
@@ -377,5 +381,13 @@ mod tests {
         std::fs::write(checkout.join("configs/door.toml"), "").unwrap();
         let listed = ws.job_configs(&checkout);
         assert_eq!(ws.config_label(&listed[1]), "door.toml (example)");
+        // The Robot screen's list: the workspace's robots/ are its own, the project's are not.
+        std::fs::create_dir_all(root.path().join("robots")).unwrap();
+        std::fs::write(root.path().join("robots/sim.toml"), "").unwrap();
+        assert_eq!(ws.config_label(&root.path().join("robots/sim.toml")), "sim.toml");
+        assert_eq!(
+            ws.config_label(&checkout.join("robots/configs/panda.toml")),
+            "panda.toml (example)"
+        );
     }
 }

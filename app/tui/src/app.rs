@@ -961,7 +961,7 @@ impl App {
 /// The robot configs the Robot screen offers: the workspace's `robots/*.toml`, then the
 /// project's examples.
 fn robot_configs(root: &Path, project: &Path) -> Vec<PathBuf> {
-    let mut v = files_with_extension(&root.join("robots"), "toml");
+    let mut v = files_with_extension(&root.join(Workspace::ROBOTS), "toml");
     v.extend(files_with_extension(&project.join("robots/configs"), "toml"));
     v
 }
