@@ -8,14 +8,14 @@ use egui::{RichText, Ui};
 use egui_plot::{FilledArea, Legend, Line, Plot, PlotPoints};
 use kisgmm_session::types::{CurvePoint, JobConfig, Method, SacLosses, SkillKind};
 use kisgmm_session::{
-    JobId, JobSpec, RunEntry, TrainSpec, Workspace, load_job_config, run_checkpoints, validate_job_config,
+    ConfigFile, JobId, JobSpec, RunEntry, TrainSpec, Workspace, load_job_config, run_checkpoints, validate_job_config,
 };
 
 use crate::app::Ctx;
 use crate::widgets::Palette;
 
 pub struct TrainPanel {
-    configs: Vec<PathBuf>,
+    configs: Vec<ConfigFile>,
     pub(crate) config_path: Option<PathBuf>,
     pub(crate) form: Option<JobConfig>,
     form_error: Option<String>,
@@ -105,13 +105,13 @@ impl TrainPanel {
     pub fn controls(&mut self, ui: &mut Ui, c: &mut Ctx) {
         ui.label(RichText::new("Config").strong());
         let mut load = None;
-        for p in &self.configs {
+        for file in &self.configs {
             if ui
-                .selectable_label(self.config_path.as_deref() == Some(p), c.ws.config_label(p))
-                .on_hover_text(format!("Load {} into the form", p.display()))
+                .selectable_label(self.config_path.as_deref() == Some(file.path.as_path()), file.label())
+                .on_hover_text(format!("Load {} into the form", file.path.display()))
                 .clicked()
             {
-                load = Some(p.clone());
+                load = Some(file.path.clone());
             }
         }
         if let Some(p) = load {

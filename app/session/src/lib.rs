@@ -37,8 +37,9 @@ pub use session::Session;
 pub use view::{JobStatus, JobView, StageStatus, StageView, TrialTally};
 pub use watch::{FrameRef, LiveFrame, Watch, WatchRequest};
 pub use workspace::{
-    DatasetEntry, ResultsEntry, RunEntry, SkillEntry, Workspace, files_with_extension, load_dataset, load_demo,
-    load_job_config, load_skill, preset_desk_offset, restore_demo, run_checkpoints, trash_demo, validate_job_config,
+    ConfigFile, DatasetEntry, ResultsEntry, RunEntry, SkillEntry, Workspace, files_with_extension, load_dataset,
+    load_demo, load_job_config, load_skill, preset_desk_offset, restore_demo, run_checkpoints, trash_demo,
+    validate_job_config,
 };
 
 /// The engine's types a front-end shows and builds jobs from (it runs nothing of the engine

@@ -66,6 +66,29 @@ pub struct RunEntry {
     pub curve: Vec<CurvePoint>,
 }
 
+/// A config file as a front-end lists it: the workspace's own or one of the project's
+/// examples (two may share a name: the workspace's robot job and the project's example of it).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ConfigFile {
+    pub path: PathBuf,
+    pub example: bool,
+}
+
+impl ConfigFile {
+    /// Its file name, marked `(example)` where it is one of the project's.
+    pub fn label(&self) -> String {
+        let name = self
+            .path
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().to_string());
+        if self.example {
+            format!("{name} (example)")
+        } else {
+            name
+        }
+    }
+}
+
 /// An experiment's results folder as listed.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ResultsEntry {
@@ -132,38 +155,33 @@ impl Workspace {
     /// The job configs a Train screen offers: the workspace's own `configs/*.toml` first (a
     /// person's configs, and every robot job, whose dataset and robot file live in this
     /// workspace), then the project's examples (`project/configs`), each file once.
-    pub fn job_configs(&self, project: &Path) -> Vec<PathBuf> {
-        let mut out = files_with_extension(&self.root.join(Self::CONFIGS), "toml");
+    pub fn job_configs(&self, project: &Path) -> Vec<ConfigFile> {
+        self.own_then_examples(&self.root.join(Self::CONFIGS), &project.join(Self::CONFIGS))
+    }
+
+    /// The robot configs a Robot screen offers: the workspace's `robots/*.toml`, then the
+    /// project's examples (`project/robots/configs`), each file once.
+    pub fn robot_configs(&self, project: &Path) -> Vec<ConfigFile> {
+        self.own_then_examples(&self.root.join(Self::ROBOTS), &project.join("robots/configs"))
+    }
+
+    /// The `.toml` files of `own`, then those of `examples` not already listed (a workspace
+    /// that is the project lists its files once, as its own).
+    fn own_then_examples(&self, own: &Path, examples: &Path) -> Vec<ConfigFile> {
+        let mut out: Vec<ConfigFile> = files_with_extension(own, "toml")
+            .into_iter()
+            .map(|path| ConfigFile { path, example: false })
+            .collect();
         let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
             (Ok(a), Ok(b)) => a == b,
             _ => a == b,
         };
-        for p in files_with_extension(&project.join(Self::CONFIGS), "toml") {
-            if !out.iter().any(|q| same(q, &p)) {
-                out.push(p);
+        for path in files_with_extension(examples, "toml") {
+            if !out.iter().any(|c| same(&c.path, &path)) {
+                out.push(ConfigFile { path, example: true });
             }
         }
         out
-    }
-
-    /// How a front-end names a config file it lists: its file name, marked `(example)` where
-    /// it is not the workspace's own (two files may share a name: the workspace's robot job
-    /// and the project's example of it).
-    pub fn config_label(&self, path: &Path) -> String {
-        let name = path
-            .file_name()
-            .map_or(String::new(), |n| n.to_string_lossy().to_string());
-        // The workspace's own are the files in its `configs/` (job configs) and `robots/`
-        // (robot configs), not anything below its root: a workspace may hold the project's
-        // checkout.
-        let own = [Self::CONFIGS, Self::ROBOTS].iter().any(|sub| {
-            let dir = self.root.join(sub);
-            match (path.parent().map(Path::canonicalize), dir.canonicalize()) {
-                (Some(Ok(parent)), Ok(dir)) => parent == dir,
-                _ => path.parent() == Some(dir.as_path()),
-            }
-        });
-        if own { name } else { format!("{name} (example)") }
     }
 
     /// Layout files a person made for this workspace.
@@ -354,14 +372,14 @@ mod tests {
         let ws = Workspace::open(root.path()).unwrap();
         let listed = ws.job_configs(project.path());
         assert_eq!(
-            listed,
+            listed.iter().map(|c| c.path.clone()).collect::<Vec<_>>(),
             vec![
                 root.path().join("configs/robot-drawer.toml"),
                 project.path().join("configs/drawer.toml"),
                 project.path().join("configs/robot-drawer.toml"),
             ]
         );
-        let labels: Vec<String> = listed.iter().map(|p| ws.config_label(p)).collect();
+        let labels: Vec<String> = listed.iter().map(ConfigFile::label).collect();
         assert_eq!(
             labels,
             [
@@ -374,20 +392,19 @@ mod tests {
         let same = Workspace::open(project.path()).unwrap();
         let listed = same.job_configs(project.path());
         assert_eq!(listed.len(), 2);
-        assert!(listed.iter().all(|p| !same.config_label(p).contains("example")));
+        assert!(listed.iter().all(|c| !c.label().contains("example")));
         // A workspace holding the project's checkout still marks the project's examples.
         let checkout = root.path().join("kisgmm");
         std::fs::create_dir_all(checkout.join("configs")).unwrap();
         std::fs::write(checkout.join("configs/door.toml"), "").unwrap();
         let listed = ws.job_configs(&checkout);
-        assert_eq!(ws.config_label(&listed[1]), "door.toml (example)");
+        assert_eq!(listed[1].label(), "door.toml (example)");
         // The Robot screen's list: the workspace's robots/ are its own, the project's are not.
         std::fs::create_dir_all(root.path().join("robots")).unwrap();
         std::fs::write(root.path().join("robots/sim.toml"), "").unwrap();
-        assert_eq!(ws.config_label(&root.path().join("robots/sim.toml")), "sim.toml");
-        assert_eq!(
-            ws.config_label(&checkout.join("robots/configs/panda.toml")),
-            "panda.toml (example)"
-        );
+        std::fs::create_dir_all(checkout.join("robots/configs")).unwrap();
+        std::fs::write(checkout.join("robots/configs/panda.toml"), "").unwrap();
+        let robots: Vec<String> = ws.robot_configs(&checkout).iter().map(ConfigFile::label).collect();
+        assert_eq!(robots, ["sim.toml", "panda.toml (example)"]);
     }
 }

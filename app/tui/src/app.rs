@@ -8,9 +8,9 @@ use kisgmm_session::types::{
     SkillKind, TrashedDemo,
 };
 use kisgmm_session::{
-    DatasetEntry, DemoInput, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PolicySpec, RenderedView,
-    RerunSink, RerunSpec, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, RunEntry, Session, TeleopCommand,
-    TeleopFrame, TrainSpec, View, Workspace, files_with_extension, load_dataset, load_job_config, preset_desk_offset,
+    ConfigFile, DatasetEntry, DemoInput, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PolicySpec,
+    RenderedView, RerunSink, RerunSpec, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, RunEntry, Session,
+    TeleopCommand, TeleopFrame, TrainSpec, View, Workspace, load_dataset, load_job_config, preset_desk_offset,
     restore_demo, trash_demo,
 };
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
@@ -146,7 +146,7 @@ pub struct App {
     pub seed: u64,
     pub cursor: [f64; 2],
     // Train.
-    pub configs: Vec<PathBuf>,
+    pub configs: Vec<ConfigFile>,
     pub config_index: usize,
     pub tiny: bool,
     pub train_job: Option<JobId>,
@@ -167,7 +167,7 @@ pub struct App {
     pub trashed: Vec<(PathBuf, TrashedDemo)>,
     pub rerun: RerunChoice,
     // Robot.
-    pub robot_configs: Vec<PathBuf>,
+    pub robot_configs: Vec<ConfigFile>,
     pub robot_index: usize,
     pub robot_job: Option<JobId>,
     /// The running robot job records by keyboard teleop (the arrows jog the hand).
@@ -197,6 +197,7 @@ impl App {
     pub fn new(root: &Path, project: &Path) -> kisgmm_session::Result<App> {
         let ws = Workspace::open(root)?;
         let configs = ws.job_configs(project);
+        let robot_configs = ws.robot_configs(project);
         let mut app = App {
             screen: Screen::Dashboard,
             session: Session::simulated().with_workspace(ws.clone()),
@@ -233,7 +234,7 @@ impl App {
             check: None,
             trashed: Vec::new(),
             rerun: RerunChoice::Off,
-            robot_configs: robot_configs(root, project),
+            robot_configs,
             robot_index: 0,
             robot_job: None,
             robot_teleop: false,
@@ -553,15 +554,15 @@ impl App {
         let stem = self
             .configs
             .get(self.config_index)
-            .and_then(|p| p.file_stem())
+            .and_then(|c| c.path.file_stem())
             .map_or("run".to_string(), |s| s.to_string_lossy().to_string());
         let name = if self.tiny { format!("{stem}-tiny") } else { stem };
         self.ws.run_dir(&name).path().to_path_buf()
     }
 
     fn start_training(&mut self) {
-        let Some(path) = self.configs.get(self.config_index).cloned() else {
-            self.note(true, "no config in the project's configs/");
+        let Some(path) = self.configs.get(self.config_index).map(|c| c.path.clone()) else {
+            self.note(true, "no config in the workspace's or the project's configs/");
             return;
         };
         let Some(mut cfg) = self.report(load_job_config(&path)) else {
@@ -892,7 +893,7 @@ impl App {
             self.note(true, "a robot job is running: c cancels it");
             return;
         }
-        let Some(config) = self.robot_configs.get(self.robot_index).cloned() else {
+        let Some(config) = self.robot_configs.get(self.robot_index).map(|c| c.path.clone()) else {
             self.note(
                 true,
                 "no robot config: put one in robots/ of the workspace (see robots/configs/panda.toml)",
@@ -955,13 +956,4 @@ impl App {
             self.note(false, format!("job {id} on the robot"));
         }
     }
-}
-
-/// The other gripper command (a key toggles it).
-/// The robot configs the Robot screen offers: the workspace's `robots/*.toml`, then the
-/// project's examples.
-fn robot_configs(root: &Path, project: &Path) -> Vec<PathBuf> {
-    let mut v = files_with_extension(&root.join(Workspace::ROBOTS), "toml");
-    v.extend(files_with_extension(&project.join("robots/configs"), "toml"));
-    v
 }

@@ -132,7 +132,11 @@ fn keys_start_and_stop_a_tiny_training() {
     let ws = tempfile::tempdir().unwrap();
     let mut app = App::new(ws.path(), &project()).unwrap();
     press(&mut app, KeyCode::F(4));
-    let i = app.configs.iter().position(|p| p.ends_with("button.toml")).unwrap();
+    let i = app
+        .configs
+        .iter()
+        .position(|c| c.path.ends_with("button.toml"))
+        .unwrap();
     for _ in 0..i {
         press(&mut app, KeyCode::Down);
     }

@@ -406,11 +406,7 @@ fn keypoint(f: &mut Frame, area: Rect, app: &App) {
 fn train(f: &mut Frame, area: Rect, app: &App) {
     // 31 columns: the longest shipped name with its mark, "robot-drawer.toml (example)", in its box.
     let [left, right] = Layout::horizontal([Constraint::Length(31), Constraint::Min(20)]).areas(area);
-    let items: Vec<ListItem> = app
-        .configs
-        .iter()
-        .map(|p| ListItem::new(app.ws.config_label(p)))
-        .collect();
+    let items: Vec<ListItem> = app.configs.iter().map(|c| ListItem::new(c.label())).collect();
     let mut state = ListState::default().with_selected(Some(app.config_index));
     let [configs, info] = Layout::vertical([Constraint::Min(3), Constraint::Length(5)]).areas(left);
     f.render_stateful_widget(
@@ -636,7 +632,7 @@ fn robot(f: &mut Frame, area: Rect, app: &App) {
         .robot_configs
         .iter()
         // The file's name (the full path overflows a narrow terminal).
-        .map(|p| ListItem::new(app.ws.config_label(p)))
+        .map(|c| ListItem::new(c.label()))
         .collect();
     let mut state = ListState::default().with_selected((!app.robot_configs.is_empty()).then_some(app.robot_index));
     f.render_stateful_widget(
