@@ -659,7 +659,7 @@ fn the_terminal_workbench_teleops_the_simulated_robot_by_keyboard_and_records_a_
     let mut app = App::new(ws.path(), &project).unwrap();
     app.screen = Screen::Robot;
     assert!(
-        app.robot_configs[0].ends_with("robots/sim.toml"),
+        app.robot_configs[0].path.ends_with("robots/sim.toml"),
         "{:?}",
         app.robot_configs
     );
