@@ -371,7 +371,7 @@ impl SimEnv {
             wrist,
             ref_point_in_world: Some([self.ref_point.x, self.ref_point.y, self.ref_point.z]),
             // A round button has no heading: its pose is its point.
-            ref_yaw_rad: (self.cfg.skill != SkillKind::Button).then_some(self.desk_yaw_rad),
+            ref_yaw_rad: self.cfg.skill.has_heading().then_some(self.desk_yaw_rad),
         })
     }
 

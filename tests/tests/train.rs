@@ -339,3 +339,83 @@ fn key_observes_every_other_step_of_the_approach_and_then_only_at_decisions() {
     want.extend([16, 32, 48].into_iter().filter(|&d| d < steps));
     assert_eq!(env.frames_at, want, "episode of {steps} steps");
 }
+
+/// The sim with its wrist depth replaced by a slope (the camera's view falling away to the
+/// right), so that around any point KEY names the highest surface is a long thin band, which
+/// reads as a bar's top face; records the hand's yaw rate of every action.
+struct SlopeEnv {
+    inner: SimEnv,
+    yaw_rates: Vec<f64>,
+}
+
+impl kisgmm_core::Env for SlopeEnv {
+    fn reset(&mut self, seed: u64, options: &ResetOptions) -> kisgmm_core::Result<kisgmm_core::Observation> {
+        self.inner.reset(seed, options)
+    }
+
+    fn step(&mut self, action: &kisgmm_core::Action) -> kisgmm_core::Result<kisgmm_core::StepResult> {
+        self.yaw_rates.push(action.ee_yaw_rate_rad_s);
+        self.inner.step(action)
+    }
+
+    fn control_hz(&self) -> f64 {
+        self.inner.control_hz()
+    }
+
+    fn max_steps(&self) -> usize {
+        self.inner.max_steps()
+    }
+
+    fn wrist_frame(&mut self) -> kisgmm_core::Result<Option<kisgmm_core::CameraFrame>> {
+        Ok(self.inner.wrist_frame()?.map(|mut f| {
+            let w = f.intrinsics.width as usize;
+            for (i, d) in f.depth_m.iter_mut().enumerate() {
+                *d = 0.25 + 0.3 * (i % w) as f32 / w as f32;
+            }
+            f
+        }))
+    }
+}
+
+/// The round button has no heading, so a pose-anchored button skill is the point-anchored one:
+/// grounded at KEY the two evaluate to the same trials and KEY figures and never turn the hand,
+/// even where the depth around KEY's point looks like a bar (as the drawer's control shows).
+/// Before the fix the KEY path read a "handle's yaw" for the button too and turned the skill's
+/// frame and the hand by it: seed 0's Table 1 button job in D, desk turned up to 30 degrees,
+/// 100 trials, scored 93% point-anchored and 89% pose-anchored.
+#[test]
+fn a_pose_anchored_button_reads_no_yaw() {
+    use kisgmm_core::Anchoring;
+    let dir = scratch("button-pose");
+    let mut cfg = config();
+    // Every prediction of the untrained detector counts, so KEY grounds the skill at once.
+    cfg.key.detector.presence_threshold = 0.0;
+    let mut job = TrainJob::new(cfg, skill(&dir), SkillKind::Button.gripper(), &dir).unwrap();
+    let mut e = SlopeEnv {
+        inner: env(),
+        yaw_rates: Vec::new(),
+    };
+    let mut run = |anchoring: Anchoring, object: SkillKind| {
+        job.set_anchoring(anchoring, object);
+        e.yaw_rates.clear();
+        let r = job
+            .evaluate(
+                &mut e,
+                2,
+                11,
+                &ResetOptions::default(),
+                Grounding::Key,
+                &never(),
+                &mut |_| {},
+            )
+            .unwrap();
+        (r, e.yaw_rates.iter().any(|&y| y != 0.0))
+    };
+    let (point, point_turned) = run(Anchoring::Point, SkillKind::Button);
+    let (pose, pose_turned) = run(Anchoring::Pose, SkillKind::Button);
+    let (_, bar_turned) = run(Anchoring::Pose, SkillKind::Drawer);
+    assert!(point.key.anchor_error_m.is_some(), "KEY grounded nothing");
+    assert!(bar_turned, "the slope read as no bar: the test does not reach the yaw");
+    assert!(!point_turned && !pose_turned, "the button's hand turned");
+    assert_eq!(point, pose);
+}

@@ -419,11 +419,11 @@ impl LiveScene {
         };
         if self.anchoring == Anchoring::Pose {
             // The ground truth's turn (none for the round button: its pose is its point); at
-            // a marked point, the handle's read from the wrist depth around it (none seen:
-            // unturned); the demos' point keeps the demos' frame.
+            // a marked point, the handle's read from the wrist depth around it (none seen, or
+            // the button: unturned); the demos' point keeps the demos' frame.
             let yaw = match (anchor, anchor_at) {
                 (Anchor::GroundTruth, _) => self.obs.ref_yaw_rad.unwrap_or(0.0),
-                (Anchor::Marked, Some(p)) => self
+                (Anchor::Marked, Some(p)) if self.skill.has_heading() => self
                     .obs
                     .wrist
                     .as_ref()

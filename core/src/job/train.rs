@@ -275,10 +275,12 @@ impl TrainJob {
     /// Anchors the skill at the object's point (as trained) or at its pose: the skill's frame
     /// turned with the ground truth's yaw, or where grounded at KEY with the handle's yaw read
     /// from the depth around KEY's point. Every episode after this call uses it, evaluations
-    /// and training alike (the protocol and the front-ends set it on evaluations only).
-    pub fn set_anchoring(&mut self, anchoring: crate::agent::Anchoring) {
+    /// and training alike (the protocol and the front-ends set it on evaluations only). KEY
+    /// reads no yaw for an `object` without a heading (the button), as the ground truth gives
+    /// none: the depth around a point near its round top can still look like a bar's.
+    pub fn set_anchoring(&mut self, anchoring: crate::agent::Anchoring, object: crate::skill::SkillKind) {
         self.agent.set_anchoring(anchoring);
-        self.perception.anchor_pose = anchoring == crate::agent::Anchoring::Pose;
+        self.perception.anchor_pose = anchoring == crate::agent::Anchoring::Pose && object.has_heading();
     }
 
     /// The live pseudo-labels from `state` (at a load, or when a refinement starts).

@@ -311,7 +311,7 @@ impl Protocol {
                 let dir = self.job_dir(c.skill, c.seed, &kind);
                 job.load_checkpoint(&dir.checkpoint(&CheckpointRef::BestWithin(cfg.train.episodes))?)?;
                 if c.model == Model::KisGmmPose {
-                    job.set_anchoring(crate::agent::Anchoring::Pose);
+                    job.set_anchoring(crate::agent::Anchoring::Pose, c.skill);
                 }
                 let grounding = match c.model {
                     // The baseline that is given the ground truth.

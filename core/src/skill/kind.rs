@@ -30,6 +30,16 @@ impl SkillKind {
     pub fn gripper(self) -> GripperCommand {
         GripperCommand::Close
     }
+
+    /// Whether the skill's object has a heading that a pose can turn: the drawer's and the
+    /// door's bar handles do; the button's round top does not, so its pose is its point and a
+    /// pose-anchored button skill is the point-anchored one.
+    pub fn has_heading(self) -> bool {
+        match self {
+            SkillKind::Drawer | SkillKind::Door => true,
+            SkillKind::Button => false,
+        }
+    }
 }
 
 impl std::str::FromStr for SkillKind {

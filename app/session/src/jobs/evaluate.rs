@@ -179,7 +179,7 @@ fn evaluate(spec: &EvaluateSpec, slot: &mut Option<Recording>, ctx: &JobCtx) -> 
             ..
         } => {
             let (mut job, cfg) = TrainJob::open(&RunDir::new(run), checkpoint)?;
-            job.set_anchoring(spec.anchoring);
+            job.set_anchoring(spec.anchoring, cfg.skill);
             if cfg.train.method != *method {
                 return Err(Error::invalid(
                     "policy",
