@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use kisgmm_core::{
-    Anchoring, CheckpointRef, DisplacementLevel, Env, MAX_DESK_YAW_RAD, Method, RefPointSource, ResetOptions, SkillKind,
+    Anchoring, CameraFrame, CheckpointRef, DisplacementLevel, Env, KeyView, MAX_DESK_YAW_RAD, Method, RefPointSource,
+    ResetOptions, SkillKind,
 };
 use kisgmm_session::{EvaluateSpec, JobEvent, JobOutcome, JobSpec, PolicySpec};
 use kisgmm_sims::{CameraKind, SimWorkbench, depth_to_rgb, write_png};
@@ -35,6 +36,18 @@ pub struct RenderArgs {
     /// Also write the depth image here.
     #[arg(long)]
     depth_out: Option<PathBuf>,
+    /// Draw what the KEY of this trained run (a `kisgmm train` folder) reads in the wrist
+    /// image: its heatmap in red, its estimate (magenta) and the ground truth (green), and
+    /// print both and the error. Needs --camera wrist.
+    #[arg(long)]
+    key_run: Option<PathBuf>,
+    /// With --key-run: which of its checkpoints (best, latest, or a folder under checkpoints/).
+    #[arg(long, default_value = "best")]
+    checkpoint: CheckpointRef,
+    /// Write the pictures this many times the camera's size, each pixel a block (1-16): the
+    /// 84 x 84 wrist image is hard to read as it is.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
+    scale: u32,
     #[arg(long)]
     out: PathBuf,
 }
@@ -46,17 +59,29 @@ pub fn render(a: RenderArgs) -> Result<()> {
         desk_yaw_rad: (a.desk_yaw_deg != 0.0).then(|| a.desk_yaw_deg.to_radians()),
         ..ResetOptions::default()
     };
-    env.reset(a.seed, &opts)?;
+    if a.key_run.is_some() && a.camera != CameraKind::Wrist {
+        anyhow::bail!("--key-run reads KEY in the wrist image: add --camera wrist");
+    }
+    let obs = env.reset(a.seed, &opts)?;
     let t = std::time::Instant::now();
     let frame = env.render_view(a.camera)?;
     let far_m = env.camera(a.camera)?.far_m;
     let ms = t.elapsed().as_secs_f64() * 1e3;
     crate::ensure_parent(&a.out)?;
     let k = frame.intrinsics;
-    write_png(&a.out, k.width, k.height, &frame.rgb).with_context(|| format!("writing {}", a.out.display()))?;
+    let mut rgb = frame.rgb.clone();
+    if let Some(run) = &a.key_run {
+        let view = kisgmm_session::key_reading(run, &a.checkpoint, a.skill, &frame)?
+            .with_context(|| format!("{} trains no KEY (its method is not kis-gmm or key-gmm)", run.display()))?;
+        draw_key_reading(&frame, &view, obs.ref_point_in_world, &mut rgb);
+    }
+    let (w, h) = (k.width * a.scale, k.height * a.scale);
+    write_png(&a.out, w, h, &upscale(&rgb, k.width, a.scale))
+        .with_context(|| format!("writing {}", a.out.display()))?;
     if let Some(p) = &a.depth_out {
         crate::ensure_parent(p)?;
-        write_png(p, k.width, k.height, &depth_to_rgb(&frame.depth_m, far_m as f32))?;
+        let depth = upscale(&depth_to_rgb(&frame.depth_m, far_m as f32), k.width, a.scale);
+        write_png(p, w, h, &depth).with_context(|| format!("writing {}", p.display()))?;
     }
     println!(
         "wrote {} ({}x{} {} camera of scene {}, rendered in {ms:.1} ms, the one-off texture bake included)",
@@ -67,6 +92,93 @@ pub fn render(a: RenderArgs) -> Result<()> {
         a.scene
     );
     Ok(())
+}
+
+/// An RGB image `width` pixels wide, each pixel repeated `scale` times along both axes.
+fn upscale(rgb: &[u8], width: u32, scale: u32) -> Vec<u8> {
+    let (w, s) = (width as usize, scale as usize);
+    if s == 1 || w == 0 {
+        return rgb.to_vec();
+    }
+    let mut out = Vec::with_capacity(rgb.len() * s * s);
+    for row in rgb.chunks_exact(3 * w) {
+        let wide: Vec<u8> = row.chunks_exact(3).flat_map(|px| px.repeat(s)).collect();
+        for _ in 0..s {
+            out.extend_from_slice(&wide);
+        }
+    }
+    out
+}
+
+/// Where a world point falls in `frame`'s image (pixels, u right and v down) and its depth
+/// along the optical axis; None behind the camera.
+fn project(frame: &CameraFrame, p_in_world: [f64; 3]) -> Option<([f64; 2], f64)> {
+    let m = kisgmm_core::nalgebra::Matrix4::from_row_slice(&frame.world_from_camera);
+    let c = m.try_inverse()? * kisgmm_core::nalgebra::Vector4::new(p_in_world[0], p_in_world[1], p_in_world[2], 1.0);
+    let k = frame.intrinsics;
+    (c.z > 1e-6).then(|| ([k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy], c.z))
+}
+
+/// KEY's reading drawn into `rgb` (the frame's image): the heatmap as a red tint scaled to
+/// its peak, a magenta cross at KEY's estimate, a green one at the ground truth; printed
+/// with the error.
+fn draw_key_reading(frame: &CameraFrame, view: &KeyView, truth: Option<[f64; 3]>, rgb: &mut [u8]) {
+    let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
+    if let Some(hm) = &view.heatmap {
+        let peak = hm.probs.iter().copied().fold(f32::MIN_POSITIVE, f32::max);
+        for v in 0..h {
+            for u in 0..w {
+                let (r, c) = (v / hm.stride_px, u / hm.stride_px);
+                let Some(p) = (r < hm.rows && c < hm.cols).then(|| hm.probs[r * hm.cols + c] / peak) else {
+                    continue;
+                };
+                let px = &mut rgb[3 * (v * w + u)..3 * (v * w + u) + 3];
+                let a = 0.7 * p.clamp(0.0, 1.0);
+                px[0] = (px[0] as f32 * (1.0 - a) + 255.0 * a) as u8;
+                px[1] = (px[1] as f32 * (1.0 - a)) as u8;
+                px[2] = (px[2] as f32 * (1.0 - a)) as u8;
+            }
+        }
+    }
+    let mut cross = |uv: [f64; 2], colour: [u8; 3]| {
+        let (cu, cv) = (uv[0].round() as i64, uv[1].round() as i64);
+        for d in -3i64..=3 {
+            for (u, v) in [(cu + d, cv), (cu, cv + d)] {
+                if (0..w as i64).contains(&u) && (0..h as i64).contains(&v) {
+                    let i = 3 * (v as usize * w + u as usize);
+                    rgb[i..i + 3].copy_from_slice(&colour);
+                }
+            }
+        }
+    };
+    let truth_in_image = truth.and_then(|t| project(frame, t));
+    if let Some((uv, _)) = truth_in_image {
+        cross(uv, [0, 255, 0]);
+    }
+    let Some(pred) = view.prediction else {
+        println!("KEY made no prediction");
+        return;
+    };
+    cross(pred.uv_px, [255, 0, 255]);
+    let [x, y, z] = pred.pos_in_world;
+    println!(
+        "KEY: ({x:.3}, {y:.3}, {z:.3}) m in the world, at pixel ({:.1}, {:.1}), depth {:.3} m, presence {:.2}",
+        pred.uv_px[0], pred.uv_px[1], pred.pos_in_camera[2], pred.presence
+    );
+    if let (Some(t), Some((uv, depth_m))) = (truth, truth_in_image) {
+        let err_m = ((x - t[0]).powi(2) + (y - t[1]).powi(2) + (z - t[2]).powi(2)).sqrt();
+        println!(
+            "ground truth: ({:.3}, {:.3}, {:.3}) m, at pixel ({:.1}, {:.1}), depth {depth_m:.3} m; KEY is {:.2} cm off ({:.1} px, {:+.2} cm in depth)",
+            t[0],
+            t[1],
+            t[2],
+            uv[0],
+            uv[1],
+            err_m * 100.0,
+            ((pred.uv_px[0] - uv[0]).powi(2) + (pred.uv_px[1] - uv[1]).powi(2)).sqrt(),
+            (pred.pos_in_camera[2] - depth_m) * 100.0
+        );
+    }
 }
 
 /// What `kisgmm eval --policy` names.
@@ -246,4 +358,18 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::upscale;
+
+    #[test]
+    fn upscaling_repeats_each_pixel_in_a_block() {
+        let rgb = [1, 2, 3, 4, 5, 6];
+        let big = upscale(&rgb, 2, 2);
+        let row = [1, 2, 3, 1, 2, 3, 4, 5, 6, 4, 5, 6];
+        assert_eq!(big, [row, row].concat());
+        assert_eq!(upscale(&rgb, 2, 1), rgb);
+    }
 }

@@ -223,3 +223,43 @@ impl Drop for FrankaSim {
         }
     }
 }
+
+/// A test's scratch folder under the system's temporary folder, named after the test and the
+/// process: emptied when made, removed when the guard drops after the test passed, kept after
+/// a failure to look at. (Before, several tests left theirs behind: about 75 MB in /tmp per
+/// `./dev test`.)
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    pub fn new(prefix: &str, name: &str) -> Scratch {
+        let d = std::env::temp_dir().join(format!("kisgmm-{prefix}-{name}-{}", std::process::id()));
+        if d.exists() {
+            std::fs::remove_dir_all(&d).unwrap_or_else(|e| panic!("emptying {}: {e}", d.display()));
+        }
+        std::fs::create_dir_all(&d).unwrap_or_else(|e| panic!("making {}: {e}", d.display()));
+        Scratch(d)
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = PathBuf;
+    fn deref(&self) -> &PathBuf {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for Scratch {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() && self.0.exists() {
+            if let Err(e) = std::fs::remove_dir_all(&self.0) {
+                eprintln!("leaving {}: {e}", self.0.display());
+            }
+        }
+    }
+}

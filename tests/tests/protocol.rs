@@ -11,11 +11,8 @@ use kisgmm_core::{
 use kisgmm_sims::SimWorkbench;
 use kisgmm_tests::{job_config_text, tiny_experiment};
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("kisgmm-protocol-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn scratch(name: &str) -> kisgmm_tests::Scratch {
+    kisgmm_tests::Scratch::new("protocol", name)
 }
 
 #[test]

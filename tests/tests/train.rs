@@ -58,11 +58,8 @@ fn config() -> TrainConfig {
     c
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("kisgmm-train-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn scratch(name: &str) -> kisgmm_tests::Scratch {
+    kisgmm_tests::Scratch::new("train", name)
 }
 
 fn probe_actions(job: &TrainJob) -> Vec<f32> {
@@ -418,4 +415,41 @@ fn a_pose_anchored_button_reads_no_yaw() {
     assert!(bar_turned, "the slope read as no bar: the test does not reach the yaw");
     assert!(!point_turned && !pose_turned, "the button's hand turned");
     assert_eq!(point, pose);
+}
+
+/// `TrainJob::key_view` (what `kisgmm render --key-run` draws): the heatmap is a
+/// distribution over the image whose expected pixel is the prediction's; a job without KEY
+/// reads nothing.
+#[test]
+fn key_view_gives_the_heatmap_under_the_prediction() {
+    use kisgmm_core::Env;
+    let dir = scratch("key-view");
+    let job = TrainJob::new(config(), skill(&dir), SkillKind::Button.gripper(), &dir).unwrap();
+    let mut e = env();
+    e.reset(3, &ResetOptions::default()).unwrap();
+    let frame = e.wrist_frame().unwrap().unwrap();
+    let view = job.key_view(&frame).unwrap().expect("a KIS-GMM job has a KEY");
+    let (hm, pred) = (view.heatmap.unwrap(), view.prediction.unwrap());
+    assert_eq!(hm.probs.len(), hm.rows * hm.cols);
+    assert_eq!(hm.cols * hm.stride_px, frame.intrinsics.width as usize);
+    let total: f64 = hm.probs.iter().map(|&p| p as f64).sum();
+    assert!((total - 1.0).abs() < 1e-4, "the heatmap sums to {total}");
+    let centre = |i: usize| (i * hm.stride_px) as f64 + (hm.stride_px as f64 - 1.0) / 2.0;
+    let (mut u, mut v) = (0.0, 0.0);
+    for r in 0..hm.rows {
+        for c in 0..hm.cols {
+            let p = hm.probs[r * hm.cols + c] as f64;
+            u += p * centre(c);
+            v += p * centre(r);
+        }
+    }
+    assert!(
+        (u - pred.uv_px[0]).abs() < 0.05 && (v - pred.uv_px[1]).abs() < 0.05,
+        "the heatmap's expected pixel ({u:.2}, {v:.2}) is not the prediction's {:?}",
+        pred.uv_px
+    );
+    let mut no_key = config();
+    no_key.method = Method::SacGmm;
+    let sac = TrainJob::new(no_key, skill(&dir), SkillKind::Button.gripper(), &dir.join("sac")).unwrap();
+    assert_eq!(sac.key_view(&frame).unwrap(), None);
 }

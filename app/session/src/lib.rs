@@ -22,7 +22,7 @@ pub use job::{JobEvent, JobHandle, JobId, JobKind, JobOutcome, JobSpec, Unit};
 pub use jobs::{
     DemoInput, DemoSource, EvaluateSpec, ExperimentSpec, FitSpec, JOG_HOLD, Operator, OperatorKey, PolicySpec,
     PrepareSpec, RecordSpec, RefineSpec, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess, TrainSpec,
-    check_robot, write_report,
+    check_robot, key_reading, write_report,
 };
 pub use live::{
     Anchor, LiveScene, LiveState, ObjectState, OrbitCamera, RenderedView, TeleopCommand, TeleopFrame, View,

@@ -432,16 +432,10 @@ mod tests {
     fn point(episode: usize, success_rate: f64) -> CurvePoint {
         CurvePoint {
             episode,
-            wall_secs: 0.0,
             success_rate,
             ci95: [0.0, 1.0],
-            train_success_rate: None,
-            critic_loss: None,
-            key_loss: None,
-            key_error_m: None,
-            key_presence_accuracy: None,
-            key_anchor_error_m: None,
             key_ready: true,
+            ..CurvePoint::default()
         }
     }
 

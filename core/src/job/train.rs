@@ -15,7 +15,7 @@ use crate::data::{CheckpointPointer, RngState, read_checkpoint, write_checkpoint
 use crate::env::{CameraFrame, CancelToken, Env, GripperCommand, GroundTruthProbe, ResetOptions};
 use crate::error::{Error, Result};
 use crate::job::config::{Grounding, JobConfig, TrainConfig};
-use crate::job::perception::{FrameCollector, FrameSet, JobPerception, KeyMetrics};
+use crate::job::perception::{FrameCollector, FrameSet, JobPerception, KeyMetrics, KeyView};
 use crate::job::run_dir::{CheckpointRef, RunDir};
 use crate::nn::{
     EncoderConfig, ImageEncoder, KeypointConfig, KeypointDetector, KeypointSample, PseudoLabels, SacLosses,
@@ -23,7 +23,7 @@ use crate::nn::{
 use crate::skill::Skill;
 
 /// One evaluation of the learning curve.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
     pub episode: usize,
     pub wall_secs: f64,
@@ -49,6 +49,14 @@ pub struct CurvePoint {
 
 fn yes() -> bool {
     true
+}
+
+impl CurvePoint {
+    /// How far off KEY was at this evaluation: its anchor's error where measured, else its
+    /// mean error on the frames.
+    pub fn key_anchor_or_frame_error_m(&self) -> Option<f64> {
+        self.key_anchor_error_m.or(self.key_error_m)
+    }
 }
 
 /// Progress of a job.
@@ -335,6 +343,20 @@ impl TrainJob {
 
     pub fn config(&self) -> &TrainConfig {
         &self.cfg
+    }
+
+    /// KEY's reading of one wrist frame, its prediction and heatmap, outside any episode (the
+    /// running average is left alone); None where the job trains no KEY.
+    pub fn key_view(&self, frame: &CameraFrame) -> Result<Option<KeyView>> {
+        let Some(key) = &self.perception.key else {
+            return Ok(None);
+        };
+        Ok(Some(KeyView {
+            prediction: key.predict(&[frame])?.first().copied(),
+            running_average: None,
+            heatmap: Some(key.heatmap(frame)?),
+            observing: false,
+        }))
     }
 
     /// The run folder the job writes.
@@ -664,13 +686,11 @@ impl TrainJob {
             key_ready,
         };
         self.state.recent_successes.clear();
-        // In a target scene a tie goes to the later checkpoint, which has refined for longer:
-        // 30-50 evaluation trials at 90-97% rarely tell two checkpoints apart, and the first of
-        // equals kept the unrefined episode-0 checkpoint in all three drawer-D seeds of a
-        // Table 1 run.
-        let later_wins_ties = self.state.target.is_some();
-        let better = |b: f64| s.success_rate > b || (later_wins_ties && s.success_rate == b);
-        if key_ready && self.state.best.is_none_or(|(_, b)| better(b)) {
+        let best = self.state.best.map(|(e, b)| {
+            let at = self.state.curve.iter().find(|p| p.episode == e);
+            (b, at.and_then(CurvePoint::key_anchor_or_frame_error_m))
+        });
+        if key_ready && replaces_best(&point, best, self.state.target.is_some()) {
             self.state.best = Some((self.state.episode, s.success_rate));
         }
         self.state.curve.push(point.clone());
@@ -680,7 +700,75 @@ impl TrainJob {
     }
 }
 
+/// Whether the evaluation `now` takes the best checkpoint's place from `best` (its success
+/// rate and KEY's error then, where measured). A higher success rate wins.
+///
+/// In a target scene a tie goes to the later checkpoint, which has refined for longer: 30-50
+/// evaluation trials at 90-97% rarely tell two checkpoints apart, and the first of equals
+/// kept the unrefined episode-0 checkpoint in all three drawer-D seeds of a Table 1 run.
+///
+/// In the source scene, where the ground truth measures KEY, a tie goes to the checkpoint
+/// whose KEY anchors the skill more accurately: the transfer rests on it. Before, the first
+/// of equals won, and a door job's 100% at episode 100 (KEY 1.3 cm off in A) stood for the
+/// run although episode 600 scored 100% with KEY 0.36 cm off; zero-shot in 10 random layouts
+/// (layout seed 500, 30 trials each) the two read 88.0% (KEY 1.6 cm off) and 95.3% (0.8 cm).
+/// Ties are exact: counting one trial fewer in 50 as a tie as well moved the best of a drawer
+/// job (Table 1's seed 1) from episode 500 (100%, KEY 1.288 cm off) to 600 (98%, 1.274 cm),
+/// and its zero-shot success in C from 87 to 76% (100 trials). Without KEY the first of equals
+/// stays.
+fn replaces_best(now: &CurvePoint, best: Option<(f64, Option<f64>)>, in_target: bool) -> bool {
+    let Some((best_rate, best_key_err)) = best else {
+        return true;
+    };
+    let more_accurate = matches!(
+        (now.key_anchor_or_frame_error_m(), best_key_err),
+        (Some(now_err), Some(best_err)) if now_err < best_err
+    );
+    now.success_rate > best_rate || (now.success_rate == best_rate && (in_target || more_accurate))
+}
+
 /// The seed of training episode `episode` (the encoder's episodes count down from the top).
 fn train_seed(cfg: &TrainConfig, episode: usize) -> u64 {
     cfg.seed.wrapping_mul(1_000_003).wrapping_add(episode as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(success_rate: f64, key_anchor_error_m: Option<f64>) -> CurvePoint {
+        CurvePoint {
+            success_rate,
+            key_error_m: key_anchor_error_m,
+            key_anchor_error_m,
+            key_ready: true,
+            ..CurvePoint::default()
+        }
+    }
+
+    /// The door job whose best checkpoint was its first 100% (episode 100, KEY 1.3 cm off in
+    /// A) although episode 600 also scored 100% with KEY 0.36 cm off.
+    #[test]
+    fn a_source_tie_goes_to_the_checkpoint_whose_key_is_more_accurate() {
+        let best = Some((1.0, Some(0.013)));
+        assert!(replaces_best(&point(1.0, Some(0.0036)), best, false));
+        let less_accurate = replaces_best(&point(1.0, Some(0.02)), best, false);
+        assert!(!less_accurate, "a less accurate KEY won the tie");
+        let fewer = replaces_best(&point(0.98, Some(0.001)), best, false);
+        assert!(!fewer, "KEY's accuracy outweighed success");
+        assert!(replaces_best(&point(1.0, Some(0.02)), Some((0.98, Some(0.001))), false));
+        // Without KEY the first of equals stays.
+        assert!(!replaces_best(&point(1.0, None), Some((1.0, None)), false));
+        assert!(replaces_best(&point(0.5, None), None, false));
+    }
+
+    #[test]
+    fn a_target_tie_goes_to_the_later_checkpoint_whatever_key_measured() {
+        assert!(replaces_best(&point(0.96, Some(0.05)), Some((0.96, Some(0.001))), true));
+        assert!(!replaces_best(
+            &point(0.94, Some(0.001)),
+            Some((0.96, Some(0.05))),
+            true
+        ));
+    }
 }

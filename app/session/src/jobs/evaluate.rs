@@ -239,3 +239,23 @@ fn scene_env(
         (Some(w), Some((rec, driver))) => Box::new(RecordedEnv::with(watched(w)?, rec.clone(), trials(), Some(driver))),
     })
 }
+
+/// What the KEY of the run in `run` (its checkpoint `which`) reads in one wrist frame of its
+/// `skill`'s scene: its prediction and heatmap, for a front-end or `kisgmm render` to draw
+/// over the image (a quick look, not a job: nothing is rolled out). None where the run trains
+/// no KEY; an error where it trained another skill (its KEY looks for another object).
+pub fn key_reading(
+    run: &std::path::Path,
+    which: &CheckpointRef,
+    skill: SkillKind,
+    frame: &kisgmm_core::CameraFrame,
+) -> Result<Option<kisgmm_core::KeyView>> {
+    let (job, cfg) = TrainJob::open(&RunDir::new(run), which)?;
+    if cfg.skill != skill {
+        return Err(Error::invalid(
+            "skill",
+            format!("{} trained the {} skill, not the {skill}", run.display(), cfg.skill),
+        ));
+    }
+    Ok(job.key_view(frame)?)
+}

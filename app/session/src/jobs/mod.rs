@@ -8,7 +8,7 @@ mod refine;
 mod robot;
 mod train;
 
-pub use evaluate::{EvaluateSpec, PolicySpec};
+pub use evaluate::{EvaluateSpec, PolicySpec, key_reading};
 pub use experiment::{ExperimentSpec, write_report};
 pub use fit::{FitSpec, PrepareSpec};
 pub use record::{DemoSource, RecordSpec};
