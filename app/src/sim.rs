@@ -115,8 +115,7 @@ fn upscale(rgb: &[u8], width: u32, scale: u32) -> Vec<u8> {
 fn project(frame: &CameraFrame, p_in_world: [f64; 3]) -> Option<([f64; 2], f64)> {
     let m = kisgmm_core::nalgebra::Matrix4::from_row_slice(&frame.world_from_camera);
     let c = m.try_inverse()? * kisgmm_core::nalgebra::Vector4::new(p_in_world[0], p_in_world[1], p_in_world[2], 1.0);
-    let k = frame.intrinsics;
-    (c.z > 1e-6).then(|| ([k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy], c.z))
+    frame.intrinsics.project([c.x, c.y, c.z])
 }
 
 /// KEY's reading drawn into `rgb` (the frame's image): the heatmap as a red tint scaled to
@@ -125,19 +124,11 @@ fn project(frame: &CameraFrame, p_in_world: [f64; 3]) -> Option<([f64; 2], f64)>
 fn draw_key_reading(frame: &CameraFrame, view: &KeyView, truth: Option<[f64; 3]>, rgb: &mut [u8]) {
     let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
     if let Some(hm) = &view.heatmap {
-        let peak = hm.probs.iter().copied().fold(f32::MIN_POSITIVE, f32::max);
-        for v in 0..h {
-            for u in 0..w {
-                let (r, c) = (v / hm.stride_px, u / hm.stride_px);
-                let Some(p) = (r < hm.rows && c < hm.cols).then(|| hm.probs[r * hm.cols + c] / peak) else {
-                    continue;
-                };
-                let px = &mut rgb[3 * (v * w + u)..3 * (v * w + u) + 3];
-                let a = 0.7 * p.clamp(0.0, 1.0);
-                px[0] = (px[0] as f32 * (1.0 - a) + 255.0 * a) as u8;
-                px[1] = (px[1] as f32 * (1.0 - a)) as u8;
-                px[2] = (px[2] as f32 * (1.0 - a)) as u8;
-            }
+        for (px, p) in rgb.chunks_exact_mut(3).zip(hm.relative_per_pixel(w, h)) {
+            let a = 0.7 * p.clamp(0.0, 1.0);
+            px[0] = (px[0] as f32 * (1.0 - a) + 255.0 * a) as u8;
+            px[1] = (px[1] as f32 * (1.0 - a)) as u8;
+            px[2] = (px[2] as f32 * (1.0 - a)) as u8;
         }
     }
     let mut cross = |uv: [f64; 2], colour: [u8; 3]| {

@@ -168,6 +168,26 @@ pub struct Heatmap {
     pub probs: Vec<f32>,
 }
 
+impl Heatmap {
+    /// The heatmap spread over an image of `width` x `height` pixels, row-major: each pixel
+    /// its cell's probability over the peak cell's (1 at the peak), 0 beyond the cells. What a
+    /// front-end tints the image with.
+    pub fn relative_per_pixel(&self, width: usize, height: usize) -> Vec<f32> {
+        let peak = self.probs.iter().copied().fold(f32::MIN_POSITIVE, f32::max);
+        let stride = self.stride_px.max(1);
+        let mut out = vec![0f32; width * height];
+        for v in 0..height {
+            for u in 0..width {
+                let (r, c) = (v / stride, u / stride);
+                if r < self.rows && c < self.cols {
+                    out[v * width + u] = self.probs[r * self.cols + c] / peak;
+                }
+            }
+        }
+        out
+    }
+}
+
 /// One prediction.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct KeypointPrediction {

@@ -435,17 +435,11 @@ pub(crate) fn log_camera(rec: &Recording, frame: &CameraFrame, pinhole: bool) {
 /// KEY's heatmap over the camera's image (each cell `stride_px` wide), brighter where it
 /// puts the point, half transparent.
 fn log_heatmap(rec: &Recording, h: &kisgmm_core::Heatmap, width: u32, height: u32) {
-    let max = h.probs.iter().copied().fold(f32::MIN_POSITIVE, f32::max);
-    let (w, hh) = (width as usize, height as usize);
-    let mut px = vec![0u8; w * hh];
-    for v in 0..hh {
-        for u in 0..w {
-            let (r, c) = (v / h.stride_px.max(1), u / h.stride_px.max(1));
-            if r < h.rows && c < h.cols {
-                px[v * w + u] = (h.probs[r * h.cols + c] / max * 255.0).round() as u8;
-            }
-        }
-    }
+    let px: Vec<u8> = h
+        .relative_per_pixel(width as usize, height as usize)
+        .iter()
+        .map(|p| (p * 255.0).round() as u8)
+        .collect();
     rec.log(paths::KEY_HEATMAP, &rerun::Image::from_l8(px.clone(), [width, height]));
     rec.log(
         format!("{}/key_heatmap", paths::WRIST),
