@@ -7,6 +7,7 @@ mod demos;
 mod follow;
 mod gui;
 mod layouts;
+mod process;
 mod quickstart;
 mod rerun_args;
 mod robot;
@@ -74,10 +75,14 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    process::keep_freed_memory();
     let cli = Cli::parse();
     let Some(command) = cli.command else {
         return finish(gui::open_default());
     };
+    if !matches!(command, Command::Gui(_) | Command::Tui(_) | Command::Robot(_)) {
+        process::die_quietly_on_closed_stdout();
+    }
     finish(dispatch(command))
 }
 
