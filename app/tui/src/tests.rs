@@ -35,7 +35,10 @@ fn every_screen_renders_its_state_at_80x24_and_adapts_to_other_sizes() {
     let ws = tempfile::tempdir().unwrap();
     let mut app = App::new(ws.path(), &project()).unwrap();
     let expect: [(Screen, &[&str]); 7] = [
-        (Screen::Dashboard, &["jobs (0)", "no jobs yet"]),
+        (
+            Screen::Dashboard,
+            &["jobs (0)", "no jobs yet", "log", "events appear here"],
+        ),
         (
             Screen::Teleop,
             &["wrist camera", "hand (", "joints", "j7", "not recording"],

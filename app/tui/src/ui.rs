@@ -172,7 +172,17 @@ fn dashboard(f: &mut Frame, area: Rect, app: &App) {
         };
         job_rows(f, r, j.view(), i == app.job_index);
     }
-    let Some(j) = jobs.get(app.job_index) else { return };
+    let Some(j) = jobs.get(app.job_index) else {
+        // The pane stays where a job's curve and events will be, so the screen does not
+        // change shape when the first job starts.
+        f.render_widget(
+            Paragraph::new("the selected job's success curve and events appear here")
+                .style(Style::default().fg(Color::DarkGray))
+                .block(Block::default().borders(Borders::ALL).title("log")),
+            detail,
+        );
+        return;
+    };
     let v = j.view();
     let [spark, log] = Layout::vertical([Constraint::Length(3), Constraint::Min(1)]).areas(detail);
     let data: Vec<u64> = v

@@ -1,5 +1,6 @@
 //! Experiment files (`experiments/*.toml`): the skills, seeds, scenes, displacement levels
 //! and models of a protocol run, the target refinement's schedule and the `--quick` profile.
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -98,6 +99,13 @@ pub struct TargetRefineConfig {
     pub eval_every: usize,
     pub eval_trials: usize,
     pub checkpoint_every: usize,
+    /// Per skill, the only target scenes it is refined in (and the refined model evaluated
+    /// in); a skill not named is refined in every target scene, one named with an empty list
+    /// in none. A generalisation study's refinement in every random layout is a job per layout,
+    /// skill and seed (180 for 20 layouts, three skills and three seeds): this refines where
+    /// zero-shot transfer did worst, as `generalisation.md` lists them.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub scenes: BTreeMap<SkillKind, Vec<String>>,
 }
 
 impl Default for TargetRefineConfig {
@@ -107,6 +115,7 @@ impl Default for TargetRefineConfig {
             eval_every: 50,
             eval_trials: 50,
             checkpoint_every: 50,
+            scenes: BTreeMap::new(),
         }
     }
 }
@@ -310,6 +319,27 @@ impl ExperimentConfig {
             }
         }
         crate::agent::check_trials("target.eval_trials", t.eval_trials).map_err(|e| e.in_file(path, ""))?;
+        let scenes = self.all_scenes();
+        for (skill, named) in &t.scenes {
+            let key = format!("target.scenes.{skill}");
+            if !self.skills.contains(skill) {
+                return bad(&key, &format!("`{skill}` is not one of the experiment's skills"));
+            }
+            for (i, scene) in named.iter().enumerate() {
+                if *scene == self.source_scene {
+                    return bad(
+                        &key,
+                        &format!("`{scene}` is the source scene: its refined model is the source job"),
+                    );
+                }
+                if !scenes.contains(scene) {
+                    return bad(&key, &format!("`{scene}` is not one of the experiment's scenes"));
+                }
+                if named[..i].contains(scene) {
+                    return bad(&key, &format!("`{scene}` is named twice"));
+                }
+            }
+        }
         if let Some(c) = self.curves.iter().find(|c| !self.all_scenes().contains(c)) {
             return bad("curves", &format!("`{c}` is not one of the experiment's scenes"));
         }
@@ -358,7 +388,22 @@ impl ExperimentConfig {
         if let Some(r) = &mut c.random_layouts {
             r.count = q.random_layouts;
         }
+        // Named target scenes the smoke profile does not draw are left out (a skill's list
+        // may become empty: it then refines in none, as named, not in every scene).
+        let scenes = c.all_scenes();
+        c.target.scenes.retain(|skill, _| c.skills.contains(skill));
+        for named in c.target.scenes.values_mut() {
+            named.retain(|s| scenes.contains(s));
+        }
         c
+    }
+
+    /// Whether `skill` is refined in the target scene `scene` (see [`TargetRefineConfig::scenes`]).
+    pub fn refines_in(&self, skill: SkillKind, scene: &str) -> bool {
+        self.target
+            .scenes
+            .get(&skill)
+            .is_none_or(|named| named.iter().any(|s| s == scene))
     }
 
     /// Every scene the experiment evaluates: its named scenes, then its random layouts.
@@ -407,6 +452,96 @@ mod tests {
             ["A", "R3-00", "R3-01", "R3-02", "R9-00", "R9-01", "R9-02"]
         );
         assert_eq!(cfg.quick().all_scenes(), ["A", "R3-00", "R9-00"]);
+    }
+
+    #[test]
+    fn target_scenes_limit_a_skills_refinement_and_its_refined_cells_to_the_named_layouts() {
+        use crate::protocol::plan::{JobKind, Stage, plan};
+        let dir = tempfile::tempdir().unwrap();
+        // write_experiment's file names the drawer alone: name both skills instead.
+        let p = write_experiment(
+            dir.path(),
+            "scenes = [\"A\", \"B\"]\n\
+             [random_layouts]\nseeds = [3]\ncount = 2\n\
+             [target.scenes]\ndrawer = [\"R3-01\"]\n\
+             [quick]\nrandom_layouts = 1\n",
+        );
+        let text = std::fs::read_to_string(&p)
+            .unwrap()
+            .replacen("skills = [\"drawer\"]", "skills = [\"drawer\", \"button\"]", 1)
+            .replacen(
+                "models = [\"gmm\"]",
+                "models = [\"kis-gmm-zero-shot\", \"kis-gmm-refined\"]",
+                1,
+            );
+        std::fs::write(&p, text).unwrap();
+        let cfg = ExperimentConfig::load(&p).unwrap();
+        let refined_in = |cfg: &ExperimentConfig, skill: SkillKind| -> (Vec<String>, Vec<String>) {
+            let stages = plan(cfg);
+            let jobs = stages
+                .iter()
+                .filter_map(|s| match s {
+                    Stage::Job {
+                        skill: k,
+                        kind: JobKind::Refine(scene),
+                        ..
+                    } if *k == skill => Some(scene.clone()),
+                    _ => None,
+                })
+                .collect();
+            let cells = stages
+                .iter()
+                .filter_map(|s| match s {
+                    Stage::Cell(c) if c.skill == skill && c.model == Model::KisGmmRefined => Some(c.scene.clone()),
+                    _ => None,
+                })
+                .collect();
+            (jobs, cells)
+        };
+        // The drawer refines in R3-01 alone; its refined model is evaluated there and in the
+        // source scene (the source job). The button, not named, refines everywhere.
+        assert_eq!(
+            refined_in(&cfg, SkillKind::Drawer),
+            (vec!["R3-01".to_string()], vec!["A".into(), "R3-01".into()])
+        );
+        assert_eq!(refined_in(&cfg, SkillKind::Button).0, ["B", "R3-00", "R3-01"]);
+        // Zero-shot cells are in every scene for both.
+        let zero_shot = plan(&cfg)
+            .iter()
+            .filter(|s| matches!(s, Stage::Cell(c) if c.model == Model::KisGmmZeroShot))
+            .count();
+        assert_eq!(zero_shot, 2 * 4);
+        // The smoke profile draws R3-00 only: the drawer then refines in none, not in all.
+        let quick = cfg.quick();
+        assert_eq!(quick.target.scenes[&SkillKind::Drawer], Vec::<String>::new());
+        assert_eq!(refined_in(&quick, SkillKind::Drawer), (vec![], vec!["A".to_string()]));
+        assert_eq!(refined_in(&quick, SkillKind::Button).0, ["B", "R3-00"]);
+    }
+
+    #[test]
+    fn bad_target_scenes_are_refused_naming_the_skills_key() {
+        let dir = tempfile::tempdir().unwrap();
+        for (extra, problem) in [
+            (
+                "[target.scenes]\ndrawer = [\"Q\"]\n",
+                "`Q` is not one of the experiment's scenes",
+            ),
+            ("[target.scenes]\ndrawer = [\"A\"]\n", "`A` is the source scene"),
+            ("[target.scenes]\ndrawer = [\"B\", \"B\"]\n", "`B` is named twice"),
+            (
+                "[target.scenes]\ndoor = [\"B\"]\n",
+                "`door` is not one of the experiment's skills",
+            ),
+        ] {
+            let p = write_experiment(dir.path(), &format!("scenes = [\"A\", \"B\"]\n{extra}"));
+            let e = ExperimentConfig::load(&p).unwrap_err().to_string();
+            let key = if extra.contains("door") {
+                "target.scenes.door"
+            } else {
+                "target.scenes.drawer"
+            };
+            assert!(e.contains(key) && e.contains(problem), "{extra}: {e}");
+        }
     }
 
     #[test]

@@ -153,6 +153,13 @@ pub(crate) fn cell_job(cfg: &ExperimentConfig, model: Model, scene: &str) -> Opt
     }
 }
 
+/// Whether the experiment evaluates `model` in `scene` for `skill`: every model in every
+/// scene, except the refined model in the target scenes its skill is not refined in
+/// (`[target] scenes`).
+fn evaluated(cfg: &ExperimentConfig, skill: SkillKind, model: Model, scene: &str) -> bool {
+    model != Model::KisGmmRefined || scene == cfg.source_scene || cfg.refines_in(skill, scene)
+}
+
 /// Every stage in order: per skill and seed, the skill, the jobs, then the cells.
 pub(crate) fn plan(cfg: &ExperimentConfig) -> Vec<Stage> {
     let mut stages = Vec::new();
@@ -165,7 +172,7 @@ pub(crate) fn plan(cfg: &ExperimentConfig) -> Vec<Stage> {
                 }
             };
             for &m in &cfg.models {
-                for scene in &cfg.all_scenes() {
+                for scene in cfg.all_scenes().iter().filter(|s| evaluated(cfg, skill, m, s)) {
                     if let Some(k) = cell_job(cfg, m, scene) {
                         if let JobKind::Refine(_) = k {
                             need(JobKind::Source(Method::KisGmm));
@@ -184,7 +191,7 @@ pub(crate) fn plan(cfg: &ExperimentConfig) -> Vec<Stage> {
             jobs.sort();
             stages.extend(jobs.into_iter().map(|kind| Stage::Job { skill, seed, kind }));
             for &model in &cfg.models {
-                for scene in &cfg.all_scenes() {
+                for scene in cfg.all_scenes().iter().filter(|s| evaluated(cfg, skill, model, s)) {
                     for &displacement in &cfg.displacements {
                         stages.push(Stage::Cell(Cell {
                             skill,

@@ -353,6 +353,34 @@ impl Protocol {
             }
             // The refinement curves where zero-shot transfer did worst.
             zero_shot.sort_by(|a, b| a.0.total_cmp(&b.0));
+            if !zero_shot.is_empty() {
+                // Named here, so that `[target] scenes` can refine in just these.
+                let refined = |l: &str| {
+                    let v: Vec<f64> = cells
+                        .iter()
+                        .filter(|c| {
+                            c.skill == skill
+                                && c.model == Model::KisGmmRefined
+                                && c.scene == l
+                                && c.displacement == DisplacementLevel::None
+                        })
+                        .map(|c| c.success_rate)
+                        .collect();
+                    (!v.is_empty()).then(|| mean_std(&v).0)
+                };
+                let listed: Vec<String> = zero_shot
+                    .iter()
+                    .take(5)
+                    .map(|(v, l)| match refined(l) {
+                        Some(r) => format!("{l} {:.0}% (refined {:.0}%)", v * 100.0, r * 100.0),
+                        None => format!("{l} {:.0}%", v * 100.0),
+                    })
+                    .collect();
+                md.push_str(&format!(
+                    "\nKIS-GMM zero-shot's five worst layouts: {}.\n",
+                    listed.join(", ")
+                ));
+            }
             let mut series = Vec::new();
             for (_, layout) in zero_shot.iter().take(5) {
                 for &seed in &self.cfg.seeds {
