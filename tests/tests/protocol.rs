@@ -1,6 +1,6 @@
 //! The protocol: target scenes hand agents no ground truth, and the experiment runner
 //! resumes a half-finished run to the same table; the quick profile runs end to end.
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use std::sync::Arc;
 

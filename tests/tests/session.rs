@@ -1,6 +1,6 @@
 //! The session layer alone drives whole jobs: events arrive in order with stable stage ids,
 //! a cancelled job leaves its run resumable, and the resumed run ends as an uninterrupted one.
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use kisgmm_core::{JobConfig, ProtocolEvent, StageId, TrainEvent};

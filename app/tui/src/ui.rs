@@ -21,11 +21,19 @@ const CURSOR: Color = Color::Rgb(255, 255, 0);
 
 /// Draws the whole screen.
 pub fn render(f: &mut Frame, app: &App) {
+    let help_text = format!("q quit  F1-F{}  ^r rerun | {}", Screen::ALL.len(), app.screen.keys());
+    // The keys are what a user reads first on a screen: where they do not fit the width
+    // (a screen's keys at 80 columns), they take a second line rather than being cut.
+    let help_rows = if help_text.chars().count() > usize::from(f.area().width) {
+        2
+    } else {
+        1
+    };
     let [tabs, body, status, help] = Layout::vertical([
         Constraint::Length(1),
         Constraint::Min(8),
         Constraint::Length(1),
-        Constraint::Length(1),
+        Constraint::Length(help_rows),
     ])
     .areas(f.area());
     let titles: Vec<Line> = Screen::ALL
@@ -38,7 +46,9 @@ pub fn render(f: &mut Frame, app: &App) {
         Tabs::new(titles)
             .select(selected)
             .highlight_style(Style::default().add_modifier(Modifier::REVERSED))
-            .divider("|"),
+            // Seven tabs fit 80 columns with one space each side of the divider (76).
+            .padding("", "")
+            .divider(" | "),
         tabs,
     );
     match app.screen {
@@ -75,12 +85,9 @@ pub fn render(f: &mut Frame, app: &App) {
         status,
     );
     f.render_widget(
-        Paragraph::new(format!(
-            "q quit  F1-F{}  ^r rerun | {}",
-            Screen::ALL.len(),
-            app.screen.keys()
-        ))
-        .style(Style::default().fg(Color::DarkGray)),
+        Paragraph::new(help_text)
+            .wrap(Wrap { trim: true })
+            .style(Style::default().fg(Color::DarkGray)),
         help,
     );
 }

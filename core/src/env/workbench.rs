@@ -4,10 +4,10 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::env::SkillKind;
 use crate::env::cancel::CancelToken;
 use crate::env::contract::Env;
 use crate::error::Result;
-use crate::skill::SkillKind;
 
 /// The demos to record: top a dataset up to `count`, episode seeds counting from `seed`.
 #[derive(Clone, Debug, PartialEq)]

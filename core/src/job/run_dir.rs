@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use crate::data::{CheckpointPointer, read_checkpoint_state, read_pointer, write_bytes_atomic, write_pointer};
 use crate::error::{Error, Result};
 use crate::job::train::{CurvePoint, JobState};
-use crate::report::{Chart, Line, PALETTE, Rgb, Series, write_chart};
+use crate::report::{Chart, Line, Rgb, Series, write_chart};
 
 /// Which of a run's checkpoints to load.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -37,8 +37,8 @@ impl std::str::FromStr for CheckpointRef {
     /// `best`, `latest`, or a folder name under `checkpoints/` (never a path).
     fn from_str(s: &str) -> Result<Self> {
         match s {
-            "best" => Ok(CheckpointRef::Best),
-            "latest" => Ok(CheckpointRef::Latest),
+            RunDir::BEST => Ok(CheckpointRef::Best),
+            RunDir::LATEST => Ok(CheckpointRef::Latest),
             name if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') => Err(Error::arg(
                 "checkpoint",
                 format!("`{name}`: best, latest or the name of a folder under checkpoints/ (not a path)"),
@@ -51,8 +51,8 @@ impl std::str::FromStr for CheckpointRef {
 impl std::fmt::Display for CheckpointRef {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            CheckpointRef::Best => f.write_str("best"),
-            CheckpointRef::Latest => f.write_str("latest"),
+            CheckpointRef::Best => f.write_str(RunDir::BEST),
+            CheckpointRef::Latest => f.write_str(RunDir::LATEST),
             CheckpointRef::BestWithin(n) => write!(f, "{}", best_within_name(*n)),
             CheckpointRef::Named(n) => f.write_str(n),
         }
@@ -79,6 +79,10 @@ impl RunDir {
     pub const SKILL_PREPARATION: &'static str = "skill-preparation.json";
     pub const CURVE: &'static str = "curve";
     pub const CHECKPOINTS: &'static str = "checkpoints";
+    /// The pointer to (and name of) the newest checkpoint, under `checkpoints/`.
+    pub const LATEST: &'static str = "latest";
+    /// The pointer to, and the folder of, the checkpoint evaluated best.
+    pub const BEST: &'static str = "best";
 
     pub fn new(root: impl Into<PathBuf>) -> RunDir {
         RunDir { root: root.into() }
@@ -140,7 +144,7 @@ impl RunDir {
 
     /// The latest checkpoint's pointer (None before the first checkpoint).
     pub fn latest(&self) -> Result<Option<CheckpointPointer>> {
-        self.pointer("latest")
+        self.pointer(Self::LATEST)
     }
 
     /// Whether the run's latest checkpoint is at `episodes` or beyond.
@@ -154,7 +158,7 @@ impl RunDir {
         let missing = || Error::invalid(&root, "latest.json", "the job has no checkpoint yet");
         let name = match which {
             CheckpointRef::Latest => self.latest()?.ok_or_else(missing)?.checkpoint,
-            CheckpointRef::Best => match self.pointer("best")? {
+            CheckpointRef::Best => match self.pointer(Self::BEST)? {
                 Some(p) => p.checkpoint,
                 None => self.latest()?.ok_or_else(missing)?.checkpoint,
             },
@@ -264,7 +268,7 @@ impl RunDir {
         if self.pointer(&name)?.is_some() {
             return Ok(());
         }
-        let Some(best) = self.pointer("best")? else {
+        let Some(best) = self.pointer(Self::BEST)? else {
             return Ok(());
         };
         if best.episode > episodes {
@@ -396,13 +400,19 @@ pub(crate) fn evaluated_line(name: impl Into<String>, color: Rgb, width: u32, cu
     line
 }
 
+/// A run's own curve: its evaluated success (and band), and its training success.
+const RUN_COLOUR: Rgb = [40, 40, 40];
+const RUN_TRAINING_COLOUR: Rgb = [170, 170, 170];
+
 /// A run's learning curve as a figure: the evaluated success with its 95% Wilson interval as
 /// a band, and the training episodes' success as a thin line, on the fixed 0-100% axis.
 pub fn curve_chart(curve: &[CurvePoint]) -> Chart {
-    let eval = evaluated_line("evaluated success (95% interval)", PALETTE[0], 3, curve);
+    // One run, not a comparison of models: dark and light grey, so that no model's colour
+    // (`PALETTE`, the same model in every figure) stands for something else here.
+    let eval = evaluated_line("evaluated success (95% interval)", RUN_COLOUR, 3, curve);
     let train = Line::new(
         "training episodes' success",
-        PALETTE[1],
+        RUN_TRAINING_COLOUR,
         1,
         curve
             .iter()
@@ -415,7 +425,7 @@ pub fn curve_chart(curve: &[CurvePoint]) -> Chart {
 #[cfg(test)]
 mod chart_tests {
     use super::*;
-    use crate::report::ChartKind;
+    use crate::report::{ChartKind, PALETTE};
 
     /// The run's curve: evaluated success with its Wilson band and training success, in %, on
     /// the fixed 0-100% axis (a dip from 100 to 96 is drawn as the 4 points it is).
@@ -446,6 +456,8 @@ mod chart_tests {
         assert_eq!(lines[0].points, vec![(0.0, 100.0), (100.0, 96.0)]);
         assert_eq!(lines[0].band.as_ref().unwrap()[1], (100.0, 86.0, 99.0));
         assert!(lines[1].width < lines[0].width);
+        // Not a model's colour: the palette keeps those for models.
+        assert!(lines.iter().all(|l| !PALETTE.contains(&l.color)));
         assert_eq!(lines[1].points, vec![(100.0, 90.0)]);
     }
 }

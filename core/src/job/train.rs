@@ -398,15 +398,15 @@ impl TrainJob {
             success_rate: None,
         };
         let previous = self.run.latest()?;
-        self.run.write_pointer("latest", &pointer)?;
+        self.run.write_pointer(RunDir::LATEST, &pointer)?;
         // The best checkpoint: copy of the one evaluated best, kept under its own name.
         if let Some(last) = self.state.curve.last() {
             if last.episode == self.state.episode && self.state.best.is_some_and(|(e, _)| e == self.state.episode) {
-                write_checkpoint(&root, "best", &tensors, &self.state)?;
+                write_checkpoint(&root, RunDir::BEST, &tensors, &self.state)?;
                 self.run.write_pointer(
-                    "best",
+                    RunDir::BEST,
                     &CheckpointPointer {
-                        checkpoint: "best".into(),
+                        checkpoint: RunDir::BEST.into(),
                         episode: self.state.episode,
                         success_rate: Some(last.success_rate),
                     },

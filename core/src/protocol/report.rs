@@ -404,7 +404,7 @@ impl Protocol {
                             .read_curve()?;
                         lines.push(crate::job::evaluated_line(
                             format!("{layout}, seed {seed}"),
-                            crate::report::PALETTE[i % crate::report::PALETTE.len()],
+                            LAYOUT_COLOURS[i % LAYOUT_COLOURS.len()],
                             2,
                             &curve,
                         ));
@@ -510,9 +510,11 @@ impl Protocol {
                             });
                         }
                         let name = format!("{run} in {scene}, seed {seed}");
+                        let trials = self.job_config(skill, seed, &kind)?.map_or(0, |c| c.train.eval_trials);
                         figure.push(SeedCurve {
                             run,
                             scene: scene.clone(),
+                            trials,
                             by_episode: counted
                                 .iter()
                                 .map(|p| ((p.episode + lead_episodes) as f64, p.success_rate * 100.0, p.ci95))
@@ -585,10 +587,17 @@ impl Protocol {
     }
 }
 
+/// The five worst layouts' colours in the generalisation figure: none of them a model's
+/// (`Model::color`), so a layout is not read as a model.
+const LAYOUT_COLOURS: [crate::report::Rgb; 5] = [[0, 0, 0], [0, 128, 128], [128, 128, 0], [0, 0, 128], [199, 21, 133]];
+
 /// One seed's learning curve of one run kind in one scene: (x, success %, 95% interval).
+#[derive(Clone)]
 struct SeedCurve {
     run: &'static str,
     scene: String,
+    /// Evaluation trials per point (0 where the job's config is not there to say).
+    trials: usize,
     by_episode: Vec<(f64, f64, [f64; 2])>,
     by_time: Vec<(f64, f64, [f64; 2])>,
     /// Points evaluated before the run's KEY detector was accurate (learning from scratch
@@ -602,8 +611,9 @@ struct SeedCurve {
 type CurveAxis<'a> = (&'a Vec<(f64, f64, [f64; 2])>, &'a Vec<(f64, f64)>);
 
 /// Figure 2 as the paper draws it: per run kind (refinement, learning from scratch) and
-/// scene, the mean over seeds as a thick line with the band from the lowest to the highest
-/// seed (one seed: its 95% Wilson interval), each seed as a thin line, and the 90% line.
+/// scene, the mean over seeds as a thick line with its 95% Wilson interval as the band (the
+/// seeds' trials at a point pooled; one seed: its own interval), each seed as a thin line,
+/// and the 90% line. Where a seed's trial count is unknown the band is the seeds' range.
 fn figure_two(title: &str, x_label: &str, curves: &[SeedCurve], pick: impl Fn(&SeedCurve) -> CurveAxis<'_>) -> Chart {
     let mut keys: Vec<(&'static str, String)> = Vec::new();
     for c in curves {
@@ -640,12 +650,18 @@ fn figure_two(title: &str, x_label: &str, curves: &[SeedCurve], pick: impl Fn(&S
             dashed.in_legend = i == 0;
             lines.push(dashed);
         }
-        let seeds: Vec<&Vec<(f64, f64, [f64; 2])>> = curves
+        let picked: Vec<(&Vec<(f64, f64, [f64; 2])>, usize)> = curves
             .iter()
             .filter(|c| c.run == run && c.scene == scene)
-            .map(|c| pick(c).0)
-            .filter(|c| !c.is_empty())
+            .map(|c| (pick(c).0, c.trials))
+            .filter(|c| !c.0.is_empty())
             .collect();
+        let seeds: Vec<&Vec<(f64, f64, [f64; 2])>> = picked.iter().map(|c| c.0).collect();
+        // Every seed's trials known: the mean's interval pools them (k of N at each point).
+        let pooled_trials = picked
+            .iter()
+            .all(|c| c.1 > 0)
+            .then(|| picked.iter().map(|c| c.1).sum::<usize>());
         match seeds.as_slice() {
             [] => {}
             [one] => {
@@ -667,13 +683,24 @@ fn figure_two(title: &str, x_label: &str, curves: &[SeedCurve], pick: impl Fn(&S
                 let points: Vec<Vec<(f64, f64)>> =
                     many.iter().map(|c| c.iter().map(|p| (p.0, p.1)).collect()).collect();
                 let mean = mean_over_seeds(&points);
-                let mut line = Line::new(
-                    format!("{label} in {scene}, mean of {} seeds (range)", many.len()),
-                    color,
-                    3,
-                    mean.iter().map(|m| (m.0, m.1)).collect(),
-                );
-                line.band = Some(mean.iter().map(|m| (m.0, m.2, m.3)).collect());
+                let (legend, band): (String, Vec<(f64, f64, f64)>) = match pooled_trials {
+                    Some(n) => (
+                        format!("{label} in {scene}, mean of {} seeds (95% interval)", many.len()),
+                        mean.iter()
+                            .map(|m| {
+                                let k = (m.1 / 100.0 * n as f64).round() as usize;
+                                let ci = wilson_interval(k.min(n), n);
+                                (m.0, ci[0] * 100.0, ci[1] * 100.0)
+                            })
+                            .collect(),
+                    ),
+                    None => (
+                        format!("{label} in {scene}, mean of {} seeds (range)", many.len()),
+                        mean.iter().map(|m| (m.0, m.2, m.3)).collect(),
+                    ),
+                };
+                let mut line = Line::new(legend, color, 3, mean.iter().map(|m| (m.0, m.1)).collect());
+                line.band = Some(band);
                 lines.push(line);
             }
         }
@@ -699,6 +726,7 @@ mod tests {
         SeedCurve {
             run,
             scene: "B".into(),
+            trials: 50,
             by_episode: counted.clone(),
             by_time: counted,
             pending_by_episode: pending.to_vec(),
@@ -706,11 +734,12 @@ mod tests {
         }
     }
 
-    /// Figure 2's data: per seed a thin line, the mean over seeds with the seeds' range as
-    /// its band, one seed alone with its Wilson band, the points before KEY is accurate
-    /// dashed and out of the mean, the 90% guide, the 0-100% axis, the models' colours.
+    /// Figure 2's data: per seed a thin line, the mean over seeds with the 95% interval of
+    /// the seeds' pooled trials as its band (the seeds' range where their trials are not
+    /// known), one seed alone with its Wilson band, the points before KEY is accurate dashed
+    /// and out of the mean, the 90% guide, the 0-100% axis, the models' colours.
     #[test]
-    fn figure_two_draws_the_mean_over_seeds_with_its_range() {
+    fn figure_two_draws_the_mean_over_seeds_with_its_95_percent_interval() {
         let curves = vec![
             seed("refine", &[(0.0, 60.0), (50.0, 90.0)], &[]),
             seed("refine", &[(0.0, 80.0), (50.0, 100.0)], &[]),
@@ -730,10 +759,31 @@ mod tests {
         assert_eq!(refine.len(), 3, "two seeds and their mean");
         let mean = refine.iter().find(|l| l.in_legend).unwrap();
         assert_eq!(mean.points, vec![(0.0, 70.0), (50.0, 95.0)]);
+        // Two seeds of 50 trials: 70 and 95 of 100.
+        let pooled = |k| {
+            let ci = wilson_interval(k, 100);
+            (ci[0] * 100.0, ci[1] * 100.0)
+        };
+        let band: Vec<(f64, f64)> = mean.band.as_ref().unwrap().iter().map(|b| (b.1, b.2)).collect();
+        assert_eq!(band, vec![pooled(70), pooled(95)]);
+        assert!(band[0].0 > 60.0 && band[0].0 < 70.0 && band[1].1 < 100.0, "{band:?}");
+        assert!(mean.name.contains("95% interval"), "{}", mean.name);
+        // Seeds whose trials are unknown keep the range.
+        let mut unknown = curves.clone();
+        unknown.iter_mut().for_each(|c| c.trials = 0);
+        let chart = figure_two("t", "episodes", &unknown, |c| (&c.by_episode, &c.pending_by_episode));
+        let ChartKind::Lines { lines, .. } = &chart.kind else {
+            panic!("a line chart");
+        };
+        let mean = lines
+            .iter()
+            .find(|l| l.color == Model::KisGmmRefined.color() && l.in_legend)
+            .unwrap();
         assert_eq!(
             mean.band.as_deref(),
             Some(&[(0.0, 60.0, 80.0), (50.0, 90.0, 100.0)][..])
         );
+        assert!(mean.name.contains("(range)"), "{}", mean.name);
         assert!(refine.iter().filter(|l| !l.in_legend).all(|l| l.width == 1));
         let scratch: Vec<&Line> = lines.iter().filter(|l| l.color == Model::Scratch.color()).collect();
         let dashed = scratch.iter().find(|l| l.dashed).unwrap();

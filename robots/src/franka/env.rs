@@ -259,7 +259,7 @@ impl FrankaEnv {
                 at: Instant::now(),
             }
         });
-        self.command_hand(gripper);
+        self.command_hand(gripper)?;
         self.next_control_tick()?;
         self.link.state()
     }
@@ -272,13 +272,15 @@ impl FrankaEnv {
             .inspect_err(|_| self.link.command(Command::Hold))
     }
 
-    /// The Franka Hand told to open or close (nothing without a hand).
-    fn command_hand(&self, gripper: GripperCommand) {
-        if let Some(h) = &self.hand {
-            h.command(match gripper {
+    /// The Franka Hand told to open or close (nothing without a hand); an error where the
+    /// hand failed since the last command.
+    fn command_hand(&self, gripper: GripperCommand) -> Result<()> {
+        match &self.hand {
+            Some(h) => h.command(match gripper {
                 GripperCommand::Open => OPEN_WIDTH_M,
                 GripperCommand::Close => 0.0,
-            });
+            }),
+            None => Ok(()),
         }
     }
 
@@ -410,7 +412,7 @@ impl FrankaEnv {
         }
         self.link.command(Command::Hold);
         if let Some(h) = &self.hand {
-            h.command(OPEN_WIDTH_M);
+            h.command(OPEN_WIDTH_M)?;
         }
         // The episode starts now: a verdict given while the hand went to the start is not
         // about it.
@@ -439,7 +441,7 @@ impl FrankaEnv {
             v_m_s: action.ee_vel_in_world,
             at: Instant::now(),
         });
-        self.command_hand(action.gripper);
+        self.command_hand(action.gripper)?;
         self.next_control_tick()?;
         self.steps += 1;
         let s = self.link.state()?;

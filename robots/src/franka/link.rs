@@ -419,6 +419,8 @@ fn guide(robot: &::franka::Robot, shared: &Mutex<Shared>) -> std::result::Result
 pub(crate) struct Hand {
     tx: Option<mpsc::Sender<f64>>,
     width: Arc<Mutex<f64>>,
+    /// The Franka Hand's last failure (a move or a read), reported at the next command.
+    error: Arc<Mutex<Option<String>>>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -431,20 +433,26 @@ impl Hand {
             .read_once()
             .map_err(|e| Error::Link(format!("{host}: reading the Franka Hand: {e}")))?;
         let width = Arc::new(Mutex::new(first.width));
+        let error = Arc::new(Mutex::new(None));
         let (tx, rx) = mpsc::channel::<f64>();
-        let w2 = width.clone();
+        let (w2, e2) = (width.clone(), error.clone());
         let thread = std::thread::Builder::new()
             .name("franka-hand".into())
             .spawn(move || {
+                let fail = |what: String| *e2.lock().unwrap_or_else(|e| e.into_inner()) = Some(what);
                 while let Ok(mut target) = rx.recv() {
                     // Only the latest command matters.
                     while let Ok(t) = rx.try_recv() {
                         target = t;
                     }
-                    // A failed move leaves the width as read: the next command tries again.
-                    let _ = gripper.move_gripper(target, 0.1);
-                    if let Ok(s) = gripper.read_once() {
-                        *w2.lock().unwrap_or_else(|e| e.into_inner()) = s.width;
+                    // The move's outcome goes to the episode at its next command; the width
+                    // stays as last read.
+                    if let Err(e) = gripper.move_gripper(target, 0.1) {
+                        fail(format!("moving to {target:.3} m: {e}"));
+                    }
+                    match gripper.read_once() {
+                        Ok(s) => *w2.lock().unwrap_or_else(|e| e.into_inner()) = s.width,
+                        Err(e) => fail(format!("reading its width: {e}")),
                     }
                 }
             })
@@ -452,14 +460,22 @@ impl Hand {
         Ok(Hand {
             tx: Some(tx),
             width,
+            error,
             thread: Some(thread),
         })
     }
 
-    pub fn command(&self, width_m: f64) {
-        if let Some(tx) = &self.tx {
-            // A closed channel means the thread ended; the width stays as last read.
-            let _ = tx.send(width_m);
+    /// Sends the hand to `width_m`; an error where the hand failed since the last command
+    /// (the failure is reported once) or its thread has ended.
+    pub fn command(&self, width_m: f64) -> Result<()> {
+        if let Some(e) = self.error.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            return Err(Error::Link(format!("the Franka Hand: {e}")));
+        }
+        match &self.tx {
+            Some(tx) => tx
+                .send(width_m)
+                .map_err(|_| Error::Link("the Franka Hand's thread has ended".into())),
+            None => Err(Error::Link("the Franka Hand is closed".into())),
         }
     }
 

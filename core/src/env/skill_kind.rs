@@ -1,7 +1,7 @@
 //! The skills the workbench knows: which task a dataset, a skill file or a job is about.
 use serde::{Deserialize, Serialize};
 
-use crate::env::GripperCommand;
+use crate::env::contract::GripperCommand;
 use crate::error::{Error, Result};
 
 /// A task: open the drawer, push the button, open the door.
