@@ -56,6 +56,12 @@ fn every_screen_renders_its_state_at_80x24_and_adapts_to_other_sizes() {
             assert!(text.contains(w), "{screen:?} lacks `{w}`:\n{text}");
         }
         assert!(text.contains("q quit"), "{text}");
+        // All seven tabs and every word of the screen's keys fit 80x24 (the keys wrap to a
+        // second line rather than being cut).
+        assert!(text.contains("F7 Robot"), "{text}");
+        for word in screen.keys().split_whitespace() {
+            assert!(text.contains(word), "{screen:?}'s keys lack `{word}` at 80x24:\n{text}");
+        }
         // Wider, taller and smaller terminals draw without a panic.
         for (w, h) in [(120, 40), (60, 16), (20, 6)] {
             screen_text(&app, w, h);

@@ -46,9 +46,9 @@ pub fn render(f: &mut Frame, app: &App) {
         Tabs::new(titles)
             .select(selected)
             .highlight_style(Style::default().add_modifier(Modifier::REVERSED))
-            // Seven tabs fit 80 columns with one space each side of the divider (76).
-            .padding("", "")
-            .divider(" | "),
+            // Seven tabs fit 80 columns (79) as padded titles side by side; with a divider
+            // between them as well they would take 85.
+            .divider(""),
         tabs,
     );
     match app.screen {
