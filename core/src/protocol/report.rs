@@ -396,18 +396,36 @@ impl Protocol {
                 }
             }
             if !series.is_empty() && font_available() {
+                // Per layout: each seed a thin line, their mean with its 95% interval (one
+                // seed: its own interval).
                 let mut lines = Vec::new();
                 for (i, (_, layout)) in zero_shot.iter().take(5).enumerate() {
+                    let color = LAYOUT_COLOURS[i % LAYOUT_COLOURS.len()];
+                    let mut curves = Vec::new();
                     for &seed in &self.cfg.seeds {
                         let curve = self
                             .job_dir(skill, seed, &JobKind::Refine(layout.clone()))
                             .read_curve()?;
-                        lines.push(crate::job::evaluated_line(
-                            format!("{layout}, seed {seed}"),
-                            LAYOUT_COLOURS[i % LAYOUT_COLOURS.len()],
-                            2,
-                            &curve,
-                        ));
+                        if !curve.is_empty() {
+                            curves.push(curve);
+                        }
+                    }
+                    match curves.as_slice() {
+                        [] => {}
+                        [one] => lines.push(crate::job::evaluated_line(layout.clone(), color, 3, one)),
+                        many => {
+                            let points: Vec<Vec<(f64, f64)>> = many
+                                .iter()
+                                .map(|c| c.iter().map(|p| (p.episode as f64, p.success_rate * 100.0)).collect())
+                                .collect();
+                            for seed in &points {
+                                let mut thin = Line::new(String::new(), color, 1, seed.clone());
+                                thin.in_legend = false;
+                                lines.push(thin);
+                            }
+                            let trials = self.cfg.target.eval_trials * many.len();
+                            lines.push(mean_over_seeds_line(layout, color, &points, Some(trials)));
+                        }
                     }
                 }
                 Chart::success_lines(
@@ -587,6 +605,37 @@ impl Protocol {
     }
 }
 
+/// The mean over seeds of success curves (in %) as a thick line: its band the 95% Wilson
+/// interval of the seeds' trials pooled at each point (`pooled_trials`: their sum), or the
+/// seeds' range where the trials are not known.
+fn mean_over_seeds_line(
+    label: &str,
+    color: crate::report::Rgb,
+    seeds: &[Vec<(f64, f64)>],
+    pooled_trials: Option<usize>,
+) -> Line {
+    let mean = mean_over_seeds(seeds);
+    let (legend, band): (String, Vec<(f64, f64, f64)>) = match pooled_trials {
+        Some(n) => (
+            format!("{label}, mean of {} seeds (95% interval)", seeds.len()),
+            mean.iter()
+                .map(|m| {
+                    let k = (m.1 / 100.0 * n as f64).round() as usize;
+                    let ci = wilson_interval(k.min(n), n);
+                    (m.0, ci[0] * 100.0, ci[1] * 100.0)
+                })
+                .collect(),
+        ),
+        None => (
+            format!("{label}, mean of {} seeds (range)", seeds.len()),
+            mean.iter().map(|m| (m.0, m.2, m.3)).collect(),
+        ),
+    };
+    let mut line = Line::new(legend, color, 3, mean.iter().map(|m| (m.0, m.1)).collect());
+    line.band = Some(band);
+    line
+}
+
 /// The five worst layouts' colours in the generalisation figure: none of them a model's
 /// (`Model::color`), so a layout is not read as a model.
 const LAYOUT_COLOURS: [crate::report::Rgb; 5] = [[0, 0, 0], [0, 128, 128], [128, 128, 0], [0, 0, 128], [199, 21, 133]];
@@ -682,26 +731,12 @@ fn figure_two(title: &str, x_label: &str, curves: &[SeedCurve], pick: impl Fn(&S
                 }
                 let points: Vec<Vec<(f64, f64)>> =
                     many.iter().map(|c| c.iter().map(|p| (p.0, p.1)).collect()).collect();
-                let mean = mean_over_seeds(&points);
-                let (legend, band): (String, Vec<(f64, f64, f64)>) = match pooled_trials {
-                    Some(n) => (
-                        format!("{label} in {scene}, mean of {} seeds (95% interval)", many.len()),
-                        mean.iter()
-                            .map(|m| {
-                                let k = (m.1 / 100.0 * n as f64).round() as usize;
-                                let ci = wilson_interval(k.min(n), n);
-                                (m.0, ci[0] * 100.0, ci[1] * 100.0)
-                            })
-                            .collect(),
-                    ),
-                    None => (
-                        format!("{label} in {scene}, mean of {} seeds (range)", many.len()),
-                        mean.iter().map(|m| (m.0, m.2, m.3)).collect(),
-                    ),
-                };
-                let mut line = Line::new(legend, color, 3, mean.iter().map(|m| (m.0, m.1)).collect());
-                line.band = Some(band);
-                lines.push(line);
+                lines.push(mean_over_seeds_line(
+                    &format!("{label} in {scene}"),
+                    color,
+                    &points,
+                    pooled_trials,
+                ));
             }
         }
     }
