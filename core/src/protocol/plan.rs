@@ -155,7 +155,7 @@ pub(crate) fn cell_job(cfg: &ExperimentConfig, model: Model, scene: &str) -> Opt
 
 /// Whether the experiment evaluates `model` in `scene` for `skill`: every model in every
 /// scene, except the refined model in the target scenes its skill is not refined in
-/// (`[target] scenes`).
+/// (`[target.scenes]`).
 fn evaluated(cfg: &ExperimentConfig, skill: SkillKind, model: Model, scene: &str) -> bool {
     model != Model::KisGmmRefined || scene == cfg.source_scene || cfg.refines_in(skill, scene)
 }
