@@ -340,7 +340,7 @@ impl ExperimentConfig {
                 }
             }
         }
-        if let Some(c) = self.curves.iter().find(|c| !self.all_scenes().contains(c)) {
+        if let Some(c) = self.curves.iter().find(|c| !scenes.contains(c)) {
             return bad("curves", &format!("`{c}` is not one of the experiment's scenes"));
         }
         // The quick profile is checked now too, not when `--quick` first reaches a stage.

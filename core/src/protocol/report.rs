@@ -305,6 +305,7 @@ impl Protocol {
                 "\n### {skill}\n\n| model | displacement | layouts | mean ± std | worst |\n|---|---|---|---|---|\n"
             ));
             let mut zero_shot: Vec<(f64, String)> = Vec::new();
+            let mut refined: Vec<(String, f64)> = Vec::new();
             for &model in &self.cfg.models {
                 for &d in &self.cfg.displacements {
                     let per_layout: Vec<(String, f64)> = layouts
@@ -333,6 +334,9 @@ impl Protocol {
                     if model == Model::KisGmmZeroShot && d == DisplacementLevel::None {
                         zero_shot = per_layout.iter().map(|(l, v)| (*v, l.clone())).collect();
                     }
+                    if model == Model::KisGmmRefined && d == DisplacementLevel::None {
+                        refined = per_layout.clone();
+                    }
                     md.push_str(&format!(
                         "| {} | {d} | {} | {:.0} ± {:.0} | {:.0} ({}) |\n",
                         model.label(),
@@ -354,25 +358,12 @@ impl Protocol {
             // The refinement curves where zero-shot transfer did worst.
             zero_shot.sort_by(|a, b| a.0.total_cmp(&b.0));
             if !zero_shot.is_empty() {
-                // Named here, so that `[target] scenes` can refine in just these.
-                let refined = |l: &str| {
-                    let v: Vec<f64> = cells
-                        .iter()
-                        .filter(|c| {
-                            c.skill == skill
-                                && c.model == Model::KisGmmRefined
-                                && c.scene == l
-                                && c.displacement == DisplacementLevel::None
-                        })
-                        .map(|c| c.success_rate)
-                        .collect();
-                    (!v.is_empty()).then(|| mean_std(&v).0)
-                };
+                // Named here, so that `[target.scenes]` can refine in just these.
                 let listed: Vec<String> = zero_shot
                     .iter()
                     .take(5)
-                    .map(|(v, l)| match refined(l) {
-                        Some(r) => format!("{l} {:.0}% (refined {:.0}%)", v * 100.0, r * 100.0),
+                    .map(|(v, l)| match refined.iter().find(|(r, _)| r == l) {
+                        Some((_, r)) => format!("{l} {:.0}% (refined {:.0}%)", v * 100.0, r * 100.0),
                         None => format!("{l} {:.0}%", v * 100.0),
                     })
                     .collect();
@@ -381,50 +372,45 @@ impl Protocol {
                     listed.join(", ")
                 ));
             }
-            let mut series = Vec::new();
+            // Each worst layout's refinement curves, read once: (layout, [(seed, curve)]).
+            let mut worst_curves = Vec::new();
             for (_, layout) in zero_shot.iter().take(5) {
+                let mut curves = Vec::new();
                 for &seed in &self.cfg.seeds {
                     let curve = self
                         .job_dir(skill, seed, &JobKind::Refine(layout.clone()))
                         .read_curve()?;
                     if !curve.is_empty() {
-                        series.push(Series {
-                            name: format!("{layout}, seed {seed}"),
-                            points: curve.iter().map(|p| (p.episode as f64, p.success_rate)).collect(),
-                        });
+                        curves.push((seed, curve));
                     }
                 }
+                worst_curves.push((layout.clone(), curves));
             }
+            let series: Vec<Series> = worst_curves
+                .iter()
+                .flat_map(|(layout, curves)| {
+                    curves.iter().map(move |(seed, curve)| Series {
+                        name: format!("{layout}, seed {seed}"),
+                        points: curve.iter().map(|p| (p.episode as f64, p.success_rate)).collect(),
+                    })
+                })
+                .collect();
             if !series.is_empty() && font_available() {
                 // Per layout: each seed a thin line, their mean with its 95% interval (one
                 // seed: its own interval).
                 let mut lines = Vec::new();
-                for (i, (_, layout)) in zero_shot.iter().take(5).enumerate() {
+                for (i, (layout, curves)) in worst_curves.iter().enumerate() {
                     let color = LAYOUT_COLOURS[i % LAYOUT_COLOURS.len()];
-                    let mut curves = Vec::new();
-                    for &seed in &self.cfg.seeds {
-                        let curve = self
-                            .job_dir(skill, seed, &JobKind::Refine(layout.clone()))
-                            .read_curve()?;
-                        if !curve.is_empty() {
-                            curves.push(curve);
-                        }
-                    }
                     match curves.as_slice() {
                         [] => {}
-                        [one] => lines.push(crate::job::evaluated_line(layout.clone(), color, 3, one)),
+                        [(_, one)] => lines.push(crate::job::evaluated_line(layout.clone(), color, 3, one)),
                         many => {
                             let points: Vec<Vec<(f64, f64)>> = many
                                 .iter()
-                                .map(|c| c.iter().map(|p| (p.episode as f64, p.success_rate * 100.0)).collect())
+                                .map(|(_, c)| c.iter().map(|p| (p.episode as f64, p.success_rate * 100.0)).collect())
                                 .collect();
-                            for seed in &points {
-                                let mut thin = Line::new(String::new(), color, 1, seed.clone());
-                                thin.in_legend = false;
-                                lines.push(thin);
-                            }
                             let trials = self.cfg.target.eval_trials * many.len();
-                            lines.push(mean_over_seeds_line(layout, color, &points, Some(trials)));
+                            lines.extend(seeds_and_their_mean(layout, color, &points, Some(trials)));
                         }
                     }
                 }
@@ -605,15 +591,24 @@ impl Protocol {
     }
 }
 
-/// The mean over seeds of success curves (in %) as a thick line: its band the 95% Wilson
-/// interval of the seeds' trials pooled at each point (`pooled_trials`: their sum), or the
-/// seeds' range where the trials are not known.
-fn mean_over_seeds_line(
+/// Success curves (in %) of several seeds: each seed a thin line out of the legend, then
+/// their mean as a thick line, its band the 95% Wilson interval of the seeds' trials pooled
+/// at each point (`pooled_trials`: their sum), or the seeds' range where the trials are not
+/// known.
+fn seeds_and_their_mean(
     label: &str,
     color: crate::report::Rgb,
     seeds: &[Vec<(f64, f64)>],
     pooled_trials: Option<usize>,
-) -> Line {
+) -> Vec<Line> {
+    let mut lines: Vec<Line> = seeds
+        .iter()
+        .map(|seed| {
+            let mut thin = Line::new(String::new(), color, 1, seed.clone());
+            thin.in_legend = false;
+            thin
+        })
+        .collect();
     let mean = mean_over_seeds(seeds);
     let (legend, band): (String, Vec<(f64, f64, f64)>) = match pooled_trials {
         Some(n) => (
@@ -633,7 +628,8 @@ fn mean_over_seeds_line(
     };
     let mut line = Line::new(legend, color, 3, mean.iter().map(|m| (m.0, m.1)).collect());
     line.band = Some(band);
-    line
+    lines.push(line);
+    lines
 }
 
 /// The five worst layouts' colours in the generalisation figure: none of them a model's
@@ -724,14 +720,9 @@ fn figure_two(title: &str, x_label: &str, curves: &[SeedCurve], pick: impl Fn(&S
                 lines.push(line);
             }
             many => {
-                for seed in many {
-                    let mut thin = Line::new(String::new(), color, 1, seed.iter().map(|p| (p.0, p.1)).collect());
-                    thin.in_legend = false;
-                    lines.push(thin);
-                }
                 let points: Vec<Vec<(f64, f64)>> =
                     many.iter().map(|c| c.iter().map(|p| (p.0, p.1)).collect()).collect();
-                lines.push(mean_over_seeds_line(
+                lines.extend(seeds_and_their_mean(
                     &format!("{label} in {scene}"),
                     color,
                     &points,
