@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The terminal workbench end to end in a real terminal (tmux, 80x24): keys record and keep a
-# teleop demo, mark the handle, start and stop a tiny training, the screens show what they
-# should, a resize redraws, q restores the terminal and ends the process. Fails on the first
-# screen that lacks its text, printing that screen.
+# teleop demo, mark the handle, start, pause, resume and stop a tiny training, fit the demo's
+# skill and fill the Transfer table, the screens show what they should, a resize redraws, q
+# and Ctrl-C each end the process with the terminal restored (cooked mode, echo on). Fails on
+# the first screen that lacks its text, printing that screen.
 #   scripts/tui-e2e.sh [KISGMM_BINARY] [CAPTURES_DIR]
 # With CAPTURES_DIR, each screen's text goes to CAPTURES_DIR/<screen>.txt (docs/tui.md shows them).
 set -euo pipefail
@@ -33,7 +34,10 @@ wait_for() {
 keys() { tmux send-keys -t "$session" "$@"; sleep 0.3; }
 capture() { [ -n "$captures" ] && { mkdir -p "$captures"; screen > "$captures/$1.txt"; } || true; }
 
-tmux new-session -d -s "$session" -x 80 -y 24 "$bin tui --workspace $ws"
+# A shell in the pane, so that what the workbench leaves of the terminal can be read after it.
+tmux new-session -d -s "$session" -x 80 -y 24 "env PS1='e2e\$ ' bash --norc --noprofile"
+sleep 0.3
+keys "$bin tui --workspace $ws" Enter
 wait_for "F1 Jobs"
 wait_for "no jobs yet"
 capture dashboard-empty
@@ -78,13 +82,35 @@ capture dashboard
 keys F4
 wait_for "running:" 30
 capture train
+keys p
+keys F1
+wait_for "paused"
+keys F4
+keys u
+keys F1
+wait_for "resumed"
+keys F4
 keys x
+keys F1
 wait_for "cancelled" 60
 
 keys F5
 wait_for "results"
 keys 1
 wait_for "desk easy"
+keys -
+wait_for "trials: 5"
+# Enter fits the teleop dataset's skill first, then plays it.
+keys Enter
+for ((i = 0; i < 600; i++)); do
+  [ -f "$ws/skills/teleop-drawer-A.json" ] && break
+  sleep 0.1
+done
+[ -f "$ws/skills/teleop-drawer-A.json" ] || fail "the teleop dataset's skill was never fitted"
+sleep 1
+keys Enter
+wait_for "GMM at the truth"
+wait_for "finished" 180
 capture transfer
 
 # A bigger terminal: the layout grows with it.
@@ -92,10 +118,26 @@ tmux resize-window -t "$session" -x 120 -y 32
 sleep 0.5
 screen | awk 'length > 100 { found = 1 } END { exit !found }' || fail "no line wider than 100 columns after the resize"
 
+# Ends with the shell's prompt back and the terminal as the shell left it.
+restored() {
+  local i
+  for ((i = 0; i < 50; i++)); do
+    pgrep -f -- "tui --workspace $ws" >/dev/null || break
+    sleep 0.1
+  done
+  pgrep -f -- "tui --workspace $ws" >/dev/null && fail "$1 did not end the workbench"
+  wait_for "e2e\$" 10
+  tmux send-keys -t "$session" clear Enter
+  sleep 0.3
+  keys "stty -a | tr ' ;' '\n\n' | grep -xE -- '-?(icanon|echo)' | tr '\n' ' '; echo" Enter
+  sleep 0.5
+  screen | grep -q -- "^icanon echo" || fail "the terminal was left in raw mode after $1"
+}
 keys q
-for ((i = 0; i < 50; i++)); do
-  tmux has-session -t "$session" 2>/dev/null || break
-  sleep 0.1
-done
-if tmux has-session -t "$session" 2>/dev/null; then fail "q did not end the workbench"; fi
+restored q
+tmux resize-window -t "$session" -x 80 -y 24
+keys "$bin tui --workspace $ws" Enter
+wait_for "F1 Jobs"
+keys C-c
+restored Ctrl-C
 echo "tui-e2e: every screen showed what it should"

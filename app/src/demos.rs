@@ -112,6 +112,7 @@ pub fn synthesise(dir: &std::path::Path, count: usize, steps: usize, seed: u64) 
         }),
         count,
         out: dir.to_path_buf(),
+        rerun: None,
     });
     match follow(spec, &mut |_, _| {})? {
         JobOutcome::Recorded { summary, .. } => Ok(summary.in_dataset),
@@ -121,7 +122,7 @@ pub fn synthesise(dir: &std::path::Path, count: usize, steps: usize, seed: u64) 
 
 /// `kisgmm demos record`: scripted expert demos, appended to a dataset.
 fn record(a: RecordArgs) -> Result<()> {
-    // The whole dataset goes to the viewer (or the file) once recorded.
+    // The whole dataset goes to the viewer (or the file) once recorded: the job does it.
     let sink = a.rerun.sink()?;
     let spec = JobSpec::Record(RecordSpec {
         source: DemoSource::Scripted {
@@ -133,6 +134,7 @@ fn record(a: RecordArgs) -> Result<()> {
         },
         count: a.count,
         out: a.out.clone(),
+        rerun: sink.clone(),
     });
     let JobOutcome::Recorded { summary, .. } = follow(spec, &mut |_, _| {})? else {
         anyhow::bail!("recording gave no dataset");
@@ -149,8 +151,7 @@ fn record(a: RecordArgs) -> Result<()> {
         summary.in_dataset
     );
     if let Some(sink) = sink {
-        let n = export_dataset(&a.out, &sink)?;
-        println!("{}: {n} demos to {sink}", a.out.display());
+        println!("{}: {} demos to {sink}", a.out.display(), summary.in_dataset);
     }
     Ok(())
 }

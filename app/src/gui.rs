@@ -47,6 +47,10 @@ pub struct TuiArgs {
     /// The workspace folder: datasets/, skills/, runs/, results/ (created if needed).
     #[arg(long, default_value = "workspace")]
     workspace: PathBuf,
+    /// Where the rerun toggle's `connect` sends recordings: a viewer's gRPC address (over SSH,
+    /// a laptop's viewer through `ssh -R 9876:localhost:9876`).
+    #[arg(long, default_value = kisgmm_session::DEFAULT_VIEWER_ADDR)]
+    rerun_addr: String,
 }
 
 /// Whether standard input and output are a terminal (an SSH session's, say).
@@ -59,25 +63,60 @@ pub fn run_tui(a: TuiArgs) -> Result<()> {
     if !terminal_available() {
         anyhow::bail!("standard input and output are not a terminal: the terminal workbench needs one (ssh -t)");
     }
-    kisgmm_tui::run(&a.workspace, &project_dir())?;
+    kisgmm_tui::run(&a.workspace, &project_dir(), &a.rerun_addr)?;
     Ok(())
 }
 
-/// `kisgmm` with no verb: the desktop workbench where there is a display, the terminal
-/// workbench where standard input and output are a terminal, else what it would need and
-/// the verbs.
+/// What `kisgmm` with no verb opens.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrontEnd {
+    /// The desktop workbench; where its window cannot open, the terminal one if there is a
+    /// terminal.
+    Desktop {
+        terminal_fallback: bool,
+    },
+    Terminal,
+    /// Neither: say what each would need, and the verbs.
+    Neither,
+}
+
+/// The desktop workbench where there is a display, the terminal workbench where standard
+/// input and output are a terminal, else neither.
+pub fn choose_front_end(display: bool, terminal: bool) -> FrontEnd {
+    match (display, terminal) {
+        (true, terminal_fallback) => FrontEnd::Desktop { terminal_fallback },
+        (false, true) => FrontEnd::Terminal,
+        (false, false) => FrontEnd::Neither,
+    }
+}
+
+/// `kisgmm` with no verb: the front-end [`choose_front_end`] picks.
 pub fn open_default() -> Result<()> {
-    if display_available() {
-        return run(GuiArgs {
-            workspace: PathBuf::from("workspace"),
-            tour: None,
-        });
+    let workspace = PathBuf::from("workspace");
+    match choose_front_end(display_available(), terminal_available()) {
+        FrontEnd::Desktop { terminal_fallback } => match kisgmm_gui::run(&workspace, &project_dir(), None) {
+            // DISPLAY set but no server behind it (an SSH session forwarding a dead X11, say).
+            Err(kisgmm_gui::Error::Window(why)) if terminal_fallback => {
+                eprintln!("kisgmm: cannot open the window ({why}); opening the terminal workbench");
+                run_tui(TuiArgs {
+                    workspace,
+                    rerun_addr: kisgmm_session::DEFAULT_VIEWER_ADDR.into(),
+                })
+            }
+            r => Ok(r?),
+        },
+        FrontEnd::Terminal => run_tui(TuiArgs {
+            workspace,
+            rerun_addr: kisgmm_session::DEFAULT_VIEWER_ADDR.into(),
+        }),
+        FrontEnd::Neither => {
+            print_needs();
+            Ok(())
+        }
     }
-    if terminal_available() {
-        return run_tui(TuiArgs {
-            workspace: PathBuf::from("workspace"),
-        });
-    }
+}
+
+fn print_needs() {
     println!(
         "kisgmm: no display for the desktop workbench (DISPLAY and WAYLAND_DISPLAY are unset) and no terminal for\n\
          the terminal one (standard input and output are not a terminal; over SSH use ssh -t).\n\
@@ -85,5 +124,27 @@ pub fn open_default() -> Result<()> {
          kisgmm run experiments/table1.toml --quick\n  kisgmm train --config configs/drawer.toml --out runs/drawer\n  \
          kisgmm eval --scene B --policy kis-gmm --run runs/drawer"
     );
-    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_verb_opens_the_window_with_a_display_the_terminal_workbench_in_a_terminal_else_neither() {
+        assert_eq!(
+            choose_front_end(true, true),
+            FrontEnd::Desktop {
+                terminal_fallback: true
+            }
+        );
+        assert_eq!(
+            choose_front_end(true, false),
+            FrontEnd::Desktop {
+                terminal_fallback: false
+            }
+        );
+        assert_eq!(choose_front_end(false, true), FrontEnd::Terminal);
+        assert_eq!(choose_front_end(false, false), FrontEnd::Neither);
+    }
 }

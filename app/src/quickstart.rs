@@ -65,6 +65,7 @@ fn simulate(args: &Args) -> Result<SimSummary> {
             },
             count,
             out: dir.clone(),
+            rerun: None,
         });
         follow(spec, &mut |_, _| {})?;
     }

@@ -33,9 +33,9 @@ pub use agent::{
 };
 pub use data::{
     ARRAYS, ArraySpec, Checkpoint, CheckpointPointer, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary,
-    DatasetWriter, Demo, DemoDataset, Dtype, MANIFEST_FILE, MIN_DEMO_STEPS, MarkedRefPoint, NpyArray, NpyData,
-    RngState, TrashedDemo, WristFrames, load_toml, read_checkpoint, read_checkpoint_state, read_npy,
-    read_npy_matrix_f64, read_npz_file, read_pointer, toml_error_key, write_atomic, write_bytes_atomic,
+    DatasetWriter, Demo, DemoDataset, DemoOrigin, Dtype, MANIFEST_FILE, MIN_DEMO_STEPS, MarkedRefPoint, NpyArray,
+    NpyData, OperatorInput, RngState, TrashedDemo, WristFrames, load_toml, read_checkpoint, read_checkpoint_state,
+    read_npy, read_npy_matrix_f64, read_npz_file, read_pointer, toml_error_key, write_atomic, write_bytes_atomic,
     write_checkpoint, write_npy, write_npy_matrix_f64, write_npz_file, write_pointer,
 };
 pub use env::{

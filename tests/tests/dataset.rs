@@ -1,7 +1,7 @@
 //! The demo dataset format: round trip, interoperability with numpy, appends, crash safety.
 use std::process::Command;
 
-use kisgmm_core::{DatasetWriter, DemoDataset, MANIFEST_FILE};
+use kisgmm_core::{DatasetWriter, DemoDataset, DemoOrigin, MANIFEST_FILE, OperatorInput};
 use kisgmm_tests::{demos_with_images, python_with_numpy};
 
 #[test]
@@ -36,6 +36,47 @@ fn appending_keeps_the_demos_already_there() {
     assert_eq!(std::fs::read(dir.path().join("demo_0000.npz")).unwrap(), before);
     let loaded = DemoDataset::load(dir.path()).unwrap();
     assert_eq!(loaded.demos, demos);
+}
+
+#[test]
+fn an_operators_demo_keeps_its_episode_seed_and_desk_pose_through_trash_and_restore() {
+    let dir = tempfile::tempdir().unwrap();
+    let (info, demos) = demos_with_images(3, 6, 8, 4);
+    let origin = DemoOrigin {
+        input: OperatorInput::Teleop,
+        episode_seed: Some(41),
+        desk_offset_m: [0.05, -0.02],
+        desk_yaw_rad: 0.0,
+    };
+    let mut w = DatasetWriter::open_or_create(dir.path(), info).unwrap();
+    w.append(&demos[0]).unwrap();
+    w.append_with_origin(&demos[1], origin.clone()).unwrap();
+    let loaded = DemoDataset::load(dir.path()).unwrap();
+    assert_eq!(loaded.origins, vec![None, Some(origin.clone())]);
+    let manifest = std::fs::read_to_string(dir.path().join(MANIFEST_FILE)).unwrap();
+    assert!(manifest.contains("[origins.\"demo_0001.npz\"]"), "{manifest}");
+    assert!(manifest.contains("episode_seed = 41"), "{manifest}");
+    assert!(manifest.contains("input = \"teleop\""), "{manifest}");
+
+    // Trashed, the demo takes its origin along; restored, it brings it back.
+    let t = w.trash("demo_0001.npz").unwrap();
+    assert_eq!(DemoDataset::load(dir.path()).unwrap().origins, vec![None]);
+    w.restore(&t).unwrap();
+    assert_eq!(DemoDataset::load(dir.path()).unwrap().origins, vec![None, Some(origin)]);
+
+    // An origin for a demo the manifest does not list is refused, naming the key.
+    let manifest = std::fs::read_to_string(dir.path().join(MANIFEST_FILE)).unwrap();
+    let bad = manifest.replace("[origins.\"demo_0001.npz\"]", "[origins.\"demo_0009.npz\"]");
+    std::fs::write(dir.path().join(MANIFEST_FILE), bad).unwrap();
+    let e = DemoDataset::load(dir.path()).unwrap_err().to_string();
+    assert!(
+        e.contains("manifest.toml") && e.contains("origins.\"demo_0009.npz\"") && e.contains("does not list"),
+        "{e}"
+    );
+    let nan = manifest.replace("desk_yaw_rad = 0.0", "desk_yaw_rad = nan");
+    std::fs::write(dir.path().join(MANIFEST_FILE), nan).unwrap();
+    let e = DemoDataset::load(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("origins.\"demo_0001.npz\".desk_yaw_rad"), "{e}");
 }
 
 #[test]

@@ -164,6 +164,44 @@ fn a_gmm_skill_drives_the_simulated_robot_to_its_reference_point_20_episodes_in_
 }
 
 #[test]
+fn robot_check_reports_the_state_and_limits_and_moves_nothing() {
+    let _one = serial();
+    let sim = FrankaSim::start();
+    let start = home(&sim);
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("robot.toml");
+    let cfg = config(&sim, start);
+    cfg.save(&file).unwrap();
+    let report = kisgmm_session::check_robot(&file).unwrap();
+    // What it read is where the arm stands, and the limits are the file's.
+    assert!(
+        norm(sub(report.state.pos_m, start)) < 0.005,
+        "{:?} vs {start:?}",
+        report.state.pos_m
+    );
+    assert_eq!(report.config, cfg);
+    assert!(report.state.q_rad.iter().all(|q| q.is_finite()));
+    // The check commanded no motion (the server resets its arm for each client, so the
+    // loop's own record is what tells).
+    assert_eq!(report.state.commanded_v_m_s, [0.0; 3], "the check commanded a motion");
+    assert!(
+        report.state.dq_rad_s.iter().all(|v| v.abs() < 0.05),
+        "the arm moved during the check: {:?}",
+        report.state.dq_rad_s
+    );
+    // A config naming no server says where it looked.
+    let mut nowhere = cfg.clone();
+    nowhere.robot.address = "127.0.0.1:1".into();
+    nowhere.save(&file).unwrap();
+    let e = kisgmm_session::check_robot(&file).unwrap_err().to_string();
+    assert!(e.contains("127.0.0.1:1"), "{e}");
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+#[test]
 fn nan_out_of_workspace_and_over_speed_commands_never_reach_the_robot() {
     let _one = serial();
     let sim = FrankaSim::start();

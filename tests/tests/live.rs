@@ -49,6 +49,7 @@ fn a_teleop_episode_is_kept_into_a_dataset_with_the_marked_point_and_trashed_and
         direction: [0.0, 0.0, -1.0],
         frame: TeleopFrame::World,
         speed_m_s: 0.1,
+        turn: 0.0,
         gripper: GripperCommand::Close,
     };
     for _ in 0..15 {
@@ -72,6 +73,11 @@ fn a_teleop_episode_is_kept_into_a_dataset_with_the_marked_point_and_trashed_and
     let m = d.marked_ref_point.clone().unwrap();
     assert_eq!(m.pos_in_world, marked);
     assert!(dist(m.pos_in_world, live.state().ground_truth_in_world) < 0.005);
+    // The manifest says where the demo was recorded: the scene's seed and the desk's pose.
+    let origin = d.origins[0].clone().expect("a teleop demo has its origin");
+    assert_eq!(origin.input, kisgmm_core::OperatorInput::Teleop);
+    assert_eq!(origin.episode_seed, Some(live.state().seed));
+    assert_eq!(origin.desk_offset_m, [0.0, 0.0]);
     // Too short an episode is refused.
     live.start_recording();
     live.teleop(&down).unwrap();
@@ -83,6 +89,50 @@ fn a_teleop_episode_is_kept_into_a_dataset_with_the_marked_point_and_trashed_and
     assert_eq!(DemoDataset::load(&data).unwrap().demos.len(), 0);
     w.restore(&t).unwrap();
     assert_eq!(DemoDataset::load(&data).unwrap().demos.len(), 1);
+}
+
+#[test]
+fn a_turn_command_turns_the_hand_about_the_vertical_and_the_demo_records_it() {
+    use kisgmm_core::hand_yaw_rad;
+    let mut live = LiveScene::open("A", SkillKind::Door).unwrap();
+    let home = hand_yaw_rad(live.state().ee_quat_in_world);
+    live.start_recording();
+    let turn = TeleopCommand {
+        direction: [0.0; 3],
+        frame: TeleopFrame::World,
+        speed_m_s: TeleopCommand::DEFAULT_SPEED_M_S,
+        turn: 1.0,
+        gripper: GripperCommand::Open,
+    };
+    // One second at the control rate: the full command turns at TURN_RATE_RAD_S.
+    for _ in 0..30 {
+        live.teleop(&turn).unwrap();
+    }
+    let turned = hand_yaw_rad(live.state().ee_quat_in_world) - home;
+    assert!(
+        (turned - TeleopCommand::TURN_RATE_RAD_S).abs() < 0.1,
+        "the hand turned {turned:.3} rad in a second, not {}",
+        TeleopCommand::TURN_RATE_RAD_S
+    );
+    // Half the speed turns half as fast, the other way for a negative command.
+    let back = TeleopCommand {
+        turn: -1.0,
+        speed_m_s: TeleopCommand::DEFAULT_SPEED_M_S / 2.0,
+        ..turn
+    };
+    assert!((back.yaw_rate_rad_s() + TeleopCommand::TURN_RATE_RAD_S / 2.0).abs() < 1e-12);
+    assert_eq!(TeleopCommand { turn: f64::NAN, ..turn }.yaw_rate_rad_s(), 0.0);
+    live.stop_recording().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("door");
+    live.keep(&data).unwrap();
+    let d = DemoDataset::load(&data).unwrap();
+    let quats = &d.demos[0].ee_quat_in_world;
+    let recorded = hand_yaw_rad(quats[quats.len() - 1]) - hand_yaw_rad(quats[0]);
+    assert!(
+        (recorded - turned).abs() < 0.05,
+        "the demo holds a turn of {recorded:.3} rad"
+    );
 }
 
 #[test]
@@ -141,6 +191,7 @@ fn an_episode_recorded_on_a_turned_desk_is_not_kept() {
             direction: [0.0, 0.0, -1.0],
             frame: TeleopFrame::World,
             speed_m_s: 0.05,
+            turn: 0.0,
             gripper: GripperCommand::Close,
         })
         .unwrap();

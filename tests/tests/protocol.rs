@@ -264,6 +264,17 @@ fn the_tables_as_figures_show_every_cell(exp: &Path, whole: &Path) {
         table,
         "the report rebuilds the same table"
     );
+    // Regression: a report of a folder with curves (Figure 2) read the experiment's source
+    // configs where they lay when it ran, so `kisgmm report` from another folder failed; it
+    // reads the configs the jobs saved beside them.
+    let configs = exp.parent().unwrap().join("configs");
+    let moved = exp.parent().unwrap().join("configs-moved");
+    let curves = read(&whole.join("curves.csv"));
+    std::fs::rename(&configs, &moved).unwrap();
+    let again = kisgmm_session::write_report(whole, None);
+    std::fs::rename(&moved, &configs).unwrap();
+    again.unwrap();
+    assert_eq!(read(&whole.join("curves.csv")), curves);
     let md = read(&report);
     if kisgmm_core::font_available() {
         for f in [

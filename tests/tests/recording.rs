@@ -238,3 +238,103 @@ fn connecting_where_no_viewer_listens_fails_at_once_and_names_the_address() {
     };
     assert!(e.to_string().contains("nonsense"), "{e}");
 }
+
+#[test]
+fn an_exported_dataset_reads_back_with_every_demo_its_frames_and_the_marked_point() {
+    use kisgmm_core::{DatasetWriter, MarkedRefPoint};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("demos");
+    let (info, demos) = kisgmm_tests::demos_with_images(3, 8, 10, 5);
+    let mut w = DatasetWriter::open_or_create(&data, info).unwrap();
+    for d in &demos {
+        w.append(d).unwrap();
+    }
+    let marked = [0.41, 0.12, 0.63];
+    w.set_marked_ref_point(Some(MarkedRefPoint {
+        pos_in_world: marked,
+        camera: "wrist".into(),
+        pixel: [4.0, 5.0],
+    }))
+    .unwrap();
+    let path = dir.path().join("demos.rrd");
+    let n = kisgmm_session::export_dataset(&data, &RerunSink::Save(path.clone())).unwrap();
+    assert_eq!(n, 3);
+
+    let chunks = read_chunks(&path);
+    let entities: BTreeSet<String> = chunks.iter().map(|c| c.entity_path().to_string()).collect();
+    for e in [
+        paths::HAND,
+        paths::TRAJECTORY,
+        paths::WRIST,
+        paths::WRIST_RGB,
+        paths::WRIST_DEPTH,
+    ] {
+        assert!(entities.contains(&format!("/{e}")), "{e} missing from {entities:?}");
+    }
+    for kind in ["demos", "marked"] {
+        assert!(
+            entities.contains(&format!("/{}/{kind}", paths::REF_POINT)),
+            "no {kind} reference point in {entities:?}"
+        );
+    }
+    // Each demo is its own episode on the episode timeline, one hand point and one wrist image
+    // per step, at the demo's own positions.
+    let pos = rerun::Points3D::descriptor_positions().component;
+    let by_episode = column::<3>(&chunks, paths::HAND, paths::EPISODE, pos);
+    let total: usize = demos.iter().map(|d| d.len()).sum();
+    assert_eq!(by_episode.len(), total);
+    for (i, d) in demos.iter().enumerate() {
+        let in_episode: Vec<_> = by_episode.iter().filter(|(t, _)| *t == i as i64).collect();
+        assert_eq!(in_episode.len(), d.len(), "demo {i}");
+    }
+    let by_frame = column::<3>(&chunks, paths::HAND, paths::FRAME, pos);
+    let flat: Vec<[f64; 3]> = demos.iter().flat_map(|d| d.ee_pos_in_world.iter().copied()).collect();
+    for (k, (_, p)) in by_frame.iter().enumerate() {
+        for a in 0..3 {
+            assert!((p[0][a] as f64 - flat[k][a]).abs() < 1e-5, "frame {k}");
+        }
+    }
+    let rgb = rerun::Image::descriptor_buffer().component;
+    let images = chunks
+        .iter()
+        .filter(|c| c.entity_path().to_string() == format!("/{}", paths::WRIST_RGB))
+        .map(|c| c.num_events_for_component(rgb).unwrap_or(0))
+        .sum::<u64>();
+    assert_eq!(images as usize, total, "one wrist image per step");
+    // The marked point goes in before the first step, on no timeline of the demos'.
+    let p = chunks
+        .iter()
+        .filter(|c| c.entity_path().to_string() == format!("/{}/marked", paths::REF_POINT))
+        .flat_map(|c| c.iter_slices::<[f32; 3]>(pos).map(|s| s.to_vec()).collect::<Vec<_>>())
+        .find_map(|v| v.first().copied())
+        .expect("the marked point's position");
+    for a in 0..3 {
+        assert!((p[a] as f64 - marked[a]).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn a_record_job_with_a_rerun_sink_saves_its_dataset_as_a_recording() {
+    use kisgmm_session::{DemoSource, JobSpec, RecordSpec, Session};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("recordings/record.rrd");
+    let spec = JobSpec::Record(RecordSpec {
+        source: DemoSource::Synthetic(Default::default()),
+        count: 2,
+        out: dir.path().join("demos"),
+        rerun: None,
+    });
+    assert!(spec.can_record());
+    let spec = spec.recorded(kisgmm_session::RerunSpec {
+        sink: RerunSink::Save(path.clone()),
+        every: 1,
+    });
+    Session::simulated().start_detached(spec).unwrap().wait().unwrap();
+    let chunks = read_chunks(&path);
+    let pos = rerun::Points3D::descriptor_positions().component;
+    let episodes: BTreeSet<i64> = column::<3>(&chunks, paths::HAND, paths::EPISODE, pos)
+        .into_iter()
+        .map(|(t, _)| t)
+        .collect();
+    assert_eq!(episodes, BTreeSet::from([0, 1]), "both demos are in the recording");
+}

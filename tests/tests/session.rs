@@ -1,5 +1,6 @@
 //! The session layer alone drives whole jobs: events arrive in order with stable stage ids,
-//! a cancelled job leaves its run resumable, and the resumed run ends as an uninterrupted one.
+//! a cancelled job leaves its run resumable, and the resumed run ends as an uninterrupted one;
+//! a paused job waits and goes on to the same run.
 use std::path::Path;
 use std::time::Duration;
 
@@ -247,6 +248,51 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
         read(&split.join("curve.csv")).lines().count(),
         read(&whole.join("curve.csv")).lines().count()
     );
+
+    // Paused at its second episode: it trains no further episode until resumed, then ends
+    // in the same run as the uninterrupted one (it kept its replay buffer and optimisers).
+    let paused = dir.join("paused");
+    let mut job = session
+        .start_detached(JobSpec::Train(TrainSpec::new_run(&config, paused.clone()).unwrap()))
+        .unwrap();
+    while !job.is_paused() && !job.is_over() {
+        if let Some(JobEvent::Train(TrainEvent::Episode { episode: 2, .. })) = job.next_event(Duration::from_secs(60)) {
+            job.pause();
+        }
+    }
+    assert_eq!(job.view().status, JobStatus::Paused);
+    assert!(job.is_paused() && !job.is_over());
+    // The episode under way when the pause came may still end; none after it.
+    let mut last = 2;
+    let quiet_from = std::time::Instant::now();
+    while quiet_from.elapsed() < Duration::from_millis(1500) {
+        if let Some(JobEvent::Train(TrainEvent::Episode { episode, .. })) = job.next_event(Duration::from_millis(100)) {
+            last = episode;
+        }
+    }
+    assert!(last <= 3, "a paused job trained on to episode {last}");
+    let seen = std::time::Instant::now();
+    while seen.elapsed() < Duration::from_millis(800) {
+        let e = job.next_event(Duration::from_millis(100));
+        assert!(
+            !matches!(e, Some(JobEvent::Train(TrainEvent::Episode { .. }))),
+            "a paused job went on: {e:?}"
+        );
+    }
+    assert_eq!(job.view().status, JobStatus::Paused);
+    job.resume();
+    assert_eq!(job.view().status, JobStatus::Running);
+    let events = drain(&mut job, |_, _| {});
+    assert_eq!(
+        events.iter().find_map(|e| match e {
+            JobEvent::Train(TrainEvent::Episode { episode, .. }) => Some(*episode),
+            _ => None,
+        }),
+        Some(last + 1),
+        "the resumed job goes on with the episode after the pause"
+    );
+    job.wait().unwrap();
+    assert_eq!(curve(&paused), curve(&whole));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -8,12 +8,13 @@ use kisgmm_session::{JobEvent, JobId, Session, Workspace};
 
 use crate::datasets::DatasetsPanel;
 use crate::experiments::ExperimentsPanel;
+use crate::gamepad::Gamepads;
 use crate::rerun::RerunToggle;
 use crate::scene::ScenePanel;
 use crate::skill::SkillPanel;
 use crate::train::TrainPanel;
 use crate::transfer::TransferPanel;
-use crate::widgets::{Palette, job_line};
+use crate::widgets::{JobAction, Palette, job_line};
 
 /// The workbench's tabs, each a step of the work.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -139,6 +140,7 @@ pub struct Workbench {
     pub(crate) experiments: ExperimentsPanel,
     pub notices: Notices,
     pub rerun: RerunToggle,
+    gamepads: Gamepads,
 }
 
 impl Workbench {
@@ -161,7 +163,15 @@ impl Workbench {
             scene,
             notices,
             rerun: RerunToggle::default(),
+            gamepads: Gamepads::none(),
         })
+    }
+
+    /// The workbench reading the gamepads gilrs finds (the window; the headless tests script
+    /// their input and read none).
+    pub fn with_gamepads(mut self, gamepads: Gamepads) -> Workbench {
+        self.gamepads = gamepads;
+        self
     }
 
     pub fn session(&self) -> &Session {
@@ -189,6 +199,12 @@ impl Workbench {
             // Jobs report in the background: look again soon, without spinning.
             ui.ctx().request_repaint_after(std::time::Duration::from_millis(100));
         }
+        let pad = self.gamepads.poll();
+        if self.gamepads.connected() {
+            // A pad's sticks wake no frame of their own: read them at the control rate.
+            ui.ctx().request_repaint_after(std::time::Duration::from_millis(33));
+        }
+        self.scene.pad_status = self.gamepads.status();
         egui::Panel::top("tabs").show(ui, |ui| {
             ui.horizontal(|ui| {
                 ui.heading("kisgmm");
@@ -218,8 +234,8 @@ impl Workbench {
             notices: &mut self.notices,
             rerun: &self.rerun,
         };
-        self.scene
-            .tick(ui.ctx(), self.tab == Tab::Record || self.tab == Tab::Skill, &mut ctx);
+        let keys = self.tab == Tab::Record || self.tab == Tab::Skill;
+        self.scene.tick(ui.ctx(), keys, &pad, &mut ctx);
     }
 
     /// Hands each job's events to the panel that started it.
@@ -245,7 +261,13 @@ impl Workbench {
             Tab::Record => self.scene.record_controls(ui, &mut ctx),
             Tab::Datasets => self.datasets.controls(ui, &mut ctx, &mut self.scene),
             Tab::Skill => self.skill.controls(ui, &mut ctx, &mut self.scene),
-            Tab::Refine => self.train.controls(ui, &mut ctx),
+            Tab::Refine => {
+                self.train.controls(ui, &mut ctx);
+                if let Some((dir, checkpoint)) = self.train.play_request.take() {
+                    self.transfer.choose_run(&self.ws, &dir, checkpoint);
+                    self.tab = Tab::Transfer;
+                }
+            }
             Tab::Transfer => self.transfer.controls(ui, &mut ctx, &mut self.scene),
             Tab::Experiments => self.experiments.controls(ui, &mut ctx),
         }
@@ -284,14 +306,17 @@ impl Workbench {
     }
 
     fn status_bar(&mut self, ui: &mut Ui) {
-        let mut cancel = None;
+        let mut asked = None;
         for j in self.session.jobs() {
-            if job_line(ui, j.view()) {
-                cancel = Some(j.id());
+            if let Some(a) = job_line(ui, j.view()) {
+                asked = Some((j.id(), a));
             }
         }
-        if let Some(id) = cancel {
-            self.session.cancel(id);
+        match asked {
+            Some((id, JobAction::Cancel)) => self.session.cancel(id),
+            Some((id, JobAction::Pause)) => self.session.pause(id),
+            Some((id, JobAction::Resume)) => self.session.resume(id),
+            None => {}
         }
         ui.horizontal(|ui| {
             if self.session.jobs().iter().any(|j| j.is_over())

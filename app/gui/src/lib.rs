@@ -6,6 +6,7 @@ mod app;
 pub mod bench;
 mod datasets;
 mod experiments;
+mod gamepad;
 mod rerun;
 mod scene;
 mod skill;
@@ -20,6 +21,7 @@ mod tests;
 use std::path::{Path, PathBuf};
 
 pub use app::{Notices, Tab, Workbench};
+pub use gamepad::Gamepads;
 pub use scene::ScenePanel;
 pub use tour::Tour;
 
@@ -38,7 +40,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 /// Opens the workbench window over the workspace at `workspace`; with `tour`, it walks
 /// through every panel in use, saves a screenshot of each into that folder, and closes.
 pub fn run(workspace: &Path, project: &Path, tour: Option<PathBuf>) -> Result<()> {
-    let app = Workbench::new(workspace, project)?;
+    let app = Workbench::new(workspace, project)?.with_gamepads(Gamepads::connect());
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("kisgmm workbench")

@@ -13,6 +13,7 @@ use kisgmm_session::{
 };
 
 use crate::app::{Ctx, Notices};
+use crate::gamepad::{self, PadInput, PadPress};
 use crate::widgets::{ImageRect, Overlay, Palette, Picture};
 
 /// The control rate the live scene steps at (the simulation's).
@@ -68,6 +69,8 @@ pub struct ScenePanel {
     rendered_size: [u32; 2],
     pub(crate) frame: TeleopFrame,
     pub(crate) speed_m_s: f64,
+    /// The gamepad in use, or why there is none (the window's gamepads say).
+    pub(crate) pad_status: String,
     pub(crate) gripper: GripperCommand,
     step_accum_secs: f64,
     pub dataset_name: String,
@@ -109,7 +112,8 @@ impl ScenePanel {
             dirty: true,
             rendered_size: [0, 0],
             frame: TeleopFrame::World,
-            speed_m_s: 0.1,
+            speed_m_s: TeleopCommand::DEFAULT_SPEED_M_S,
+            pad_status: String::new(),
             gripper: GripperCommand::Close,
             step_accum_secs: 0.0,
             dataset_name: "teleop-drawer-A".into(),
@@ -182,15 +186,17 @@ impl ScenePanel {
         self.dirty = true;
     }
 
-    /// Keyboard teleop, hotkeys and the playing skill: called once per frame.
-    pub fn tick(&mut self, ctx: &egui::Context, keys: bool, c: &mut Ctx) {
+    /// Keyboard and gamepad teleop, hotkeys and the playing skill: called once per frame.
+    pub fn tick(&mut self, ctx: &egui::Context, keys: bool, pad: &PadInput, c: &mut Ctx) {
         let dt = ctx.input(|i| i.stable_dt as f64).min(0.1);
+        // A text field being typed in takes the keys, not the pad.
         let typing = ctx.egui_wants_keyboard_input();
         let Some(live) = &mut self.live else { return };
         let mut moving = false;
-        if keys && !typing {
-            let pressed = |k: Key| ctx.input(|i| i.key_pressed(k));
-            if pressed(Key::R) {
+        if keys {
+            let key = |k: Key| !typing && ctx.input(|i| i.key_pressed(k));
+            let pressed = |k: Key, p: PadPress| key(k) || pad.pressed(p);
+            if pressed(Key::R, PadPress::Record) {
                 if live.state().recording_steps.is_some() {
                     match live.stop_recording() {
                         Ok(n) => c.notices.info(format!("recorded {n} steps: keep (K) or discard (X)")),
@@ -200,57 +206,63 @@ impl ScenePanel {
                     live.start_recording();
                 }
             }
-            if pressed(Key::K) {
+            if pressed(Key::K, PadPress::Keep) {
                 let dir = c.ws.dataset_dir(&self.dataset_name);
                 if let Some(p) = c.notices.report(live.keep(&dir)) {
                     c.notices.info(format!("kept {}", p.display()));
                 }
             }
-            if pressed(Key::X) {
+            if pressed(Key::X, PadPress::Discard) {
                 live.discard();
             }
-            if pressed(Key::N) {
+            if key(Key::N) {
                 self.seed += 1;
                 c.notices.report(live.reset(self.seed));
                 self.dirty = true;
             }
-            if pressed(Key::G) {
+            if pressed(Key::G, PadPress::Gripper) {
                 self.gripper = self.gripper.toggled();
             }
-            if pressed(Key::F) {
+            if pressed(Key::F, PadPress::Frame) {
                 self.frame = match self.frame {
                     TeleopFrame::World => TeleopFrame::Hand,
                     TeleopFrame::Hand => TeleopFrame::World,
                 };
             }
-            if pressed(Key::Plus) || pressed(Key::Equals) {
+            if pressed(Key::Plus, PadPress::Faster) || key(Key::Equals) {
                 self.speed_m_s = TeleopCommand::stepped_speed(self.speed_m_s, true);
             }
-            if pressed(Key::Minus) {
+            if pressed(Key::Minus, PadPress::Slower) {
                 self.speed_m_s = TeleopCommand::stepped_speed(self.speed_m_s, false);
             }
-            if pressed(Key::Space) {
+            if pressed(Key::Space, PadPress::Play) {
                 if live.state().playing {
                     live.stop_player();
                 } else if let Some((_, s)) = &self.skill {
                     c.notices.report(live.play(s, self.anchor));
                 }
             }
-            let down = |k: Key| ctx.input(|i| i.key_down(k)) as i32 as f64;
-            let direction = [
-                down(Key::D) - down(Key::A),
-                down(Key::W) - down(Key::S),
-                down(Key::Q) - down(Key::E),
-            ];
-            if direction.iter().any(|v| *v != 0.0) {
+            let down = |k: Key| (!typing && ctx.input(|i| i.key_down(k))) as i32 as f64;
+            let from_keys = (
+                [
+                    down(Key::D) - down(Key::A),
+                    down(Key::W) - down(Key::S),
+                    down(Key::Q) - down(Key::E),
+                ],
+                // < and > turn the hand counter-clockwise and clockwise seen from above.
+                down(Key::Comma) - down(Key::Period),
+            );
+            let (direction, turn) = gamepad::combined(from_keys, pad.motion());
+            let cmd = TeleopCommand {
+                direction,
+                frame: self.frame,
+                speed_m_s: self.speed_m_s,
+                turn,
+                gripper: self.gripper,
+            };
+            if gamepad::moves(&cmd) {
                 moving = true;
                 self.step_accum_secs += dt;
-                let cmd = TeleopCommand {
-                    direction,
-                    frame: self.frame,
-                    speed_m_s: self.speed_m_s,
-                    gripper: self.gripper,
-                };
                 // At the control rate whatever the frame rate (at most 3 steps a frame).
                 let mut steps = 0;
                 while self.step_accum_secs >= 1.0 / CONTROL_HZ && steps < 3 {
@@ -378,6 +390,11 @@ impl ScenePanel {
                     ui.label("no scene open");
                     return;
                 };
+                let resp = resp.on_hover_text(if self.mark_mode {
+                    "Click the handle to mark the reference point; drag the mark to move it"
+                } else {
+                    "Drag to orbit, scroll to zoom, double-click to look at the point under the cursor"
+                });
                 if let Some(view) = view {
                     let view = view.clone();
                     self.draw_overlays(
@@ -446,6 +463,8 @@ impl ScenePanel {
                 if self.mark_mode && watched.is_none() {
                     ui.label(RichText::new("static camera").strong());
                     if let Some((resp, at)) = self.static_pic.show(ui, side_size, "static camera RGB") {
+                        let resp =
+                            resp.on_hover_text("Click the handle to mark the reference point from the static camera");
                         if let Some(view) = self.static_view.clone() {
                             self.draw_overlays(ui, &view, at, None, markers, None);
                             self.mark_input(&resp, &view, at, c);
@@ -609,7 +628,14 @@ impl ScenePanel {
         };
         let s = live.state();
         ui.label(RichText::new("Teleop").strong());
-        ui.label("W/S: +y/-y, A/D: -x/+x, Q/E: up/down; G gripper, F frame, +/- speed, N new episode");
+        ui.label(
+            "W/S: +y/-y, A/D: -x/+x, Q/E: up/down, </>: turn left/right; G gripper, F frame, +/- speed, \
+             N new episode",
+        );
+        ui.label(RichText::new(&self.pad_status).weak()).on_hover_text(
+            "A gamepad drives the hand too: left stick x/y, right stick up/down and turn; A gripper, \
+             Y record/stop, X keep, B discard, Start play, Select frame, d-pad up/down speed",
+        );
         ui.horizontal(|ui| {
             ui.radio_value(&mut self.frame, TeleopFrame::World, "world")
                 .on_hover_text("Keys move the hand along the world's axes");
@@ -629,7 +655,8 @@ impl ScenePanel {
             ui.label("gripper:");
             ui.radio_value(&mut self.gripper, GripperCommand::Close, "closed")
                 .on_hover_text("The skills push and pull with the fingers closed");
-            ui.radio_value(&mut self.gripper, GripperCommand::Open, "open");
+            ui.radio_value(&mut self.gripper, GripperCommand::Open, "open")
+                .on_hover_text("Open the fingers (G toggles)");
         });
         if ui
             .button("new episode (N)")

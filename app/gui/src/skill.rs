@@ -107,6 +107,7 @@ impl SkillPanel {
             },
             count,
             out,
+            rerun: None,
         }));
     }
 

@@ -64,6 +64,16 @@ fn keys_record_a_teleop_demo_that_lands_in_the_dataset() {
         "E moved the hand down {:.3} m",
         start[2] - s.ee_pos_in_world[2]
     );
+    // < turns the hand counter-clockwise about the vertical, > back.
+    let yaw = |h: &Harness<'_, Workbench>| {
+        kisgmm_session::types::hand_yaw_rad(h.state().scene().live().unwrap().state().ee_quat_in_world)
+    };
+    let before = yaw(&h);
+    hold(&mut h, Key::Comma, 30);
+    let turned = yaw(&h) - before;
+    assert!(turned > 0.05, "< turned the hand {turned:.3} rad");
+    hold(&mut h, Key::Period, 30);
+    assert!((yaw(&h) - before).abs() < turned / 2.0, "> turned it back");
     h.key_press(Key::R);
     h.step();
     let steps = h.state().scene().live().unwrap().state().pending_steps.unwrap();
@@ -180,6 +190,35 @@ fn a_tiny_training_launched_from_the_form_gains_curve_points() {
     h.run_steps(2);
     let id = h.state().train.job.expect("start launched a job");
     let t = Instant::now();
+    // Paused by its button once the first point is in, the job trains no further episode
+    // until Space resumes it.
+    let progress = |h: &Harness<'_, Workbench>| h.state().session().job(id).unwrap().view().progress;
+    while h.state().session().job(id).unwrap().view().curve.is_empty() && t.elapsed() < Duration::from_secs(300) {
+        h.step();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    h.get_by_label("pause (Space)").click();
+    h.run_steps(2);
+    assert!(h.state().session().job(id).unwrap().is_paused());
+    let settle = Instant::now();
+    while settle.elapsed() < Duration::from_millis(1500) {
+        h.step();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let held = progress(&h);
+    let quiet = Instant::now();
+    while quiet.elapsed() < Duration::from_millis(1000) {
+        h.step();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(progress(&h), held, "a paused job went on");
+    assert!(h.query_by_label("paused").is_some(), "the status bar says paused");
+    h.key_press(Key::Space);
+    h.run_steps(2);
+    assert!(
+        !h.state().session().job(id).unwrap().is_paused(),
+        "Space resumed the job"
+    );
     let mut seen = Vec::new();
     loop {
         h.step();
@@ -211,6 +250,24 @@ fn a_tiny_training_launched_from_the_form_gains_curve_points() {
     // The plot shows it (its legend names the series).
     h.run_steps(2);
     assert!(h.query_by_label("evaluated").is_some() || h.query_by_label_contains("success").is_some());
+    // The run's checkpoints, each with its evaluated success; play takes one to Transfer.
+    h.get_by_label_contains("seed0: kis-gmm button").click();
+    h.run_steps(2);
+    assert!(
+        h.query_by_label_contains("episode 4, ").is_some(),
+        "the episode-4 checkpoint lists its evaluated success"
+    );
+    h.query_all_by_label("play")
+        .next()
+        .expect("a play button per checkpoint")
+        .click();
+    h.run_steps(2);
+    assert_eq!(h.state().tab, Tab::Transfer);
+    assert!(
+        h.state().transfer.run.is_some(),
+        "the Transfer tab plays the chosen run"
+    );
+    assert_eq!(h.state().transfer.checkpoint, "best");
 }
 
 #[test]
@@ -282,6 +339,7 @@ fn a_corrupt_dataset_shows_its_file_and_field() {
         source: kisgmm_session::DemoSource::Synthetic(Default::default()),
         count: 2,
         out: bad.clone(),
+        rerun: None,
     });
     kisgmm_session::Session::simulated()
         .start_detached(spec)

@@ -32,11 +32,12 @@ pub struct Tour {
     shot_taken: bool,
 }
 
-fn teleop(app: &mut Workbench, direction: [f64; 3], steps: usize) {
+fn teleop(app: &mut Workbench, direction: [f64; 3], turn: f64, steps: usize) {
     let cmd = TeleopCommand {
         direction,
         frame: TeleopFrame::World,
         speed_m_s: 0.12,
+        turn,
         gripper: GripperCommand::Close,
     };
     if let Some(l) = app.scene.live.as_mut() {
@@ -73,8 +74,10 @@ impl Tour {
                 if let Some(l) = app.scene.live.as_mut() {
                     l.start_recording();
                 }
-                teleop(app, [0.4, 0.5, -0.6], 20);
-                teleop(app, [0.0, 0.0, -1.0], 8);
+                // Down toward the handle, turning the hand a little on the way and back.
+                teleop(app, [0.4, 0.5, -0.6], 0.5, 10);
+                teleop(app, [0.4, 0.5, -0.6], -0.5, 10);
+                teleop(app, [0.0, 0.0, -1.0], 0.0, 8);
                 true
             }),
         );

@@ -1,7 +1,8 @@
 //! The Refinement tab: a training job from a config (configs/*.toml as an editable, validated
 //! form; the edited config is saved beside the run), its live curves (evaluated success with
 //! its interval, training success, KEY's error and presence, SAC's losses and temperature),
-//! pause (the run stays resumable), resume from the latest checkpoint, the run's checkpoints.
+//! pause and resume (the job waits in memory), stop (the run stays resumable) and resume from
+//! the latest checkpoint, the run's checkpoints.
 use std::path::{Path, PathBuf};
 
 use egui::{RichText, Ui};
@@ -26,6 +27,9 @@ pub struct TrainPanel {
     listed_after: Option<JobId>,
     pub(crate) selected_run: Option<usize>,
     checkpoints: Vec<String>,
+    /// A checkpoint the person asked to play in the Transfer tab: the run's folder and the
+    /// checkpoint's name (the window takes it).
+    pub(crate) play_request: Option<(PathBuf, String)>,
 }
 
 impl TrainPanel {
@@ -41,6 +45,7 @@ impl TrainPanel {
             listed_after: None,
             selected_run: None,
             checkpoints: Vec::new(),
+            play_request: None,
         }
     }
 
@@ -95,7 +100,20 @@ impl TrainPanel {
         }));
     }
 
+    /// Holds the running job at its next episode.
+    pub fn pause(&mut self, c: &mut Ctx) {
+        if let Some(id) = self.job {
+            c.session.pause(id);
+        }
+    }
+
+    /// Lets the paused job go on; with none paused, continues the named run from its latest
+    /// checkpoint in a new job.
     pub fn resume(&mut self, c: &mut Ctx) {
+        if let Some(id) = self.job.filter(|&id| c.session.job(id).is_some_and(|j| j.is_paused())) {
+            c.session.resume(id);
+            return;
+        }
         let out = self.run_dir(c);
         if let Some(spec) = c.notices.report(TrainSpec::resume(out)) {
             self.job = c.start(JobSpec::Train(spec));
@@ -137,6 +155,10 @@ impl TrainPanel {
         });
         let job = self.job.and_then(|id| c.session.job(id));
         let running = job.is_some_and(|j| !j.is_over());
+        let paused = job.is_some_and(|j| j.is_paused());
+        // Space pauses and resumes the running job, unless a text field takes the keys.
+        let space =
+            running && ui.ctx().input(|i| i.key_pressed(egui::Key::Space)) && !ui.ctx().egui_wants_keyboard_input();
         ui.horizontal(|ui| {
             if ui
                 .add_enabled(!running && self.form.is_some(), egui::Button::new("start"))
@@ -146,24 +168,27 @@ impl TrainPanel {
                 self.start(c);
             }
             if ui
-                .add_enabled(running, egui::Button::new("pause"))
-                .on_hover_text("Stop at the next episode; the run keeps what it finished and resumes from there")
+                .add_enabled(running && !paused, egui::Button::new("pause (Space)"))
+                .on_hover_text(
+                    "Hold the job at its next episode, keeping its replay buffer and optimisers in memory; \
+                     resume goes on as if it had never stopped",
+                )
                 .clicked()
+                || (space && !paused)
             {
-                if let Some(id) = self.job {
-                    c.session.cancel(id);
-                }
+                self.pause(c);
             }
             if ui
-                .add_enabled(!running, egui::Button::new("resume"))
-                .on_hover_text("Continue the named run from its latest checkpoint")
+                .add_enabled(!running || paused, egui::Button::new("resume"))
+                .on_hover_text("Let the paused job go on (Space), or continue the named run from its latest checkpoint")
                 .clicked()
+                || (space && paused)
             {
                 self.resume(c);
             }
             if ui
                 .add_enabled(running, egui::Button::new("stop"))
-                .on_hover_text("Stop the job (the run stays resumable)")
+                .on_hover_text("Stop the job at its next episode; the run stays resumable from its latest checkpoint")
                 .clicked()
             {
                 if let Some(id) = self.job {
@@ -194,7 +219,14 @@ impl TrainPanel {
                 ),
                 Err(_) => format!("{} (no config)", r.name),
             };
-            if ui.selectable_label(self.selected_run == Some(i), text).clicked() {
+            if ui
+                .selectable_label(self.selected_run == Some(i), text)
+                .on_hover_text(format!(
+                    "Show {}'s checkpoints; resume continues it",
+                    r.dir.path().display()
+                ))
+                .clicked()
+            {
                 pick = Some(i);
             }
         }
@@ -203,9 +235,26 @@ impl TrainPanel {
             self.run_name = self.runs[i].name.clone();
             self.checkpoints = run_checkpoints(self.runs[i].dir.path()).unwrap_or_default();
         }
-        if !self.checkpoints.is_empty() {
-            ui.label(format!("checkpoints: {}", self.checkpoints.join(", ")))
-                .on_hover_text("Pick one in the Transfer tab to play or refine it");
+        if let Some(r) = self.selected_run.and_then(|i| self.runs.get(i)) {
+            if !self.checkpoints.is_empty() {
+                ui.label(RichText::new("Checkpoints").strong());
+            }
+            let names = ["best", "latest"]
+                .into_iter()
+                .map(String::from)
+                .chain(self.checkpoints.clone());
+            for name in names {
+                ui.horizontal(|ui| {
+                    ui.label(checkpoint_line(&name, &r.curve));
+                    if ui
+                        .small_button("play")
+                        .on_hover_text("Play this checkpoint in the Transfer tab (any scene, the desk moved)")
+                        .clicked()
+                    {
+                        self.play_request = Some((r.dir.path().to_path_buf(), name.clone()));
+                    }
+                });
+            }
         }
     }
 
@@ -246,7 +295,9 @@ fn form(ui: &mut Ui, cfg: &mut JobConfig) {
                 for k in SkillKind::ALL {
                     ui.selectable_value(&mut cfg.skill, k, k.name());
                 }
-            });
+            })
+            .response
+            .on_hover_text("The skill the job learns: drawer, button or door");
         ui.end_row();
         ui.label("method");
         egui::ComboBox::from_id_salt("form method")
@@ -404,4 +455,28 @@ pub fn curves(ui: &mut Ui, curve: &[CurvePoint], losses: &[(usize, Option<SacLos
                     .collect::<PlotPoints>(),
             ));
         });
+}
+
+/// A checkpoint as its browser lists it: its name, and for one saved at an episode the
+/// evaluated success there (from the run's curve).
+fn checkpoint_line(name: &str, curve: &[CurvePoint]) -> String {
+    let digits: String = name.chars().filter(|c| c.is_ascii_digit()).collect();
+    let at = digits
+        .parse::<usize>()
+        .ok()
+        .filter(|_| !digits.is_empty() && name != "best" && name != "latest");
+    match at.and_then(|ep| curve.iter().find(|p| p.episode == ep)) {
+        Some(p) => format!(
+            "{name}: episode {}, {:.0}% evaluated ({:.0}-{:.0}%)",
+            p.episode,
+            p.success_rate * 100.0,
+            p.ci95[0] * 100.0,
+            p.ci95[1] * 100.0
+        ),
+        None => match name {
+            "best" => "best: the best evaluated checkpoint".into(),
+            "latest" => "latest: the last one saved".into(),
+            _ => name.to_string(),
+        },
+    }
 }

@@ -113,6 +113,18 @@ impl TransferPanel {
         self.run.and_then(|i| self.runs.get(i))
     }
 
+    /// Chooses the run in `dir` at its `checkpoint` to play (the Refinement tab's checkpoint
+    /// browser asks for it).
+    pub fn choose_run(&mut self, ws: &kisgmm_session::Workspace, dir: &std::path::Path, checkpoint: String) {
+        self.runs = ws.runs().unwrap_or_default();
+        self.run = self.runs.iter().position(|r| r.dir.path() == dir);
+        if let Some(i) = self.run {
+            self.checkpoints = run_checkpoints(self.runs[i].dir.path()).unwrap_or_default();
+            self.checkpoint = checkpoint;
+            self.policy = PolicyChoice::Run;
+        }
+    }
+
     pub fn controls(&mut self, ui: &mut Ui, c: &mut Ctx, scene: &mut ScenePanel) {
         scene.scene_picker(ui, c);
         ui.separator();
@@ -181,7 +193,11 @@ impl TransferPanel {
                 .on_hover_text("A SAC-GMM / KIS-GMM / KEY-GMM run: zero-shot, or a refined checkpoint");
         });
         if self.policy == PolicyChoice::Run {
-            if self.runs.is_empty() || ui.small_button("refresh runs").clicked() {
+            let refresh = ui
+                .small_button("refresh runs")
+                .on_hover_text("List the workspace's trained runs again")
+                .clicked();
+            if self.runs.is_empty() || refresh {
                 self.runs = c.ws.runs().unwrap_or_default();
             }
             let mut pick = None;
@@ -190,7 +206,11 @@ impl TransferPanel {
                     Ok(cfg) => format!("{} ({} {})", r.name, cfg.train.method, cfg.skill),
                     Err(_) => continue,
                 };
-                if ui.selectable_label(self.run == Some(i), label).clicked() {
+                if ui
+                    .selectable_label(self.run == Some(i), label)
+                    .on_hover_text(format!("Play {} (choose its checkpoint below)", r.dir.path().display()))
+                    .clicked()
+                {
                     pick = Some(i);
                 }
             }
@@ -223,6 +243,8 @@ impl TransferPanel {
         }
         ui.add(egui::Slider::new(&mut self.trials, 1..=100).text("episodes"))
             .on_hover_text("How many seeded episodes to play");
+        // Space plays and stops, unless a text field takes the keys.
+        let space = ui.ctx().input(|i| i.key_pressed(egui::Key::Space)) && !ui.ctx().egui_wants_keyboard_input();
         ui.horizontal(|ui| {
             let busy = self.play.is_some()
                 || self
@@ -230,16 +252,18 @@ impl TransferPanel {
                     .and_then(|id| c.session.job(id))
                     .is_some_and(|j| !j.is_over());
             if ui
-                .add_enabled(!busy, egui::Button::new("play"))
+                .add_enabled(!busy, egui::Button::new("play (Space)"))
                 .on_hover_text("Play the episodes live in the scene view")
                 .clicked()
+                || (space && !busy)
             {
                 self.start(c, scene);
             }
             if ui
-                .add_enabled(busy, egui::Button::new("stop"))
+                .add_enabled(busy, egui::Button::new("stop (Space)"))
                 .on_hover_text("Stop playing")
                 .clicked()
+                || (space && busy)
             {
                 self.play = None;
                 if let Some(id) = self.eval_job {

@@ -138,12 +138,22 @@ impl Overlay<'_> {
     }
 }
 
-/// A line about a job: its title, status, progress and the time left.
-pub fn job_line(ui: &mut Ui, v: &JobView) -> bool {
-    let mut cancel = false;
+/// What a person asked of a job from its status-bar line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JobAction {
+    Cancel,
+    Pause,
+    Resume,
+}
+
+/// A line about a job: its title, status, progress and the time left, with its pause /
+/// resume and cancel buttons.
+pub fn job_line(ui: &mut Ui, v: &JobView) -> Option<JobAction> {
+    let mut action = None;
     ui.horizontal(|ui| {
         let status = match &v.status {
             JobStatus::Running => egui::RichText::new("running"),
+            JobStatus::Paused => egui::RichText::new("paused").color(Palette::KEY),
             JobStatus::Finished => egui::RichText::new("finished").color(Palette::TRUTH),
             JobStatus::Failed(_) => egui::RichText::new("failed").color(Palette::ERROR),
             JobStatus::Cancelled => egui::RichText::new("cancelled").color(Palette::KEY),
@@ -163,16 +173,25 @@ pub fn job_line(ui: &mut Ui, v: &JobView) -> bool {
             .remaining_secs()
             .map_or(String::new(), |s| format!(", {} left", duration(s)));
         ui.label(format!("{} ({}{left})", v.title, duration(v.elapsed_secs)));
-        if !v.status.is_over()
-            && ui
+        if !v.status.is_over() {
+            let paused = v.status == JobStatus::Paused;
+            if ui
+                .small_button(if paused { "resume" } else { "pause" })
+                .on_hover_text("Hold the job at its next episode, trial or stage, keeping everything in memory, or let it go on")
+                .clicked()
+            {
+                action = Some(if paused { JobAction::Resume } else { JobAction::Pause });
+            }
+            if ui
                 .small_button("cancel")
                 .on_hover_text("Stop the job at its next episode or trial; what it finished stays, and running it again resumes it")
                 .clicked()
-        {
-            cancel = true;
+            {
+                action = Some(JobAction::Cancel);
+            }
         }
     });
-    cancel
+    action
 }
 
 /// Seconds as `1 h 02 min`, `3 min 05 s` or `12 s`.

@@ -81,12 +81,12 @@ impl JobSpec {
         }
     }
 
-    /// Whether the job runs episodes a rerun recording can hold (train, refine, evaluate,
-    /// experiment).
+    /// Whether the job makes what a rerun recording can hold (record: its dataset; train,
+    /// refine, evaluate, experiment: their episodes and curves).
     pub fn can_record(&self) -> bool {
         matches!(
             self,
-            JobSpec::Train(_) | JobSpec::Refine(_) | JobSpec::Evaluate(_) | JobSpec::Experiment(_)
+            JobSpec::Record(_) | JobSpec::Train(_) | JobSpec::Refine(_) | JobSpec::Evaluate(_) | JobSpec::Experiment(_)
         )
     }
 
@@ -94,6 +94,10 @@ impl JobSpec {
     /// that cannot record is left as it is.
     pub fn recorded(self, rerun: crate::recording::RerunSpec) -> JobSpec {
         match self {
+            JobSpec::Record(mut s) => {
+                s.rerun = Some(rerun.sink);
+                JobSpec::Record(s)
+            }
             JobSpec::Train(mut s) => {
                 s.rerun = Some(rerun);
                 JobSpec::Train(s)
@@ -357,6 +361,28 @@ impl JobHandle {
     /// Asks the job to stop at its next episode, trial or demo.
     pub fn cancel(&self) {
         self.cancel.cancel();
+    }
+
+    /// Asks the job to wait at its next episode, trial or stage, keeping everything it holds
+    /// (a training run's replay buffer and optimisers); [`resume`](Self::resume) lets it go on
+    /// as if it had never stopped. A job that is over is left as it is.
+    pub fn pause(&mut self) {
+        if !self.is_over() {
+            self.cancel.pause();
+            self.view.set_paused(true);
+        }
+    }
+
+    /// Lets a paused job go on.
+    pub fn resume(&mut self) {
+        self.cancel.resume();
+        self.view.set_paused(false);
+    }
+
+    /// Whether the job was paused and not resumed (it may still be finishing the episode it
+    /// was in).
+    pub fn is_paused(&self) -> bool {
+        self.view.status == crate::view::JobStatus::Paused
     }
 
     /// The events that arrived since the last call, never waiting; the view takes them in.

@@ -49,7 +49,8 @@ pub mod types {
         Anchoring, CellResult, CheckpointRef, Components, CurvePoint, DatasetSummary, Demo, DemoDataset,
         DisplacementLevel, EvalReport, GripperCommand, Grounding, Heatmap, JobConfig, KeyView, MAX_DESK_YAW_RAD,
         MarkedRefPoint, Method, Model, PlannedStage, ProtocolEvent, RefPointSource, ResetOptions, RobotJobConfig,
-        RunDir, SacLosses, Skill, SkillKind, StageId, TrainEvent, TrashedDemo, TrialResult, wilson_interval,
+        RunDir, SacLosses, Skill, SkillKind, StageId, TrainEvent, TrashedDemo, TrialResult, hand_yaw_rad,
+        wilson_interval,
     };
     /// The robot's side: its config, state and episode logs.
     pub use kisgmm_robots::franka::{ArmState, EpisodeLog, EpisodeOutcome, RobotConfig, RobotReport};

@@ -189,6 +189,9 @@ pub struct TeleopCommand {
     pub frame: TeleopFrame,
     /// The speed a full command moves at (m/s).
     pub speed_m_s: f64,
+    /// Turn of the hand about the world's vertical, in [-1, 1] of [`TeleopCommand::TURN_RATE_RAD_S`]
+    /// (positive counter-clockwise seen from above), scaled like the speed.
+    pub turn: f64,
     pub gripper: GripperCommand,
 }
 
@@ -197,6 +200,28 @@ impl TeleopCommand {
     pub const MAX_SPEED_M_S: f64 = 0.4;
     /// The slowest teleop speed a front-end offers.
     pub const MIN_SPEED_M_S: f64 = 0.01;
+    /// The speed a front-end starts at; a full turn command at this speed turns at
+    /// [`TeleopCommand::TURN_RATE_RAD_S`], slower and faster speeds scale it alike.
+    pub const DEFAULT_SPEED_M_S: f64 = 0.1;
+    /// How fast a full turn command turns the hand at the default speed (rad/s): about 29
+    /// degrees a second, a handle's turn of 30 degrees in a second.
+    pub const TURN_RATE_RAD_S: f64 = 0.5;
+
+    /// The commanded turn rate (rad/s), within what an action may command.
+    pub fn yaw_rate_rad_s(&self) -> f64 {
+        let turn = if self.turn.is_finite() {
+            self.turn.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        let speed = if self.speed_m_s.is_finite() {
+            self.speed_m_s.clamp(0.0, TeleopCommand::MAX_SPEED_M_S)
+        } else {
+            0.0
+        };
+        (turn * TeleopCommand::TURN_RATE_RAD_S * speed / TeleopCommand::DEFAULT_SPEED_M_S)
+            .clamp(-kisgmm_core::MAX_YAW_RATE_RAD_S, kisgmm_core::MAX_YAW_RATE_RAD_S)
+    }
 
     /// A teleop speed one step (a quarter) faster or slower, within the offered range: what
     /// a front-end's + and - keys do.
@@ -395,7 +420,7 @@ impl LiveScene {
         let v = if d.norm() > 1.0 { d.normalize() } else { d } * speed;
         self.apply(&Action {
             ee_vel_in_world: [v.x, v.y, v.z],
-            ee_yaw_rate_rad_s: 0.0,
+            ee_yaw_rate_rad_s: cmd.yaw_rate_rad_s(),
             gripper: cmd.gripper,
         })
     }
@@ -624,7 +649,13 @@ impl LiveScene {
         self.check_keepable()?;
         let demo = self.pending_demo()?;
         let mut writer = DatasetWriter::open_or_create(dir, dataset_info(&self.env, demo.wrist.is_some()))?;
-        let path = writer.append(&demo)?;
+        let origin = kisgmm_core::DemoOrigin {
+            input: kisgmm_core::OperatorInput::Teleop,
+            episode_seed: Some(self.seed),
+            desk_offset_m: self.desk_offset_m,
+            desk_yaw_rad: self.desk_yaw_rad,
+        };
+        let path = writer.append_with_origin(&demo, origin)?;
         if let Some(m) = &self.marked {
             if writer.marked_ref_point() != Some(m) {
                 writer.set_marked_ref_point(Some(m.clone()))?;

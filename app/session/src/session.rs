@@ -74,6 +74,20 @@ impl Session {
         }
     }
 
+    /// Asks job `id` to wait at its next episode, trial or stage, keeping its state.
+    pub fn pause(&mut self, id: JobId) {
+        if let Some(j) = self.jobs.iter_mut().find(|j| j.id() == id) {
+            j.pause();
+        }
+    }
+
+    /// Lets paused job `id` go on.
+    pub fn resume(&mut self, id: JobId) {
+        if let Some(j) = self.jobs.iter_mut().find(|j| j.id() == id) {
+            j.resume();
+        }
+    }
+
     /// The events every job sent since the last call, never waiting.
     pub fn poll(&mut self) -> Vec<(JobId, JobEvent)> {
         let mut out = Vec::new();

@@ -1,7 +1,8 @@
 //! A job's state as its events tell it: status, progress, phase, the learning curve, SAC's
 //! and KEY's latest losses, evaluation trials, an experiment's stages and cells, and a log.
-//! A front-end draws from it; [`JobView::apply`] is its only way to change, so any front-end
-//! shows the same state for the same events.
+//! A front-end draws from it; [`JobView::apply`] is its only way to change but for the pause
+//! its handle marks ([`JobView::set_paused`]), so any front-end shows the same state for the
+//! same events.
 use std::collections::VecDeque;
 use std::time::Instant;
 
@@ -15,6 +16,8 @@ use kisgmm_robots::franka::EpisodeOutcome;
 #[derive(Clone, Debug, PartialEq)]
 pub enum JobStatus {
     Running,
+    /// Waiting at its next episode, trial or stage until resumed; nothing is lost.
+    Paused,
     Finished,
     Failed(String),
     Cancelled,
@@ -22,12 +25,13 @@ pub enum JobStatus {
 
 impl JobStatus {
     pub fn is_over(&self) -> bool {
-        !matches!(self, JobStatus::Running)
+        !matches!(self, JobStatus::Running | JobStatus::Paused)
     }
 
     pub fn name(&self) -> &'static str {
         match self {
             JobStatus::Running => "running",
+            JobStatus::Paused => "paused",
             JobStatus::Finished => "finished",
             JobStatus::Failed(_) => "failed",
             JobStatus::Cancelled => "cancelled",
@@ -94,8 +98,12 @@ pub struct JobView {
     /// The last lines of the job's log (at most [`JobView::LOG_LINES`]).
     pub log: VecDeque<String>,
     pub started: Instant,
-    /// Seconds from start to the last event, frozen once the job is over.
+    /// Seconds from start to the last event, less the time paused, frozen once the job is
+    /// over.
     pub elapsed_secs: f64,
+    /// Seconds spent paused before the current pause, and when the current one began.
+    paused_secs: f64,
+    paused_since: Option<Instant>,
     /// Seconds from start to the first progress event (setup before the timed work).
     first_progress_secs: Option<(f64, usize)>,
 }
@@ -125,6 +133,8 @@ impl JobView {
             log: VecDeque::new(),
             started: Instant::now(),
             elapsed_secs: 0.0,
+            paused_secs: 0.0,
+            paused_since: None,
             first_progress_secs: None,
         }
     }
@@ -168,10 +178,36 @@ impl JobView {
         self.stages.get_mut(index)
     }
 
+    /// Marks the job paused (its handle asked it to wait) or running again; a job that is
+    /// over stays as it ended.
+    pub fn set_paused(&mut self, paused: bool) {
+        match (&self.status, paused) {
+            (JobStatus::Running, true) => {
+                self.status = JobStatus::Paused;
+                self.paused_since = Some(Instant::now());
+                self.log("paused".into());
+            }
+            (JobStatus::Paused, false) => {
+                self.status = JobStatus::Running;
+                if let Some(t) = self.paused_since.take() {
+                    self.paused_secs += t.elapsed().as_secs_f64();
+                }
+                self.log("resumed".into());
+            }
+            _ => {}
+        }
+    }
+
+    /// Seconds the job has been working: since its start, less the time it was paused.
+    pub fn working_secs(&self) -> f64 {
+        let paused_now = self.paused_since.map_or(0.0, |t| t.elapsed().as_secs_f64());
+        (self.started.elapsed().as_secs_f64() - self.paused_secs - paused_now).max(0.0)
+    }
+
     /// Takes in one event.
     pub fn apply(&mut self, e: &JobEvent) {
         if !self.status.is_over() {
-            self.elapsed_secs = self.started.elapsed().as_secs_f64();
+            self.elapsed_secs = self.working_secs();
         }
         match e {
             JobEvent::Progress { done, total, unit } => {

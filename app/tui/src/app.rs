@@ -53,8 +53,8 @@ impl Screen {
     /// The keys of the screen, for its help line.
     pub fn keys(self) -> &'static str {
         match self {
-            Screen::Dashboard => "up/down job  c cancel",
-            Screen::Teleop => "wasd e/c move g grip h frame +- speed r rec k keep x drop n new",
+            Screen::Dashboard => "up/down job  p pause/resume  c cancel",
+            Screen::Teleop => "wasd e/c move ,. turn g grip h frame +- speed r rec k keep x drop n new",
             Screen::Keypoint => "arrows cursor (shift: 5 px)  enter mark  backspace clear",
             Screen::Train => "up/down config  t tiny  s start  p pause  u resume  x stop",
             Screen::Transfer => "[] scene 0-3 level arrows desk p policy up/dn run +- trials enter",
@@ -65,13 +65,17 @@ impl Screen {
 }
 
 /// Where the jobs started here record for the rerun viewer (ctrl-r cycles): over SSH a file
-/// in the workspace, or a viewer listening on the robot PC.
+/// in the workspace or a viewer listening at an address (`kisgmm tui --rerun-addr`, say a
+/// laptop's viewer through an SSH tunnel); on a machine with a display, a viewer started for
+/// each job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RerunChoice {
     Off,
     /// `recordings/<job>-<time>.rrd` in the workspace.
     File,
-    /// The viewer at the default address.
+    /// A viewer started for each job (`rerun` on the PATH).
+    Spawn,
+    /// The viewer at the workbench's address.
     Connect,
 }
 
@@ -80,6 +84,7 @@ impl RerunChoice {
         match self {
             RerunChoice::Off => "off",
             RerunChoice::File => "file",
+            RerunChoice::Spawn => "spawn",
             RerunChoice::Connect => "connect",
         }
     }
@@ -87,7 +92,8 @@ impl RerunChoice {
     fn next(self) -> RerunChoice {
         match self {
             RerunChoice::Off => RerunChoice::File,
-            RerunChoice::File => RerunChoice::Connect,
+            RerunChoice::File => RerunChoice::Spawn,
+            RerunChoice::Spawn => RerunChoice::Connect,
             RerunChoice::Connect => RerunChoice::Off,
         }
     }
@@ -166,6 +172,8 @@ pub struct App {
     pub check: Option<Result<String, String>>,
     pub trashed: Vec<(PathBuf, TrashedDemo)>,
     pub rerun: RerunChoice,
+    /// Where `connect` sends recordings (a viewer's gRPC address).
+    pub rerun_addr: String,
     // Robot.
     pub robot_configs: Vec<ConfigFile>,
     pub robot_index: usize,
@@ -211,7 +219,7 @@ impl App {
             scene: "A".into(),
             skill: SkillKind::Drawer,
             wrist: None,
-            speed_m_s: 0.1,
+            speed_m_s: TeleopCommand::DEFAULT_SPEED_M_S,
             frame: TeleopFrame::World,
             gripper: GripperCommand::Close,
             dataset_name: "teleop-drawer-A".into(),
@@ -234,6 +242,7 @@ impl App {
             check: None,
             trashed: Vec::new(),
             rerun: RerunChoice::Off,
+            rerun_addr: kisgmm_session::DEFAULT_VIEWER_ADDR.into(),
             robot_configs,
             robot_index: 0,
             robot_job: None,
@@ -259,7 +268,8 @@ impl App {
             _ if !spec.can_record() => None,
             RerunChoice::Off => None,
             RerunChoice::File => Some(RerunSink::Save(self.ws.recording_file(spec.kind()))),
-            RerunChoice::Connect => Some(RerunSink::Connect(kisgmm_session::DEFAULT_VIEWER_ADDR.into())),
+            RerunChoice::Spawn => Some(RerunSink::Spawn),
+            RerunChoice::Connect => Some(RerunSink::Connect(self.rerun_addr.clone())),
         };
         let Some(sink) = sink else {
             return self.session.start(spec);
@@ -359,7 +369,12 @@ impl App {
             }
             KeyCode::Char('r') if ctrl => {
                 self.rerun = self.rerun.next();
-                let m = format!("rerun recording: {}", self.rerun.name());
+                let m = match self.rerun {
+                    RerunChoice::Off => "rerun recording: off".to_string(),
+                    RerunChoice::File => format!("rerun recording: files in {}/recordings", self.ws.root().display()),
+                    RerunChoice::Spawn => "rerun recording: a viewer started for each job (rerun on the PATH)".into(),
+                    RerunChoice::Connect => format!("rerun recording: the viewer at {}", self.rerun_addr),
+                };
                 self.note(false, m);
                 return;
             }
@@ -402,25 +417,40 @@ impl App {
                     j.cancel();
                 }
             }
+            // Any job pauses and resumes here: an experiment waits between its stages.
+            KeyCode::Char('p') => {
+                if let Some(j) = self.session.jobs().get(self.job_index) {
+                    let (id, paused) = (j.id(), j.is_paused());
+                    if paused {
+                        self.session.resume(id);
+                    } else {
+                        self.session.pause(id);
+                    }
+                }
+            }
             _ => {}
         }
     }
 
     fn teleop_key(&mut self, k: KeyEvent) {
-        let dir = match k.code {
-            KeyCode::Char('w') => Some([0.0, 1.0, 0.0]),
-            KeyCode::Char('s') => Some([0.0, -1.0, 0.0]),
-            KeyCode::Char('a') => Some([-1.0, 0.0, 0.0]),
-            KeyCode::Char('d') => Some([1.0, 0.0, 0.0]),
-            KeyCode::Char('e') => Some([0.0, 0.0, 1.0]),
-            KeyCode::Char('c') => Some([0.0, 0.0, -1.0]),
+        // (direction, turn): < and > turn the hand counter-clockwise and clockwise seen from above.
+        let motion = match k.code {
+            KeyCode::Char('w') => Some(([0.0, 1.0, 0.0], 0.0)),
+            KeyCode::Char('s') => Some(([0.0, -1.0, 0.0], 0.0)),
+            KeyCode::Char('a') => Some(([-1.0, 0.0, 0.0], 0.0)),
+            KeyCode::Char('d') => Some(([1.0, 0.0, 0.0], 0.0)),
+            KeyCode::Char('e') => Some(([0.0, 0.0, 1.0], 0.0)),
+            KeyCode::Char('c') => Some(([0.0, 0.0, -1.0], 0.0)),
+            KeyCode::Char(',') | KeyCode::Char('<') => Some(([0.0; 3], 1.0)),
+            KeyCode::Char('.') | KeyCode::Char('>') => Some(([0.0; 3], -1.0)),
             _ => None,
         };
-        if let Some(direction) = dir {
+        if let Some((direction, turn)) = motion {
             let cmd = TeleopCommand {
                 direction,
                 frame: self.frame,
                 speed_m_s: self.speed_m_s,
+                turn,
                 gripper: self.gripper,
             };
             if let Some(l) = self.live.as_mut() {
@@ -532,12 +562,26 @@ impl App {
             KeyCode::Down => self.config_index = (self.config_index + 1).min(self.configs.len().saturating_sub(1)),
             KeyCode::Char('t') => self.tiny = !self.tiny,
             KeyCode::Char('s') => self.start_training(),
-            KeyCode::Char('p') | KeyCode::Char('x') => {
+            // Pause holds the job in memory at its next episode; stop ends it there, its run
+            // resumable from the latest checkpoint.
+            KeyCode::Char('p') => {
+                if let Some(id) = self.train_job {
+                    self.session.pause(id);
+                }
+            }
+            KeyCode::Char('x') => {
                 if let Some(id) = self.train_job {
                     self.session.cancel(id);
                 }
             }
             KeyCode::Char('u') => {
+                if let Some(id) = self
+                    .train_job
+                    .filter(|&id| self.session.job(id).is_some_and(|j| j.is_paused()))
+                {
+                    self.session.resume(id);
+                    return;
+                }
                 let out = self.run_dir();
                 let on_robot = load_job_config(&RunDir::new(&out).config_path()).is_ok_and(|c| c.robot.is_some());
                 let r = TrainSpec::resume(out);

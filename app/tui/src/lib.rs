@@ -34,15 +34,58 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 /// The shortest time between two redraws.
 pub const MIN_REDRAW: Duration = Duration::from_millis(100);
 
-/// Runs the terminal workbench over the workspace at `workspace` until `q` or Ctrl-C.
-pub fn run(workspace: &Path, project: &Path) -> Result<()> {
+/// Runs the terminal workbench over the workspace at `workspace` until `q` or Ctrl-C; its
+/// rerun toggle's `connect` sends to the viewer at `rerun_addr`.
+pub fn run(workspace: &Path, project: &Path, rerun_addr: &str) -> Result<()> {
     let mut app = App::new(workspace, project)?;
-    // ratatui's init puts the terminal in raw mode on the alternate screen and installs a
-    // panic hook that restores it first.
-    let mut terminal = ratatui::try_init()?;
-    let result = event_loop(&mut terminal, &mut app);
+    app.rerun_addr = rerun_addr.to_string();
+    // Raw mode on the alternate screen, restored on the way out and by a panic of this
+    // thread. Not ratatui's own init: its hook restores the terminal on a panic of any
+    // thread, and a job's panic (caught, reported as a failed job) would leave the workbench
+    // drawing on a cooked terminal.
+    let guard = PanicGuard::new(ratatui::restore);
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        guard.on_panic();
+        previous(info);
+    }));
+    let result = enter().and_then(|mut terminal| event_loop(&mut terminal, &mut app));
     ratatui::restore();
     result
+}
+
+/// The terminal in raw mode on the alternate screen.
+fn enter() -> Result<ratatui::DefaultTerminal> {
+    use ratatui::crossterm::{execute, terminal};
+    terminal::enable_raw_mode()?;
+    execute!(std::io::stdout(), terminal::EnterAlternateScreen)?;
+    Ok(ratatui::Terminal::new(ratatui::backend::CrosstermBackend::new(
+        std::io::stdout(),
+    ))?)
+}
+
+/// What a panic does to the terminal: restores it when the panic is the UI thread's own (the
+/// loop is gone, the message must be readable), not when a job's thread panics.
+pub struct PanicGuard<F> {
+    ui_thread: std::thread::ThreadId,
+    restore: F,
+}
+
+impl<F: Fn() + Send + Sync + 'static> PanicGuard<F> {
+    /// A guard for the calling thread.
+    pub fn new(restore: F) -> PanicGuard<F> {
+        PanicGuard {
+            ui_thread: std::thread::current().id(),
+            restore,
+        }
+    }
+
+    /// Called by the panic hook, on the panicking thread.
+    pub fn on_panic(&self) {
+        if std::thread::current().id() == self.ui_thread {
+            (self.restore)();
+        }
+    }
 }
 
 fn event_loop<B: ratatui::backend::Backend>(terminal: &mut ratatui::Terminal<B>, app: &mut App) -> Result<()>

@@ -1,6 +1,8 @@
 //! The terminal workbench from its state (ratatui's TestBackend) and from keys: every screen
 //! renders at 80x24 and other sizes, a key sequence records a demo into a dataset, the cursor
-//! and enter mark the handle within 5 mm, keys start and stop a tiny training.
+//! and enter mark the handle within 5 mm, keys start, pause, resume and stop a tiny training,
+//! enter on Transfer fills the results table as trials end, a panic restores the terminal only
+//! from the UI's own thread.
 use std::time::{Duration, Instant};
 
 use kisgmm_session::types::DemoDataset;
@@ -72,6 +74,27 @@ fn every_screen_renders_its_state_at_80x24_and_adapts_to_other_sizes() {
     assert!(screen_text(&app, 80, 24).contains('▀'));
 }
 
+/// Records one teleop demo into the default dataset by keys: r, the hand down, r, k.
+fn record_a_demo(app: &mut App) {
+    press(app, KeyCode::F(2));
+    press(app, KeyCode::Char('r'));
+    for _ in 0..8 {
+        press(app, KeyCode::Char('c'));
+    }
+    press(app, KeyCode::Char('r'));
+    press(app, KeyCode::Char('k'));
+    assert!(app.errors().next().is_none(), "{:?}", app.notices);
+}
+
+/// Ticks `app` until `done` holds or `secs` pass.
+fn tick_until(app: &mut App, secs: u64, mut done: impl FnMut(&App) -> bool) {
+    let t = Instant::now();
+    while !done(app) && t.elapsed() < Duration::from_secs(secs) {
+        app.tick();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 #[test]
 fn keys_record_a_demo_into_the_dataset() {
     let ws = tempfile::tempdir().unwrap();
@@ -97,6 +120,101 @@ fn keys_record_a_demo_into_the_dataset() {
     assert!(screen_text(&app, 80, 24).contains("teleop-drawer-A (1 demos)"));
     press(&mut app, KeyCode::Char('v'));
     assert!(screen_text(&app, 80, 24).contains("valid: 1 demos"));
+    // < and > turn the hand about the vertical.
+    press(&mut app, KeyCode::F(2));
+    let yaw = |app: &App| kisgmm_session::types::hand_yaw_rad(app.live.as_ref().unwrap().state().ee_quat_in_world);
+    let before = yaw(&app);
+    for _ in 0..5 {
+        press(&mut app, KeyCode::Char(','));
+    }
+    let turned = yaw(&app) - before;
+    assert!(turned > 0.1, "< turned the hand {turned:.3} rad");
+    for _ in 0..5 {
+        press(&mut app, KeyCode::Char('.'));
+    }
+    assert!((yaw(&app) - before).abs() < turned / 2.0, "> turned it back");
+}
+
+#[test]
+fn enter_on_transfer_fits_the_teleop_skill_then_fills_the_results_table_as_trials_end() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut app = App::new(ws.path(), &project()).unwrap();
+    record_a_demo(&mut app);
+    press(&mut app, KeyCode::F(5));
+    press(&mut app, KeyCode::Char('-'));
+    assert_eq!(app.trials, 5);
+    // The first enter fits the dataset's skill; the second plays it, once fitted.
+    press(&mut app, KeyCode::Enter);
+    assert!(app.evals.is_empty());
+    tick_until(&mut app, 120, |a| a.session.jobs().iter().all(|j| j.is_over()));
+    assert!(app.errors().next().is_none(), "{:?}", app.notices);
+    press(&mut app, KeyCode::Enter);
+    assert_eq!(app.evals.len(), 1, "{:?}", app.notices);
+    let id = app.evals[0].job;
+    let mut partial = None;
+    tick_until(&mut app, 240, |a| {
+        let v = a.session.job(id).unwrap().view();
+        if v.trials.done > 0 && v.trials.done < 5 && partial.is_none() {
+            partial = Some(screen_text(a, 80, 24));
+        }
+        v.status.is_over()
+    });
+    let v = app.session.job(id).unwrap().view();
+    assert_eq!(v.status, JobStatus::Finished, "{:?}", v.log);
+    assert_eq!(v.trials.done, 5);
+    let text = screen_text(&app, 80, 24);
+    let row = text
+        .lines()
+        .find(|l| l.contains("GMM at the truth"))
+        .unwrap_or_else(|| {
+            panic!(
+                "no results row:
+{text}"
+            )
+        });
+    assert!(
+        row.contains("/5") && row.contains('%') && row.contains("finished"),
+        "{row}"
+    );
+    // The row was there, counting, before the last trial ended.
+    let partial = partial.expect("the table was drawn while trials ran");
+    assert!(
+        partial
+            .lines()
+            .any(|l| l.contains("GMM at the truth") && l.contains("running")),
+        "{partial}"
+    );
+}
+
+#[test]
+fn a_panic_restores_the_terminal_from_the_ui_thread_only() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let restored = Arc::new(AtomicUsize::new(0));
+    let guard = {
+        let restored = restored.clone();
+        Arc::new(crate::PanicGuard::new(move || {
+            restored.fetch_add(1, Ordering::SeqCst);
+        }))
+    };
+    // A job's thread panicking (the session catches it, the job fails) leaves the screen.
+    let g = guard.clone();
+    std::thread::spawn(move || g.on_panic()).join().unwrap();
+    assert_eq!(restored.load(Ordering::SeqCst), 0);
+    // The UI's own panic restores it before the message is printed.
+    guard.on_panic();
+    assert_eq!(restored.load(Ordering::SeqCst), 1);
+}
+
+#[test]
+fn ctrl_c_quits_from_every_screen() {
+    let ws = tempfile::tempdir().unwrap();
+    for screen in Screen::ALL {
+        let mut app = App::new(ws.path(), &project()).unwrap();
+        app.screen = screen;
+        app.key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL));
+        assert!(app.quit, "ctrl-c did not quit {screen:?}");
+    }
 }
 
 #[test]
@@ -167,6 +285,24 @@ fn keys_start_and_stop_a_tiny_training() {
         !app.session.job(id).unwrap().view().curve.is_empty(),
         "the curve gained its first point"
     );
+    // p holds the job where it is; u lets it go on.
+    press(&mut app, KeyCode::Char('p'));
+    assert_eq!(app.session.job(id).unwrap().view().status, JobStatus::Paused);
+    tick_until(&mut app, 2, |_| false);
+    let held = app.session.job(id).unwrap().view().progress;
+    tick_until(&mut app, 1, |_| false);
+    assert_eq!(
+        app.session.job(id).unwrap().view().progress,
+        held,
+        "a paused job went on"
+    );
+    assert!(!app.session.job(id).unwrap().is_over());
+    press(&mut app, KeyCode::F(1));
+    assert!(screen_text(&app, 80, 24).contains("paused"));
+    press(&mut app, KeyCode::F(4));
+    press(&mut app, KeyCode::Char('u'));
+    assert_eq!(app.session.job(id).unwrap().view().status, JobStatus::Running);
+    assert_eq!(app.session.jobs().len(), 1, "u resumed the paused job, no new one");
     press(&mut app, KeyCode::Char('x'));
     let t = Instant::now();
     while !app.session.job(id).unwrap().is_over() && t.elapsed() < Duration::from_secs(60) {

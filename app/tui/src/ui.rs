@@ -106,15 +106,42 @@ fn duration(secs: f64) -> String {
 fn status_style(v: &JobView) -> Style {
     match v.status {
         JobStatus::Running => Style::default().fg(Color::Cyan),
+        JobStatus::Paused => Style::default().fg(Color::Magenta),
         JobStatus::Finished => Style::default().fg(Color::Green),
         JobStatus::Failed(_) => Style::default().fg(Color::Red),
         JobStatus::Cancelled => Style::default().fg(Color::Yellow),
     }
 }
 
-/// A job in two lines: its title, and its progress with times and the latest success.
+/// A job in two lines: its title with a sparkline of its curve, and its progress with times
+/// and the latest success.
 fn job_rows(f: &mut Frame, area: Rect, v: &JobView, selected: bool) {
-    let [title, gauge] = Layout::vertical([Constraint::Length(1), Constraint::Length(1)]).areas(area);
+    let [row, gauge] = Layout::vertical([Constraint::Length(1), Constraint::Length(1)]).areas(area);
+    // The curve's latest points, one cell each, beside the title of every job that has one.
+    let spark_w = if v.curve.is_empty() {
+        0
+    } else {
+        (v.curve.len() as u16).min(16) + 1
+    };
+    let [title, spark] = Layout::horizontal([Constraint::Min(10), Constraint::Length(spark_w)]).areas(row);
+    if spark_w > 0 {
+        let data: Vec<u64> = v
+            .curve
+            .iter()
+            .rev()
+            .take(usize::from(spark_w - 1))
+            .rev()
+            .map(|p| (p.success_rate * 100.0).round() as u64)
+            .collect();
+        let [_, cells] = Layout::horizontal([Constraint::Length(1), Constraint::Min(1)]).areas(spark);
+        f.render_widget(
+            Sparkline::default()
+                .data(&data)
+                .max(100)
+                .style(Style::default().fg(Color::Green)),
+            cells,
+        );
+    }
     let mark = if selected { "> " } else { "  " };
     f.render_widget(
         Paragraph::new(Line::from(vec![
@@ -556,13 +583,15 @@ fn transfer(f: &mut Frame, area: Rect, app: &App) {
     f.render_widget(
         Table::new(
             rows,
+            // At 80 columns: the policy's label whole ("GMM at the truth"), 200/200 trials,
+            // 100-100%, cancelled.
             [
                 Constraint::Length(6),
-                Constraint::Length(22),
-                Constraint::Min(12),
+                Constraint::Length(21),
+                Constraint::Min(16),
                 Constraint::Length(7),
-                Constraint::Length(5),
-                Constraint::Length(9),
+                Constraint::Length(4),
+                Constraint::Length(8),
                 Constraint::Length(9),
             ],
         )

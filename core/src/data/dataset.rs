@@ -146,6 +146,10 @@ struct Manifest {
     /// each demo's `ref_point_in_world`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     marked_ref_point: Option<MarkedRefPoint>,
+    /// Where each teleoperated demo was recorded (its scene's episode seed and desk pose),
+    /// by file name; demos recorded otherwise have no entry.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    origins: BTreeMap<String, DemoOrigin>,
     arrays: BTreeMap<String, ArraySpec>,
 }
 
@@ -167,6 +171,8 @@ struct ManifestFile {
     next_episode_seed: Option<u64>,
     #[serde(default)]
     marked_ref_point: Option<MarkedRefPoint>,
+    #[serde(default)]
+    origins: BTreeMap<String, DemoOrigin>,
     arrays: BTreeMap<String, ArraySpec>,
 }
 
@@ -185,6 +191,7 @@ impl From<ManifestFile> for Manifest {
             demos: f.demos,
             next_episode_seed: f.next_episode_seed,
             marked_ref_point: f.marked_ref_point,
+            origins: f.origins,
             arrays: f.arrays,
         }
     }
@@ -202,6 +209,35 @@ pub struct MarkedRefPoint {
     pub pixel: [f64; 2],
 }
 
+/// Where a demo recorded by an operator was recorded: the scene's episode seed (which places
+/// the objects and the hand's start) and where the desk stood, so that the episode can be set
+/// up again to replay or to record more alike.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemoOrigin {
+    /// How the operator made the demo.
+    pub input: OperatorInput,
+    /// The episode seed the scene was reset with (None on the robot).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episode_seed: Option<u64>,
+    /// The desk's offset in the world's x and y (m).
+    #[serde(default)]
+    pub desk_offset_m: [f64; 2],
+    /// The desk's turn about the vertical (rad).
+    #[serde(default)]
+    pub desk_yaw_rad: f64,
+}
+
+/// How an operator made a demo.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OperatorInput {
+    /// Keyboard or gamepad teleop in a front-end.
+    Teleop,
+    /// The robot moved by hand in its guiding mode.
+    HandGuided,
+}
+
 /// A demo moved out of a dataset into its `.trash/` folder, which [`DatasetWriter::restore`]
 /// puts back where it was.
 #[derive(Clone, Debug, PartialEq)]
@@ -210,6 +246,8 @@ pub struct TrashedDemo {
     /// Its place in the manifest's list.
     pub index: usize,
     pub trash_path: PathBuf,
+    /// Its origin in the manifest, put back with it.
+    pub origin: Option<DemoOrigin>,
 }
 
 fn array_specs() -> BTreeMap<String, ArraySpec> {
@@ -473,6 +511,8 @@ pub struct DemoDataset {
     pub files: Vec<PathBuf>,
     /// The reference point an operator marked, if any.
     pub marked_ref_point: Option<MarkedRefPoint>,
+    /// Where each operator's demo was recorded, by index into `demos` (None: not recorded).
+    pub origins: Vec<Option<DemoOrigin>>,
 }
 
 impl DemoDataset {
@@ -487,12 +527,18 @@ impl DemoDataset {
             demos.push(demo);
             files.push(path);
         }
+        let origins = manifest
+            .demos
+            .iter()
+            .map(|n| manifest.origins.get(n).cloned())
+            .collect();
         Ok(DemoDataset {
             dir: dir.to_path_buf(),
             info: manifest.info,
             demos,
             files,
             marked_ref_point: manifest.marked_ref_point,
+            origins,
         })
     }
 }
@@ -612,6 +658,18 @@ fn read_manifest(dir: &Path) -> Result<Manifest> {
                 "demos",
                 format!("`{name}` is listed twice (each demo is one entry)"),
             ));
+        }
+    }
+    for (name, o) in &manifest.origins {
+        let key = format!("origins.\"{name}\"");
+        if !seen.contains(name) {
+            return Err(Error::invalid(&path, key, "names a demo the manifest does not list"));
+        }
+        if !o.desk_offset_m.iter().all(|v| v.is_finite()) {
+            return Err(Error::invalid(&path, format!("{key}.desk_offset_m"), "is not finite"));
+        }
+        if !o.desk_yaw_rad.is_finite() {
+            return Err(Error::invalid(&path, format!("{key}.desk_yaw_rad"), "is not finite"));
         }
     }
     Ok(manifest)
@@ -816,6 +874,7 @@ impl DatasetWriter {
                 demos: Vec::new(),
                 next_episode_seed: None,
                 marked_ref_point: None,
+                origins: BTreeMap::new(),
                 arrays: array_specs(),
             }
         };
@@ -884,9 +943,13 @@ impl DatasetWriter {
         let to = trash.join(name);
         fs::rename(&from, &to).map_err(|e| Error::io(&from, e))?;
         self.manifest.demos.remove(index);
+        let origin = self.manifest.origins.remove(name);
         if let Err(e) = self.write_manifest() {
             // Put the file back so the dataset stays as its manifest says.
             self.manifest.demos.insert(index, name.to_string());
+            if let Some(o) = &origin {
+                self.manifest.origins.insert(name.to_string(), o.clone());
+            }
             fs::rename(&to, &from).map_err(|e| Error::io(&to, e))?;
             return Err(e);
         }
@@ -894,6 +957,7 @@ impl DatasetWriter {
             name: name.to_string(),
             index,
             trash_path: to,
+            origin,
         })
     }
 
@@ -906,6 +970,9 @@ impl DatasetWriter {
         fs::rename(&t.trash_path, &to).map_err(|e| Error::io(&t.trash_path, e))?;
         let index = t.index.min(self.manifest.demos.len());
         self.manifest.demos.insert(index, t.name.clone());
+        if let Some(o) = &t.origin {
+            self.manifest.origins.insert(t.name.clone(), o.clone());
+        }
         self.write_manifest()
     }
 
@@ -917,17 +984,26 @@ impl DatasetWriter {
 
     /// Validates and appends one demo; returns the file it was written to.
     pub fn append(&mut self, demo: &Demo) -> Result<PathBuf> {
-        self.write_demo(demo, None)
+        self.write_demo(demo, None, None)
+    }
+
+    /// Like [`DatasetWriter::append`], for an operator's demo: the manifest records where it
+    /// was recorded, in the same write as the demo's entry.
+    pub fn append_with_origin(&mut self, demo: &Demo, origin: DemoOrigin) -> Result<PathBuf> {
+        if !(origin.desk_offset_m.iter().all(|v| v.is_finite()) && origin.desk_yaw_rad.is_finite()) {
+            return Err(Error::arg("demo origin", format!("{origin:?} is not finite")));
+        }
+        self.write_demo(demo, None, Some(origin))
     }
 
     /// Like [`DatasetWriter::append`], for a demo recorded in the sim episode of
     /// `episode_seed`: the manifest then records `episode_seed + 1` as the seed to go on
     /// from, in the same write as the demo's entry.
     pub fn append_episode(&mut self, demo: &Demo, episode_seed: u64) -> Result<PathBuf> {
-        self.write_demo(demo, Some(episode_seed))
+        self.write_demo(demo, Some(episode_seed), None)
     }
 
-    fn write_demo(&mut self, demo: &Demo, episode_seed: Option<u64>) -> Result<PathBuf> {
+    fn write_demo(&mut self, demo: &Demo, episode_seed: Option<u64>, origin: Option<DemoOrigin>) -> Result<PathBuf> {
         let index = self.next_index()?;
         let name = format!("demo_{index:04}.npz");
         let path = self.dir.join(&name);
@@ -935,6 +1011,9 @@ impl DatasetWriter {
         let arrays = demo.to_arrays();
         let refs: Vec<(&str, &NpyArray)> = arrays.iter().map(|(n, a)| (*n, a)).collect();
         write_atomic(&path, |w| write_npz(w, &refs))?;
+        if let Some(o) = origin {
+            self.manifest.origins.insert(name.clone(), o);
+        }
         self.manifest.demos.push(name);
         if let Some(seed) = episode_seed {
             let next = seed.saturating_add(1);

@@ -13,7 +13,7 @@ pub use checkpoint::{
 };
 pub use dataset::{
     ARRAYS, ArraySpec, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary, DatasetWriter, Demo, DemoDataset,
-    MANIFEST_FILE, MIN_DEMO_STEPS, MarkedRefPoint, TrashedDemo, WristFrames,
+    DemoOrigin, MANIFEST_FILE, MIN_DEMO_STEPS, MarkedRefPoint, OperatorInput, TrashedDemo, WristFrames,
 };
 pub use fsio::{write_atomic, write_bytes_atomic};
 pub use npy::{

@@ -74,6 +74,17 @@ impl Manifest {
 }
 
 impl Protocol {
+    /// A training job's config as it ran (saved beside its run), else as the experiment makes
+    /// it: a report reads the results folder alone, from any folder, even where the source
+    /// configs the experiment named are not (they resolve against the folder it ran from).
+    fn ran_job_config(&self, skill: SkillKind, seed: u64, kind: &JobKind) -> Result<Option<crate::job::JobConfig>> {
+        let saved = self.job_dir(skill, seed, kind).config_path();
+        if saved.exists() {
+            return Ok(Some(crate::job::JobConfig::load(&saved)?));
+        }
+        self.job_config(skill, seed, kind)
+    }
+
     /// The finished cells on disk.
     pub fn cells(&self) -> Result<Vec<CellResult>> {
         let mut out = Vec::new();
@@ -481,7 +492,7 @@ impl Protocol {
                         let prep = if scratch { SkillPreparation::load(&dir)? } else { None };
                         let (lead_episodes, lead_secs) = if scratch {
                             let encoder = self
-                                .job_config(skill, seed, &kind)?
+                                .ran_job_config(skill, seed, &kind)?
                                 .map_or(0, |c| c.train.episodes_before_training());
                             (
                                 prep.map_or(0, |p| p.episodes) + encoder,
@@ -514,7 +525,9 @@ impl Protocol {
                             });
                         }
                         let name = format!("{run} in {scene}, seed {seed}");
-                        let trials = self.job_config(skill, seed, &kind)?.map_or(0, |c| c.train.eval_trials);
+                        let trials = self
+                            .ran_job_config(skill, seed, &kind)?
+                            .map_or(0, |c| c.train.eval_trials);
                         figure.push(SeedCurve {
                             run,
                             scene: scene.clone(),

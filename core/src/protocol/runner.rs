@@ -405,13 +405,12 @@ impl Protocol {
                         let _ = tx.send(e);
                     };
                     while let Some(index) = next_stage(board, changed, needs, |i| plan::priority(&stages[i])) {
-                        let outcome = if cancel.is_cancelled() {
-                            Err(Error::Cancelled)
-                        } else {
+                        // A paused experiment waits here, between stages.
+                        let outcome = cancel.check().and_then(|()| {
                             self.run_stage(index, &stages[index], max_stages, started_stages, cancel, &|e| {
                                 send(Ok(e))
                             })
-                        };
+                        });
                         let mut b = board.lock().unwrap_or_else(|e| e.into_inner());
                         b[index] = if outcome.is_ok() {
                             StageState::Done

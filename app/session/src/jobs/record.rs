@@ -36,6 +36,9 @@ pub struct RecordSpec {
     pub source: DemoSource,
     pub count: usize,
     pub out: PathBuf,
+    /// Where the dataset goes for the rerun viewer once recorded (every demo with its camera
+    /// frames; None: nowhere).
+    pub rerun: Option<crate::recording::RerunSink>,
 }
 
 impl RecordSpec {
@@ -112,6 +115,10 @@ pub(crate) fn run(spec: &RecordSpec, ctx: &JobCtx) -> Result<JobOutcome> {
             summary
         }
     };
+    if let Some(sink) = &spec.rerun {
+        let n = crate::recording::export_dataset(&spec.out, sink)?;
+        ctx.emit(JobEvent::Log(format!("{}: {n} demos to {sink}", spec.out.display())));
+    }
     Ok(JobOutcome::Recorded {
         dataset: spec.out.clone(),
         summary,

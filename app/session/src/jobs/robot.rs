@@ -338,7 +338,18 @@ pub(crate) fn record(spec: &RobotRecordSpec, ctx: &JobCtx) -> Result<JobOutcome>
             ctx.emit(JobEvent::Log("demo dropped (under two samples)".into()));
             return Ok(());
         }
-        let path = writer.append(&demo)?;
+        let input = if keyboard {
+            kisgmm_core::OperatorInput::Teleop
+        } else {
+            kisgmm_core::OperatorInput::HandGuided
+        };
+        let origin = kisgmm_core::DemoOrigin {
+            input,
+            episode_seed: None,
+            desk_offset_m: [0.0; 2],
+            desk_yaw_rad: 0.0,
+        };
+        let path = writer.append_with_origin(&demo, origin)?;
         summary.recorded += 1;
         summary.in_dataset = writer.len();
         ctx.emit(JobEvent::Robot(RobotEvent::DemoSaved {
