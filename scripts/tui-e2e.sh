@@ -110,7 +110,12 @@ done
 sleep 1
 keys Enter
 wait_for "GMM at the truth"
-wait_for "finished" 180
+# The row itself says finished (the status line's notices may say so of the fit job).
+for ((i = 0; i < 1800; i++)); do
+  screen | grep -F "GMM at the truth" | grep -qF finished && break
+  sleep 0.1
+done
+screen | grep -F "GMM at the truth" | grep -qF finished || fail "the evaluation's row never said finished"
 capture transfer
 
 # A bigger terminal: the layout grows with it.

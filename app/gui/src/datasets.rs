@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use egui::{RichText, Ui};
-use kisgmm_session::types::{Demo, TrashedDemo};
+use kisgmm_session::types::{Demo, OperatorInput, TrashedDemo};
 use kisgmm_session::{DatasetEntry, JobEvent, JobId, Workspace, load_dataset, load_demo, restore_demo, trash_demo};
 
 use crate::app::Ctx;
@@ -218,6 +218,29 @@ impl DatasetsPanel {
                 d.t_secs.last().copied().unwrap_or(0.0),
                 if d.wrist.is_some() { ", with wrist frames" } else { "" }
             ));
+            // Where an operator's demo was recorded, as its manifest says.
+            let origin = self
+                .selected
+                .and_then(|i| self.entries.get(i))
+                .and_then(|e| e.summary.as_ref().ok())
+                .and_then(|s| s.origins.get(name));
+            if let Some(o) = origin {
+                ui.label(
+                    RichText::new(format!(
+                        "recorded by {}{}, desk at ({:+.2}, {:+.2}) m turned {:.0} deg",
+                        match o.input {
+                            OperatorInput::Teleop => "teleop",
+                            OperatorInput::HandGuided => "hand-guiding",
+                        },
+                        o.episode_seed
+                            .map_or(String::new(), |s| format!(" in episode seed {s}")),
+                        o.desk_offset_m[0],
+                        o.desk_offset_m[1],
+                        o.desk_yaw_rad.to_degrees()
+                    ))
+                    .weak(),
+                );
+            }
             let max = d.len().saturating_sub(1);
             ui.add(egui::Slider::new(&mut self.scrub, 0..=max).text("step"))
                 .on_hover_text("Scrub through the demo: its hand position and the wrist image recorded there");

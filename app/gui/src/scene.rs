@@ -390,11 +390,6 @@ impl ScenePanel {
                     ui.label("no scene open");
                     return;
                 };
-                let resp = resp.on_hover_text(if self.mark_mode {
-                    "Click the handle to mark the reference point; drag the mark to move it"
-                } else {
-                    "Drag to orbit, scroll to zoom, double-click to look at the point under the cursor"
-                });
                 if let Some(view) = view {
                     let view = view.clone();
                     self.draw_overlays(

@@ -214,7 +214,12 @@ impl Tour {
                         app.train.start(&mut ctx);
                         return false;
                     }
-                    job_over(app, app.train.job)
+                    // Once trained, the run selected: its checkpoints with their success.
+                    let over = job_over(app, app.train.job);
+                    if over {
+                        app.train.select_run(&app.ws, "button-kis-gmm-tour");
+                    }
+                    over
                 }
             }),
         );

@@ -100,6 +100,15 @@ impl TrainPanel {
         }));
     }
 
+    /// Lists the workspace's runs and selects the one named `name` (its checkpoints shown).
+    pub fn select_run(&mut self, ws: &Workspace, name: &str) {
+        self.runs = ws.runs().unwrap_or_default();
+        self.selected_run = self.runs.iter().position(|r| r.name == name);
+        if let Some(r) = self.selected_run.and_then(|i| self.runs.get(i)) {
+            self.checkpoints = run_checkpoints(r.dir.path()).unwrap_or_default();
+        }
+    }
+
     /// Holds the running job at its next episode.
     pub fn pause(&mut self, c: &mut Ctx) {
         if let Some(id) = self.job {
@@ -239,10 +248,13 @@ impl TrainPanel {
             if !self.checkpoints.is_empty() {
                 ui.label(RichText::new("Checkpoints").strong());
             }
-            let names = ["best", "latest"]
-                .into_iter()
-                .map(String::from)
-                .chain(self.checkpoints.clone());
+            // The pointers first, then the saved checkpoints (a run may keep one named best).
+            let saved = self
+                .checkpoints
+                .iter()
+                .filter(|n| *n != "best" && *n != "latest")
+                .cloned();
+            let names = ["best", "latest"].into_iter().map(String::from).chain(saved);
             for name in names {
                 ui.horizontal(|ui| {
                     ui.label(checkpoint_line(&name, &r.curve));

@@ -222,11 +222,12 @@ impl TransferPanel {
             egui::ComboBox::from_id_salt("checkpoint")
                 .selected_text(&self.checkpoint)
                 .show_ui(ui, |ui| {
-                    for name in ["best", "latest"]
-                        .into_iter()
-                        .map(String::from)
-                        .chain(self.checkpoints.clone())
-                    {
+                    let saved = self
+                        .checkpoints
+                        .iter()
+                        .filter(|n| *n != "best" && *n != "latest")
+                        .cloned();
+                    for name in ["best", "latest"].into_iter().map(String::from).chain(saved) {
                         ui.selectable_value(&mut self.checkpoint, name.clone(), name);
                     }
                 })

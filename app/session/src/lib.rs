@@ -46,11 +46,11 @@ pub use workspace::{
 /// itself).
 pub mod types {
     pub use kisgmm_core::{
-        Anchoring, CellResult, CheckpointRef, Components, CurvePoint, DatasetSummary, Demo, DemoDataset,
+        Anchoring, CellResult, CheckpointRef, Components, CurvePoint, DatasetSummary, Demo, DemoDataset, DemoOrigin,
         DisplacementLevel, EvalReport, GripperCommand, Grounding, Heatmap, JobConfig, KeyView, MAX_DESK_YAW_RAD,
-        MarkedRefPoint, Method, Model, PlannedStage, ProtocolEvent, RefPointSource, ResetOptions, RobotJobConfig,
-        RunDir, SacLosses, Skill, SkillKind, StageId, TrainEvent, TrashedDemo, TrialResult, hand_yaw_rad,
-        wilson_interval,
+        MarkedRefPoint, Method, Model, OperatorInput, PlannedStage, ProtocolEvent, RefPointSource, ResetOptions,
+        RobotJobConfig, RunDir, SacLosses, Skill, SkillKind, StageId, TrainEvent, TrashedDemo, TrialResult,
+        hand_yaw_rad, wilson_interval,
     };
     /// The robot's side: its config, state and episode logs.
     pub use kisgmm_robots::franka::{ArmState, EpisodeLog, EpisodeOutcome, RobotConfig, RobotReport};

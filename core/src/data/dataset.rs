@@ -568,6 +568,8 @@ pub struct DatasetSummary {
     pub marked_ref_point: Option<MarkedRefPoint>,
     /// The demo files listed, in order.
     pub files: Vec<String>,
+    /// Where each operator's demo was recorded, by file name.
+    pub origins: BTreeMap<String, DemoOrigin>,
 }
 
 impl DemoDataset {
@@ -582,6 +584,7 @@ impl DemoDataset {
             next_episode_seed: m.next_episode_seed,
             marked_ref_point: m.marked_ref_point,
             files: m.demos,
+            origins: m.origins,
             info: m.info,
         }))
     }
