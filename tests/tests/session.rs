@@ -262,23 +262,22 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
     }
     assert_eq!(job.view().status, JobStatus::Paused);
     assert!(job.is_paused() && !job.is_over());
-    // The episode under way when the pause came may still end; none after it.
+    // The episode under way when the pause came may still end; none after it: the job falls
+    // quiet (a second without an episode, however long the last one took on a busy machine)
+    // having trained at most one more.
     let mut last = 2;
-    let quiet_from = std::time::Instant::now();
-    while quiet_from.elapsed() < Duration::from_millis(1500) {
+    let (mut quiet_since, waiting) = (std::time::Instant::now(), std::time::Instant::now());
+    while quiet_since.elapsed() < Duration::from_secs(1) && waiting.elapsed() < Duration::from_secs(30) {
         if let Some(JobEvent::Train(TrainEvent::Episode { episode, .. })) = job.next_event(Duration::from_millis(100)) {
             last = episode;
+            quiet_since = std::time::Instant::now();
         }
     }
+    assert!(
+        quiet_since.elapsed() >= Duration::from_secs(1),
+        "the paused job never fell quiet"
+    );
     assert!(last <= 3, "a paused job trained on to episode {last}");
-    let seen = std::time::Instant::now();
-    while seen.elapsed() < Duration::from_millis(800) {
-        let e = job.next_event(Duration::from_millis(100));
-        assert!(
-            !matches!(e, Some(JobEvent::Train(TrainEvent::Episode { .. }))),
-            "a paused job went on: {e:?}"
-        );
-    }
     assert_eq!(job.view().status, JobStatus::Paused);
     job.resume();
     assert_eq!(job.view().status, JobStatus::Running);

@@ -7,7 +7,8 @@ use std::path::PathBuf;
 
 use kisgmm_session::types::{Components, SkillKind};
 use kisgmm_session::{
-    Anchor, DemoSource, FitSpec, JobEvent, JobId, JobOutcome, JobSpec, RecordSpec, SkillEntry, Workspace, load_skill,
+    Anchor, DatasetEntry, DemoSource, FitSpec, JobEvent, JobId, JobOutcome, JobSpec, RecordSpec, SkillEntry, Workspace,
+    load_skill,
 };
 
 use crate::app::{Ctx, Notices};
@@ -27,9 +28,16 @@ pub struct SkillPanel {
     /// The last fit's convergence check: rollouts that reached the target, of how many.
     convergence: Option<(usize, usize)>,
     skills: Vec<SkillEntry>,
+    /// The workspace's datasets as last listed, and when: listing reads every manifest, so
+    /// it is done every couple of seconds, not every frame.
+    datasets: Vec<DatasetEntry>,
+    listed_at: Option<std::time::Instant>,
 }
 
 impl SkillPanel {
+    /// How long a listing of the datasets is shown before it is made again.
+    const RELIST: std::time::Duration = std::time::Duration::from_secs(2);
+
     pub fn new(ws: &Workspace) -> SkillPanel {
         SkillPanel {
             dataset: String::new(),
@@ -43,6 +51,8 @@ impl SkillPanel {
             bic: Vec::new(),
             convergence: None,
             skills: ws.skills().unwrap_or_default(),
+            datasets: Vec::new(),
+            listed_at: None,
         }
     }
 
@@ -120,7 +130,11 @@ impl SkillPanel {
         scene.scene_picker(ui, c);
         ui.separator();
         ui.label(RichText::new("Fit a skill").strong());
-        let datasets = c.ws.datasets().unwrap_or_default();
+        if self.listed_at.is_none_or(|t| t.elapsed() > Self::RELIST) {
+            self.datasets = c.ws.datasets().unwrap_or_default();
+            self.listed_at = Some(std::time::Instant::now());
+        }
+        let datasets = &self.datasets;
         if self.dataset.is_empty() {
             if let Some(d) = datasets.first() {
                 self.dataset = d.name.clone();
@@ -133,7 +147,7 @@ impl SkillPanel {
                 &self.dataset
             })
             .show_ui(ui, |ui| {
-                for d in &datasets {
+                for d in datasets {
                     ui.selectable_value(&mut self.dataset, d.name.clone(), &d.name);
                 }
             })

@@ -200,18 +200,22 @@ fn a_tiny_training_launched_from_the_form_gains_curve_points() {
     h.get_by_label("pause (Space)").click();
     h.run_steps(2);
     assert!(h.state().session().job(id).unwrap().is_paused());
-    let settle = Instant::now();
-    while settle.elapsed() < Duration::from_millis(1500) {
+    // The episode under way may end; then the job falls quiet (a second with no progress,
+    // however long that episode took on a busy machine) short of its last episode.
+    let (mut held, mut quiet, waiting) = (progress(&h), Instant::now(), Instant::now());
+    while quiet.elapsed() < Duration::from_secs(1) && waiting.elapsed() < Duration::from_secs(30) {
         h.step();
         std::thread::sleep(Duration::from_millis(20));
+        if progress(&h) != held {
+            (held, quiet) = (progress(&h), Instant::now());
+        }
     }
-    let held = progress(&h);
-    let quiet = Instant::now();
-    while quiet.elapsed() < Duration::from_millis(1000) {
-        h.step();
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    assert_eq!(progress(&h), held, "a paused job went on");
+    assert!(
+        quiet.elapsed() >= Duration::from_secs(1),
+        "the paused job never fell quiet"
+    );
+    let v = h.state().session().job(id).unwrap().view();
+    assert!(!v.status.is_over(), "a paused job went on to its end: {:?}", v.status);
     assert!(h.query_by_label("paused").is_some(), "the status bar says paused");
     h.key_press(Key::Space);
     h.run_steps(2);

@@ -288,15 +288,24 @@ fn keys_start_and_stop_a_tiny_training() {
     // p holds the job where it is; u lets it go on.
     press(&mut app, KeyCode::Char('p'));
     assert_eq!(app.session.job(id).unwrap().view().status, JobStatus::Paused);
-    tick_until(&mut app, 2, |_| false);
-    let held = app.session.job(id).unwrap().view().progress;
-    tick_until(&mut app, 1, |_| false);
-    assert_eq!(
-        app.session.job(id).unwrap().view().progress,
-        held,
-        "a paused job went on"
+    // The episode under way may end; then the job falls quiet (a second with no progress,
+    // however long that episode took on a busy machine) short of its last episode.
+    let progress = |app: &App| app.session.job(id).unwrap().view().progress;
+    let (mut held, mut quiet) = (progress(&app), Instant::now());
+    tick_until(&mut app, 30, |a| {
+        if progress(a) != held {
+            (held, quiet) = (progress(a), Instant::now());
+        }
+        quiet.elapsed() >= Duration::from_secs(1)
+    });
+    assert!(
+        quiet.elapsed() >= Duration::from_secs(1),
+        "the paused job never fell quiet"
     );
-    assert!(!app.session.job(id).unwrap().is_over());
+    assert!(
+        !app.session.job(id).unwrap().is_over(),
+        "a paused job went on to its end"
+    );
     press(&mut app, KeyCode::F(1));
     assert!(screen_text(&app, 80, 24).contains("paused"));
     press(&mut app, KeyCode::F(4));

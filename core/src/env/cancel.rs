@@ -88,20 +88,30 @@ mod tests {
 
     #[test]
     fn a_paused_check_waits_until_resumed() {
+        use std::sync::atomic::AtomicBool;
         let token = CancelToken::new();
         token.pause();
+        let entered = Arc::new(AtomicBool::new(false));
         let worker = {
-            let token = token.clone();
+            let (token, entered) = (token.clone(), entered.clone());
             std::thread::spawn(move || {
-                let t0 = Instant::now();
-                token.check().map(|()| t0.elapsed())
+                entered.store(true, Ordering::SeqCst);
+                token.check()
             })
         };
+        while !entered.load(Ordering::SeqCst) {
+            std::thread::yield_now();
+        }
+        // The worker is at its check (or about to be): paused, it is still there later.
         std::thread::sleep(Duration::from_millis(150));
         assert!(!worker.is_finished(), "a paused check returned before resume");
+        let resumed = Instant::now();
         token.resume();
-        let waited = worker.join().unwrap().unwrap();
-        assert!(waited >= Duration::from_millis(150), "waited only {waited:?}");
+        worker.join().unwrap().unwrap();
+        assert!(
+            resumed.elapsed() < Duration::from_secs(1),
+            "resume woke the worker late"
+        );
         assert!(!token.is_paused());
     }
 
