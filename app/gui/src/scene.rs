@@ -249,7 +249,8 @@ impl ScenePanel {
                     down(Key::W) - down(Key::S),
                     down(Key::Q) - down(Key::E),
                 ],
-                // < and > turn the hand counter-clockwise and clockwise seen from above.
+                // Comma and period (< and > on a US keyboard) turn the hand counter-clockwise
+                // and clockwise seen from above.
                 down(Key::Comma) - down(Key::Period),
             );
             let (direction, turn) = gamepad::combined(from_keys, pad.motion());
@@ -624,8 +625,8 @@ impl ScenePanel {
         let s = live.state();
         ui.label(RichText::new("Teleop").strong());
         ui.label(
-            "W/S: +y/-y, A/D: -x/+x, Q/E: up/down, </>: turn left/right; G gripper, F frame, +/- speed, \
-             N new episode",
+            "W/S: +y/-y, A/D: -x/+x, Q/E: up/down, comma/period: turn left/right; G gripper, F frame, \
+             +/- speed, N new episode",
         );
         ui.label(RichText::new(&self.pad_status).weak()).on_hover_text(
             "A gamepad drives the hand too: left stick x/y, right stick up/down and turn; A gripper, \

@@ -271,7 +271,13 @@ fn a_tiny_training_launched_from_the_form_gains_curve_points() {
         h.state().transfer.run.is_some(),
         "the Transfer tab plays the chosen run"
     );
-    assert_eq!(h.state().transfer.checkpoint, "best");
+    // The first listed is a pointer the run wrote (a tiny run may have no best yet).
+    let chosen = h.state().transfer.checkpoint.clone();
+    let run = kisgmm_session::types::RunDir::new(ws.path().join("runs/button-kis-gmm-seed0"));
+    assert!(
+        run.pointer(&chosen).unwrap().is_some(),
+        "{chosen} is not a pointer of the run"
+    );
 }
 
 #[test]

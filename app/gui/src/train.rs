@@ -248,13 +248,18 @@ impl TrainPanel {
             if !self.checkpoints.is_empty() {
                 ui.label(RichText::new("Checkpoints").strong());
             }
-            // The pointers first, then the saved checkpoints (a run may keep one named best).
+            // The pointers the run has written first, then the saved checkpoints (a run may
+            // keep one named best).
+            let pointers = ["best", "latest"]
+                .into_iter()
+                .filter(|p| r.dir.pointer(p).ok().flatten().is_some())
+                .map(String::from);
             let saved = self
                 .checkpoints
                 .iter()
                 .filter(|n| *n != "best" && *n != "latest")
                 .cloned();
-            let names = ["best", "latest"].into_iter().map(String::from).chain(saved);
+            let names = pointers.chain(saved);
             for name in names {
                 ui.horizontal(|ui| {
                     ui.label(checkpoint_line(&name, &r.curve));

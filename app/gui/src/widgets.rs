@@ -153,7 +153,7 @@ pub fn job_line(ui: &mut Ui, v: &JobView) -> Option<JobAction> {
     ui.horizontal(|ui| {
         let status = match &v.status {
             JobStatus::Running => egui::RichText::new("running"),
-            JobStatus::Paused => egui::RichText::new("paused").color(Palette::KEY),
+            JobStatus::Paused => egui::RichText::new(v.status_label()).color(Palette::KEY),
             JobStatus::Finished => egui::RichText::new("finished").color(Palette::TRUTH),
             JobStatus::Failed(_) => egui::RichText::new("failed").color(Palette::ERROR),
             JobStatus::Cancelled => egui::RichText::new("cancelled").color(Palette::KEY),

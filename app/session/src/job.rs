@@ -387,6 +387,7 @@ impl JobHandle {
 
     /// The events that arrived since the last call, never waiting; the view takes them in.
     pub fn poll(&mut self) -> Vec<JobEvent> {
+        self.view.set_waited(self.cancel.waited(), self.cancel.is_waiting());
         let events: Vec<JobEvent> = self.rx.try_iter().collect();
         for e in &events {
             self.view.apply(e);
@@ -396,7 +397,9 @@ impl JobHandle {
 
     /// The next event, waiting up to `timeout`; None when none came or the job is over.
     pub fn next_event(&mut self, timeout: Duration) -> Option<JobEvent> {
-        match self.rx.recv_timeout(timeout) {
+        let received = self.rx.recv_timeout(timeout);
+        self.view.set_waited(self.cancel.waited(), self.cancel.is_waiting());
+        match received {
             Ok(e) => {
                 self.view.apply(&e);
                 Some(e)
@@ -411,8 +414,10 @@ impl JobHandle {
     }
 
     /// Waits for the job to end and gives its result (the engine's error itself, with its
-    /// file and field, on failure).
+    /// file and field, on failure). A paused job is let go on first: nothing else could
+    /// resume it once its handle waits.
     pub fn wait(mut self) -> Result<JobOutcome> {
+        self.resume();
         self.join()
     }
 

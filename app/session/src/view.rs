@@ -98,12 +98,14 @@ pub struct JobView {
     /// The last lines of the job's log (at most [`JobView::LOG_LINES`]).
     pub log: VecDeque<String>,
     pub started: Instant,
-    /// Seconds from start to the last event, less the time paused, frozen once the job is
-    /// over.
+    /// Seconds from start to the last event, less the time the job waited paused, frozen
+    /// once the job is over.
     pub elapsed_secs: f64,
-    /// Seconds spent paused before the current pause, and when the current one began.
-    paused_secs: f64,
-    paused_since: Option<Instant>,
+    /// The time the job has waited paused (its cancel token's count), as its handle last
+    /// read it.
+    waited: std::time::Duration,
+    /// Paused, and the job is waiting (not still finishing the episode it was in).
+    pub held: bool,
     /// Seconds from start to the first progress event (setup before the timed work).
     first_progress_secs: Option<(f64, usize)>,
 }
@@ -133,8 +135,8 @@ impl JobView {
             log: VecDeque::new(),
             started: Instant::now(),
             elapsed_secs: 0.0,
-            paused_secs: 0.0,
-            paused_since: None,
+            waited: std::time::Duration::ZERO,
+            held: false,
             first_progress_secs: None,
         }
     }
@@ -184,24 +186,35 @@ impl JobView {
         match (&self.status, paused) {
             (JobStatus::Running, true) => {
                 self.status = JobStatus::Paused;
-                self.paused_since = Some(Instant::now());
                 self.log("paused".into());
             }
             (JobStatus::Paused, false) => {
                 self.status = JobStatus::Running;
-                if let Some(t) = self.paused_since.take() {
-                    self.paused_secs += t.elapsed().as_secs_f64();
-                }
+                self.held = false;
                 self.log("resumed".into());
             }
             _ => {}
         }
     }
 
-    /// Seconds the job has been working: since its start, less the time it was paused.
+    /// What the job's handle read of its token: the time it has waited paused, and whether it
+    /// waits now.
+    pub fn set_waited(&mut self, waited: std::time::Duration, waiting: bool) {
+        self.waited = waited;
+        self.held = waiting && self.status == JobStatus::Paused;
+    }
+
+    /// The status in a word: `pausing` while a paused job still finishes its episode.
+    pub fn status_label(&self) -> &'static str {
+        match self.status {
+            JobStatus::Paused if !self.held => "pausing",
+            ref s => s.name(),
+        }
+    }
+
+    /// Seconds the job has been working: since its start, less the time it waited paused.
     pub fn working_secs(&self) -> f64 {
-        let paused_now = self.paused_since.map_or(0.0, |t| t.elapsed().as_secs_f64());
-        (self.started.elapsed().as_secs_f64() - self.paused_secs - paused_now).max(0.0)
+        self.started.elapsed().saturating_sub(self.waited).as_secs_f64()
     }
 
     /// Takes in one event.
@@ -464,6 +477,32 @@ mod tests {
     use kisgmm_core::{CurvePoint, TrainEvent};
 
     use super::*;
+
+    #[test]
+    fn a_paused_job_says_pausing_until_it_waits_and_its_waiting_is_left_out_of_its_time() {
+        let mut v = JobView::new(1, JobKind::Train, "train".into());
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        v.set_paused(true);
+        assert_eq!(v.status, JobStatus::Paused);
+        assert!(!v.status.is_over());
+        v.set_waited(std::time::Duration::ZERO, false);
+        assert_eq!(v.status_label(), "pausing", "still finishing its episode");
+        let before = v.working_secs();
+        v.set_waited(std::time::Duration::from_millis(20), true);
+        assert_eq!(v.status_label(), "paused");
+        let after = v.working_secs();
+        assert!(
+            after < before,
+            "{after} s working after 20 ms waited, {before} s before"
+        );
+        v.set_paused(false);
+        assert_eq!(v.status_label(), "running");
+        assert!(!v.held);
+        // A job that ended stays ended.
+        v.apply(&JobEvent::Cancelled);
+        v.set_paused(true);
+        assert_eq!(v.status, JobStatus::Cancelled);
+    }
 
     fn point(episode: usize, success_rate: f64) -> CurvePoint {
         CurvePoint {

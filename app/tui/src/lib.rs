@@ -43,14 +43,21 @@ pub fn run(workspace: &Path, project: &Path, rerun_addr: &str) -> Result<()> {
     // thread. Not ratatui's own init: its hook restores the terminal on a panic of any
     // thread, and a job's panic (caught, reported as a failed job) would leave the workbench
     // drawing on a cooked terminal.
+    // A job's panic is caught and shown as the job's failure: its message is not printed
+    // over the screen. The hook in place before comes back once the workbench is gone.
     let guard = PanicGuard::new(ratatui::restore);
-    let previous = std::panic::take_hook();
+    let previous: std::sync::Arc<dyn Fn(&std::panic::PanicHookInfo<'_>) + Send + Sync> =
+        std::sync::Arc::from(std::panic::take_hook());
+    let during = previous.clone();
     std::panic::set_hook(Box::new(move |info| {
-        guard.on_panic();
-        previous(info);
+        if guard.on_panic() {
+            during(info);
+        }
     }));
     let result = enter().and_then(|mut terminal| event_loop(&mut terminal, &mut app));
     ratatui::restore();
+    drop(std::panic::take_hook());
+    std::panic::set_hook(Box::new(move |info| previous(info)));
     result
 }
 
@@ -65,7 +72,8 @@ fn enter() -> Result<ratatui::DefaultTerminal> {
 }
 
 /// What a panic does to the terminal: restores it when the panic is the UI thread's own (the
-/// loop is gone, the message must be readable), not when a job's thread panics.
+/// loop is gone, the message must be readable), not when a job's thread panics (the job fails
+/// and says why in its log; the screen stays as it is).
 pub struct PanicGuard<F> {
     ui_thread: std::thread::ThreadId,
     restore: F,
@@ -80,11 +88,14 @@ impl<F: Fn() + Send + Sync + 'static> PanicGuard<F> {
         }
     }
 
-    /// Called by the panic hook, on the panicking thread.
-    pub fn on_panic(&self) {
-        if std::thread::current().id() == self.ui_thread {
+    /// Called by the panic hook, on the panicking thread: whether the panic was the UI
+    /// thread's (the terminal is restored, and its message is to be printed).
+    pub fn on_panic(&self) -> bool {
+        let ours = std::thread::current().id() == self.ui_thread;
+        if ours {
             (self.restore)();
         }
+        ours
     }
 }
 

@@ -199,10 +199,11 @@ fn a_panic_restores_the_terminal_from_the_ui_thread_only() {
     };
     // A job's thread panicking (the session catches it, the job fails) leaves the screen.
     let g = guard.clone();
-    std::thread::spawn(move || g.on_panic()).join().unwrap();
+    let print = std::thread::spawn(move || g.on_panic()).join().unwrap();
     assert_eq!(restored.load(Ordering::SeqCst), 0);
+    assert!(!print, "a job's panic message is not printed over the screen");
     // The UI's own panic restores it before the message is printed.
-    guard.on_panic();
+    assert!(guard.on_panic());
     assert_eq!(restored.load(Ordering::SeqCst), 1);
 }
 

@@ -146,7 +146,7 @@ fn job_rows(f: &mut Frame, area: Rect, v: &JobView, selected: bool) {
     f.render_widget(
         Paragraph::new(Line::from(vec![
             Span::raw(mark),
-            Span::styled(format!("{:<9}", v.status.name()), status_style(v)),
+            Span::styled(format!("{:<9}", v.status_label()), status_style(v)),
             Span::raw(v.title.clone()),
         ])),
         title,
@@ -477,7 +477,7 @@ fn train(f: &mut Frame, area: Rect, app: &App) {
                     .file_name()
                     .map_or(String::new(), |n| n.to_string_lossy().to_string())
             )),
-            Line::from(job.map_or("no job".to_string(), |v| format!("{}: {}", v.status.name(), v.phase))),
+            Line::from(job.map_or("no job".to_string(), |v| format!("{}: {}", v.status_label(), v.phase))),
         ])
         .wrap(Wrap { trim: true })
         .block(Block::default().borders(Borders::ALL)),
@@ -576,7 +576,7 @@ fn transfer(f: &mut Frame, area: Rect, app: &App) {
                 Cell::from(format!("{}/{}", t.successes, t.done.max(t.total))),
                 Cell::from(rate),
                 Cell::from(ci),
-                Cell::from(v.status.name()).style(status_style(v)),
+                Cell::from(v.status_label()).style(status_style(v)),
             ])
         })
         .collect();
@@ -693,7 +693,7 @@ fn robot(f: &mut Frame, area: Rect, app: &App) {
     match app.robot_view() {
         Some(v) => {
             text.push(Line::from(Span::styled(
-                format!("job {} {}", v.id, v.status.name()),
+                format!("job {} {}", v.id, v.status_label()),
                 status_style(v),
             )));
             text.push(Line::from(Span::styled(

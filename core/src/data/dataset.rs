@@ -238,6 +238,12 @@ pub enum OperatorInput {
     HandGuided,
 }
 
+/// Why a desk's turn cannot be one a scene was set up with, if it cannot.
+fn desk_yaw_problem(yaw_rad: f64) -> Option<String> {
+    let max = crate::env::MAX_DESK_YAW_RAD;
+    (!(yaw_rad.is_finite() && yaw_rad.abs() <= max)).then(|| format!("{yaw_rad} is not a turn within +-{max:.3} rad"))
+}
+
 /// A demo moved out of a dataset into its `.trash/` folder, which [`DatasetWriter::restore`]
 /// puts back where it was.
 #[derive(Clone, Debug, PartialEq)]
@@ -671,8 +677,8 @@ fn read_manifest(dir: &Path) -> Result<Manifest> {
         if !o.desk_offset_m.iter().all(|v| v.is_finite()) {
             return Err(Error::invalid(&path, format!("{key}.desk_offset_m"), "is not finite"));
         }
-        if !o.desk_yaw_rad.is_finite() {
-            return Err(Error::invalid(&path, format!("{key}.desk_yaw_rad"), "is not finite"));
+        if let Some(problem) = desk_yaw_problem(o.desk_yaw_rad) {
+            return Err(Error::invalid(&path, format!("{key}.desk_yaw_rad"), problem));
         }
     }
     Ok(manifest)
@@ -993,8 +999,14 @@ impl DatasetWriter {
     /// Like [`DatasetWriter::append`], for an operator's demo: the manifest records where it
     /// was recorded, in the same write as the demo's entry.
     pub fn append_with_origin(&mut self, demo: &Demo, origin: DemoOrigin) -> Result<PathBuf> {
-        if !(origin.desk_offset_m.iter().all(|v| v.is_finite()) && origin.desk_yaw_rad.is_finite()) {
-            return Err(Error::arg("demo origin", format!("{origin:?} is not finite")));
+        if !origin.desk_offset_m.iter().all(|v| v.is_finite()) {
+            return Err(Error::arg(
+                "origin.desk_offset_m",
+                format!("{:?} is not finite", origin.desk_offset_m),
+            ));
+        }
+        if let Some(problem) = desk_yaw_problem(origin.desk_yaw_rad) {
+            return Err(Error::arg("origin.desk_yaw_rad", problem));
         }
         self.write_demo(demo, None, Some(origin))
     }

@@ -101,7 +101,8 @@ pub fn prepare_skill(
     if skill_path.exists() {
         return Skill::load(&skill_path);
     }
-    let started = std::time::Instant::now();
+    // Its wall time leaves out the time it waited paused.
+    let (started, waited_before) = (std::time::Instant::now(), cancel.waited());
     let demos = run.demos_dir();
     bench.record_demos(&cfg.scene, cfg.skill, &cfg.demos.request(), &demos, cancel, &mut |r| {
         on_event(&PrepareEvent::Demo(*r))
@@ -160,7 +161,10 @@ pub fn prepare_skill(
     let selection_rollouts = if n > 1 { n * cfg.demos.select_trials } else { 0 };
     let spent = SkillPreparation {
         episodes: data.demos.len() + selection_rollouts,
-        wall_secs: started.elapsed().as_secs_f64(),
+        wall_secs: started
+            .elapsed()
+            .saturating_sub(cancel.waited().saturating_sub(waited_before))
+            .as_secs_f64(),
     };
     crate::data::fsio::write_json_atomic(&run.skill_preparation_path(), "skill preparation", &spent)?;
     skill.save(&skill_path)?;

@@ -574,7 +574,8 @@ impl TrainJob {
         cancel: &CancelToken,
         on_event: &mut dyn FnMut(&TrainEvent),
     ) -> Result<()> {
-        let started = std::time::Instant::now();
+        // The run's wall time leaves out the time it waited paused.
+        let (started, waited_before) = (std::time::Instant::now(), cancel.waited());
         let base_secs = self.state.wall_secs;
         let options = ResetOptions::default();
         if !self.state.encoder_trained {
@@ -607,7 +608,8 @@ impl TrainJob {
             if key_loss.is_some() {
                 self.state.last_key_loss = key_loss;
             }
-            self.state.wall_secs = base_secs + started.elapsed().as_secs_f64();
+            let paused = cancel.waited().saturating_sub(waited_before);
+            self.state.wall_secs = base_secs + started.elapsed().saturating_sub(paused).as_secs_f64();
             on_event(&TrainEvent::Episode {
                 episode: self.state.episode,
                 success: r.success,

@@ -6,7 +6,7 @@ use kisgmm_core::{
     DatasetWriter, DemoDataset, DemoRequest, LinearDemoConfig, RecordSummary, SkillKind, linear_system_demos,
 };
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
 use crate::jobs::{MAX_DEMOS, check_count, check_distance};
 
@@ -116,7 +116,17 @@ pub(crate) fn run(spec: &RecordSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         }
     };
     if let Some(sink) = &spec.rerun {
-        let n = crate::recording::export_dataset(&spec.out, sink)?;
+        // The demos are on disk whatever happens here: a failed recording says so.
+        let n = crate::recording::export_dataset(&spec.out, sink).map_err(|e| {
+            Error::invalid(
+                format!("recording {} for rerun", spec.out.display()),
+                format!(
+                    "{} ({} demos are in the dataset; `kisgmm demos view` records it again)",
+                    e.chain(),
+                    summary.in_dataset
+                ),
+            )
+        })?;
         ctx.emit(JobEvent::Log(format!("{}: {n} demos to {sink}", spec.out.display())));
     }
     Ok(JobOutcome::Recorded {
