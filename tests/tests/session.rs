@@ -279,6 +279,10 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
     );
     assert!(last <= 3, "a paused job trained on to episode {last}");
     assert_eq!(job.view().status, JobStatus::Paused);
+    // Held two seconds more: the pause is three seconds or more in all, none of it the run's.
+    std::thread::sleep(Duration::from_secs(2));
+    job.poll();
+    assert_eq!(job.view().status_label(), "paused", "the job waits");
     job.resume();
     assert_eq!(job.view().status, JobStatus::Running);
     let events = drain(&mut job, |_, _| {});
@@ -292,6 +296,14 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
     );
     job.wait().unwrap();
     assert_eq!(curve(&paused), curve(&whole));
+    // Its wall time leaves the pause out: about the uninterrupted run's, not 3 s more.
+    let wall = |out: &Path| kisgmm_core::RunDir::new(out).read_curve().unwrap().last().unwrap().wall_secs;
+    assert!(
+        wall(&paused) < wall(&whole) + 1.5,
+        "the paused run took {:.2} s of wall time, the uninterrupted one {:.2} s",
+        wall(&paused),
+        wall(&whole)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
