@@ -25,6 +25,16 @@ fn read_chunks(path: &std::path::Path) -> Vec<Chunk> {
     chunks
 }
 
+/// How many wrist camera images a recording holds.
+fn wrist_images(chunks: &[Chunk]) -> usize {
+    let rgb = rerun::Image::descriptor_buffer().component;
+    chunks
+        .iter()
+        .filter(|c| c.entity_path().to_string() == format!("/{}", paths::WRIST_RGB))
+        .map(|c| c.num_events_for_component(rgb).unwrap_or(0))
+        .sum::<u64>() as usize
+}
+
 /// The values of one entity's component, in the order of `timeline` (with their times).
 fn column<const N: usize>(
     chunks: &[Chunk],
@@ -139,13 +149,8 @@ fn a_recorded_episode_reads_back_with_its_entities_frames_and_transforms() {
             assert!((p[0][k] as f64 - hand[i][k]).abs() < 1e-5, "hand at step {i}");
         }
     }
-    let rgb = rerun::Image::descriptor_buffer().component;
-    let images = chunks
-        .iter()
-        .filter(|c| c.entity_path().to_string() == format!("/{}", paths::WRIST_RGB))
-        .map(|c| c.num_events_for_component(rgb).unwrap_or(0))
-        .sum::<u64>();
-    assert_eq!(images as usize, steps + 1, "one wrist image per step");
+    let images = wrist_images(&chunks);
+    assert_eq!(images, steps + 1, "one wrist image per step");
 
     // The wrist camera rides on the hand: its pose at every step a few centimetres from it.
     let cams = column::<3>(&chunks, paths::WRIST, paths::STEP, translation_id());
@@ -294,13 +299,8 @@ fn an_exported_dataset_reads_back_with_every_demo_its_frames_and_the_marked_poin
             assert!((p[0][a] as f64 - flat[k][a]).abs() < 1e-5, "frame {k}");
         }
     }
-    let rgb = rerun::Image::descriptor_buffer().component;
-    let images = chunks
-        .iter()
-        .filter(|c| c.entity_path().to_string() == format!("/{}", paths::WRIST_RGB))
-        .map(|c| c.num_events_for_component(rgb).unwrap_or(0))
-        .sum::<u64>();
-    assert_eq!(images as usize, total, "one wrist image per step");
+    let images = wrist_images(&chunks);
+    assert_eq!(images, total, "one wrist image per step");
     // The marked point goes in before the first step, on no timeline of the demos'.
     let p = chunks
         .iter()

@@ -297,7 +297,14 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
     job.wait().unwrap();
     assert_eq!(curve(&paused), curve(&whole));
     // Its wall time leaves the pause out: about the uninterrupted run's, not 3 s more.
-    let wall = |out: &Path| kisgmm_core::RunDir::new(out).read_curve().unwrap().last().unwrap().wall_secs;
+    let wall = |out: &Path| {
+        kisgmm_core::RunDir::new(out)
+            .read_curve()
+            .unwrap()
+            .last()
+            .unwrap()
+            .wall_secs
+    };
     assert!(
         wall(&paused) < wall(&whole) + 1.5,
         "the paused run took {:.2} s of wall time, the uninterrupted one {:.2} s",
