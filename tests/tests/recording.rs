@@ -25,6 +25,15 @@ fn read_chunks(path: &std::path::Path) -> Vec<Chunk> {
     chunks
 }
 
+/// Every entity path of a recording, checked to hold each of `wanted`.
+fn entities_holding(chunks: &[Chunk], wanted: &[&str]) -> BTreeSet<String> {
+    let entities: BTreeSet<String> = chunks.iter().map(|c| c.entity_path().to_string()).collect();
+    for e in wanted {
+        assert!(entities.contains(&format!("/{e}")), "{e} missing from {entities:?}");
+    }
+    entities
+}
+
 /// How many wrist camera images a recording holds.
 fn wrist_images(chunks: &[Chunk]) -> usize {
     let rgb = rerun::Image::descriptor_buffer().component;
@@ -104,17 +113,17 @@ fn a_recorded_episode_reads_back_with_its_entities_frames_and_transforms() {
     assert!(!dir.path().join("runs/episode.rrd.part").exists());
 
     let chunks = read_chunks(&path);
-    let entities: BTreeSet<String> = chunks.iter().map(|c| c.entity_path().to_string()).collect();
-    for e in [
-        paths::WORLD,
-        paths::HAND,
-        paths::TRAJECTORY,
-        paths::WRIST,
-        paths::WRIST_RGB,
-        paths::WRIST_DEPTH,
-    ] {
-        assert!(entities.contains(&format!("/{e}")), "{e} missing from {entities:?}");
-    }
+    let entities = entities_holding(
+        &chunks,
+        &[
+            paths::WORLD,
+            paths::HAND,
+            paths::TRAJECTORY,
+            paths::WRIST,
+            paths::WRIST_RGB,
+            paths::WRIST_DEPTH,
+        ],
+    );
     assert!(entities.contains(&format!("/{}/ground_truth", paths::REF_POINT)));
     for group in ["desk", "drawer", "robot"] {
         assert!(
@@ -266,16 +275,16 @@ fn an_exported_dataset_reads_back_with_every_demo_its_frames_and_the_marked_poin
     assert_eq!(n, 3);
 
     let chunks = read_chunks(&path);
-    let entities: BTreeSet<String> = chunks.iter().map(|c| c.entity_path().to_string()).collect();
-    for e in [
-        paths::HAND,
-        paths::TRAJECTORY,
-        paths::WRIST,
-        paths::WRIST_RGB,
-        paths::WRIST_DEPTH,
-    ] {
-        assert!(entities.contains(&format!("/{e}")), "{e} missing from {entities:?}");
-    }
+    let entities = entities_holding(
+        &chunks,
+        &[
+            paths::HAND,
+            paths::TRAJECTORY,
+            paths::WRIST,
+            paths::WRIST_RGB,
+            paths::WRIST_DEPTH,
+        ],
+    );
     for kind in ["demos", "marked"] {
         assert!(
             entities.contains(&format!("/{}/{kind}", paths::REF_POINT)),
