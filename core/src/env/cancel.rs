@@ -130,7 +130,7 @@ impl CancelToken {
 mod tests {
     use super::*;
 
-    /// A worker checking `token` once, having said when it reached the check.
+    /// A worker checking `token` once; it gives the check's result and when it came back.
     fn worker(token: &CancelToken) -> std::thread::JoinHandle<(Result<()>, Instant)> {
         let token = token.clone();
         std::thread::spawn(move || {
