@@ -200,8 +200,10 @@ impl Workbench {
             ui.ctx().request_repaint_after(std::time::Duration::from_millis(100));
         }
         let pad = self.gamepads.poll();
-        if self.gamepads.connected() {
-            // A pad's sticks wake no frame of their own: read them at the control rate.
+        let teleop_tab = self.tab == Tab::Record || self.tab == Tab::Skill;
+        if self.gamepads.connected() && teleop_tab {
+            // A pad's sticks wake no frame of their own: on the tabs it drives the hand in,
+            // read them at the control rate.
             ui.ctx().request_repaint_after(std::time::Duration::from_millis(33));
         }
         self.scene.pad_status = self.gamepads.status();
@@ -234,8 +236,7 @@ impl Workbench {
             notices: &mut self.notices,
             rerun: &self.rerun,
         };
-        let keys = self.tab == Tab::Record || self.tab == Tab::Skill;
-        self.scene.tick(ui.ctx(), keys, &pad, &mut ctx);
+        self.scene.tick(ui.ctx(), teleop_tab, &pad, &mut ctx);
     }
 
     /// Hands each job's events to the panel that started it.
