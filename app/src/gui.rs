@@ -93,22 +93,20 @@ pub fn choose_front_end(display: bool, terminal: bool) -> FrontEnd {
 /// `kisgmm` with no verb: the front-end [`choose_front_end`] picks.
 pub fn open_default() -> Result<()> {
     let workspace = PathBuf::from("workspace");
+    let tui = TuiArgs {
+        workspace: workspace.clone(),
+        rerun_addr: kisgmm_session::DEFAULT_VIEWER_ADDR.into(),
+    };
     match choose_front_end(display_available(), terminal_available()) {
         FrontEnd::Desktop { terminal_fallback } => match kisgmm_gui::run(&workspace, &project_dir(), None) {
             // DISPLAY set but no server behind it (an SSH session forwarding a dead X11, say).
             Err(kisgmm_gui::Error::Window(why)) if terminal_fallback => {
                 eprintln!("kisgmm: cannot open the window ({why}); opening the terminal workbench");
-                run_tui(TuiArgs {
-                    workspace,
-                    rerun_addr: kisgmm_session::DEFAULT_VIEWER_ADDR.into(),
-                })
+                run_tui(tui)
             }
             r => Ok(r?),
         },
-        FrontEnd::Terminal => run_tui(TuiArgs {
-            workspace,
-            rerun_addr: kisgmm_session::DEFAULT_VIEWER_ADDR.into(),
-        }),
+        FrontEnd::Terminal => run_tui(tui),
         FrontEnd::Neither => {
             print_needs();
             Ok(())

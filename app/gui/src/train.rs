@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use egui::{RichText, Ui};
 use egui_plot::{FilledArea, Legend, Line, Plot, PlotPoints};
-use kisgmm_session::types::{CurvePoint, JobConfig, Method, SacLosses, SkillKind};
+use kisgmm_session::types::{CurvePoint, JobConfig, Method, RunDir, SacLosses, SkillKind};
 use kisgmm_session::{
     ConfigFile, JobId, JobSpec, RunEntry, TrainSpec, Workspace, load_job_config, run_checkpoints, validate_job_config,
 };
@@ -248,18 +248,12 @@ impl TrainPanel {
             if !self.checkpoints.is_empty() {
                 ui.label(RichText::new("Checkpoints").strong());
             }
-            // The pointers the run has written first, then the saved checkpoints (a run may
-            // keep one named best).
-            let pointers = ["best", "latest"]
+            // The pointers the run has written first, then the saved checkpoints.
+            let pointers = [RunDir::BEST, RunDir::LATEST]
                 .into_iter()
                 .filter(|p| r.dir.pointer(p).ok().flatten().is_some())
                 .map(String::from);
-            let saved = self
-                .checkpoints
-                .iter()
-                .filter(|n| *n != "best" && *n != "latest")
-                .cloned();
-            let names = pointers.chain(saved);
+            let names = pointers.chain(self.checkpoints.iter().cloned());
             for name in names {
                 ui.horizontal(|ui| {
                     ui.label(checkpoint_line(&name, &r.curve));
@@ -477,11 +471,9 @@ pub fn curves(ui: &mut Ui, curve: &[CurvePoint], losses: &[(usize, Option<SacLos
 /// A checkpoint as its browser lists it: its name, and for one saved at an episode the
 /// evaluated success there (from the run's curve).
 fn checkpoint_line(name: &str, curve: &[CurvePoint]) -> String {
+    // `ep-000060` is episode 60; the pointers' names hold no digits.
     let digits: String = name.chars().filter(|c| c.is_ascii_digit()).collect();
-    let at = digits
-        .parse::<usize>()
-        .ok()
-        .filter(|_| !digits.is_empty() && name != "best" && name != "latest");
+    let at = digits.parse::<usize>().ok();
     match at.and_then(|ep| curve.iter().find(|p| p.episode == ep)) {
         Some(p) => format!(
             "{name}: episode {}, {:.0}% evaluated ({:.0}-{:.0}%)",

@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use egui::{RichText, Ui};
 use kisgmm_session::types::{
-    Anchoring, CheckpointRef, DisplacementLevel, MAX_DESK_YAW_RAD, Method, RefPointSource, ResetOptions,
+    Anchoring, CheckpointRef, DisplacementLevel, MAX_DESK_YAW_RAD, Method, RefPointSource, ResetOptions, RunDir,
     wilson_interval,
 };
 use kisgmm_session::{
@@ -222,12 +222,8 @@ impl TransferPanel {
             egui::ComboBox::from_id_salt("checkpoint")
                 .selected_text(&self.checkpoint)
                 .show_ui(ui, |ui| {
-                    let saved = self
-                        .checkpoints
-                        .iter()
-                        .filter(|n| *n != "best" && *n != "latest")
-                        .cloned();
-                    for name in ["best", "latest"].into_iter().map(String::from).chain(saved) {
+                    let pointers = [RunDir::BEST, RunDir::LATEST].into_iter().map(String::from);
+                    for name in pointers.chain(self.checkpoints.iter().cloned()) {
                         ui.selectable_value(&mut self.checkpoint, name.clone(), name);
                     }
                 })

@@ -379,6 +379,12 @@ impl JobHandle {
         self.view.set_paused(false);
     }
 
+    /// What the job's token says of its pause into the view: the time it waited, whether it
+    /// waits now.
+    fn read_token(&mut self) {
+        self.view.set_waited(self.cancel.waited(), self.cancel.is_waiting());
+    }
+
     /// Whether the job was paused and not resumed (it may still be finishing the episode it
     /// was in).
     pub fn is_paused(&self) -> bool {
@@ -387,7 +393,7 @@ impl JobHandle {
 
     /// The events that arrived since the last call, never waiting; the view takes them in.
     pub fn poll(&mut self) -> Vec<JobEvent> {
-        self.view.set_waited(self.cancel.waited(), self.cancel.is_waiting());
+        self.read_token();
         let events: Vec<JobEvent> = self.rx.try_iter().collect();
         for e in &events {
             self.view.apply(e);
@@ -398,7 +404,7 @@ impl JobHandle {
     /// The next event, waiting up to `timeout`; None when none came or the job is over.
     pub fn next_event(&mut self, timeout: Duration) -> Option<JobEvent> {
         let received = self.rx.recv_timeout(timeout);
-        self.view.set_waited(self.cancel.waited(), self.cancel.is_waiting());
+        self.read_token();
         match received {
             Ok(e) => {
                 self.view.apply(&e);

@@ -74,16 +74,20 @@ impl Session {
         }
     }
 
+    fn job_mut(&mut self, id: JobId) -> Option<&mut JobHandle> {
+        self.jobs.iter_mut().find(|j| j.id() == id)
+    }
+
     /// Asks job `id` to wait at its next episode, trial or stage, keeping its state.
     pub fn pause(&mut self, id: JobId) {
-        if let Some(j) = self.jobs.iter_mut().find(|j| j.id() == id) {
+        if let Some(j) = self.job_mut(id) {
             j.pause();
         }
     }
 
     /// Lets paused job `id` go on.
     pub fn resume(&mut self, id: JobId) {
-        if let Some(j) = self.jobs.iter_mut().find(|j| j.id() == id) {
+        if let Some(j) = self.job_mut(id) {
             j.resume();
         }
     }

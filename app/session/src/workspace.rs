@@ -319,9 +319,13 @@ pub fn validate_job_config(cfg: &JobConfig, path: &Path) -> Result<()> {
     Ok(cfg.validate(path)?)
 }
 
-/// The checkpoint folders of the run in `dir`, oldest first.
+/// The checkpoint folders of the run in `dir`, oldest first, without the ones named like the
+/// `best` and `latest` pointers (a run keeps a copy named best), which front-ends offer by
+/// those names.
 pub fn run_checkpoints(dir: &Path) -> Result<Vec<String>> {
-    Ok(RunDir::new(dir).checkpoints()?)
+    let mut names = RunDir::new(dir).checkpoints()?;
+    names.retain(|n| n != RunDir::BEST && n != RunDir::LATEST);
+    Ok(names)
 }
 
 /// The files ending in `.<ext>` in `dir`, sorted (none where the folder is missing).

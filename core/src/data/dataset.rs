@@ -238,10 +238,20 @@ pub enum OperatorInput {
     HandGuided,
 }
 
-/// Why a desk's turn cannot be one a scene was set up with, if it cannot.
-fn desk_yaw_problem(yaw_rad: f64) -> Option<String> {
-    let max = crate::env::MAX_DESK_YAW_RAD;
-    (!(yaw_rad.is_finite() && yaw_rad.abs() <= max)).then(|| format!("{yaw_rad} is not a turn within +-{max:.3} rad"))
+impl DemoOrigin {
+    /// The field at fault and why, where the desk's pose is not one a scene was set up with.
+    fn problem(&self) -> Option<(&'static str, String)> {
+        if !self.desk_offset_m.iter().all(|v| v.is_finite()) {
+            return Some(("desk_offset_m", format!("{:?} is not finite", self.desk_offset_m)));
+        }
+        let max = crate::env::MAX_DESK_YAW_RAD;
+        (!(self.desk_yaw_rad.is_finite() && self.desk_yaw_rad.abs() <= max)).then(|| {
+            (
+                "desk_yaw_rad",
+                format!("{} is not a turn within +-{max:.3} rad", self.desk_yaw_rad),
+            )
+        })
+    }
 }
 
 /// A demo moved out of a dataset into its `.trash/` folder, which [`DatasetWriter::restore`]
@@ -674,11 +684,8 @@ fn read_manifest(dir: &Path) -> Result<Manifest> {
         if !seen.contains(name) {
             return Err(Error::invalid(&path, key, "names a demo the manifest does not list"));
         }
-        if !o.desk_offset_m.iter().all(|v| v.is_finite()) {
-            return Err(Error::invalid(&path, format!("{key}.desk_offset_m"), "is not finite"));
-        }
-        if let Some(problem) = desk_yaw_problem(o.desk_yaw_rad) {
-            return Err(Error::invalid(&path, format!("{key}.desk_yaw_rad"), problem));
+        if let Some((field, problem)) = o.problem() {
+            return Err(Error::invalid(&path, format!("{key}.{field}"), problem));
         }
     }
     Ok(manifest)
@@ -999,14 +1006,13 @@ impl DatasetWriter {
     /// Like [`DatasetWriter::append`], for an operator's demo: the manifest records where it
     /// was recorded, in the same write as the demo's entry.
     pub fn append_with_origin(&mut self, demo: &Demo, origin: DemoOrigin) -> Result<PathBuf> {
-        if !origin.desk_offset_m.iter().all(|v| v.is_finite()) {
-            return Err(Error::arg(
-                "origin.desk_offset_m",
-                format!("{:?} is not finite", origin.desk_offset_m),
-            ));
-        }
-        if let Some(problem) = desk_yaw_problem(origin.desk_yaw_rad) {
-            return Err(Error::arg("origin.desk_yaw_rad", problem));
+        if let Some((field, problem)) = origin.problem() {
+            let what = if field == "desk_offset_m" {
+                "origin.desk_offset_m"
+            } else {
+                "origin.desk_yaw_rad"
+            };
+            return Err(Error::arg(what, problem));
         }
         self.write_demo(demo, None, Some(origin))
     }
