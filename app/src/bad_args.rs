@@ -116,6 +116,15 @@ fn every_bad_argument_is_an_error_naming_it() {
         ),
         ("eval --policy gmm".into(), &["--skill-file"]),
         ("eval --skill-file {d}/absent.json".into(), &["absent.json"]),
+        // run
+        (
+            "run {d}/absent.toml --rerun-trials 2".into(),
+            &["rerun_trials", "needs a rerun recording (--rerun)"],
+        ),
+        (
+            "run {d}/absent.toml --rerun {d}/r.rrd --rerun-trials 2000000".into(),
+            &["rerun_trials", "2000000", "at most 1000000"],
+        ),
         // refine
         (
             "refine --run {d}/run --scene B --out {d}/ref --eval-every 0".into(),

@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use kisgmm_session::{
     DemoInput, JobEvent, JobOutcome, JobSpec, Operator, OperatorKey, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess,
-    check_robot,
+    check_robot, recover_robot,
 };
 
 use crate::follow::{follow, line};
@@ -17,6 +17,12 @@ use crate::follow::{follow, line};
 pub enum Command {
     /// Connect, print the robot's state and the limits in force; nothing moves.
     Check {
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// After a reflex: run the robot's automatic error recovery (once what it hit is
+    /// cleared) and print its mode before and after; nothing moves.
+    Recover {
         #[arg(long)]
         config: PathBuf,
     },
@@ -82,6 +88,11 @@ pub struct EvalArgs {
 pub fn run(c: Command) -> Result<()> {
     match c {
         Command::Check { config } => check(config),
+        Command::Recover { config } => {
+            let r = recover_robot(&config).with_context(|| format!("recovering the robot of {}", config.display()))?;
+            println!("robot mode {} before, {} now", r.mode_before, r.mode_after);
+            Ok(())
+        }
         Command::Record(a) => record(a),
         Command::Eval(a) => eval(a),
     }
@@ -153,9 +164,10 @@ fn check(path: PathBuf) -> Result<()> {
         l.max_jerk_m_s3
     );
     println!(
-        "  stale command after {} ms, link lost after {} ms; reflex torque {:?}..{:?} Nm, force {:?}..{:?} N",
+        "  stale command after {} ms, link lost after {} ms; contact force <= {} N; reflex torque {:?}..{:?} Nm, force {:?}..{:?} N",
         l.stale_command_ms,
         l.lost_link_ms,
+        l.max_contact_force_n,
         l.reflex.lower_torque_nm,
         l.reflex.upper_torque_nm,
         l.reflex.lower_force_n,

@@ -33,6 +33,11 @@ pub struct RunArgs {
     jobs: Option<usize>,
     #[command(flatten)]
     rerun: crate::rerun_args::RerunSinkArg,
+    /// With --rerun: also record the first N trials of every cell the run evaluates in 3-D,
+    /// each cell its own recording (FILE-cells/<cell>.rrd beside FILE.rrd; about 9 kB a step
+    /// with the wrist camera).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    rerun_trials: usize,
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
@@ -47,6 +52,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             .max(1),
         max_stages: a.max_stages,
         rerun: a.rerun.sink()?,
+        rerun_trials: a.rerun_trials,
     });
     let mut labels: Vec<String> = Vec::new();
     let outcome = follow(spec, &mut |e, bar| {

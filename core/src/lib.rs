@@ -59,8 +59,9 @@ pub use nn::{
     torch_summary,
 };
 pub use protocol::{
-    Cell, CellResult, ExperimentConfig, JobKind, MAX_RANDOM_LAYOUTS, Manifest, Model, PlannedStage, Protocol,
-    ProtocolEvent, QuickProfile, RandomLayouts, Stage, StageId, TargetRefineConfig, random_layout_name,
+    Cell, CellObserver, CellPolicy, CellResult, ExperimentConfig, JobKind, MAX_RANDOM_LAYOUTS, Manifest, Model,
+    PlannedStage, Protocol, ProtocolEvent, QuickProfile, RandomLayouts, Stage, StageId, TargetRefineConfig,
+    random_layout_name,
 };
 pub use report::{
     BarSeries, Bars, Chart, ChartKind, Corner, Guide, HeatMap, Line, PALETTE, Rgb, SUCCESS_RANGE, Series,

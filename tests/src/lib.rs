@@ -116,22 +116,13 @@ batch_size = 4
 /// A tiny experiment over that job: every model of the paper in A and B, and the curves in
 /// B, with two target episodes; written into `dir` with its config.
 pub fn tiny_experiment(dir: &Path) -> PathBuf {
-    let configs = dir.join("configs");
-    std::fs::create_dir_all(&configs).unwrap();
-    std::fs::write(configs.join("button.toml"), job_config_text()).unwrap();
-    let p = dir.join("tiny.toml");
-    std::fs::write(
-        &p,
+    button_experiment(
+        dir,
+        "tiny",
         r#"
-name = "tiny"
-skills = ["button"]
-seeds = [0]
-trials = 3
-source_scene = "A"
 scenes = ["A", "B"]
 models = ["gmm", "sac-gmm-gt", "sac-gmm", "key-gmm", "kis-gmm-zero-shot", "kis-gmm-refined", "scratch"]
 curves = ["B"]
-source_configs = "configs"
 
 [target]
 episodes = 2
@@ -140,7 +131,20 @@ eval_trials = 2
 checkpoint_every = 1
 "#,
     )
-    .unwrap();
+}
+
+/// An experiment of the button skill in `dir` named `name` (`dir/<name>.toml`): seed 0, 3
+/// trials a cell, source scene A, its source job `job_config_text` in `dir/configs`, and
+/// `rest` (the scenes, models and the rest of the file).
+pub fn button_experiment(dir: &Path, name: &str, rest: &str) -> PathBuf {
+    let configs = dir.join("configs");
+    std::fs::create_dir_all(&configs).unwrap();
+    std::fs::write(configs.join("button.toml"), job_config_text()).unwrap();
+    let p = dir.join(format!("{name}.toml"));
+    let head = format!(
+        "name = \"{name}\"\nskills = [\"button\"]\nseeds = [0]\ntrials = 3\nsource_scene = \"A\"\nsource_configs = \"configs\"\n"
+    );
+    std::fs::write(&p, head + rest).unwrap();
     p
 }
 
@@ -155,7 +159,26 @@ pub struct FrankaSim {
 }
 
 impl FrankaSim {
+    /// The arm only, its limits not enforced (franka-sim's defaults).
     pub fn start() -> FrankaSim {
+        FrankaSim::start_with(false, &[])
+    }
+
+    /// With the Franka Hand's server too (`gripper`: on the protocol's fixed port 1338, so
+    /// one such server at a time on a machine), and franka-sim's options `extra` (such as
+    /// `--enforce-motion-limits`, which makes a broken limit a reflex as on the robot).
+    pub fn start_with(gripper: bool, extra: &[&str]) -> FrankaSim {
+        FrankaSim::launch(gripper, extra, None)
+    }
+
+    /// The arm only, through `tests/franka/push_server.py`: while `push_file` holds a number,
+    /// the robot reports that external force (N) on the hand along z (franka-sim itself
+    /// always reports none).
+    pub fn start_pushed(push_file: &Path) -> FrankaSim {
+        FrankaSim::launch(false, &[], Some(push_file))
+    }
+
+    fn launch(gripper: bool, extra: &[&str], push_file: Option<&Path>) -> FrankaSim {
         let cache = std::env::var("KISGMM_CACHE")
             .map(PathBuf::from)
             .unwrap_or_else(|_| PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/kisgmm"));
@@ -177,8 +200,25 @@ impl FrankaSim {
             .unwrap()
             .port();
         let out = std::fs::File::create(&log).unwrap();
-        let child = Command::new(&server)
-            .args(["--no-gripper", "--physics", "mujoco", "--port", &port.to_string()])
+        let mut args: Vec<String> = ["--physics", "mujoco", "--port", &port.to_string()]
+            .iter()
+            .map(|a| a.to_string())
+            .collect();
+        if !gripper {
+            args.push("--no-gripper".into());
+        }
+        args.extend(extra.iter().map(|a| a.to_string()));
+        let mut command = match push_file {
+            None => Command::new(&server),
+            Some(f) => {
+                let mut c = Command::new(root.join("bin/python"));
+                c.arg(concat!(env!("CARGO_MANIFEST_DIR"), "/franka/push_server.py"))
+                    .env("KISGMM_PUSH_FILE", f);
+                c
+            }
+        };
+        let child = command
+            .args(&args)
             .env("FR3_MJCF", &mjcf)
             .stdout(out.try_clone().unwrap())
             .stderr(out)

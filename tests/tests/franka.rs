@@ -49,6 +49,7 @@ fn config(sim: &FrankaSim, start_m: [f64; 3]) -> RobotConfig {
             // The simulated server (Python, stepping MuJoCo at 1 kHz) stalls for up to about
             // 100 ms on a busy two-core machine; a real robot's FCI is held to 100.
             lost_link_ms: 150,
+            max_contact_force_n: 25.0,
             reflex: ReflexConfig {
                 lower_torque_nm: [20.0; 7],
                 upper_torque_nm: [40.0; 7],
@@ -778,6 +779,18 @@ fn the_terminal_workbench_teleops_the_simulated_robot_by_keyboard_and_records_a_
     let (first, last) = (d.ee_pos_in_world[0], d.ee_pos_in_world[d.len() - 1]);
     eprintln!("demo: {} steps, moved {:.4} m in y", d.len(), last[1] - first[1]);
     assert!((-0.08..=-0.03).contains(&(last[1] - first[1])), "{first:?} -> {last:?}");
+    // x recovers the robot (one standing ready: nothing to clear), the screen drawing on.
+    std::thread::sleep(Duration::from_millis(500));
+    key(&mut app, KeyCode::Char('x'));
+    let t = Instant::now();
+    while !text(&app).contains("robot recovered: mode Idle before, Idle now") {
+        assert!(
+            t.elapsed() < Duration::from_secs(20),
+            "no recovery shown:\n{}",
+            text(&app)
+        );
+        run(&mut app, None, 100);
+    }
 }
 
 #[test]
@@ -900,4 +913,163 @@ fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_po
     let skill = Skill::load(&run.skill_path()).unwrap();
     assert_eq!(skill.gmm().n_components(), 3);
     assert!(run.checkpoint(&kisgmm_core::CheckpointRef::Best).unwrap().exists());
+}
+
+#[test]
+fn the_franka_hand_closes_and_opens_on_command_and_its_width_goes_into_the_observations() {
+    let _one = serial();
+    // The hand's server listens on the protocol's fixed port: the serial lock keeps it to
+    // one at a time.
+    let sim = FrankaSim::start_with(true, &[]);
+    let start = home(&sim);
+    let mut cfg = config(&sim, start);
+    cfg.robot.gripper = true;
+    let mut env = at_start(cfg);
+    // A reset opens the hand.
+    assert!((env.gripper_width_m() - 0.08).abs() < 1e-3, "{}", env.gripper_width_m());
+    let grip = |g: GripperCommand| Action {
+        gripper: g,
+        ..Action::velocity([0.0; 3])
+    };
+    let until = |env: &mut FrankaEnv, g: GripperCommand, done: &dyn Fn(f64) -> bool| -> usize {
+        for step in 1..=30 {
+            let r = env.step(&grip(g)).unwrap();
+            if done(r.observation.gripper_width_m) {
+                return step;
+            }
+        }
+        panic!("the hand's width is {} after 30 steps of {g:?}", env.gripper_width_m());
+    };
+    let closed = until(&mut env, GripperCommand::Close, &|w| w < 0.002);
+    let opened = until(&mut env, GripperCommand::Open, &|w| w > 0.078);
+    println!("closed within {closed} steps, open again within {opened}");
+    // Teleop drives it the same way, and `robot check` reports its width.
+    for _ in 0..10 {
+        env.teleop_tick([0.0; 3], GripperCommand::Close).unwrap();
+    }
+    assert!(env.gripper_width_m() < 0.002, "{}", env.gripper_width_m());
+    assert_eq!(env.report().unwrap().gripper_width_m, Some(env.gripper_width_m()));
+}
+
+#[test]
+fn a_reflex_stops_the_episode_with_its_reason_and_nothing_moves_until_the_operator_recovers() {
+    let _one = serial();
+    // franka-sim's limit checker makes a broken limit a reflex, as the robot does.
+    let sim = FrankaSim::start_with(false, &["--enforce-motion-limits"]);
+    let start = home(&sim);
+    let mut cfg = config(&sim, start);
+    // A box the arm cannot reach the walls of, so that only the robot's own limits stop a
+    // hand driven straight down (its joints speed up as the arm folds).
+    cfg.safety.workspace_min_m = [-2.0; 3];
+    cfg.safety.workspace_max_m = [2.0; 3];
+    cfg.robot.max_steps = 400;
+    let mut env = at_start(cfg.clone());
+    struct Down;
+    impl kisgmm_core::Policy for Down {
+        fn reset(&mut self, _: &kisgmm_core::Observation) -> kisgmm_core::Result<()> {
+            Ok(())
+        }
+        fn act(&mut self, _: &kisgmm_core::Observation) -> kisgmm_core::Result<Action> {
+            Ok(Action::velocity([0.0, 0.0, -0.25]))
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ep-0000.json");
+    let exact = ResetOptions {
+        start_noise_m: 0.0,
+        ..ResetOptions::default()
+    };
+    let log = run_logged_episode(&mut env, &mut Down, 0, 0, &exact, &path, &|| {}).unwrap();
+    let EpisodeOutcome::Aborted(why) = &log.outcome else {
+        panic!("{:?}", log.outcome);
+    };
+    assert!(why.contains("reflex"), "{why}");
+    println!("aborted after {} steps: {why}", log.steps.len());
+    let saved = kisgmm_robots::franka::EpisodeLog::load(&path).unwrap();
+    assert_eq!(saved, log);
+    assert!(saved.steps.len() >= 30, "{} steps kept", saved.steps.len());
+    // Nothing recovers by itself: a second later steps and resets are still refused with the
+    // reason, and the hand stands where the reflex left it.
+    let stopped_at = saved.steps.last().unwrap().ee_pos_in_world;
+    std::thread::sleep(Duration::from_secs(1));
+    let e = env.step(&Action::velocity([0.0, 0.0, 0.05])).unwrap_err().to_string();
+    assert!(e.contains("reflex"), "{e}");
+    let e = env.reset(0, &exact).unwrap_err().to_string();
+    assert!(e.contains("reflex"), "{e}");
+    // The operator's recovery; then the arm goes back to its start and takes commands.
+    env.recover().unwrap();
+    let held = env.state().unwrap().pos_m;
+    assert!(
+        norm(sub(held, stopped_at)) < 0.05,
+        "the hand moved from {stopped_at:?} to {held:?}"
+    );
+    let obs = env.reset(0, &exact).unwrap();
+    assert!(
+        norm(sub(obs.ee_pos_in_world, start)) < 0.01,
+        "{:?}",
+        obs.ee_pos_in_world
+    );
+    env.step(&Action::velocity([0.0, 0.0, 0.05])).unwrap();
+    drop(env);
+    // `kisgmm robot recover` on a robot that stands ready does nothing but report it.
+    std::thread::sleep(Duration::from_millis(500));
+    let r = kisgmm_robots::franka::recover(&cfg).unwrap();
+    assert_eq!((r.mode_before.as_str(), r.mode_after.as_str()), ("Idle", "Idle"));
+}
+
+#[test]
+fn a_push_over_the_contact_limit_brakes_the_hand_stops_the_episode_and_waits_for_the_operator() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let push = dir.path().join("push_n");
+    let sim = FrankaSim::start_pushed(&push);
+    let start = home(&sim);
+    let cfg = config(&sim, start);
+    let (a_max, limit_n) = (cfg.safety.max_accel_m_s2, cfg.safety.max_contact_force_n);
+    let mut env = at_start(cfg);
+    // Under the limit nothing happens.
+    std::fs::write(&push, format!("{}", limit_n - 5.0)).unwrap();
+    let forward = Action::velocity([0.15, 0.0, 0.0]);
+    let mut steps = 0;
+    while norm(env.state().unwrap().commanded_v_m_s) < 0.14 {
+        env.step(&forward).unwrap();
+        steps += 1;
+        assert!(steps < 60, "never up to speed");
+    }
+    assert!(env.state().unwrap().ext_force_n > limit_n - 6.0);
+    // A push over it: the step after it is refused with the reason, the hand braked within
+    // the acceleration limit.
+    std::fs::write(&push, format!("{}", limit_n + 15.0)).unwrap();
+    let pushed = Instant::now();
+    let e = loop {
+        match env.step(&forward) {
+            Ok(_) => assert!(pushed.elapsed() < Duration::from_secs(1), "the push was never felt"),
+            Err(e) => break e.to_string(),
+        }
+    };
+    println!("stopped {} ms after the push: {e}", pushed.elapsed().as_millis());
+    assert!(e.contains("safety.max_contact_force_n") && e.contains("40.0 N"), "{e}");
+    assert!(env.peaks().accel_m_s2 <= a_max + 1e-9, "{:?}", env.peaks());
+    // Still pushed, a recovery trips again at once; released, nothing moves until the
+    // operator recovers, and then the arm goes back to its start.
+    let e = env.recover().unwrap_err().to_string();
+    assert!(e.contains("safety.max_contact_force_n"), "{e}");
+    std::fs::remove_file(&push).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(env.step(&forward).is_err());
+    env.recover().unwrap();
+    let obs = env
+        .reset(
+            0,
+            &ResetOptions {
+                start_noise_m: 0.0,
+                ..ResetOptions::default()
+            },
+        )
+        .unwrap();
+    assert!(
+        norm(sub(obs.ee_pos_in_world, start)) < 0.01,
+        "{:?}",
+        obs.ee_pos_in_world
+    );
 }

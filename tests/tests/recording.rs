@@ -347,3 +347,81 @@ fn a_record_job_with_a_rerun_sink_saves_its_dataset_as_a_recording() {
         .collect();
     assert_eq!(episodes, BTreeSet::from([0, 1]), "both demos are in the recording");
 }
+
+#[test]
+fn an_experiment_records_the_first_trials_of_every_cell_each_its_own_recording() {
+    use kisgmm_core::{Cell, Stage};
+    use kisgmm_session::{ExperimentSpec, JobEvent, JobOutcome, JobSpec, Session, cell_sink};
+    let dir = tempfile::tempdir().unwrap();
+    let exp = kisgmm_tests::button_experiment(
+        dir.path(),
+        "cells",
+        "scenes = [\"A\", \"B\"]\nmodels = [\"gmm\", \"key-gmm\"]\ncurves = []\n",
+    );
+    let file = dir.path().join("recordings/cells.rrd");
+    let sink = RerunSink::Save(file.clone());
+    let spec = JobSpec::Experiment(ExperimentSpec {
+        file: exp,
+        quick: false,
+        out: Some(dir.path().join("results")),
+        work: None,
+        workers: 1,
+        max_stages: None,
+        rerun: Some(sink.clone()),
+        rerun_trials: 2,
+    });
+    let mut job = Session::simulated().start_detached(spec).unwrap();
+    let mut logs = Vec::new();
+    while !job.is_over() {
+        if let Some(JobEvent::Log(l)) = job.next_event(std::time::Duration::from_secs(60)) {
+            logs.push(l);
+        }
+    }
+    let Ok(JobOutcome::Experiment { cells, .. }) = job.wait() else {
+        panic!("the experiment did not finish");
+    };
+    assert_eq!(cells.len(), 4);
+    // The experiment's own recording holds the cells' figures.
+    let chunks = read_chunks(&file);
+    assert!(chunks.iter().any(|c| c.entity_path().to_string().starts_with("/cells")));
+
+    let pos = rerun::Points3D::descriptor_positions().component;
+    for c in &cells {
+        let cell = Cell {
+            skill: c.skill,
+            seed: c.seed,
+            model: c.model,
+            scene: c.scene.clone(),
+            displacement: c.displacement,
+        };
+        let id = Stage::Cell(cell).id();
+        let RerunSink::Save(path) = cell_sink(&sink, &id) else {
+            unreachable!()
+        };
+        let rel = id.as_str().trim_start_matches("cells/");
+        assert_eq!(path, dir.path().join(format!("recordings/cells-cells/{rel}.rrd")));
+        assert!(
+            logs.iter().any(|l| l.contains(&path.display().to_string())),
+            "no line names {}: {logs:?}",
+            path.display()
+        );
+        let chunks = read_chunks(&path);
+        let mut wanted = vec![paths::HAND, paths::TRAJECTORY, paths::EPISODE_SUCCESS];
+        // What drove the scene: the skill's components, or the agent's decisions and KEY.
+        match c.model.name() {
+            "gmm" => wanted.push(paths::SKILL_COMPONENTS),
+            _ => wanted.extend([paths::SAC_DECISIONS, paths::KEY_HEATMAP, paths::WRIST_RGB]),
+        }
+        let entities = entities_holding(&chunks, &wanted);
+        assert!(
+            entities.iter().any(|e| e.starts_with(&format!("/{}/", paths::SCENE))),
+            "{id:?}: no scene in {entities:?}"
+        );
+        // The first two of the cell's three trials, each its own episode.
+        let episodes: BTreeSet<i64> = column::<3>(&chunks, paths::HAND, paths::EPISODE, pos)
+            .into_iter()
+            .map(|(t, _)| t)
+            .collect();
+        assert_eq!(episodes, BTreeSet::from([0, 1]), "{id:?}");
+    }
+}

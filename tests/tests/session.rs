@@ -39,6 +39,7 @@ fn experiment(file: &Path, out: &Path) -> JobSpec {
         workers: 1,
         max_stages: None,
         rerun: None,
+        rerun_trials: 0,
     })
 }
 
@@ -317,21 +318,12 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
 #[test]
 fn an_experiment_in_random_layouts_draws_them_once_and_summarises_over_them() {
     let dir = scratch("random-layouts");
-    let configs = dir.join("configs");
-    std::fs::create_dir_all(&configs).unwrap();
-    std::fs::write(configs.join("button.toml"), job_config_text()).unwrap();
-    let file = dir.join("random.toml");
-    std::fs::write(
-        &file,
+    let file = kisgmm_tests::button_experiment(
+        &dir,
+        "random",
         r#"
-name = "random"
-skills = ["button"]
-seeds = [0]
-trials = 3
-source_scene = "A"
 scenes = ["A"]
 models = ["gmm"]
-source_configs = "configs"
 
 [random_layouts]
 seeds = [5]
@@ -340,8 +332,7 @@ count = 2
 [quick]
 random_layouts = 1
 "#,
-    )
-    .unwrap();
+    );
     let out = dir.join("out");
     let mut session = Session::simulated();
     let run = |session: &mut Session| session.start_detached(experiment(&file, &out)).unwrap().wait().unwrap();

@@ -74,6 +74,7 @@ impl ExperimentsPanel {
                 workers: self.workers,
                 max_stages: None,
                 rerun: None,
+                rerun_trials: 0,
             }));
             self.figures.clear();
             self.figures_of = None;

@@ -82,7 +82,8 @@ impl JobSpec {
     }
 
     /// Whether the job makes what a rerun recording can hold (record: its dataset; train,
-    /// refine, evaluate, experiment: their episodes and curves).
+    /// refine, evaluate: their episodes and curves; experiment: its curves and cells, and
+    /// its cells' first trials).
     pub fn can_record(&self) -> bool {
         matches!(
             self,
@@ -112,6 +113,8 @@ impl JobSpec {
             }
             JobSpec::Experiment(mut s) => {
                 s.rerun = Some(rerun.sink);
+                // A front-end's toggle shows each cell's first trial in 3-D too.
+                s.rerun_trials = s.rerun_trials.max(1);
                 JobSpec::Experiment(s)
             }
             other => other,
@@ -448,5 +451,31 @@ impl Drop for JobHandle {
             // The outcome is the job's business; a dropped handle has nobody to tell.
             let _ = self.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::{RerunSink, RerunSpec};
+
+    #[test]
+    fn a_front_ends_rerun_toggle_records_an_experiments_curves_and_each_cells_first_trial() {
+        let spec = JobSpec::Experiment(crate::ExperimentSpec {
+            file: "experiments/table1.toml".into(),
+            quick: true,
+            out: None,
+            work: None,
+            workers: 1,
+            max_stages: None,
+            rerun: None,
+            rerun_trials: 0,
+        });
+        let sink = RerunSink::Save("recordings/experiment.rrd".into());
+        let JobSpec::Experiment(s) = spec.recorded(RerunSpec::new(sink.clone())) else {
+            unreachable!()
+        };
+        s.validate().unwrap();
+        assert_eq!((s.rerun, s.rerun_trials), (Some(sink), 1));
     }
 }

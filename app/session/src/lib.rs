@@ -22,7 +22,7 @@ pub use job::{JobEvent, JobHandle, JobId, JobKind, JobOutcome, JobSpec, Unit};
 pub use jobs::{
     DemoInput, DemoSource, EvaluateSpec, ExperimentSpec, FitSpec, JOG_HOLD, Operator, OperatorKey, PolicySpec,
     PrepareSpec, RecordSpec, RefineSpec, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess, TrainSpec,
-    check_robot, key_reading, write_report,
+    check_robot, key_reading, recover_robot, write_report,
 };
 pub use live::{
     Anchor, LiveScene, LiveState, ObjectState, OrbitCamera, RenderedView, TeleopCommand, TeleopFrame, View,
@@ -31,7 +31,7 @@ pub use overlay::{SkillOverlay, skill_overlay};
 pub use provenance::{BUILD_COMMIT, git_commit, machine, write_run_record};
 pub use recording::{
     DEFAULT_VIEWER_ADDR, RecordedEnv, Recording, RecordingKind, RefPointKind, RerunSink, RerunSpec, SceneView,
-    export_dataset, paths as rerun_paths,
+    cell_sink, export_dataset, paths as rerun_paths,
 };
 pub use session::Session;
 pub use view::{JobStatus, JobView, StageStatus, StageView, TrialTally};

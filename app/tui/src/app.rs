@@ -59,7 +59,7 @@ impl Screen {
             Screen::Train => "up/down config  t tiny  s start  p pause  u resume  x stop",
             Screen::Transfer => "[] scene 0-3 level arrows desk p policy up/dn run +- trials enter",
             Screen::Datasets => "up/down dataset  v validate  d trash demo  u undo",
-            Screen::Robot => "g/k guide/keys t touch b/e demo f fit v eval y/n/r c",
+            Screen::Robot => "g/k guide/keys t touch b/e demo f fit v eval y/n/r c x recover",
         }
     }
 }
@@ -184,6 +184,8 @@ pub struct App {
     pub robot_gripper: GripperCommand,
     /// The operator's keys reach the running robot job through this.
     pub operator: Operator,
+    /// A recovery of the selected robot under way (x): its outcome comes here.
+    pub robot_recovery: Option<std::sync::mpsc::Receiver<Result<String, String>>>,
 }
 
 /// What the Robot screen starts.
@@ -249,17 +251,28 @@ impl App {
             robot_teleop: false,
             robot_gripper: GripperCommand::Open,
             operator: Operator::default(),
+            robot_recovery: None,
         };
         app.open_scene();
         app.refresh_lists();
         Ok(app)
     }
 
+    /// Keeps a notice for the status line, on one line: a message of several lines (an
+    /// error from libfranka, say) would otherwise be written into the terminal as it is, its
+    /// newline running over the keys line beneath.
     fn note(&mut self, error: bool, m: impl Into<String>) {
         if self.notices.len() == 50 {
             self.notices.pop_front();
         }
-        self.notices.push_back((error, m.into()));
+        let m: String = m.into();
+        let one_line = m
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect::<Vec<_>>()
+            .join(" ");
+        self.notices.push_back((error, one_line));
     }
 
     /// Starts a job, recording it as the rerun choice says.
@@ -336,6 +349,22 @@ impl App {
 
     /// Takes the jobs' events in; true when something a screen shows changed.
     pub fn tick(&mut self) -> bool {
+        let recovered = match self.robot_recovery.as_ref().map(|rx| rx.try_recv()) {
+            Some(Ok(r)) => Some(r),
+            // Its thread ended without an answer (a panic): not under way any more.
+            Some(Err(std::sync::mpsc::TryRecvError::Disconnected)) => {
+                Some(Err("the robot's recovery ended without an answer".to_string()))
+            }
+            Some(Err(std::sync::mpsc::TryRecvError::Empty)) | None => None,
+        };
+        let answered = recovered.is_some();
+        if let Some(r) = recovered {
+            self.robot_recovery = None;
+            match r {
+                Ok(m) => self.note(false, m),
+                Err(m) => self.note(true, m),
+            }
+        }
         let events = self.session.poll();
         for (id, e) in &events {
             match e {
@@ -352,7 +381,7 @@ impl App {
                 _ => {}
             }
         }
-        !events.is_empty()
+        answered || !events.is_empty()
     }
 
     /// Handles one key press.
@@ -874,6 +903,10 @@ impl App {
                 self.start_robot(RobotJob::Evaluate);
                 None
             }
+            KeyCode::Char('x') => {
+                self.recover_robot();
+                None
+            }
             KeyCode::Char('f') => {
                 let name = self.robot_dataset_name();
                 if let Some(id) = self.start_fit(&name) {
@@ -930,6 +963,43 @@ impl App {
         true
     }
 
+    /// The robot config chosen on the Robot screen; none noted as an error.
+    fn selected_robot_config(&mut self) -> Option<PathBuf> {
+        let path = self.robot_configs.get(self.robot_index).map(|c| c.path.clone());
+        if path.is_none() {
+            self.note(
+                true,
+                "no robot config: put one in robots/ of the workspace (see robots/configs/panda.toml)",
+            );
+        }
+        path
+    }
+
+    /// The operator's recovery of the selected robot after a reflex (the robot's automatic
+    /// error recovery; nothing moves), on a thread of its own: a robot takes a moment to
+    /// answer, and the screen goes on drawing meanwhile.
+    fn recover_robot(&mut self) {
+        if self.robot_busy() {
+            return self.note(true, "a robot job is running: c stops it, then x recovers");
+        }
+        if self.robot_recovery.is_some() {
+            return self.note(true, "a recovery is under way");
+        }
+        let Some(path) = self.selected_robot_config() else {
+            return;
+        };
+        let (tx, rx) = std::sync::mpsc::channel();
+        self.note(false, format!("recovering the robot of {} ...", path.display()));
+        std::thread::spawn(move || {
+            let r = kisgmm_session::recover_robot(&path)
+                .map(|r| format!("robot recovered: mode {} before, {} now", r.mode_before, r.mode_after))
+                .map_err(|e| format!("recovering the robot of {}: {e}", path.display()));
+            // The screen may have closed meanwhile: nobody left to tell.
+            let _ = tx.send(r);
+        });
+        self.robot_recovery = Some(rx);
+    }
+
     /// Starts a recording (hand-guided or by keyboard teleop) or an evaluation of the fitted
     /// skill at the touched reference point on the selected robot.
     fn start_robot(&mut self, what: RobotJob) {
@@ -937,11 +1007,7 @@ impl App {
             self.note(true, "a robot job is running: c cancels it");
             return;
         }
-        let Some(config) = self.robot_configs.get(self.robot_index).map(|c| c.path.clone()) else {
-            self.note(
-                true,
-                "no robot config: put one in robots/ of the workspace (see robots/configs/panda.toml)",
-            );
+        let Some(config) = self.selected_robot_config() else {
             return;
         };
         let name = self.robot_dataset_name();

@@ -345,3 +345,41 @@ fn keys_start_and_stop_a_tiny_training() {
         "{text}"
     );
 }
+
+#[test]
+fn a_robot_recoverys_answer_redraws_the_screen_and_a_vanished_one_is_not_left_under_way() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut app = App::new(ws.path(), &project()).unwrap();
+    app.screen = Screen::Robot;
+    let (tx, rx) = std::sync::mpsc::channel();
+    app.robot_recovery = Some(rx);
+    assert!(!app.tick(), "nothing to show yet");
+    tx.send(Ok("robot recovered: mode Reflex before, Idle now".to_string()))
+        .unwrap();
+    assert!(app.tick(), "the answer changes the screen");
+    assert!(app.robot_recovery.is_none());
+    assert!(screen_text(&app, 80, 24).contains("robot recovered: mode Reflex before, Idle now"));
+    // An answer of several lines is one line on the status bar.
+    let (tx, rx) = std::sync::mpsc::channel();
+    app.robot_recovery = Some(rx);
+    tx.send(Err(
+        "recovering the robot of sim.toml: connecting:\nlibfranka: no realtime kernel".to_string(),
+    ))
+    .unwrap();
+    assert!(app.tick());
+    assert_eq!(
+        app.notices.back().map(|(_, m)| m.as_str()),
+        Some("recovering the robot of sim.toml: connecting: libfranka: no realtime kernel")
+    );
+    // A recovery whose thread ended without answering.
+    let (tx, rx) = std::sync::mpsc::channel::<Result<String, String>>();
+    app.robot_recovery = Some(rx);
+    drop(tx);
+    assert!(app.tick());
+    assert!(app.robot_recovery.is_none());
+    assert!(
+        app.notices
+            .back()
+            .is_some_and(|(error, m)| *error && m.contains("without an answer"))
+    );
+}

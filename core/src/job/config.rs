@@ -73,6 +73,9 @@ pub enum Grounding {
     Key,
 }
 
+/// The most KEY training steps per episode a config may ask for.
+pub const MAX_KEY_STEPS_PER_EPISODE: usize = 10_000;
+
 /// Settings of the KEY detector's training during refinement.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -191,10 +194,10 @@ impl TrainConfig {
         if k.batch_size == 0 || k.batch_size > 4096 {
             return bad("key.batch_size", format!("{}: must lie in 1..=4096", k.batch_size));
         }
-        if k.steps_per_episode > 10_000 {
+        if k.steps_per_episode > MAX_KEY_STEPS_PER_EPISODE {
             return bad(
                 "key.steps_per_episode",
-                format!("{}: at most 10000", k.steps_per_episode),
+                format!("{}: at most {MAX_KEY_STEPS_PER_EPISODE}", k.steps_per_episode),
             );
         }
         if !(k.best_max_error_m > 0.0 && k.best_max_error_m.is_finite()) {

@@ -9,8 +9,8 @@ pub(crate) mod run_dir;
 pub(crate) mod train;
 
 pub use config::{
-    DemoConfig, Grounding, JobConfig, KeyTrainConfig, MAX_TRAIN_EPISODES, Method, ROBOT_SCENE, RobotJobConfig,
-    RobotSuccess, TrainConfig,
+    DemoConfig, Grounding, JobConfig, KeyTrainConfig, MAX_KEY_STEPS_PER_EPISODE, MAX_TRAIN_EPISODES, Method,
+    ROBOT_SCENE, RobotJobConfig, RobotSuccess, TrainConfig,
 };
 pub use evaluate::{Evaluee, evaluate_in_scene};
 pub use perception::{KeyView, KeyWatch};

@@ -106,6 +106,11 @@ pub struct TargetRefineConfig {
     /// zero-shot transfer did worst, as `generalisation.md` lists them.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub scenes: BTreeMap<SkillKind, Vec<String>>,
+    /// KEY's training steps per episode in the target scene (its source config's
+    /// `train.key.steps_per_episode` where not given). KEY's training is most of a
+    /// refinement's time on a CPU.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub key_steps_per_episode: Option<usize>,
 }
 
 impl Default for TargetRefineConfig {
@@ -116,6 +121,7 @@ impl Default for TargetRefineConfig {
             eval_trials: 50,
             checkpoint_every: 50,
             scenes: BTreeMap::new(),
+            key_steps_per_episode: None,
         }
     }
 }
@@ -319,6 +325,14 @@ impl ExperimentConfig {
             }
         }
         crate::agent::check_trials("target.eval_trials", t.eval_trials).map_err(|e| e.in_file(path, ""))?;
+        if let Some(k) = t.key_steps_per_episode {
+            if k > crate::job::MAX_KEY_STEPS_PER_EPISODE {
+                return bad(
+                    "target.key_steps_per_episode",
+                    &format!("{k}: at most {}", crate::job::MAX_KEY_STEPS_PER_EPISODE),
+                );
+            }
+        }
         let scenes = self.all_scenes();
         for (skill, named) in &t.scenes {
             let key = format!("target.scenes.{skill}");
@@ -542,6 +556,63 @@ mod tests {
             };
             assert!(e.contains(key) && e.contains(problem), "{extra}: {e}");
         }
+    }
+
+    #[test]
+    fn the_targets_key_steps_go_to_the_refinements_only_and_are_bounded() {
+        struct NoScenes;
+        impl crate::env::Workbench for NoScenes {
+            fn env(&self, _: &str, _: SkillKind) -> crate::Result<Box<dyn crate::env::Env>> {
+                Err(crate::Error::arg("scene", "none in this test"))
+            }
+            fn check_scene(&self, _: &str) -> crate::Result<()> {
+                Ok(())
+            }
+            fn record_demos(
+                &self,
+                _: &str,
+                _: SkillKind,
+                _: &crate::env::DemoRequest,
+                _: &Path,
+                _: &crate::env::CancelToken,
+                _: &mut dyn FnMut(&crate::env::RecordSummary),
+            ) -> crate::Result<crate::env::RecordSummary> {
+                Err(crate::Error::arg("demos", "none in this test"))
+            }
+        }
+        use crate::job::Method;
+        use crate::protocol::plan::JobKind;
+        let dir = tempfile::tempdir().unwrap();
+        let p = write_experiment(
+            dir.path(),
+            "scenes = [\"A\", \"B\"]\n[target]\nkey_steps_per_episode = 1\n",
+        );
+        let cfg = ExperimentConfig::load(&p).unwrap();
+        let source_steps = crate::job::JobConfig::load(&dir.path().join("configs/drawer.toml"))
+            .unwrap()
+            .train
+            .key
+            .steps_per_episode;
+        assert_ne!(source_steps, 1, "the test needs a source config with another number");
+        let protocol = crate::Protocol::new(cfg, false, std::sync::Arc::new(NoScenes), &dir.path().join("out"));
+        let steps = |kind: JobKind| {
+            protocol
+                .job_config(SkillKind::Drawer, 0, &kind)
+                .unwrap()
+                .unwrap()
+                .train
+                .key
+                .steps_per_episode
+        };
+        assert_eq!(steps(JobKind::Refine("B".into())), 1);
+        assert_eq!(steps(JobKind::Source(Method::KisGmm)), source_steps);
+        assert_eq!(steps(JobKind::Scratch("B".into())), source_steps);
+        let p = write_experiment(
+            dir.path(),
+            "scenes = [\"A\", \"B\"]\n[target]\nkey_steps_per_episode = 20000\n",
+        );
+        let e = ExperimentConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("target.key_steps_per_episode") && e.contains("20000"), "{e}");
     }
 
     #[test]

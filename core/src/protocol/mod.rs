@@ -14,4 +14,4 @@ pub use config::{
 pub use events::ProtocolEvent;
 pub use plan::{Cell, JobKind, PlannedStage, Stage, StageId};
 pub use report::{CellResult, Manifest};
-pub use runner::Protocol;
+pub use runner::{CellObserver, CellPolicy, Protocol};

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::agent::RefPointSource;
-use crate::env::{CancelToken, ResetOptions, Workbench};
+use crate::env::{CancelToken, Env, ResetOptions, Workbench};
 use crate::error::{Error, Result};
 use crate::job::{
     CheckpointRef, Evaluee, Grounding, JobConfig, Method, RunDir, TrainJob, evaluate_in_scene, prepare_skill,
@@ -20,6 +20,25 @@ use crate::protocol::plan::{self, Cell, JobKind, PlannedStage, Stage, StageId};
 use crate::protocol::report::{CellResult, Manifest};
 use crate::protocol::scheduler::{StageState, next_stage};
 use crate::skill::{Skill, SkillKind};
+
+/// What an evaluation cell evaluates, as a [`CellObserver`] sees it: a skill (to draw its
+/// components), or a trained job (to watch its decisions and KEY through its watches).
+pub enum CellPolicy<'a> {
+    Skill(&'a Skill),
+    Job(&'a mut TrainJob),
+}
+
+/// A caller's hook into the evaluation cells: the env a cell's trials run in instead of the
+/// workbench's (a scene recording its first trials for a viewer, say), and the end of the
+/// cell. The cell's figures do not depend on it: the env it gives must be the cell's scene.
+pub trait CellObserver: Send + Sync {
+    /// The env for the trials of `cell` (its stage id `id`), or None for the workbench's.
+    fn cell_env(&self, cell: &Cell, id: &StageId, policy: CellPolicy<'_>) -> Result<Option<Box<dyn Env>>>;
+
+    /// The trials of `cell` are over: all of them (`finished`), or those before an error or
+    /// a cancel.
+    fn cell_done(&self, cell: &Cell, id: &StageId, finished: bool) -> Result<()>;
+}
 
 /// The protocol runner over one results folder.
 pub struct Protocol {
@@ -32,6 +51,8 @@ pub struct Protocol {
     work: PathBuf,
     /// Stages run at once.
     workers: usize,
+    /// The caller's hook into the evaluation cells.
+    observer: Option<Arc<dyn CellObserver>>,
     /// The caller's description of the machine and the code, for the manifest.
     pub git_commit: String,
     pub binary_commit: String,
@@ -49,6 +70,7 @@ impl Protocol {
             out: out.to_path_buf(),
             work: out.join("work"),
             workers: 1,
+            observer: None,
             git_commit: String::new(),
             binary_commit: String::new(),
             machine: String::new(),
@@ -76,6 +98,12 @@ impl Protocol {
     /// workers do not oversubscribe the cores.
     pub fn with_workers(mut self, workers: usize) -> Self {
         self.workers = workers.max(1);
+        self
+    }
+
+    /// Hands every evaluation cell's env to `observer` (see [`CellObserver`]).
+    pub fn with_cell_observer(mut self, observer: Arc<dyn CellObserver>) -> Self {
+        self.observer = Some(observer);
         self
     }
 
@@ -175,6 +203,9 @@ impl Protocol {
             JobKind::Refine(scene) => {
                 let mut cfg = self.source_job_config(skill, seed, Method::KisGmm, scene)?;
                 cfg.train.episodes = self.cfg.target.episodes;
+                if let Some(k) = self.cfg.target.key_steps_per_episode {
+                    cfg.train.key.steps_per_episode = k;
+                }
                 self.target_cadence(&mut cfg);
                 cfg
             }
@@ -293,18 +324,28 @@ impl Protocol {
             ..ResetOptions::default()
         };
         let trials = self.cfg.trials;
-        let env = self.bench.env(&c.scene, c.skill)?;
+        let id = Stage::Cell(c.clone()).id();
+        let env_for = |policy: CellPolicy<'_>| -> Result<Box<dyn Env>> {
+            match &self.observer {
+                Some(o) => match o.cell_env(c, &id, policy)? {
+                    Some(env) => Ok(env),
+                    None => self.bench.env(&c.scene, c.skill),
+                },
+                None => self.bench.env(&c.scene, c.skill),
+            }
+        };
         let mut no_prepare = |_: &crate::job::PrepareEvent| {};
         let report = match plan::cell_job(&self.cfg, c.model, &c.scene) {
             None => {
                 let s = self.skill(c.skill, c.seed, cancel, &mut no_prepare)?;
+                let env = env_for(CellPolicy::Skill(&s))?;
                 let what = Evaluee::Skill {
                     skill: &s,
                     ref_point: RefPointSource::Demo,
                     anchoring: crate::agent::Anchoring::Point,
                     gripper: c.skill.gripper(),
                 };
-                evaluate_in_scene(env, what, trials, self.cfg.eval_seed, &options, cancel, on_trial)?
+                evaluate_in_scene(env, what, trials, self.cfg.eval_seed, &options, cancel, on_trial)
             }
             Some(kind) => {
                 let (mut job, cfg) = self.open_job(c.skill, c.seed, &kind, cancel, &mut no_prepare)?;
@@ -319,13 +360,22 @@ impl Protocol {
                     Model::SacGmm => Grounding::Demo,
                     _ => Grounding::Key,
                 };
+                let env = env_for(CellPolicy::Job(&mut job))?;
                 let what = Evaluee::Job {
                     job: &mut job,
                     grounding,
                 };
-                evaluate_in_scene(env, what, trials, self.cfg.eval_seed, &options, cancel, on_trial)?
+                evaluate_in_scene(env, what, trials, self.cfg.eval_seed, &options, cancel, on_trial)
             }
         };
+        // The observer hears the end of a cell whose trials began, finished or not; the
+        // trials' own error comes first.
+        let done = self
+            .observer
+            .as_ref()
+            .map_or(Ok(()), |o| o.cell_done(c, &id, report.is_ok()));
+        let report = report?;
+        done?;
         Ok(CellResult {
             skill: c.skill,
             seed: c.seed,

@@ -72,6 +72,11 @@ pub struct SafetyConfig {
     /// No state from the robot for this long: the link is lost and the episode stops.
     #[serde(default = "default_lost_link_ms")]
     pub lost_link_ms: u64,
+    /// The software contact limit under the robot's reflex: an external force on the hand
+    /// (the robot's estimate) above this brakes the hand to rest and stops the episode, the
+    /// loop waiting for the operator's recovery.
+    #[serde(default = "default_max_contact_force_n")]
+    pub max_contact_force_n: f64,
     /// The reflexes the robot itself applies (its collision behaviour).
     pub reflex: ReflexConfig,
 }
@@ -95,6 +100,10 @@ fn default_stale_ms() -> u64 {
 
 fn default_lost_link_ms() -> u64 {
     100
+}
+
+fn default_max_contact_force_n() -> f64 {
+    25.0
 }
 
 /// Contact thresholds passed to the robot: above the upper ones it stops in a reflex.
@@ -197,6 +206,12 @@ impl RobotConfig {
                 return bad(f, format!("{v} is not in (0, {max:.1}] (the robot's own limit)"));
             }
         }
+        if !(s.max_contact_force_n.is_finite() && s.max_contact_force_n > 0.0) {
+            return bad(
+                "safety.max_contact_force_n",
+                format!("{} is not a positive force", s.max_contact_force_n),
+            );
+        }
         if s.stale_command_ms == 0 || s.lost_link_ms == 0 {
             return bad("safety.stale_command_ms", "the timeouts must be positive".into());
         }
@@ -268,6 +283,11 @@ mod tests {
                 "start.pos_in_world_m",
             ),
             ("realtime = \"enforce\"", "realtime = \"sometimes\"", "realtime"),
+            (
+                "max_contact_force_n = 25.0",
+                "max_contact_force_n = -1.0",
+                "safety.max_contact_force_n",
+            ),
         ] {
             let bad = dir.join("bad.toml");
             std::fs::write(&bad, text.replace(from, to)).unwrap();

@@ -315,6 +315,15 @@ impl FrankaEnv {
         Ok(())
     }
 
+    /// Recovers from what stopped the robot (a reflex, the contact limit), as the operator
+    /// asks: nothing recovers by itself, and until this every step and reset is refused with
+    /// the reason. The hand is held where it stands after; an episode starts with a reset.
+    pub fn recover(&mut self) -> Result<()> {
+        self.link.recover()?;
+        self.verdict = None;
+        Ok(())
+    }
+
     /// Brings the hand to a smooth stop where it is.
     pub fn hold(&self) {
         self.link.command(Command::Hold);

@@ -37,6 +37,9 @@ pub struct ArmState {
     pub quat: [f64; 4],
     pub q_rad: [f64; 7],
     pub dq_rad_s: [f64; 7],
+    /// The robot's estimate of the external force on the hand (N; the length of
+    /// `O_F_ext_hat_K`'s force part).
+    pub ext_force_n: f64,
     /// The velocity the loop commanded at its last tick and its acceleration.
     pub commanded_v_m_s: [f64; 3],
     pub commanded_a_m_s2: [f64; 3],
@@ -60,7 +63,11 @@ pub struct Peaks {
 struct Shared {
     command: Command,
     state: Option<ArmState>,
+    /// Why the loop stopped (a reflex, a lost link, the contact force limit); it waits for
+    /// the operator's recovery then.
     error: Option<String>,
+    /// The operator asked to recover from `error` (cleared by the loop once it tried).
+    recover: bool,
     finish: bool,
     peaks: Peaks,
 }
@@ -76,6 +83,7 @@ fn arm_state(state: &::franka::RobotState) -> ArmState {
         quat: quat_from_cols(&state.O_T_EE),
         q_rad: state.q,
         dq_rad_s: state.dq,
+        ext_force_n: norm([state.O_F_ext_hat_K[0], state.O_F_ext_hat_K[1], state.O_F_ext_hat_K[2]]),
         commanded_v_m_s: [0.0; 3],
         commanded_a_m_s2: [0.0; 3],
         at: Instant::now(),
@@ -96,6 +104,8 @@ pub(crate) struct Link {
     shared: Arc<Mutex<Shared>>,
     thread: Option<JoinHandle<()>>,
     lost_after: Duration,
+    /// The robot's address, for the errors.
+    address: String,
 }
 
 fn quat_from_cols(m: &[f64; 16]) -> [f64; 4] {
@@ -137,6 +147,7 @@ impl Link {
             command: Command::Hold,
             state: None,
             error: None,
+            recover: false,
             finish: false,
             peaks: Peaks::default(),
         }));
@@ -151,6 +162,7 @@ impl Link {
             shared,
             thread: Some(thread),
             lost_after: Duration::from_millis(cfg.safety.lost_link_ms),
+            address: cfg.robot.address.clone(),
         };
         match ready_rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => {}
@@ -199,6 +211,45 @@ impl Link {
         lock(&self.shared).peaks
     }
 
+    /// Recovers from the error the loop stopped on, as the operator asks (nothing recovers
+    /// by itself): the robot's automatic error recovery, then the loop again, holding the
+    /// hand where it stands. Ok at once where nothing failed; the error again where the
+    /// recovery failed or no fresh state came within 10 s (a lost link does not recover:
+    /// its silence is the error).
+    pub fn recover(&self) -> Result<()> {
+        let asked = Instant::now();
+        {
+            let mut s = lock(&self.shared);
+            if s.error.is_none() {
+                drop(s);
+                return self.state().map(|_| ());
+            }
+            s.recover = true;
+        }
+        loop {
+            {
+                let s = lock(&self.shared);
+                if !s.recover {
+                    if let Some(e) = &s.error {
+                        return Err(Error::Link(e.clone()));
+                    }
+                    if s.state.is_some_and(|st| st.at > asked) {
+                        return Ok(());
+                    }
+                }
+            }
+            if asked.elapsed() > Duration::from_secs(10) {
+                // Withdrawn: a recovery the caller was told failed must not happen later.
+                lock(&self.shared).recover = false;
+                return Err(Error::Link(format!(
+                    "{}: no state from the robot within 10 s of asking for its recovery",
+                    self.address
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     /// The latest state, or the reason there is none fresh: the loop's error, or silence for
     /// longer than the lost-link time.
     pub fn state(&self) -> Result<ArmState> {
@@ -231,16 +282,81 @@ impl Drop for Link {
     }
 }
 
-fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<()>>) {
+/// Why a robot in `mode` (with `errors` active) takes no motion: a reflex that waits for a
+/// recovery, or the user stop pressed. None: it can move.
+pub(crate) fn mode_problem(mode: ::franka::RobotMode, errors: &::franka::Errors) -> Option<String> {
+    match mode {
+        ::franka::RobotMode::Reflex => Some(format!(
+            "the robot stands in a reflex ({errors}): clear what it hit, then recover it (`kisgmm robot recover --config FILE`, or Desk) and connect again"
+        )),
+        ::franka::RobotMode::UserStopped => {
+            Some("the user stop is pressed: release it (Desk shows the robot ready again) and connect again".into())
+        }
+        _ => None,
+    }
+}
+
+/// What a recovery found and left: the robot's mode before and after.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recovery {
+    pub mode_before: String,
+    pub mode_after: String,
+}
+
+/// A connection to the robot `cfg` names, with its real-time setting.
+fn connect(cfg: &RobotConfig) -> std::result::Result<::franka::Robot, ::franka::FrankaError> {
     let realtime = match cfg.robot.realtime {
         Realtime::Enforce => ::franka::RealtimeConfig::Enforce,
         Realtime::Ignore => ::franka::RealtimeConfig::Ignore,
     };
-    let robot = match ::franka::Robot::new(&cfg.robot.address, realtime) {
+    ::franka::Robot::new(&cfg.robot.address, realtime)
+}
+
+/// The operator's recovery on a robot not under control here (`kisgmm robot recover`):
+/// connects, runs the robot's automatic error recovery where it stands in a reflex, and
+/// reads its mode again. Nothing moves.
+pub fn recover(cfg: &RobotConfig) -> Result<Recovery> {
+    let at = |what: &str, e: ::franka::FrankaError| Error::Link(format!("{}: {what}: {e}", cfg.robot.address));
+    let robot = connect(cfg).map_err(|e| at("connecting", e))?;
+    let before = robot.read_once().map_err(|e| at("reading its state", e))?;
+    if before.robot_mode == ::franka::RobotMode::Reflex {
+        robot
+            .automatic_error_recovery()
+            .map_err(|e| at("the automatic error recovery", e))?;
+    }
+    let after = robot.read_once().map_err(|e| at("reading its state", e))?;
+    if let Some(why) = mode_problem(after.robot_mode, &after.current_errors) {
+        return Err(Error::Link(format!("{}: after the recovery, {why}", cfg.robot.address)));
+    }
+    Ok(Recovery {
+        mode_before: format!("{:?}", before.robot_mode),
+        mode_after: format!("{:?}", after.robot_mode),
+    })
+}
+
+fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<()>>) {
+    let robot = match connect(&cfg) {
         Ok(r) => r,
         Err(e) => {
             // The receiver may have given up waiting: nothing more to tell.
             let _ = ready.send(Err(Error::Link(format!("{}: {e}", cfg.robot.address))));
+            return;
+        }
+    };
+    // The first state: whether the robot can move, and the orientation the loop holds.
+    let hold = match robot.read_once() {
+        Ok(s) => match mode_problem(s.robot_mode, &s.current_errors) {
+            Some(why) => {
+                let _ = ready.send(Err(Error::Link(format!("{}: {why}", cfg.robot.address))));
+                return;
+            }
+            None => quat_from_cols(&s.O_T_EE),
+        },
+        Err(e) => {
+            let _ = ready.send(Err(Error::Link(format!(
+                "{}: reading the first state: {e}",
+                cfg.robot.address
+            ))));
             return;
         }
     };
@@ -258,13 +374,6 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
         let _ = ready.send(Err(Error::Link(format!("setting the reflex thresholds: {e}"))));
         return;
     }
-    let hold = match robot.read_once() {
-        Ok(s) => quat_from_cols(&s.O_T_EE),
-        Err(e) => {
-            let _ = ready.send(Err(Error::Link(format!("reading the first state: {e}"))));
-            return;
-        }
-    };
     let _ = ready.send(Ok(()));
     let safety = Safety::new(cfg.safety.clone());
     let stale = Duration::from_millis(cfg.safety.stale_command_ms);
@@ -273,6 +382,8 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
         interp.reset();
         // Where a Hold keeps the hand, once it has braked to rest.
         let mut hold_at: Option<[f64; 3]> = None;
+        // The contact force went over the limit: the hand brakes to rest and the loop stops.
+        let mut tripped: Option<String> = None;
         let mut last_state: Option<Instant> = None;
         let result = robot.control_cartesian_velocities(
             |state: &::franka::RobotState, period: ::franka::Duration| {
@@ -282,9 +393,10 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
                 };
                 let mut arm = arm_state(state);
                 let pos = arm.pos_m;
+                watch_contact(&mut tripped, &safety, &arm, &shared);
                 let (command, finish) = {
                     let s = lock(&shared);
-                    (s.command, s.finish)
+                    (s.command, s.finish || tripped.is_some())
                 };
                 if command != Command::Hold {
                     hold_at = None;
@@ -334,7 +446,10 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
         };
         let handed = match (&result, command) {
             (Ok(()), _) if finish => return,
-            (Ok(()), Command::Home { q_rad, max_speed_rad_s }) => Some(home(&robot, &shared, q_rad, max_speed_rad_s)),
+            (Ok(()), _) if tripped.is_some() => Some(Err(tripped.unwrap_or_default())),
+            (Ok(()), Command::Home { q_rad, max_speed_rad_s }) => {
+                Some(home(&robot, &shared, &safety, q_rad, max_speed_rad_s))
+            }
             (Ok(()), Command::Guide) => Some(guide(&robot, &shared)),
             // Finished by the robot's side without being asked: start again.
             (Ok(()), _) => None,
@@ -343,11 +458,64 @@ fn run(cfg: RobotConfig, shared: Arc<Mutex<Shared>>, ready: mpsc::Sender<Result<
         match handed {
             Some(Err(e)) => {
                 lock(&shared).error = Some(e);
-                return;
+                if !wait_for_recovery(&robot, &shared) {
+                    return;
+                }
             }
             Some(Ok(())) if lock(&shared).finish => return,
             _ => {}
         }
+    }
+}
+
+/// The contact limit, watched at every tick of a motion: the first force over it sets the
+/// link's error (the env hears of it at its next state) and is kept in `tripped` for the
+/// loop to brake on.
+fn watch_contact(tripped: &mut Option<String>, safety: &Safety, arm: &ArmState, shared: &Mutex<Shared>) {
+    if tripped.is_none() {
+        *tripped = safety.contact_force_problem(arm.ext_force_n);
+        if let Some(why) = tripped {
+            lock(shared).error = Some(why.clone());
+        }
+    }
+}
+
+/// What joins a stop's reason and a failed recovery's in the link's error.
+const RECOVERY_FAILED: &str = "; the recovery failed: ";
+
+/// After the loop stopped on an error: waits, the hand left as the robot stopped it, until
+/// the operator asks for a recovery (true once the robot recovered: the loop starts again,
+/// holding) or the link is closed (false). Nothing is commanded meanwhile.
+fn wait_for_recovery(robot: &::franka::Robot, shared: &Mutex<Shared>) -> bool {
+    loop {
+        {
+            let s = lock(shared);
+            if s.finish {
+                return false;
+            }
+            if s.recover {
+                // The reason the loop stopped, without an earlier failed recovery's words.
+                let before = s
+                    .error
+                    .as_deref()
+                    .map(|e| e.split(RECOVERY_FAILED).next().unwrap_or(e).to_string())
+                    .unwrap_or_default();
+                drop(s);
+                let recovered = robot.automatic_error_recovery();
+                let mut s = lock(shared);
+                s.recover = false;
+                match recovered {
+                    Ok(()) => {
+                        s.error = None;
+                        s.state = None;
+                        s.command = Command::Hold;
+                        return true;
+                    }
+                    Err(e) => s.error = Some(format!("{before}{RECOVERY_FAILED}{e}")),
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
     }
 }
 
@@ -358,21 +526,31 @@ fn toward(target: [f64; 3], pos: [f64; 3]) -> [f64; 3] {
 
 /// A joint-space move to `q_target` on a cosine profile (every joint starts and stops with
 /// zero velocity, the slowest at `max_speed_rad_s` at its peak), the state read into `shared`
-/// all through; then the command becomes `Hold`.
+/// all through; then the command becomes `Hold`. A contact over the limit slows the profile's
+/// clock to a stop over 0.2 s and ends the move with the reason.
 fn home(
     robot: &::franka::Robot,
     shared: &Mutex<Shared>,
+    safety: &Safety,
     q_target: [f64; 7],
     max_speed_rad_s: f64,
 ) -> std::result::Result<(), String> {
     let mut from: Option<[f64; 7]> = None;
     let mut t = 0.0;
     let mut last_state: Option<Instant> = None;
+    let mut tripped: Option<String> = None;
+    // How fast the profile's clock runs (1: as planned; braking to 0 after a trip).
+    let mut rate = 1.0;
     robot
         .control_joint_positions(
             |state: &::franka::RobotState, period: ::franka::Duration| {
                 let q0 = *from.get_or_insert(state.q);
-                t += period.as_secs_f64();
+                let arm = arm_state(state);
+                watch_contact(&mut tripped, safety, &arm, shared);
+                if tripped.is_some() {
+                    rate = (rate - period.as_secs_f64() / 0.2).max(0.0);
+                }
+                t += period.as_secs_f64() * rate;
                 let span = (0..7).map(|i| (q_target[i] - q0[i]).abs()).fold(0.0, f64::max);
                 // The cosine profile's peak speed is pi/2 * span / duration.
                 let duration = (std::f64::consts::FRAC_PI_2 * span / max_speed_rad_s).max(0.5);
@@ -380,8 +558,8 @@ fn home(
                 let blend = (1.0 - (std::f64::consts::PI * phase).cos()) / 2.0;
                 let q: [f64; 7] = std::array::from_fn(|i| q0[i] + (q_target[i] - q0[i]) * blend);
                 let mut s = lock(shared);
-                publish(&mut s, arm_state(state), &mut last_state);
-                if phase >= 1.0 || s.finish {
+                publish(&mut s, arm, &mut last_state);
+                if phase >= 1.0 || s.finish || rate == 0.0 {
                     ::franka::motion_finished(::franka::JointPositions::new(q))
                 } else {
                     ::franka::JointPositions::new(q)
@@ -392,6 +570,9 @@ fn home(
             ::franka::DEFAULT_CUTOFF_FREQUENCY,
         )
         .map_err(|e| e.to_string())?;
+    if let Some(why) = tripped {
+        return Err(why);
+    }
     let mut s = lock(shared);
     if matches!(s.command, Command::Home { .. }) {
         s.command = Command::Hold;
@@ -489,6 +670,31 @@ impl Drop for Hand {
         self.tx.take();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_robot_in_a_reflex_or_user_stopped_is_refused_naming_what_to_do() {
+        let mut errors = ::franka::Errors::default();
+        errors.0[::franka::Errors::index_of("joint_velocity_violation").unwrap()] = true;
+        let e = mode_problem(::franka::RobotMode::Reflex, &errors).unwrap();
+        assert!(
+            e.contains("reflex") && e.contains("joint_velocity_violation") && e.contains("kisgmm robot recover"),
+            "{e}"
+        );
+        let e = mode_problem(::franka::RobotMode::UserStopped, &errors).unwrap();
+        assert!(e.contains("user stop"), "{e}");
+        for ok in [
+            ::franka::RobotMode::Idle,
+            ::franka::RobotMode::Move,
+            ::franka::RobotMode::Guiding,
+        ] {
+            assert_eq!(mode_problem(ok, &errors), None, "{ok:?}");
         }
     }
 }

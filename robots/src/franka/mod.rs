@@ -11,5 +11,5 @@ mod motion;
 pub use config::{Connection, Realtime, ReflexConfig, RobotConfig, SafetyConfig, StartConfig};
 pub use env::{DemoRecorder, FrankaEnv, OperatorVerdict, ReachDetector, RobotReport, SuccessDetector, Verdict};
 pub use episode::{EpisodeLog, EpisodeOutcome, LoggedStep, run_logged_episode};
-pub use link::{ArmState, Peaks};
+pub use link::{ArmState, Peaks, Recovery, recover};
 pub use motion::{Interpolator, Safety};

@@ -62,6 +62,21 @@ impl Safety {
         Ok(())
     }
 
+    /// Why an external force of `ext_force_n` on the hand (the robot's estimate) stops the
+    /// motion: over `safety.max_contact_force_n`, or not a number. None: it may go on.
+    pub fn contact_force_problem(&self, ext_force_n: f64) -> Option<String> {
+        let max = self.cfg.max_contact_force_n;
+        if ext_force_n.is_nan() {
+            Some("the robot's external force estimate is not a number: the hand was stopped".into())
+        } else if ext_force_n > max {
+            Some(format!(
+                "an external force of {ext_force_n:.1} N on the hand, over the contact limit of {max} N (safety.max_contact_force_n): the hand brakes to rest and the loop stops; recover once the contact is cleared"
+            ))
+        } else {
+            None
+        }
+    }
+
     /// How far the hand runs while braking from `speed_m_s` at the interpolation's limits: the
     /// v^2 / 2a of the braking plus the v a / j of ramping the deceleration up (an upper bound).
     pub fn stopping_distance_m(&self, speed_m_s: f64) -> f64 {
@@ -188,6 +203,7 @@ mod tests {
             max_jerk_m_s3: 20.0,
             stale_command_ms: 100,
             lost_link_ms: 100,
+            max_contact_force_n: 25.0,
             reflex: ReflexConfig {
                 lower_torque_nm: [20.0; 7],
                 upper_torque_nm: [20.0; 7],
@@ -222,6 +238,17 @@ mod tests {
         assert!(s.check([0.0, 0.0, 0.05], near_top, 1.0 / 30.0).is_ok());
         assert_eq!(s.keep_inside([0.0, 0.0, 0.2], near_top, [0.0, 0.0, 0.2])[2], 0.0);
         assert!((s.stopping_distance_m(0.2) - 0.03).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_contact_force_over_the_limit_or_not_a_number_stops_the_motion() {
+        let s = safety();
+        assert_eq!(s.contact_force_problem(0.0), None);
+        assert_eq!(s.contact_force_problem(25.0), None, "at the limit it goes on");
+        let e = s.contact_force_problem(25.5).unwrap();
+        assert!(e.contains("25.5 N") && e.contains("safety.max_contact_force_n"), "{e}");
+        assert!(s.contact_force_problem(f64::NAN).is_some());
+        assert!(s.contact_force_problem(f64::INFINITY).is_some());
     }
 
     #[test]

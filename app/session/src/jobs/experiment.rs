@@ -8,7 +8,7 @@ use kisgmm_sims::{Layout, SimWorkbench};
 
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome};
-use crate::recording::{ProtocolLog, Recording, RecordingKind, RerunSink};
+use crate::recording::{CellRecorder, ProtocolLog, Recording, RecordingKind, RerunSink};
 
 /// Run the experiment file `file`.
 #[derive(Clone, Debug, PartialEq)]
@@ -27,9 +27,30 @@ pub struct ExperimentSpec {
     /// Record the experiment for the rerun viewer: every training stage's curves, every
     /// cell's success, the table.
     pub rerun: Option<RerunSink>,
+    /// With `rerun`: also record the first this many trials of every cell the run evaluates
+    /// in 3-D, each cell its own recording (`FILE-cells/<cell>.rrd` beside a saved `FILE.rrd`;
+    /// another recording in a viewer). 0: none. About 9 kB a step with the wrist camera
+    /// (measured on a quick drawer run: 0.7-1.1 MB a cell of two trials).
+    pub rerun_trials: usize,
 }
 
 impl ExperimentSpec {
+    pub fn validate(&self) -> Result<()> {
+        if self.rerun_trials > 0 && self.rerun.is_none() {
+            return Err(Error::invalid(
+                "rerun_trials",
+                "recording the cells' trials (--rerun-trials) needs a rerun recording (--rerun)",
+            ));
+        }
+        if self.rerun_trials > kisgmm_core::MAX_TRIALS {
+            return Err(Error::invalid(
+                "rerun_trials",
+                format!("{}: at most {}", self.rerun_trials, kisgmm_core::MAX_TRIALS),
+            ));
+        }
+        Ok(())
+    }
+
     /// The results folder the run writes.
     pub fn out_dir(&self, cfg: &ExperimentConfig) -> PathBuf {
         self.out.clone().unwrap_or_else(|| {
@@ -40,13 +61,23 @@ impl ExperimentSpec {
 }
 
 pub(crate) fn run(spec: &ExperimentSpec, ctx: &JobCtx) -> Result<JobOutcome> {
+    spec.validate()?;
     let cfg = ExperimentConfig::load(&spec.file)?;
     let out = spec.out_dir(&cfg);
-    let bench = match &if spec.quick { cfg.quick() } else { cfg.clone() }.random_layouts {
-        Some(random) => Arc::new(random_layouts_bench(&cfg, random, &out.join("layouts"), ctx)?) as _,
-        None => ctx.bench.clone(),
+    let profile = if spec.quick { cfg.quick() } else { cfg.clone() };
+    // The scenes the cells are recorded in are the run's: its random layouts' too.
+    let (bench, sims) = match &profile.random_layouts {
+        Some(random) => {
+            let sims = random_layouts_bench(&cfg, random, &out.join("layouts"), ctx)?;
+            (Arc::new(sims.clone()) as _, sims)
+        }
+        None => (ctx.bench.clone(), SimWorkbench::default()),
     };
     let mut protocol = Protocol::new(cfg, spec.quick, bench, &out).with_workers(spec.workers);
+    if let Some(sink) = spec.rerun.as_ref().filter(|_| spec.rerun_trials > 0) {
+        let trials = spec.rerun_trials.min(profile.trials);
+        protocol = protocol.with_cell_observer(Arc::new(CellRecorder::new(sink.clone(), trials, sims, ctx.emitter())));
+    }
     if let Some(w) = &spec.work {
         protocol = protocol.with_work_dir(w);
     }

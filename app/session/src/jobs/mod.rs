@@ -15,7 +15,7 @@ pub use record::{DemoSource, RecordSpec};
 pub use refine::RefineSpec;
 pub use robot::{
     DemoInput, JOG_HOLD, Operator, OperatorKey, RobotEvaluateSpec, RobotEvent, RobotRecordSpec, RobotSuccess,
-    check_robot,
+    check_robot, recover_robot,
 };
 pub use train::TrainSpec;
 

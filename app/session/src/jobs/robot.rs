@@ -545,9 +545,10 @@ pub(crate) fn evaluate(spec: &RobotEvaluateSpec, ctx: &JobCtx) -> Result<JobOutc
                 return Err(Error::invalid(
                     "robot",
                     format!(
-                        "episode {episode} aborted after {} steps (saved to {}): {why}; recover the robot (its pilot buttons or Desk) and run again",
+                        "episode {episode} aborted after {} steps (saved to {}): {why}; recover the robot (`kisgmm robot recover --config {}`, or Desk) and run again",
                         log.steps.len(),
-                        path.display()
+                        path.display(),
+                        spec.config.display()
                     ),
                 ));
             }
@@ -753,12 +754,21 @@ pub(crate) fn train(
     if let Err(e) = &outcome {
         if !e.is_cancelled() {
             ctx.emit(JobEvent::Robot(RobotEvent::Prompt(format!(
-                "the run keeps its latest checkpoint: recover the robot (its pilot buttons or Desk), then resume {}",
+                "the run keeps its latest checkpoint: recover the robot (`kisgmm robot recover --config {}`, or Desk), then resume {}",
+                robot.config.display(),
                 run.path().display()
             ))));
         }
     }
     outcome
+}
+
+/// The operator's recovery of the robot of `config` after a reflex (`kisgmm robot recover`,
+/// the terminal workbench's x): a connection of its own (a robot job that stopped on the
+/// reflex has let the robot go), the robot's automatic error recovery; nothing moves.
+pub fn recover_robot(config: &std::path::Path) -> Result<kisgmm_robots::franka::Recovery> {
+    let cfg = RobotConfig::load(config)?;
+    Ok(kisgmm_robots::franka::recover(&cfg)?)
 }
 
 /// Connects to the robot of `config`, reads its state and closes again: what `robot check`

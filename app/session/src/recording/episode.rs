@@ -49,6 +49,8 @@ impl EpisodeClock {
 pub(crate) enum Episodes {
     /// Every `every`-th reset from the first (an evaluation's trials, counted from 0).
     Trials { every: usize, next: usize },
+    /// The first `count` resets (an experiment cell's first trials).
+    First { count: usize, next: usize },
     /// What the clock says.
     Clock(EpisodeClock),
 }
@@ -272,6 +274,11 @@ impl<E: Env + SceneView> Env for RecordedEnv<E> {
                 let n = *next;
                 *next += 1;
                 (n % (*every).max(1) == 0).then_some(n)
+            }
+            Episodes::First { count, next } => {
+                let n = *next;
+                *next += 1;
+                (n < *count).then_some(n)
             }
             Episodes::Clock(c) => c.get(),
         };

@@ -9,6 +9,7 @@
 //! Timelines: `episode` (an evaluation's trial, a training run's episode, a dataset's demo),
 //! `step` and `sim_time` inside it, and `frame`, every logged step of the recording in order
 //! (the one to scrub through a whole recording with).
+mod cells;
 mod curves;
 mod dataset;
 mod episode;
@@ -16,6 +17,8 @@ mod episode;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
+pub(crate) use cells::CellRecorder;
+pub use cells::cell_sink;
 pub(crate) use curves::{CurveLog, ProtocolLog};
 pub use dataset::export_dataset;
 pub(crate) use episode::{Driver, EpisodeClock, Episodes};
