@@ -425,3 +425,45 @@ fn an_experiment_records_the_first_trials_of_every_cell_each_its_own_recording()
         assert_eq!(episodes, BTreeSet::from([0, 1]), "{id:?}");
     }
 }
+
+#[test]
+fn a_cell_whose_recording_cannot_be_made_runs_unrecorded_and_the_experiment_keeps_its_result() {
+    use kisgmm_session::{ExperimentSpec, JobEvent, JobOutcome, JobSpec, Session};
+    let dir = tempfile::tempdir().unwrap();
+    let exp = kisgmm_tests::button_experiment(
+        dir.path(),
+        "blocked",
+        "scenes = [\"A\"]\nmodels = [\"gmm\"]\ncurves = []\n",
+    );
+    // A file where the cells' folder would go: no cell recording can be made there.
+    std::fs::create_dir_all(dir.path().join("recordings")).unwrap();
+    std::fs::write(dir.path().join("recordings/blocked-cells"), "in the way").unwrap();
+    let spec = JobSpec::Experiment(ExperimentSpec {
+        file: exp,
+        quick: false,
+        out: Some(dir.path().join("results")),
+        work: None,
+        workers: 1,
+        max_stages: None,
+        rerun: Some(RerunSink::Save(dir.path().join("recordings/blocked.rrd"))),
+        rerun_trials: 1,
+    });
+    let mut job = Session::simulated().start_detached(spec).unwrap();
+    let mut logs = Vec::new();
+    while !job.is_over() {
+        if let Some(JobEvent::Log(l)) = job.next_event(std::time::Duration::from_secs(60)) {
+            logs.push(l);
+        }
+    }
+    let Ok(JobOutcome::Experiment { cells, .. }) = job.wait() else {
+        panic!("the experiment failed: {logs:?}");
+    };
+    assert_eq!(cells.len(), 1);
+    assert_eq!(cells[0].trials, 3, "the cell ran all its trials");
+    assert!(
+        logs.iter().any(|l| l.contains("runs unrecorded")),
+        "the log says why the cell is not recorded: {logs:?}"
+    );
+    // The experiment's own recording is there.
+    assert!(dir.path().join("recordings/blocked.rrd").is_file());
+}

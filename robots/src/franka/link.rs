@@ -68,6 +68,9 @@ struct Shared {
     error: Option<String>,
     /// The operator asked to recover from `error` (cleared by the loop once it tried).
     recover: bool,
+    /// The loop is asking the robot for its recovery now: a request can no longer be
+    /// withdrawn, its answer is waited for.
+    recovering: bool,
     finish: bool,
     peaks: Peaks,
 }
@@ -148,6 +151,7 @@ impl Link {
             state: None,
             error: None,
             recover: false,
+            recovering: false,
             finish: false,
             peaks: Peaks::default(),
         }));
@@ -215,7 +219,7 @@ impl Link {
     /// by itself): the robot's automatic error recovery, then the loop again, holding the
     /// hand where it stands. Ok at once where nothing failed; the error again where the
     /// recovery failed or no fresh state came within 10 s (a lost link does not recover:
-    /// its silence is the error).
+    /// its silence is the error); a recovery the robot has begun is waited for past that.
     pub fn recover(&self) -> Result<()> {
         let asked = Instant::now();
         {
@@ -228,8 +232,8 @@ impl Link {
         }
         loop {
             {
-                let s = lock(&self.shared);
-                if !s.recover {
+                let mut s = lock(&self.shared);
+                if !s.recover && !s.recovering {
                     if let Some(e) = &s.error {
                         return Err(Error::Link(e.clone()));
                     }
@@ -237,14 +241,16 @@ impl Link {
                         return Ok(());
                     }
                 }
-            }
-            if asked.elapsed() > Duration::from_secs(10) {
-                // Withdrawn: a recovery the caller was told failed must not happen later.
-                lock(&self.shared).recover = false;
-                return Err(Error::Link(format!(
-                    "{}: no state from the robot within 10 s of asking for its recovery",
-                    self.address
-                )));
+                // Withdrawn while the loop has not taken it: a recovery the caller was told
+                // failed must not happen later. One the robot is carrying out is waited for
+                // (its own network timeouts end it), since it may still succeed.
+                if asked.elapsed() > Duration::from_secs(10) && !s.recovering {
+                    s.recover = false;
+                    return Err(Error::Link(format!(
+                        "{}: no state from the robot within 10 s of asking for its recovery",
+                        self.address
+                    )));
+                }
             }
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -489,7 +495,7 @@ const RECOVERY_FAILED: &str = "; the recovery failed: ";
 fn wait_for_recovery(robot: &::franka::Robot, shared: &Mutex<Shared>) -> bool {
     loop {
         {
-            let s = lock(shared);
+            let mut s = lock(shared);
             if s.finish {
                 return false;
             }
@@ -500,10 +506,12 @@ fn wait_for_recovery(robot: &::franka::Robot, shared: &Mutex<Shared>) -> bool {
                     .as_deref()
                     .map(|e| e.split(RECOVERY_FAILED).next().unwrap_or(e).to_string())
                     .unwrap_or_default();
+                s.recovering = true;
                 drop(s);
                 let recovered = robot.automatic_error_recovery();
                 let mut s = lock(shared);
                 s.recover = false;
+                s.recovering = false;
                 match recovered {
                     Ok(()) => {
                         s.error = None;

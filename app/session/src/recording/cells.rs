@@ -8,7 +8,6 @@ use std::sync::Mutex;
 use kisgmm_core::{Cell, CellObserver, CellPolicy, DecisionWatch, Env, KeyWatch, RefPointSource, StageId};
 use kisgmm_sims::SimWorkbench;
 
-use crate::error::Error;
 use crate::job::{Emitter, JobEvent};
 use crate::recording::{Driver, Episodes, RecordedEnv, Recording, RecordingKind, RerunSink};
 
@@ -23,14 +22,6 @@ pub(crate) struct CellRecorder {
     /// The recordings of the cells under way, by stage id.
     open: Mutex<BTreeMap<StageId, (Recording, RerunSink)>>,
     events: Emitter,
-}
-
-/// The engine's error for a session error (a cancel stays a cancel).
-fn engine_error(e: Error) -> kisgmm_core::Error {
-    match e {
-        Error::Engine(e) => e,
-        e => kisgmm_core::Error::Env(Box::new(e)),
-    }
 }
 
 /// Where the recording of the cell with stage id `id` goes when the experiment's goes to
@@ -68,7 +59,16 @@ impl CellObserver for CellRecorder {
         let sink = cell_sink(&self.sink, id);
         let label = kisgmm_core::Stage::Cell(cell.clone()).label();
         let env = self.sims.sim_env(&cell.scene, cell.skill)?;
-        let rec = Recording::open(&sink, &label, RecordingKind::Episodes).map_err(engine_error)?;
+        // A recording that cannot be made (a viewer closed, a full disk) leaves the cell to
+        // run unrecorded: its figures do not depend on the recording.
+        let rec = match Recording::open(&sink, &label, RecordingKind::Episodes) {
+            Ok(rec) => rec,
+            Err(e) => {
+                self.events
+                    .send(JobEvent::Log(format!("{label} runs unrecorded: {e}")));
+                return Ok(None);
+            }
+        };
         // What the cell's evaluation drives the scene with (the runner's own choices: a skill
         // at its demos' reference point, or the job's agent).
         let driver = match policy {
@@ -95,8 +95,13 @@ impl CellObserver for CellRecorder {
     fn cell_done(&self, cell: &Cell, id: &StageId, finished: bool) -> kisgmm_core::Result<()> {
         let open = self.open.lock().unwrap_or_else(|e| e.into_inner()).remove(id);
         let Some((rec, sink)) = open else { return Ok(()) };
-        rec.finish().map_err(engine_error)?;
         let label = kisgmm_core::Stage::Cell(cell.clone()).label();
+        // As above: the cell's result stands whatever becomes of its recording.
+        if let Err(e) = rec.finish() {
+            self.events
+                .send(JobEvent::Log(format!("the recording of {label} to {sink} failed: {e}")));
+            return Ok(());
+        }
         self.events.send(JobEvent::Log(if finished {
             format!("recorded the first {} trials of {label} to {sink}", self.trials)
         } else {
