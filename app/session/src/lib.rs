@@ -31,7 +31,7 @@ pub use overlay::{SkillOverlay, skill_overlay};
 pub use provenance::{BUILD_COMMIT, git_commit, machine, write_run_record};
 pub use recording::{
     DEFAULT_VIEWER_ADDR, RecordedEnv, Recording, RecordingKind, RefPointKind, RerunSink, RerunSpec, SceneView,
-    cell_sink, export_dataset, paths as rerun_paths,
+    cell_sink, export_dataset, paths as rerun_paths, spawn_viewer,
 };
 pub use session::Session;
 pub use view::{JobStatus, JobView, StageStatus, StageView, TrialTally};

@@ -106,6 +106,8 @@ impl Workspace {
     pub const RECORDINGS: &'static str = "recordings";
     pub const CONFIGS: &'static str = "configs";
     pub const ROBOTS: &'static str = "robots";
+    /// What the front-ends keep of messages meant for a terminal (the TUI's stderr).
+    pub const LOGS: &'static str = "logs";
 
     /// Opens (creating its folders) the workspace at `root`.
     pub fn open(root: &Path) -> Result<Workspace> {
@@ -124,6 +126,11 @@ impl Workspace {
 
     pub fn dataset_dir(&self, name: &str) -> PathBuf {
         self.root.join(Self::DATASETS).join(name)
+    }
+
+    /// The log file `name` in the workspace's `logs/`.
+    pub fn log_file(&self, name: &str) -> PathBuf {
+        self.root.join(Self::LOGS).join(name)
     }
 
     pub fn skill_path(&self, name: &str) -> PathBuf {

@@ -186,6 +186,9 @@ pub struct App {
     pub operator: Operator,
     /// A recovery of the selected robot under way (x): its outcome comes here.
     pub robot_recovery: Option<std::sync::mpsc::Receiver<Result<String, String>>>,
+    /// Lines the process wrote to stderr while the workbench ran (shown on the status line,
+    /// kept in the workspace's logs/tui-stderr.log).
+    pub stderr_lines: usize,
 }
 
 /// What the Robot screen starts.
@@ -252,6 +255,7 @@ impl App {
             robot_gripper: GripperCommand::Open,
             operator: Operator::default(),
             robot_recovery: None,
+            stderr_lines: 0,
         };
         app.open_scene();
         app.refresh_lists();
@@ -261,7 +265,7 @@ impl App {
     /// Keeps a notice for the status line, on one line: a message of several lines (an
     /// error from libfranka, say) would otherwise be written into the terminal as it is, its
     /// newline running over the keys line beneath.
-    fn note(&mut self, error: bool, m: impl Into<String>) {
+    pub(crate) fn note(&mut self, error: bool, m: impl Into<String>) {
         if self.notices.len() == 50 {
             self.notices.pop_front();
         }
@@ -275,13 +279,39 @@ impl App {
         self.notices.push_back((error, one_line));
     }
 
+    /// A line the process wrote to stderr (a library's warning, say): on the status line,
+    /// not over the screen. A line that a recent notice already says (franka-rs prints the
+    /// error it then returns, so a failed connection's reason comes both ways) is only
+    /// counted: it would otherwise push the error off the status line.
+    pub fn stderr_line(&mut self, line: &str) {
+        let line = line.trim();
+        if line.is_empty() {
+            return;
+        }
+        self.stderr_lines += 1;
+        if self.notices.iter().rev().take(5).any(|(_, m)| m.contains(line)) {
+            return;
+        }
+        self.note(false, format!("stderr: {line}"));
+    }
+
+    /// Stderr stays on the terminal (its log could not be opened): said once, on the status
+    /// line, since a library's message may then draw over the screen.
+    pub fn stderr_not_captured(&mut self, why: &str) {
+        self.note(true, format!("stderr goes to the terminal, not the log ({why})"));
+    }
+
     /// Starts a job, recording it as the rerun choice says.
     fn start_job(&mut self, spec: JobSpec) -> kisgmm_session::Result<JobId> {
         let sink = match self.rerun {
             _ if !spec.can_record() => None,
             RerunChoice::Off => None,
             RerunChoice::File => Some(RerunSink::Save(self.ws.recording_file(spec.kind()))),
-            RerunChoice::Spawn => Some(RerunSink::Spawn),
+            // Started here rather than by the recording (`RerunSink::Spawn`), so that its
+            // output goes to the workspace's log and not over the screen.
+            RerunChoice::Spawn => Some(RerunSink::Connect(kisgmm_session::spawn_viewer(
+                &self.ws.log_file("rerun-viewer.log"),
+            )?)),
             RerunChoice::Connect => Some(RerunSink::Connect(self.rerun_addr.clone())),
         };
         let Some(sink) = sink else {
@@ -401,7 +431,10 @@ impl App {
                 let m = match self.rerun {
                     RerunChoice::Off => "rerun recording: off".to_string(),
                     RerunChoice::File => format!("rerun recording: files in {}/recordings", self.ws.root().display()),
-                    RerunChoice::Spawn => "rerun recording: a viewer started for each job (rerun on the PATH)".into(),
+                    RerunChoice::Spawn => format!(
+                        "rerun recording: a viewer started on this machine (rerun on the PATH; its output in {})",
+                        self.ws.log_file("rerun-viewer.log").display()
+                    ),
                     RerunChoice::Connect => format!("rerun recording: the viewer at {}", self.rerun_addr),
                 };
                 self.note(false, m);
@@ -683,6 +716,9 @@ impl App {
     /// Starts a training job. One on the robot takes the operator's keys from the Robot
     /// screen (y / n judge its episodes, c cancels) and shows its prompts there.
     fn start_train(&mut self, mut spec: TrainSpec, on_robot: bool) {
+        if on_robot && self.robot_recovery.is_some() {
+            return self.note(true, "a recovery is under way: wait for its answer");
+        }
         spec.operator = Some(self.operator.clone());
         let r = self.start_job(JobSpec::Train(spec));
         self.train_job = self.report(r);
@@ -1006,6 +1042,10 @@ impl App {
         if self.robot_busy() {
             self.note(true, "a robot job is running: c cancels it");
             return;
+        }
+        if self.robot_recovery.is_some() {
+            // Its connection is the robot's until the answer comes.
+            return self.note(true, "a recovery is under way: wait for its answer");
         }
         let Some(config) = self.selected_robot_config() else {
             return;

@@ -6,6 +6,8 @@
 //! redraw only when something changed, at most ten times a second, so a slow link carries
 //! only what changed.
 mod app;
+#[cfg(unix)]
+mod stderr;
 mod ui;
 
 #[cfg(test)]
@@ -39,13 +41,33 @@ pub const MIN_REDRAW: Duration = Duration::from_millis(100);
 pub fn run(workspace: &Path, project: &Path, rerun_addr: &str) -> Result<()> {
     let mut app = App::new(workspace, project)?;
     app.rerun_addr = rerun_addr.to_string();
+    // What libraries write to stderr goes to the workspace's log and the status line while
+    // the screen is ours (see stderr.rs). A workspace whose log cannot be written (read-only,
+    // say) still opens, with stderr left on the terminal and a notice saying so.
+    #[cfg(unix)]
+    let capture = match stderr::StderrCapture::start(&app.ws.log_file("tui-stderr.log")) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            app.stderr_not_captured(&format!("{}: {e}", app.ws.log_file("tui-stderr.log").display()));
+            None
+        }
+    };
+    #[cfg(unix)]
+    let saved_stderr = capture.as_ref().map(stderr::StderrCapture::saved);
     // Raw mode on the alternate screen, restored on the way out and by a panic of this
     // thread. Not ratatui's own init: its hook restores the terminal on a panic of any
     // thread, and a job's panic (caught, reported as a failed job) would leave the workbench
     // drawing on a cooked terminal.
     // A job's panic is caught and shown as the job's failure: its message is not printed
     // over the screen. The hook in place before comes back once the workbench is gone.
-    let guard = PanicGuard::new(ratatui::restore);
+    let guard = PanicGuard::new(move || {
+        // The message goes to the terminal, not the log.
+        #[cfg(unix)]
+        if let Some(saved) = saved_stderr {
+            stderr::restore_stderr(saved);
+        }
+        ratatui::restore();
+    });
     let previous: std::sync::Arc<dyn Fn(&std::panic::PanicHookInfo<'_>) + Send + Sync> =
         std::sync::Arc::from(std::panic::take_hook());
     let during = previous.clone();
@@ -54,10 +76,31 @@ pub fn run(workspace: &Path, project: &Path, rerun_addr: &str) -> Result<()> {
             during(info);
         }
     }));
-    let result = enter().and_then(|mut terminal| event_loop(&mut terminal, &mut app));
+    #[cfg(unix)]
+    let mut outside = || capture.as_ref().map(stderr::StderrCapture::lines).unwrap_or_default();
+    #[cfg(not(unix))]
+    let mut outside = Vec::new;
+    let result = enter().and_then(|mut terminal| event_loop(&mut terminal, &mut app, &mut outside));
     ratatui::restore();
     drop(std::panic::take_hook());
     std::panic::set_hook(Box::new(move |info| previous(info)));
+    #[cfg(unix)]
+    if let Some(capture) = capture {
+        let late = capture.lines();
+        let log = capture.log().to_path_buf();
+        drop(capture);
+        // Said once the terminal is back: what came in after the last redraw.
+        for line in &late {
+            eprintln!("{line}");
+        }
+        if app.stderr_lines > 0 || !late.is_empty() {
+            eprintln!(
+                "kisgmm tui: {} line(s) written to stderr while the workbench ran are in {}",
+                app.stderr_lines + late.len(),
+                log.display()
+            );
+        }
+    }
     result
 }
 
@@ -99,7 +142,13 @@ impl<F: Fn() + Send + Sync + 'static> PanicGuard<F> {
     }
 }
 
-fn event_loop<B: ratatui::backend::Backend>(terminal: &mut ratatui::Terminal<B>, app: &mut App) -> Result<()>
+/// The loop: draws when something changed, takes keys, the jobs' events and `outside`'s lines
+/// (what the process wrote to stderr meanwhile).
+fn event_loop<B: ratatui::backend::Backend>(
+    terminal: &mut ratatui::Terminal<B>,
+    app: &mut App,
+    outside: &mut dyn FnMut() -> Vec<String>,
+) -> Result<()>
 where
     Error: From<B::Error>,
 {
@@ -127,6 +176,10 @@ where
             }
         }
         dirty |= app.tick();
+        for line in outside() {
+            app.stderr_line(&line);
+            dirty = true;
+        }
     }
     Ok(())
 }

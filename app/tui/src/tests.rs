@@ -354,6 +354,16 @@ fn a_robot_recoverys_answer_redraws_the_screen_and_a_vanished_one_is_not_left_un
     let (tx, rx) = std::sync::mpsc::channel();
     app.robot_recovery = Some(rx);
     assert!(!app.tick(), "nothing to show yet");
+    // The recovery's connection is the robot's until it answers: no job starts meanwhile.
+    press(&mut app, KeyCode::Char('g'));
+    assert!(app.robot_job.is_none());
+    assert!(
+        app.notices
+            .back()
+            .is_some_and(|(error, m)| *error && m.contains("a recovery is under way")),
+        "{:?}",
+        app.notices.back()
+    );
     tx.send(Ok("robot recovered: mode Reflex before, Idle now".to_string()))
         .unwrap();
     assert!(app.tick(), "the answer changes the screen");
@@ -381,5 +391,26 @@ fn a_robot_recoverys_answer_redraws_the_screen_and_a_vanished_one_is_not_left_un
         app.notices
             .back()
             .is_some_and(|(error, m)| *error && m.contains("without an answer"))
+    );
+}
+
+#[test]
+fn a_line_written_to_stderr_is_shown_on_the_status_line_and_counted() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut app = App::new(ws.path(), &project()).unwrap();
+    app.stderr_line("  ");
+    assert_eq!(app.stderr_lines, 0, "blank lines are not news");
+    app.stderr_line("libfranka: Running kernel does not have realtime capabilities.");
+    assert_eq!(app.stderr_lines, 1);
+    let text = screen_text(&app, 80, 24);
+    assert!(text.contains("stderr: libfranka: Running kernel does not"), "{text}");
+    // The error a failed connection returned, then the same text printed on its way: the
+    // error stays on the status line.
+    app.note(true, "recovering the robot of panda.toml: connecting: libfranka: no realtime kernel");
+    app.stderr_line("libfranka: no realtime kernel");
+    assert_eq!(app.stderr_lines, 2);
+    assert_eq!(
+        app.notices.back(),
+        Some(&(true, "recovering the robot of panda.toml: connecting: libfranka: no realtime kernel".to_string()))
     );
 }

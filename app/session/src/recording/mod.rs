@@ -16,6 +16,7 @@ mod episode;
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 pub(crate) use cells::CellRecorder;
 pub use cells::cell_sink;
@@ -245,6 +246,86 @@ fn check_viewer(addr: &str) -> Result<()> {
     }
 }
 
+/// The port [`DEFAULT_VIEWER_ADDR`] names.
+const DEFAULT_VIEWER_PORT: u16 = 9876;
+
+/// Starts the `rerun` viewer on the PATH where [`DEFAULT_VIEWER_ADDR`] reaches it, its
+/// output appended to `log`, and gives the address to connect to; a viewer listening there
+/// already is used as it is. For a front-end that owns the terminal (the terminal
+/// workbench): [`RerunSink::Spawn`] leaves the viewer's output on the process's stderr,
+/// where it would draw over the screen, and a viewer holding that stderr after the
+/// workbench has gone would write into a closed pipe.
+pub fn spawn_viewer(log: &std::path::Path) -> Result<String> {
+    spawn_viewer_with(std::ffi::OsStr::new("rerun"), DEFAULT_VIEWER_PORT, log, Duration::from_secs(20))?;
+    Ok(DEFAULT_VIEWER_ADDR.to_string())
+}
+
+/// [`spawn_viewer`] of `program` on `port`, waiting up to `bind` for it to listen; the
+/// child, where one was started.
+fn spawn_viewer_with(
+    program: &std::ffi::OsStr,
+    port: u16,
+    log: &std::path::Path,
+    bind: Duration,
+) -> Result<Option<std::process::Child>> {
+    let at = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+    let listens = || std::net::TcpStream::connect_timeout(&at, Duration::from_millis(200)).is_ok();
+    if listens() {
+        return Ok(None);
+    }
+    if let Some(dir) = log.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    let out = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .map_err(|e| Error::io(log, e))?;
+    let err = out.try_clone().map_err(|e| Error::io(log, e))?;
+    let mut command = std::process::Command::new(program);
+    command
+        .arg(format!("--port={port}"))
+        .arg("--expect-data-soon")
+        .stdin(std::process::Stdio::null())
+        .stdout(out)
+        .stderr(err);
+    // Its own process group: a signal to the workbench's group does not end it, and it stays
+    // open after the workbench quits, as a viewer `--rerun spawn` started does.
+    #[cfg(unix)]
+    std::os::unix::process::CommandExt::process_group(&mut command, 0);
+    let mut child = command
+        .spawn()
+        .map_err(|e| {
+            Error::Recording(format!(
+                "could not start the rerun viewer `{}`: {e} (install it with `pip install rerun-sdk==0.36.3`)",
+                program.to_string_lossy()
+            ))
+        })?;
+    let started = std::time::Instant::now();
+    while started.elapsed() < bind {
+        if listens() {
+            return Ok(Some(child));
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            return Err(Error::Recording(format!(
+                "the rerun viewer `{}` ended ({status}) before it listened on port {port}: see {}",
+                program.to_string_lossy(),
+                log.display()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Best effort: it is not the viewer asked for, whatever it is doing.
+    let _ = child.kill();
+    let _ = child.wait();
+    Err(Error::Recording(format!(
+        "the rerun viewer `{}` started but does not listen on port {port} after {} s: see {}",
+        program.to_string_lossy(),
+        bind.as_secs(),
+        log.display()
+    )))
+}
+
 /// An open recording: cheap to clone, every clone logs into the same stream. Logging never
 /// fails the caller: the first error is kept (with a count of the later ones) and
 /// [`Recording::finish`] returns it.
@@ -392,5 +473,68 @@ impl Recording {
             Some(first) if f.1 == 0 => Err(Error::Recording(first.clone())),
             Some(first) => Err(Error::Recording(format!("{first} (and {} more errors)", f.1))),
         }
+    }
+}
+
+#[cfg(all(test, unix))]
+mod tests {
+    use super::*;
+
+    /// A stand-in for `rerun`: says something on stderr, then listens on `--port` a while.
+    fn fake_viewer(dir: &std::path::Path) -> PathBuf {
+        let script = dir.join("fake-rerun");
+        std::fs::write(
+            &script,
+            "#!/usr/bin/env python3\n\
+             import socket, sys, time\n\
+             port = int([a for a in sys.argv if a.startswith('--port=')][0].split('=')[1])\n\
+             print('viewer says hello', file=sys.stderr, flush=True)\n\
+             s = socket.socket(); s.bind(('127.0.0.1', port)); s.listen()\n\
+             time.sleep(30)\n",
+        )
+        .unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+        script
+    }
+
+    fn free_port() -> u16 {
+        std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    }
+
+    #[test]
+    fn a_spawned_viewer_writes_into_its_log_and_one_listening_already_is_used() {
+        let dir = tempfile::tempdir().unwrap();
+        let program = fake_viewer(dir.path());
+        let log = dir.path().join("logs/rerun-viewer.log");
+        let port = free_port();
+        let bind = Duration::from_secs(20);
+        let mut child = spawn_viewer_with(program.as_os_str(), port, &log, bind)
+            .unwrap()
+            .expect("a viewer was started");
+        assert!(
+            std::fs::read_to_string(&log).unwrap().contains("viewer says hello"),
+            "its output is in the log, not on the terminal"
+        );
+        assert!(
+            spawn_viewer_with(program.as_os_str(), port, &log, bind).unwrap().is_none(),
+            "the one listening is used"
+        );
+        child.kill().unwrap();
+        child.wait().unwrap();
+    }
+
+    #[test]
+    fn a_viewer_that_cannot_start_or_ends_at_once_is_an_error_saying_so() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("viewer.log");
+        let bind = Duration::from_secs(20);
+        let missing = dir.path().join("no-such-rerun");
+        let e = spawn_viewer_with(missing.as_os_str(), free_port(), &log, bind).unwrap_err();
+        assert!(e.to_string().contains("could not start the rerun viewer"), "{e}");
+        assert!(e.to_string().contains("pip install rerun-sdk"), "{e}");
+        let e = spawn_viewer_with(std::ffi::OsStr::new("false"), free_port(), &log, bind).unwrap_err();
+        assert!(e.to_string().contains("ended"), "{e}");
+        assert!(e.to_string().contains(&log.display().to_string()), "{e}");
     }
 }
