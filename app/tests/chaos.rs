@@ -34,43 +34,56 @@ fn a_quick_run_killed_at_random_moments_resumes_to_the_same_table() {
         "\n[quick]\ntrials = 10\ndemos = 3\nsource_episodes = 4\nencoder_episodes = 1\nencoder_train_steps = 3\neval_every = 2\neval_trials = 2\ntarget_episodes = 3\n",
     );
     std::fs::write(&exp, text).unwrap();
-    let (whole, chaos) = (dir.join("whole"), dir.join("chaos"));
+    let whole = dir.join("whole");
     let t = Instant::now();
     assert!(run(&exp, &whole).status().unwrap().success());
     let uninterrupted = t.elapsed();
-
-    let mut rng = ChaCha8Rng::seed_from_u64(25);
-    let mut kills = 0;
-    let mut lives = 0;
-    while kills < KILLS {
-        lives += 1;
-        let mut child = run(&exp, &chaos).spawn().unwrap();
-        // Each life is shorter than the whole run (about 7 s here), longer than any one
-        // stage, and starts libtorch and the plan again (about 0.5 s).
-        std::thread::sleep(Duration::from_secs_f64(rng.gen_range(0.3..1.5)));
-        if let Some(status) = child.try_wait().unwrap() {
-            assert!(status.success(), "a resumed run failed: {status}");
-            break;
+    let same_table = |chaos: &Path, kills: usize| {
+        for f in ["table.md", "table.csv"] {
+            let a = std::fs::read(whole.join(f)).unwrap();
+            let b = std::fs::read(chaos.join(f)).unwrap();
+            assert!(
+                a == b,
+                "{f} differs after {kills} kills:\n{}\n---\n{}",
+                String::from_utf8_lossy(&a),
+                String::from_utf8_lossy(&b)
+            );
         }
-        child.kill().unwrap();
-        child.wait().unwrap();
-        kills += 1;
-    }
-    assert!(kills >= 10, "the run finished after {kills} kills in {lives} lives");
-    assert!(!chaos.join("table.md").exists(), "the kills left the run unfinished");
-    assert!(run(&exp, &chaos).status().unwrap().success(), "the last resume failed");
-    for f in ["table.md", "table.csv"] {
-        let a = std::fs::read(whole.join(f)).unwrap();
-        let b = std::fs::read(chaos.join(f)).unwrap();
-        assert!(
-            a == b,
-            "{f} differs after {kills} kills:\n{}\n---\n{}",
-            String::from_utf8_lossy(&a),
-            String::from_utf8_lossy(&b)
-        );
+    };
+
+    // Lives of 0.3-1.5 s: each shorter than the whole run (about 6-7 s here), longer than
+    // any one stage, and each starts libtorch and the plan again (about 0.5 s), so kills land
+    // in every stage. On an idle machine a run can reach its end within the kills: it is
+    // checked, and another run is killed from its start until there were enough kills.
+    let mut rng = ChaCha8Rng::seed_from_u64(25);
+    let (mut kills, mut lives, mut runs) = (0, 0, 0);
+    while kills < KILLS {
+        runs += 1;
+        let chaos = dir.join(format!("chaos-{runs}"));
+        let mut killed_here = 0;
+        loop {
+            lives += 1;
+            let mut child = run(&exp, &chaos).spawn().unwrap();
+            std::thread::sleep(Duration::from_secs_f64(rng.gen_range(0.3..1.5)));
+            if let Some(status) = child.try_wait().unwrap() {
+                assert!(status.success(), "a resumed run failed: {status}");
+                break;
+            }
+            child.kill().unwrap();
+            child.wait().unwrap();
+            kills += 1;
+            killed_here += 1;
+            if kills >= KILLS {
+                break;
+            }
+        }
+        // Resumed to the end (a run that ended in its last life has nothing left to do).
+        assert!(run(&exp, &chaos).status().unwrap().success(), "the last resume failed");
+        assert!(killed_here > 0, "a run ended in its first life: the lives are longer than the whole run");
+        same_table(&chaos, killed_here);
     }
     eprintln!(
-        "{kills} kills over {lives} lives; the uninterrupted run took {:.1} s",
+        "{kills} kills over {lives} lives in {runs} runs; the uninterrupted run took {:.1} s",
         uninterrupted.as_secs_f64()
     );
     let _ = std::fs::remove_dir_all(&dir);
