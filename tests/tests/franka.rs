@@ -20,6 +20,8 @@ use kisgmm_session::{
 };
 use kisgmm_tests::FrankaSim;
 
+mod rrd;
+
 /// One simulated robot at a time: each server steps MuJoCo at 1 kHz in Python, and two
 /// side by side on two cores miss their deadlines.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -884,14 +886,45 @@ fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_po
         (episodes, best)
     };
     let t = Instant::now();
+    // The first two episodes recorded for rerun, as a run in a scene is.
+    let recording = dir.path().join("robot-run.rrd");
     let (episodes, _) = train(TrainSpec {
         config: Some(cfg.clone()),
         out: out.clone(),
         stop_after: Some(2),
-        rerun: None,
+        rerun: Some(kisgmm_session::RerunSpec::new(kisgmm_session::RerunSink::Save(recording.clone()))),
         operator: None,
     });
     assert_eq!(episodes, 2);
+    {
+        use kisgmm_session::rerun_paths as paths;
+        let chunks = rrd::read_chunks(&recording);
+        let entities = rrd::entities_holding(
+            &chunks,
+            &[paths::HAND, paths::TRAJECTORY, paths::SAC_DECISIONS, paths::EPISODE_SUCCESS],
+        );
+        // The point the dataset marks, as what it is: the robot has no ground truth.
+        let marked = format!("{}/marked", paths::REF_POINT);
+        assert!(entities.contains(&format!("/{marked}")), "{entities:?}");
+        assert!(
+            !entities.iter().any(|e| e.contains("ground_truth")),
+            "{entities:?}"
+        );
+        let pos = rerun::Points3D::descriptor_positions().component;
+        let at = rrd::column::<3>(&chunks, &marked, paths::EPISODE, pos);
+        assert!(!at.is_empty());
+        for (_, p) in &at {
+            for i in 0..3 {
+                assert!((p[0][i] as f64 - x_star[i]).abs() < 1e-6, "{p:?} against {x_star:?}");
+            }
+        }
+        // Both training episodes, step by step.
+        let episodes: std::collections::BTreeSet<i64> = rrd::column::<3>(&chunks, paths::HAND, paths::EPISODE, pos)
+            .into_iter()
+            .map(|(t, _)| t)
+            .collect();
+        assert_eq!(episodes, std::collections::BTreeSet::from([0, 1]));
+    }
     let mut resumed = TrainSpec::resume(out.clone()).unwrap();
     resumed.stop_after = None;
     let (episodes, best) = train(resumed);

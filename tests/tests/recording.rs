@@ -6,32 +6,13 @@ use kisgmm_core::nalgebra::Vector3;
 use kisgmm_core::{Env, ResetOptions, SkillKind};
 use kisgmm_session::{RecordedEnv, Recording, RecordingKind, RerunSink, rerun_paths as paths};
 use kisgmm_sims::{ScenePart, ScriptedExpert};
-use rerun::external::re_log_encoding::DecoderApp;
-use rerun::log::{Chunk, LogMsg};
+use rerun::log::Chunk;
+
+mod rrd;
+use rrd::{column, entities_holding, read_chunks};
 
 fn translation_id() -> rerun::ComponentIdentifier {
     rerun::Transform3D::descriptor_translation().component
-}
-
-/// Every chunk of an `.rrd` file, decoded by rerun.
-fn read_chunks(path: &std::path::Path) -> Vec<Chunk> {
-    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
-    let mut chunks = Vec::new();
-    for msg in DecoderApp::decode_eager(file).unwrap() {
-        if let LogMsg::ArrowMsg(_, arrow) = msg.unwrap() {
-            chunks.push(Chunk::from_arrow_msg(&arrow).unwrap());
-        }
-    }
-    chunks
-}
-
-/// Every entity path of a recording, checked to hold each of `wanted`.
-fn entities_holding(chunks: &[Chunk], wanted: &[&str]) -> BTreeSet<String> {
-    let entities: BTreeSet<String> = chunks.iter().map(|c| c.entity_path().to_string()).collect();
-    for e in wanted {
-        assert!(entities.contains(&format!("/{e}")), "{e} missing from {entities:?}");
-    }
-    entities
 }
 
 /// How many wrist camera images a recording holds.
@@ -42,28 +23,6 @@ fn wrist_images(chunks: &[Chunk]) -> usize {
         .filter(|c| c.entity_path().to_string() == format!("/{}", paths::WRIST_RGB))
         .map(|c| c.num_events_for_component(rgb).unwrap_or(0))
         .sum::<u64>() as usize
-}
-
-/// The values of one entity's component, in the order of `timeline` (with their times).
-fn column<const N: usize>(
-    chunks: &[Chunk],
-    entity: &str,
-    timeline: &'static str,
-    component: rerun::ComponentIdentifier,
-) -> Vec<(i64, Vec<[f32; N]>)> {
-    let mut out = Vec::new();
-    for c in chunks
-        .iter()
-        .filter(|c| c.entity_path().to_string() == format!("/{entity}"))
-    {
-        let times = c
-            .iter_component_indices(timeline.into(), component)
-            .map(|(t, _)| t.as_i64());
-        let values = c.iter_slices::<[f32; N]>(component).map(|s| s.to_vec());
-        out.extend(times.zip(values));
-    }
-    out.sort_by_key(|(t, _)| *t);
-    out
 }
 
 /// A drawer episode in scene A with the wrist camera on, recorded into `path`: the number of

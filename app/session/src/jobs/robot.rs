@@ -22,6 +22,7 @@ use kisgmm_robots::franka::{
 use crate::error::{Error, Result};
 use crate::job::{Emitter, JobCtx, JobEvent, JobOutcome, Unit};
 use crate::jobs::{MAX_DEMOS, check_count, check_distance, check_point};
+use crate::recording::RerunSpec;
 
 /// A key the operator pressed for a robot job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -577,6 +578,8 @@ struct MarkedRobot {
     max_speed_m_s: f64,
     /// Where the prompt to judge each episode goes (None: success is told by a reach).
     judge: Option<Emitter>,
+    /// Steps since the episode's reset (its time in a recording).
+    steps: usize,
 }
 
 impl MarkedRobot {
@@ -589,6 +592,7 @@ impl MarkedRobot {
 impl Env for MarkedRobot {
     fn reset(&mut self, seed: u64, options: &ResetOptions) -> kisgmm_core::Result<Observation> {
         let obs = self.env.reset(seed, options)?;
+        self.steps = 0;
         if let Some(judge) = &self.judge {
             judge.send(JobEvent::Robot(RobotEvent::Prompt(
                 "an episode runs: judge it with success or failure".into(),
@@ -605,6 +609,7 @@ impl Env for MarkedRobot {
             a.ee_vel_in_world = v.map(|c| c * self.max_speed_m_s / speed);
         }
         let mut r = self.env.step(&a)?;
+        self.steps += 1;
         r.observation = self.marked(r.observation);
         Ok(r)
     }
@@ -615,6 +620,22 @@ impl Env for MarkedRobot {
 
     fn max_steps(&self) -> usize {
         self.env.max_steps()
+    }
+}
+
+/// A robot run in a recording: the hand, its path, the marked point and the agent's
+/// decisions; no solids (nothing models the robot's surroundings) and no camera yet.
+impl crate::recording::SceneView for MarkedRobot {
+    fn scene_parts(&self) -> Vec<kisgmm_sims::ScenePart> {
+        Vec::new()
+    }
+
+    fn sim_time_secs(&self) -> f64 {
+        self.steps as f64 / self.env.control_hz()
+    }
+
+    fn ref_point_kind(&self) -> crate::recording::RefPointKind {
+        crate::recording::RefPointKind::Marked
     }
 }
 
@@ -720,6 +741,7 @@ pub(crate) fn train(
     run: &RunDir,
     stop_after: Option<usize>,
     operator: Option<&Operator>,
+    rerun: Option<(&RerunSpec, &str)>,
     ctx: &JobCtx,
 ) -> Result<JobOutcome> {
     let x_star = robot_ref_point(robot)?;
@@ -741,16 +763,16 @@ pub(crate) fn train(
         ref_point_in_world: x_star,
         max_speed_m_s,
         judge,
+        steps: 0,
     };
-    let outcome = crate::jobs::train::train_in(
-        cfg,
-        run,
-        stop_after,
-        crate::jobs::train::Start::Source(skill.with_ref_point_in_world(Vector3::from(x_star))),
-        Box::new(env),
-        None,
-        ctx,
-    );
+    let start = crate::jobs::train::Start::Source(skill.with_ref_point_in_world(Vector3::from(x_star)));
+    let outcome = match rerun {
+        None => crate::jobs::train::train_in(cfg, run, stop_after, start, Box::new(env), None, ctx),
+        // Recorded as a simulated run is, through the same env wrapper and curves.
+        Some((rerun, title)) => {
+            crate::jobs::train::train_recorded(cfg, run, stop_after, || Ok(start), env, rerun, title, ctx)
+        }
+    };
     if let Err(e) = &outcome {
         if !e.is_cancelled() {
             ctx.emit(JobEvent::Robot(RobotEvent::Prompt(format!(

@@ -8,7 +8,9 @@ use kisgmm_core::{DecisionWatch, Env, JobConfig, KeyWatch, RunDir, Skill, TrainE
 use crate::error::{Error, Result};
 use crate::job::{JobCtx, JobEvent, JobOutcome, Unit};
 use crate::jobs::Operator;
-use crate::recording::{CurveLog, Driver, EpisodeClock, Episodes, RecordedEnv, Recording, RecordingKind, RerunSpec};
+use crate::recording::{
+    CurveLog, Driver, EpisodeClock, Episodes, RecordedEnv, Recording, RecordingKind, RerunSpec, SceneView,
+};
 
 /// A training run: a new one in `out` from `config`, or `out` resumed.
 #[derive(Clone, Debug, PartialEq)]
@@ -88,13 +90,10 @@ pub(crate) fn run(spec: &TrainSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     };
     // What a run on the robot cannot do is refused before its folder is made.
     if let Some(robot) = &cfg.robot {
-        if spec.rerun.is_some() {
-            return Err(Error::invalid(
-                "rerun",
-                "a run on the robot is not recorded for rerun yet (a recording draws the simulated scene)",
-            ));
-        }
         crate::jobs::robot::check_robot_run(robot, spec.operator.as_ref())?;
+        if let Some(r) = &spec.rerun {
+            r.validate()?;
+        }
     }
     if spec.config.is_some() {
         run.create()?;
@@ -102,7 +101,9 @@ pub(crate) fn run(spec: &TrainSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         crate::provenance::write_run_record(run.path(), &cfg, &serde_json::json!({ "seed": cfg.train.seed }))?;
     }
     if let Some(robot) = &cfg.robot {
-        return crate::jobs::robot::train(&cfg, robot, &run, spec.stop_after, spec.operator.as_ref(), ctx);
+        let title = spec.title();
+        let rerun = spec.rerun.as_ref().map(|r| (r, title.as_str()));
+        return crate::jobs::robot::train(&cfg, robot, &run, spec.stop_after, spec.operator.as_ref(), rerun, ctx);
     }
     train_run(
         &cfg,
@@ -132,6 +133,25 @@ pub(crate) fn train_run(
         let start = start_of(cfg, run, target, ctx)?;
         return train_in(cfg, run, stop_after, start, env, None, ctx);
     };
+    let env = kisgmm_sims::SimWorkbench::default().sim_env(&cfg.scene, cfg.skill)?;
+    train_recorded(cfg, run, stop_after, || start_of(cfg, run, target, ctx), env, rerun, title, ctx)
+}
+
+/// [`train_in`] in `env` recorded as `rerun` says under the name `title`: the kept training
+/// episodes step by step with the agent's decisions and KEY's view, and the curves. The
+/// recording opens before `start` prepares the skill, so that a viewer that cannot be reached
+/// is said before the demos and fits.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn train_recorded<'a, E: kisgmm_core::Env + SceneView + 'static>(
+    cfg: &JobConfig,
+    run: &RunDir,
+    stop_after: Option<usize>,
+    start: impl FnOnce() -> Result<Start<'a>>,
+    env: E,
+    rerun: &RerunSpec,
+    title: &str,
+    ctx: &JobCtx,
+) -> Result<JobOutcome> {
     rerun.validate()?;
     let rec = Recording::open(&rerun.sink, title, RecordingKind::Training)?;
     let log = CurveLog {
@@ -141,7 +161,7 @@ pub(crate) fn train_run(
     };
     let watches = (DecisionWatch::default(), KeyWatch::default());
     let env = RecordedEnv::with(
-        kisgmm_sims::SimWorkbench::default().sim_env(&cfg.scene, cfg.skill)?,
+        env,
         rec.clone(),
         Episodes::Clock(log.clock.clone()),
         Some(Driver::Agent {
@@ -149,8 +169,8 @@ pub(crate) fn train_run(
             key: watches.1.clone(),
         }),
     );
-    let outcome = start_of(cfg, run, target, ctx)
-        .and_then(|start| train_in(cfg, run, stop_after, start, Box::new(env), Some((&log, watches)), ctx));
+    let outcome =
+        start().and_then(|start| train_in(cfg, run, stop_after, start, Box::new(env), Some((&log, watches)), ctx));
     // What was recorded is kept whether or not the run finished.
     let finished = rec.finish();
     let outcome = outcome?;

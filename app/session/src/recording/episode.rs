@@ -18,6 +18,11 @@ pub trait SceneView {
     fn scene_parts(&self) -> Vec<ScenePart>;
     /// The simulated time of the episode.
     fn sim_time_secs(&self) -> f64;
+    /// What the observations' reference point is: a simulation's ground truth, or the point
+    /// an operator marked on the robot (which knows no ground truth).
+    fn ref_point_kind(&self) -> RefPointKind {
+        RefPointKind::GroundTruth
+    }
 }
 
 impl SceneView for SimEnv {
@@ -310,7 +315,7 @@ impl<E: Env + SceneView> Env for RecordedEnv<E> {
         }
         self.log_step(&obs)?;
         if let Some(t) = obs.ref_point_in_world {
-            self.rec.ref_point(RefPointKind::GroundTruth, t);
+            self.rec.ref_point(self.inner.ref_point_kind(), t);
         }
         if let Some(Driver::Skill(skill, source)) = &self.driver {
             let demos = skill.ref_point_in_world();
