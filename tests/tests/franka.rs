@@ -919,11 +919,7 @@ fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_po
             }
         }
         // Both training episodes, step by step.
-        let episodes: std::collections::BTreeSet<i64> = rrd::column::<3>(&chunks, paths::HAND, paths::EPISODE, pos)
-            .into_iter()
-            .map(|(t, _)| t)
-            .collect();
-        assert_eq!(episodes, std::collections::BTreeSet::from([0, 1]));
+        assert_eq!(rrd::hand_episodes(&chunks), std::collections::BTreeSet::from([0, 1]));
     }
     let mut resumed = TrainSpec::resume(out.clone()).unwrap();
     resumed.stop_after = None;

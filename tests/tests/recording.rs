@@ -299,35 +299,31 @@ fn a_record_job_with_a_rerun_sink_saves_its_dataset_as_a_recording() {
     });
     Session::simulated().start_detached(spec).unwrap().wait().unwrap();
     let chunks = read_chunks(&path);
-    let pos = rerun::Points3D::descriptor_positions().component;
-    let episodes: BTreeSet<i64> = column::<3>(&chunks, paths::HAND, paths::EPISODE, pos)
-        .into_iter()
-        .map(|(t, _)| t)
-        .collect();
-    assert_eq!(episodes, BTreeSet::from([0, 1]), "both demos are in the recording");
+    assert_eq!(
+        rrd::hand_episodes(&chunks),
+        BTreeSet::from([0, 1]),
+        "both demos are in the recording"
+    );
 }
 
-#[test]
-fn an_experiment_records_the_first_trials_of_every_cell_each_its_own_recording() {
-    use kisgmm_core::{Cell, Stage};
-    use kisgmm_session::{ExperimentSpec, JobEvent, JobOutcome, JobSpec, Session, cell_sink};
-    let dir = tempfile::tempdir().unwrap();
-    let exp = kisgmm_tests::button_experiment(
-        dir.path(),
-        "cells",
-        "scenes = [\"A\", \"B\"]\nmodels = [\"gmm\", \"key-gmm\"]\ncurves = []\n",
-    );
-    let file = dir.path().join("recordings/cells.rrd");
-    let sink = RerunSink::Save(file.clone());
+/// Runs the experiment `exp` into `dir/results`, its cells' first `trials` trials recorded
+/// beside `sink`'s: the cells' results and the log's lines.
+fn run_recorded_experiment(
+    exp: std::path::PathBuf,
+    dir: &std::path::Path,
+    sink: RerunSink,
+    trials: usize,
+) -> (Vec<kisgmm_core::CellResult>, Vec<String>) {
+    use kisgmm_session::{ExperimentSpec, JobEvent, JobOutcome, JobSpec, Session};
     let spec = JobSpec::Experiment(ExperimentSpec {
         file: exp,
         quick: false,
-        out: Some(dir.path().join("results")),
+        out: Some(dir.join("results")),
         work: None,
         workers: 1,
         max_stages: None,
-        rerun: Some(sink.clone()),
-        rerun_trials: 2,
+        rerun: Some(sink),
+        rerun_trials: trials,
     });
     let mut job = Session::simulated().start_detached(spec).unwrap();
     let mut logs = Vec::new();
@@ -337,14 +333,29 @@ fn an_experiment_records_the_first_trials_of_every_cell_each_its_own_recording()
         }
     }
     let Ok(JobOutcome::Experiment { cells, .. }) = job.wait() else {
-        panic!("the experiment did not finish");
+        panic!("the experiment failed: {logs:?}");
     };
+    (cells, logs)
+}
+
+#[test]
+fn an_experiment_records_the_first_trials_of_every_cell_each_its_own_recording() {
+    use kisgmm_core::{Cell, Stage};
+    use kisgmm_session::cell_sink;
+    let dir = tempfile::tempdir().unwrap();
+    let exp = kisgmm_tests::button_experiment(
+        dir.path(),
+        "cells",
+        "scenes = [\"A\", \"B\"]\nmodels = [\"gmm\", \"key-gmm\"]\ncurves = []\n",
+    );
+    let file = dir.path().join("recordings/cells.rrd");
+    let sink = RerunSink::Save(file.clone());
+    let (cells, logs) = run_recorded_experiment(exp, dir.path(), sink.clone(), 2);
     assert_eq!(cells.len(), 4);
     // The experiment's own recording holds the cells' figures.
     let chunks = read_chunks(&file);
     assert!(chunks.iter().any(|c| c.entity_path().to_string().starts_with("/cells")));
 
-    let pos = rerun::Points3D::descriptor_positions().component;
     for c in &cells {
         let cell = Cell {
             skill: c.skill,
@@ -377,17 +388,12 @@ fn an_experiment_records_the_first_trials_of_every_cell_each_its_own_recording()
             "{id:?}: no scene in {entities:?}"
         );
         // The first two of the cell's three trials, each its own episode.
-        let episodes: BTreeSet<i64> = column::<3>(&chunks, paths::HAND, paths::EPISODE, pos)
-            .into_iter()
-            .map(|(t, _)| t)
-            .collect();
-        assert_eq!(episodes, BTreeSet::from([0, 1]), "{id:?}");
+        assert_eq!(rrd::hand_episodes(&chunks), BTreeSet::from([0, 1]), "{id:?}");
     }
 }
 
 #[test]
 fn a_cell_whose_recording_cannot_be_made_runs_unrecorded_and_the_experiment_keeps_its_result() {
-    use kisgmm_session::{ExperimentSpec, JobEvent, JobOutcome, JobSpec, Session};
     let dir = tempfile::tempdir().unwrap();
     let exp = kisgmm_tests::button_experiment(
         dir.path(),
@@ -397,26 +403,8 @@ fn a_cell_whose_recording_cannot_be_made_runs_unrecorded_and_the_experiment_keep
     // A file where the cells' folder would go: no cell recording can be made there.
     std::fs::create_dir_all(dir.path().join("recordings")).unwrap();
     std::fs::write(dir.path().join("recordings/blocked-cells"), "in the way").unwrap();
-    let spec = JobSpec::Experiment(ExperimentSpec {
-        file: exp,
-        quick: false,
-        out: Some(dir.path().join("results")),
-        work: None,
-        workers: 1,
-        max_stages: None,
-        rerun: Some(RerunSink::Save(dir.path().join("recordings/blocked.rrd"))),
-        rerun_trials: 1,
-    });
-    let mut job = Session::simulated().start_detached(spec).unwrap();
-    let mut logs = Vec::new();
-    while !job.is_over() {
-        if let Some(JobEvent::Log(l)) = job.next_event(std::time::Duration::from_secs(60)) {
-            logs.push(l);
-        }
-    }
-    let Ok(JobOutcome::Experiment { cells, .. }) = job.wait() else {
-        panic!("the experiment failed: {logs:?}");
-    };
+    let sink = RerunSink::Save(dir.path().join("recordings/blocked.rrd"));
+    let (cells, logs) = run_recorded_experiment(exp, dir.path(), sink, 1);
     assert_eq!(cells.len(), 1);
     assert_eq!(cells[0].trials, 3, "the cell ran all its trials");
     assert!(

@@ -49,3 +49,13 @@ pub fn column<const N: usize>(
     out
 }
 
+
+/// The episodes the hand was logged in (each kept episode, on the `episode` timeline).
+pub fn hand_episodes(chunks: &[Chunk]) -> BTreeSet<i64> {
+    use kisgmm_session::rerun_paths as paths;
+    let pos = rerun::Points3D::descriptor_positions().component;
+    column::<3>(chunks, paths::HAND, paths::EPISODE, pos)
+        .into_iter()
+        .map(|(t, _)| t)
+        .collect()
+}
