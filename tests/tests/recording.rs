@@ -307,13 +307,13 @@ fn a_record_job_with_a_rerun_sink_saves_its_dataset_as_a_recording() {
 }
 
 /// Runs the experiment `exp` into `dir/results`, its cells' first `trials` trials recorded
-/// beside `sink`'s: the cells' results and the log's lines.
+/// beside `sink`'s: the cells' results, the log's lines and how many trials were reported.
 fn run_recorded_experiment(
     exp: std::path::PathBuf,
     dir: &std::path::Path,
     sink: RerunSink,
     trials: usize,
-) -> (Vec<kisgmm_core::CellResult>, Vec<String>) {
+) -> (Vec<kisgmm_core::CellResult>, Vec<String>, usize) {
     use kisgmm_session::{ExperimentSpec, JobEvent, JobOutcome, JobSpec, Session};
     let spec = JobSpec::Experiment(ExperimentSpec {
         file: exp,
@@ -326,16 +326,18 @@ fn run_recorded_experiment(
         rerun_trials: trials,
     });
     let mut job = Session::simulated().start_detached(spec).unwrap();
-    let mut logs = Vec::new();
+    let (mut logs, mut trials_run) = (Vec::new(), 0);
     while !job.is_over() {
-        if let Some(JobEvent::Log(l)) = job.next_event(std::time::Duration::from_secs(60)) {
-            logs.push(l);
+        match job.next_event(std::time::Duration::from_secs(60)) {
+            Some(JobEvent::Log(l)) => logs.push(l),
+            Some(JobEvent::Protocol(kisgmm_core::ProtocolEvent::Trial { .. })) => trials_run += 1,
+            _ => {}
         }
     }
     let Ok(JobOutcome::Experiment { cells, .. }) = job.wait() else {
         panic!("the experiment failed: {logs:?}");
     };
-    (cells, logs)
+    (cells, logs, trials_run)
 }
 
 #[test]
@@ -350,7 +352,7 @@ fn an_experiment_records_the_first_trials_of_every_cell_each_its_own_recording()
     );
     let file = dir.path().join("recordings/cells.rrd");
     let sink = RerunSink::Save(file.clone());
-    let (cells, logs) = run_recorded_experiment(exp, dir.path(), sink.clone(), 2);
+    let (cells, logs, _) = run_recorded_experiment(exp, dir.path(), sink.clone(), 2);
     assert_eq!(cells.len(), 4);
     // The experiment's own recording holds the cells' figures.
     let chunks = read_chunks(&file);
@@ -404,9 +406,9 @@ fn a_cell_whose_recording_cannot_be_made_runs_unrecorded_and_the_experiment_keep
     std::fs::create_dir_all(dir.path().join("recordings")).unwrap();
     std::fs::write(dir.path().join("recordings/blocked-cells"), "in the way").unwrap();
     let sink = RerunSink::Save(dir.path().join("recordings/blocked.rrd"));
-    let (cells, logs) = run_recorded_experiment(exp, dir.path(), sink, 1);
+    let (cells, logs, trials_run) = run_recorded_experiment(exp, dir.path(), sink, 1);
     assert_eq!(cells.len(), 1);
-    assert_eq!(cells[0].trials, 3, "the cell ran all its trials");
+    assert_eq!(trials_run, 3, "the cell ran all its trials");
     assert!(
         logs.iter().any(|l| l.contains("runs unrecorded")),
         "the log says why the cell is not recorded: {logs:?}"

@@ -86,9 +86,8 @@ pub fn run(workspace: &Path, project: &Path, rerun_addr: &str) -> Result<()> {
     std::panic::set_hook(Box::new(move |info| previous(info)));
     #[cfg(unix)]
     if let Some(capture) = capture {
-        let late = capture.lines();
         let log = capture.log().to_path_buf();
-        drop(capture);
+        let late = capture.finish(Duration::from_millis(200));
         // Said once the terminal is back: what came in after the last redraw.
         for line in &late {
             eprintln!("{line}");

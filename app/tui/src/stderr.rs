@@ -124,6 +124,23 @@ impl StderrCapture {
     pub fn restore(&self) {
         restore_stderr(self.saved);
     }
+
+    /// The terminal's stderr back, and the lines not yet taken, those still in the pipe
+    /// included: with fd 2 back nothing holds the pipe's write end, so the reader drains it
+    /// and ends (waited for up to `wait`, should a child still hold it).
+    pub fn finish(self, wait: std::time::Duration) -> Vec<String> {
+        self.restore();
+        let deadline = std::time::Instant::now() + wait;
+        let mut lines = Vec::new();
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => lines.push(line),
+                Err(_) => break,
+            }
+        }
+        lines
+    }
 }
 
 impl Drop for StderrCapture {
@@ -177,6 +194,15 @@ mod tests {
         capture.restore();
         assert_eq!(stderr_identity(), before, "a panic's restore puts the terminal's back");
         drop(capture);
+        assert_eq!(stderr_identity(), before);
+
+        // A line written just before the workbench quits is not lost: finish drains the pipe.
+        let capture = StderrCapture::start(&log).unwrap();
+        let last = b"the last words\n";
+        // SAFETY: writes a buffer of its length to fd 2.
+        assert_eq!(unsafe { libc::write(libc::STDERR_FILENO, last.as_ptr().cast(), last.len()) }, last.len() as isize);
+        let late = capture.finish(std::time::Duration::from_secs(5));
+        assert!(late.iter().any(|l| l == "the last words"), "{late:?}");
         assert_eq!(stderr_identity(), before);
     }
 }

@@ -221,7 +221,7 @@ impl Link {
     /// recovery failed or no fresh state came within 10 s (a lost link does not recover:
     /// its silence is the error); a recovery the robot has begun is waited for past that.
     pub fn recover(&self) -> Result<()> {
-        let asked = Instant::now();
+        let mut asked = Instant::now();
         {
             let mut s = lock(&self.shared);
             if s.error.is_none() {
@@ -233,6 +233,11 @@ impl Link {
         loop {
             {
                 let mut s = lock(&self.shared);
+                if s.recovering {
+                    // The 10 s for a fresh state count from the recovery's end: a slow one
+                    // that succeeds is not reported failed while the loop starts again.
+                    asked = Instant::now();
+                }
                 if !s.recover && !s.recovering {
                     if let Some(e) = &s.error {
                         return Err(Error::Link(e.clone()));

@@ -774,7 +774,8 @@ pub(crate) fn train(
         }
     };
     if let Err(e) = &outcome {
-        if !e.is_cancelled() {
+        // A recording that failed needs no recovery of the robot.
+        if !e.is_cancelled() && !matches!(e, Error::Recording(_)) {
             ctx.emit(JobEvent::Robot(RobotEvent::Prompt(format!(
                 "the run keeps its latest checkpoint: recover the robot (`kisgmm robot recover --config {}`, or Desk), then resume {}",
                 robot.config.display(),

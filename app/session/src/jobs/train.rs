@@ -93,6 +93,8 @@ pub(crate) fn run(spec: &TrainSpec, ctx: &JobCtx) -> Result<JobOutcome> {
         crate::jobs::robot::check_robot_run(robot, spec.operator.as_ref())?;
         if let Some(r) = &spec.rerun {
             r.validate()?;
+            // Said before the robot is connected and the skill fitted.
+            r.sink.check_reachable()?;
         }
     }
     if spec.config.is_some() {

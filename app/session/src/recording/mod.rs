@@ -224,6 +224,18 @@ pub mod paths {
 
 /// Whether a viewer listens at `addr` (`rerun+http://HOST:PORT/proxy`): rerun's gRPC sink
 /// would otherwise buffer a whole job's recording for a viewer that never comes.
+impl RerunSink {
+    /// A viewer to connect to is there (other sinks: nothing to check before they open). For
+    /// a job that has slow work to do before its recording opens (a robot run connects and
+    /// fits first).
+    pub(crate) fn check_reachable(&self) -> Result<()> {
+        match self {
+            RerunSink::Connect(addr) => check_viewer(addr),
+            RerunSink::Save(_) | RerunSink::Spawn => Ok(()),
+        }
+    }
+}
+
 fn check_viewer(addr: &str) -> Result<()> {
     use std::net::ToSocketAddrs;
     let bad = |why: &str| Error::invalid("--rerun connect", format!("`{addr}`: {why}"));
@@ -256,7 +268,14 @@ const DEFAULT_VIEWER_PORT: u16 = 9876;
 /// where it would draw over the screen, and a viewer holding that stderr after the
 /// workbench has gone would write into a closed pipe.
 pub fn spawn_viewer(log: &std::path::Path) -> Result<String> {
-    spawn_viewer_with(std::ffi::OsStr::new("rerun"), DEFAULT_VIEWER_PORT, log, Duration::from_secs(20))?;
+    let started = spawn_viewer_with(std::ffi::OsStr::new("rerun"), DEFAULT_VIEWER_PORT, log, Duration::from_secs(20))?;
+    if let Some(mut child) = started {
+        // Reaped when the operator closes it, so that no zombie stays until the front-end
+        // quits; how the viewer ended is its own business (its log says).
+        std::thread::spawn(move || {
+            let _ = child.wait();
+        });
+    }
     Ok(DEFAULT_VIEWER_ADDR.to_string())
 }
 
