@@ -79,7 +79,10 @@ fn a_quick_run_killed_at_random_moments_resumes_to_the_same_table() {
         }
         // Resumed to the end (a run that ended in its last life has nothing left to do).
         assert!(run(&exp, &chaos).status().unwrap().success(), "the last resume failed");
-        assert!(killed_here > 0, "a run ended in its first life: the lives are longer than the whole run");
+        assert!(
+            killed_here > 0,
+            "a run ended in its first life: the lives are longer than the whole run"
+        );
         same_table(&chaos, killed_here);
     }
     eprintln!(

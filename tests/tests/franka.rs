@@ -892,7 +892,9 @@ fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_po
         config: Some(cfg.clone()),
         out: out.clone(),
         stop_after: Some(2),
-        rerun: Some(kisgmm_session::RerunSpec::new(kisgmm_session::RerunSink::Save(recording.clone()))),
+        rerun: Some(kisgmm_session::RerunSpec::new(kisgmm_session::RerunSink::Save(
+            recording.clone(),
+        ))),
         operator: None,
     });
     assert_eq!(episodes, 2);
@@ -901,15 +903,17 @@ fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_po
         let chunks = rrd::read_chunks(&recording);
         let entities = rrd::entities_holding(
             &chunks,
-            &[paths::HAND, paths::TRAJECTORY, paths::SAC_DECISIONS, paths::EPISODE_SUCCESS],
+            &[
+                paths::HAND,
+                paths::TRAJECTORY,
+                paths::SAC_DECISIONS,
+                paths::EPISODE_SUCCESS,
+            ],
         );
         // The point the dataset marks, as what it is: the robot has no ground truth.
         let marked = format!("{}/marked", paths::REF_POINT);
         assert!(entities.contains(&format!("/{marked}")), "{entities:?}");
-        assert!(
-            !entities.iter().any(|e| e.contains("ground_truth")),
-            "{entities:?}"
-        );
+        assert!(!entities.iter().any(|e| e.contains("ground_truth")), "{entities:?}");
         let pos = rerun::Points3D::descriptor_positions().component;
         let at = rrd::column::<3>(&chunks, &marked, paths::EPISODE, pos);
         assert!(!at.is_empty());

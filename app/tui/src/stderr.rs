@@ -173,7 +173,10 @@ mod tests {
         // byte that is not UTF-8 first, which must not stop the reader.
         let stray = b"\xff\xfe latin-1 \xe9\n";
         // SAFETY: writes a buffer of its length to fd 2.
-        assert_eq!(unsafe { libc::write(libc::STDERR_FILENO, stray.as_ptr().cast(), stray.len()) }, stray.len() as isize);
+        assert_eq!(
+            unsafe { libc::write(libc::STDERR_FILENO, stray.as_ptr().cast(), stray.len()) },
+            stray.len() as isize
+        );
         let msg = b"libfranka: Running kernel does not have realtime capabilities.\n";
         // SAFETY: writes a buffer of its length to fd 2.
         let n = unsafe { libc::write(libc::STDERR_FILENO, msg.as_ptr().cast(), msg.len()) };
@@ -188,7 +191,10 @@ mod tests {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
         assert!(got.iter().any(|l| l == line), "lines: {got:?}");
-        assert!(got.iter().any(|l| l == "\u{fffd}\u{fffd} latin-1 \u{fffd}"), "lines: {got:?}");
+        assert!(
+            got.iter().any(|l| l == "\u{fffd}\u{fffd} latin-1 \u{fffd}"),
+            "lines: {got:?}"
+        );
         let logged = std::fs::read_to_string(&log).unwrap();
         assert!(logged.lines().any(|l| l == line), "log: {logged:?}");
         capture.restore();
@@ -200,7 +206,10 @@ mod tests {
         let capture = StderrCapture::start(&log).unwrap();
         let last = b"the last words\n";
         // SAFETY: writes a buffer of its length to fd 2.
-        assert_eq!(unsafe { libc::write(libc::STDERR_FILENO, last.as_ptr().cast(), last.len()) }, last.len() as isize);
+        assert_eq!(
+            unsafe { libc::write(libc::STDERR_FILENO, last.as_ptr().cast(), last.len()) },
+            last.len() as isize
+        );
         let late = capture.finish(std::time::Duration::from_secs(5));
         assert!(late.iter().any(|l| l == "the last words"), "{late:?}");
         assert_eq!(stderr_identity(), before);

@@ -406,11 +406,17 @@ fn a_line_written_to_stderr_is_shown_on_the_status_line_and_counted() {
     assert!(text.contains("stderr: libfranka: Running kernel does not"), "{text}");
     // The error a failed connection returned, then the same text printed on its way: the
     // error stays on the status line.
-    app.note(true, "recovering the robot of panda.toml: connecting: libfranka: no realtime kernel");
+    app.note(
+        true,
+        "recovering the robot of panda.toml: connecting: libfranka: no realtime kernel",
+    );
     app.stderr_line("libfranka: no realtime kernel");
     assert_eq!(app.stderr_lines, 2);
     assert_eq!(
         app.notices.back(),
-        Some(&(true, "recovering the robot of panda.toml: connecting: libfranka: no realtime kernel".to_string()))
+        Some(&(
+            true,
+            "recovering the robot of panda.toml: connecting: libfranka: no realtime kernel".to_string()
+        ))
     );
 }

@@ -325,14 +325,14 @@ impl Protocol {
         };
         let trials = self.cfg.trials;
         let id = Stage::Cell(c.clone()).id();
+        // The observer's env where it gives one, else the workbench's.
         let env_for = |policy: CellPolicy<'_>| -> Result<Box<dyn Env>> {
-            match &self.observer {
-                Some(o) => match o.cell_env(c, &id, policy)? {
-                    Some(env) => Ok(env),
-                    None => self.bench.env(&c.scene, c.skill),
-                },
-                None => self.bench.env(&c.scene, c.skill),
+            if let Some(o) = &self.observer
+                && let Some(env) = o.cell_env(c, &id, policy)?
+            {
+                return Ok(env);
             }
+            self.bench.env(&c.scene, c.skill)
         };
         let mut no_prepare = |_: &crate::job::PrepareEvent| {};
         let report = match plan::cell_job(&self.cfg, c.model, &c.scene) {

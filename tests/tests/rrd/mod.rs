@@ -49,7 +49,6 @@ pub fn column<const N: usize>(
     out
 }
 
-
 /// The episodes the hand was logged in (each kept episode, on the `episode` timeline).
 pub fn hand_episodes(chunks: &[Chunk]) -> BTreeSet<i64> {
     use kisgmm_session::rerun_paths as paths;

@@ -136,7 +136,16 @@ pub(crate) fn train_run(
         return train_in(cfg, run, stop_after, start, env, None, ctx);
     };
     let env = kisgmm_sims::SimWorkbench::default().sim_env(&cfg.scene, cfg.skill)?;
-    train_recorded(cfg, run, stop_after, || start_of(cfg, run, target, ctx), env, rerun, title, ctx)
+    train_recorded(
+        cfg,
+        run,
+        stop_after,
+        || start_of(cfg, run, target, ctx),
+        env,
+        rerun,
+        title,
+        ctx,
+    )
 }
 
 /// [`train_in`] in `env` recorded as `rerun` says under the name `title`: the kept training

@@ -64,8 +64,7 @@ impl CellObserver for CellRecorder {
         let rec = match Recording::open(&sink, &label, RecordingKind::Episodes) {
             Ok(rec) => rec,
             Err(e) => {
-                self.events
-                    .send(JobEvent::Log(format!("{label} runs unrecorded: {e}")));
+                self.events.send(JobEvent::Log(format!("{label} runs unrecorded: {e}")));
                 return Ok(None);
             }
         };

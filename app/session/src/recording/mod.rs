@@ -222,8 +222,6 @@ pub mod paths {
     pub const SIM_TIME: &str = "sim_time";
 }
 
-/// Whether a viewer listens at `addr` (`rerun+http://HOST:PORT/proxy`): rerun's gRPC sink
-/// would otherwise buffer a whole job's recording for a viewer that never comes.
 impl RerunSink {
     /// A viewer to connect to is there (other sinks: nothing to check before they open). For
     /// a job that has slow work to do before its recording opens (a robot run connects and
@@ -236,6 +234,8 @@ impl RerunSink {
     }
 }
 
+/// Whether a viewer listens at `addr` (`rerun+http://HOST:PORT/proxy`): rerun's gRPC sink
+/// would otherwise buffer a whole job's recording for a viewer that never comes.
 fn check_viewer(addr: &str) -> Result<()> {
     use std::net::ToSocketAddrs;
     let bad = |why: &str| Error::invalid("--rerun connect", format!("`{addr}`: {why}"));
@@ -268,7 +268,12 @@ const DEFAULT_VIEWER_PORT: u16 = 9876;
 /// where it would draw over the screen, and a viewer holding that stderr after the
 /// workbench has gone would write into a closed pipe.
 pub fn spawn_viewer(log: &std::path::Path) -> Result<String> {
-    let started = spawn_viewer_with(std::ffi::OsStr::new("rerun"), DEFAULT_VIEWER_PORT, log, Duration::from_secs(20))?;
+    let started = spawn_viewer_with(
+        std::ffi::OsStr::new("rerun"),
+        DEFAULT_VIEWER_PORT,
+        log,
+        Duration::from_secs(20),
+    )?;
     if let Some(mut child) = started {
         // Reaped when the operator closes it, so that no zombie stays until the front-end
         // quits; how the viewer ended is its own business (its log says).
@@ -312,14 +317,12 @@ fn spawn_viewer_with(
     // open after the workbench quits, as a viewer `--rerun spawn` started does.
     #[cfg(unix)]
     std::os::unix::process::CommandExt::process_group(&mut command, 0);
-    let mut child = command
-        .spawn()
-        .map_err(|e| {
-            Error::Recording(format!(
-                "could not start the rerun viewer `{}`: {e} (install it with `pip install rerun-sdk==0.36.3`)",
-                program.to_string_lossy()
-            ))
-        })?;
+    let mut child = command.spawn().map_err(|e| {
+        Error::Recording(format!(
+            "could not start the rerun viewer `{}`: {e} (install it with `pip install rerun-sdk==0.36.3`)",
+            program.to_string_lossy()
+        ))
+    })?;
     let started = std::time::Instant::now();
     while started.elapsed() < bind {
         if listens() {
@@ -518,7 +521,11 @@ mod tests {
     }
 
     fn free_port() -> u16 {
-        std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
     }
 
     #[test]
@@ -536,7 +543,9 @@ mod tests {
             "its output is in the log, not on the terminal"
         );
         assert!(
-            spawn_viewer_with(program.as_os_str(), port, &log, bind).unwrap().is_none(),
+            spawn_viewer_with(program.as_os_str(), port, &log, bind)
+                .unwrap()
+                .is_none(),
             "the one listening is used"
         );
         child.kill().unwrap();
