@@ -30,8 +30,8 @@ pub use live::{
 pub use overlay::{SkillOverlay, skill_overlay};
 pub use provenance::{BUILD_COMMIT, git_commit, machine, write_run_record};
 pub use recording::{
-    DEFAULT_VIEWER_ADDR, RecordedEnv, Recording, RecordingKind, RefPointKind, RerunSink, RerunSpec, SceneView,
-    cell_sink, export_dataset, paths as rerun_paths, spawn_viewer,
+    DEFAULT_VIEWER_ADDR, PendingViewer, RecordedEnv, Recording, RecordingKind, RefPointKind, RerunSink, RerunSpec,
+    SceneView, ViewerLauncher, cell_sink, export_dataset, paths as rerun_paths, spawn_viewer,
 };
 pub use session::Session;
 pub use view::{JobStatus, JobView, StageStatus, StageView, TrialTally};

@@ -8,10 +8,10 @@ use kisgmm_session::types::{
     SkillKind, TrashedDemo,
 };
 use kisgmm_session::{
-    ConfigFile, DatasetEntry, DemoInput, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PolicySpec,
-    RenderedView, RerunSink, RerunSpec, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, RunEntry, Session,
-    TeleopCommand, TeleopFrame, TrainSpec, View, Workspace, load_dataset, load_job_config, preset_desk_offset,
-    restore_demo, trash_demo,
+    ConfigFile, DatasetEntry, DemoInput, EvaluateSpec, JobId, JobSpec, LiveScene, Operator, OperatorKey, PendingViewer,
+    PolicySpec, RenderedView, RerunSink, RerunSpec, RobotEvaluateSpec, RobotRecordSpec, RobotSuccess, RunEntry,
+    Session, TeleopCommand, TeleopFrame, TrainSpec, View, ViewerLauncher, Workspace, load_dataset, load_job_config,
+    preset_desk_offset, restore_demo, trash_demo,
 };
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
@@ -66,14 +66,15 @@ impl Screen {
 
 /// Where the jobs started here record for the rerun viewer (ctrl-r cycles): over SSH a file
 /// in the workspace or a viewer listening at an address (`kisgmm tui --rerun-addr`, say a
-/// laptop's viewer through an SSH tunnel); on a machine with a display, a viewer started for
-/// each job.
+/// laptop's viewer through an SSH tunnel); on a machine with a display, a viewer started on
+/// it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RerunChoice {
     Off,
     /// `recordings/<job>-<time>.rrd` in the workspace.
     File,
-    /// A viewer started for each job (`rerun` on the PATH).
+    /// A viewer started when this is chosen, and again by a job where it has been closed
+    /// since (`rerun` on the PATH).
     Spawn,
     /// The viewer at the workbench's address.
     Connect,
@@ -174,6 +175,10 @@ pub struct App {
     pub rerun: RerunChoice,
     /// Where `connect` sends recordings (a viewer's gRPC address).
     pub rerun_addr: String,
+    /// How `spawn` starts its viewer (`rerun` on the PATH; a test's stand-in).
+    pub viewer_launcher: ViewerLauncher,
+    /// The viewer `spawn` started when it was chosen, coming up while the screen is drawn.
+    viewer: Option<PendingViewer>,
     // Robot.
     pub robot_configs: Vec<ConfigFile>,
     pub robot_index: usize,
@@ -248,6 +253,8 @@ impl App {
             trashed: Vec::new(),
             rerun: RerunChoice::Off,
             rerun_addr: kisgmm_session::DEFAULT_VIEWER_ADDR.into(),
+            viewer_launcher: ViewerLauncher::default(),
+            viewer: None,
             robot_configs,
             robot_index: 0,
             robot_job: None,
@@ -309,9 +316,7 @@ impl App {
             RerunChoice::File => Some(RerunSink::Save(self.ws.recording_file(spec.kind()))),
             // Started here rather than by the recording (`RerunSink::Spawn`), so that its
             // output goes to the workspace's log and not over the screen.
-            RerunChoice::Spawn => Some(RerunSink::Connect(kisgmm_session::spawn_viewer(
-                &self.ws.log_file("rerun-viewer.log"),
-            )?)),
+            RerunChoice::Spawn => Some(RerunSink::Connect(self.spawned_viewer()?)),
             RerunChoice::Connect => Some(RerunSink::Connect(self.rerun_addr.clone())),
         };
         let Some(sink) = sink else {
@@ -327,6 +332,18 @@ impl App {
         }))?;
         self.note(false, format!("job {id} records to {sink}"));
         Ok(id)
+    }
+
+    /// The address of the viewer `spawn` records to. The one started when `spawn` was chosen
+    /// is waited for (it has usually come up by the time a job starts); one the operator has
+    /// closed since, or one that did not start, is started again here.
+    fn spawned_viewer(&mut self) -> kisgmm_session::Result<String> {
+        if let Some(mut pending) = self.viewer.take() {
+            // Its answer either way: a viewer that listens is used by the start below at
+            // once, and a start that failed is tried again there, its error then the job's.
+            let _ = pending.wait();
+        }
+        self.viewer_launcher.start(&self.ws.log_file("rerun-viewer.log"))
     }
 
     /// Fits the workspace's dataset `name` to the skill of the same name (the number of
@@ -395,6 +412,13 @@ impl App {
                 Err(m) => self.note(true, m),
             }
         }
+        let viewer = self.viewer.as_mut().and_then(PendingViewer::poll);
+        let viewer_answered = viewer.is_some();
+        match viewer {
+            Some(Ok(addr)) => self.note(false, format!("rerun viewer listening at {addr}")),
+            Some(Err(e)) => self.note(true, format!("rerun viewer: {e}")),
+            None => {}
+        }
         let events = self.session.poll();
         for (id, e) in &events {
             match e {
@@ -411,7 +435,7 @@ impl App {
                 _ => {}
             }
         }
-        answered || !events.is_empty()
+        answered || viewer_answered || !events.is_empty()
     }
 
     /// Handles one key press.
@@ -428,13 +452,19 @@ impl App {
             }
             KeyCode::Char('r') if ctrl => {
                 self.rerun = self.rerun.next();
+                // The viewer `spawn` started stays open; the jobs no longer record to it.
+                self.viewer = None;
                 let m = match self.rerun {
                     RerunChoice::Off => "rerun recording: off".to_string(),
                     RerunChoice::File => format!("rerun recording: files in {}/recordings", self.ws.root().display()),
-                    RerunChoice::Spawn => format!(
-                        "rerun recording: a viewer started on this machine (rerun on the PATH; its output in {})",
-                        self.ws.log_file("rerun-viewer.log").display()
-                    ),
+                    RerunChoice::Spawn => {
+                        let log = self.ws.log_file("rerun-viewer.log");
+                        self.viewer = Some(self.viewer_launcher.start_in_background(&log));
+                        format!(
+                            "rerun recording: a viewer started on this machine, starting now (rerun on the PATH; its output in {})",
+                            log.display()
+                        )
+                    }
                     RerunChoice::Connect => format!("rerun recording: the viewer at {}", self.rerun_addr),
                 };
                 self.note(false, m);

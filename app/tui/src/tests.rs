@@ -420,3 +420,67 @@ fn a_line_written_to_stderr_is_shown_on_the_status_line_and_counted() {
         ))
     );
 }
+
+/// Choosing `spawn` (ctrl-r) starts the viewer on a thread of its own: the key returns at
+/// once, the screen goes on being drawn while the viewer comes up, and the status line says
+/// where it listens when it does. Before, the viewer was started when a job started, and the
+/// screen stood still until it listened.
+#[test]
+fn choosing_spawn_starts_the_viewer_while_the_screen_goes_on() {
+    let ws = tempfile::tempdir().unwrap();
+    let mut app = App::new(ws.path(), &project()).unwrap();
+    // A stand-in for `rerun` that takes a second to listen, as the real viewer does.
+    let script = ws.path().join("slow-rerun");
+    std::fs::write(
+        &script,
+        "#!/usr/bin/env python3\n\
+         import socket, sys, time\n\
+         port = int([a for a in sys.argv if a.startswith('--port=')][0].split('=')[1])\n\
+         time.sleep(1.0)\n\
+         s = socket.socket(); s.bind(('127.0.0.1', port)); s.listen()\n\
+         time.sleep(5)\n",
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    app.viewer_launcher = kisgmm_session::ViewerLauncher {
+        program: script.into(),
+        port,
+        bind: Duration::from_secs(20),
+    };
+    let ctrl_r = KeyEvent::new(KeyCode::Char('r'), KeyModifiers::CONTROL);
+    app.key(ctrl_r);
+    let t = Instant::now();
+    app.key(ctrl_r);
+    assert!(
+        t.elapsed() < Duration::from_millis(500),
+        "the key waited {:?}",
+        t.elapsed()
+    );
+    assert!(screen_text(&app, 80, 24).contains("rerun spawn"));
+    let last = |app: &App| app.notices.back().map(|(_, m)| m.clone()).unwrap_or_default();
+    assert!(last(&app).contains("starting now"), "{}", last(&app));
+    let addr = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let mut frames = 0;
+    while !last(&app).contains("listening") {
+        assert!(t.elapsed() < Duration::from_secs(20), "no answer: {}", last(&app));
+        app.tick();
+        screen_text(&app, 80, 24);
+        frames += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(last(&app), format!("rerun viewer listening at {addr}"));
+    assert!(
+        frames > 10,
+        "the screen was drawn {frames} times while the viewer came up"
+    );
+    assert!(screen_text(&app, 80, 24).contains("listening"));
+    // Said once, not at every tick.
+    app.tick();
+    assert_eq!(app.notices.iter().filter(|(_, m)| m.contains("listening")).count(), 1);
+}

@@ -268,20 +268,114 @@ const DEFAULT_VIEWER_PORT: u16 = 9876;
 /// where it would draw over the screen, and a viewer holding that stderr after the
 /// workbench has gone would write into a closed pipe.
 pub fn spawn_viewer(log: &std::path::Path) -> Result<String> {
-    let started = spawn_viewer_with(
-        std::ffi::OsStr::new("rerun"),
-        DEFAULT_VIEWER_PORT,
-        log,
-        Duration::from_secs(20),
-    )?;
-    if let Some(mut child) = started {
-        // Reaped when the operator closes it, so that no zombie stays until the front-end
-        // quits; how the viewer ended is its own business (its log says).
+    ViewerLauncher::default().start(log)
+}
+
+/// How a front-end starts a rerun viewer of its own: the program, the port it listens on
+/// and how long it may take to listen. [`ViewerLauncher::default`] is `rerun` on the PATH
+/// at [`DEFAULT_VIEWER_ADDR`]'s port.
+#[derive(Clone, Debug)]
+pub struct ViewerLauncher {
+    pub program: std::ffi::OsString,
+    pub port: u16,
+    pub bind: Duration,
+}
+
+impl Default for ViewerLauncher {
+    fn default() -> Self {
+        ViewerLauncher {
+            program: "rerun".into(),
+            port: DEFAULT_VIEWER_PORT,
+            bind: Duration::from_secs(20),
+        }
+    }
+}
+
+impl ViewerLauncher {
+    /// The address a recording connects to for this launcher's viewer.
+    pub fn addr(&self) -> String {
+        format!("rerun+http://127.0.0.1:{}/proxy", self.port)
+    }
+
+    /// [`spawn_viewer`] with this program and port: waits until the viewer listens (at once
+    /// where one listens already) and gives its address.
+    pub fn start(&self, log: &std::path::Path) -> Result<String> {
+        if let Some(mut child) = spawn_viewer_with(&self.program, self.port, log, self.bind)? {
+            // Reaped when the operator closes it, so that no zombie stays until the
+            // front-end quits; how the viewer ended is its own business (its log says).
+            std::thread::spawn(move || {
+                let _ = child.wait();
+            });
+        }
+        Ok(self.addr())
+    }
+
+    /// [`ViewerLauncher::start`] on a thread of its own, so that a front-end goes on drawing
+    /// while the viewer comes up (the real one takes a second or two to listen).
+    pub fn start_in_background(&self, log: &std::path::Path) -> PendingViewer {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (launcher, log) = (self.clone(), log.to_path_buf());
         std::thread::spawn(move || {
-            let _ = child.wait();
+            // The receiver may be gone (the operator chose another sink): nothing to tell.
+            let _ = tx.send(launcher.start(&log));
+        });
+        PendingViewer {
+            rx,
+            answer: None,
+            said: false,
+        }
+    }
+}
+
+/// A viewer being started by [`ViewerLauncher::start_in_background`].
+pub struct PendingViewer {
+    rx: std::sync::mpsc::Receiver<Result<String>>,
+    answer: Option<std::result::Result<String, String>>,
+    said: bool,
+}
+
+impl PendingViewer {
+    /// The start's answer the first time it is known, for a front-end to say (None before
+    /// and after): the viewer's address, or why it did not start.
+    pub fn poll(&mut self) -> Option<std::result::Result<String, String>> {
+        self.take_answer(false);
+        match (&self.answer, self.said) {
+            (Some(a), false) => {
+                self.said = true;
+                Some(a.clone())
+            }
+            _ => None,
+        }
+    }
+
+    /// Waits for the start's answer (at once when it is known).
+    pub fn wait(&mut self) -> std::result::Result<String, String> {
+        self.take_answer(true);
+        self.said = true;
+        self.answer
+            .clone()
+            .unwrap_or_else(|| Err("the rerun viewer's start ended without an answer".into()))
+    }
+
+    fn take_answer(&mut self, block: bool) {
+        if self.answer.is_some() {
+            return;
+        }
+        let got = if block {
+            self.rx.recv().ok()
+        } else {
+            match self.rx.try_recv() {
+                Ok(r) => Some(r),
+                Err(std::sync::mpsc::TryRecvError::Empty) => return,
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => None,
+            }
+        };
+        self.answer = Some(match got {
+            Some(r) => r.map_err(|e| e.to_string()),
+            // Its thread ended without sending: a panic inside the start.
+            None => Err("the rerun viewer's start ended without an answer".into()),
         });
     }
-    Ok(DEFAULT_VIEWER_ADDR.to_string())
 }
 
 /// [`spawn_viewer`] of `program` on `port`, waiting up to `bind` for it to listen; the
@@ -550,6 +644,45 @@ mod tests {
         );
         child.kill().unwrap();
         child.wait().unwrap();
+    }
+
+    #[test]
+    fn a_viewer_started_in_the_background_answers_once_and_a_missing_one_says_why() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("logs/rerun-viewer.log");
+        let launcher = ViewerLauncher {
+            program: fake_viewer(dir.path()).into(),
+            port: free_port(),
+            bind: Duration::from_secs(20),
+        };
+        let mut pending = launcher.start_in_background(&log);
+        let t = std::time::Instant::now();
+        let answer = loop {
+            if let Some(a) = pending.poll() {
+                break a;
+            }
+            assert!(t.elapsed() < Duration::from_secs(20), "no answer from the start");
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        assert_eq!(answer, Ok(launcher.addr()));
+        assert_eq!(ViewerLauncher::default().addr(), DEFAULT_VIEWER_ADDR);
+        assert!(
+            launcher.addr().contains(&format!(":{}/", launcher.port)),
+            "{}",
+            launcher.addr()
+        );
+        assert_eq!(pending.poll(), None, "said once");
+        assert_eq!(pending.wait(), Ok(launcher.addr()), "and kept for the jobs");
+        assert!(std::fs::read_to_string(&log).unwrap().contains("viewer says hello"));
+
+        let missing = ViewerLauncher {
+            program: dir.path().join("no-such-rerun").into(),
+            // Not the port the stand-in listens on: a viewer listening there would be used.
+            port: free_port(),
+            ..launcher
+        };
+        let e = missing.start_in_background(&log).wait().unwrap_err();
+        assert!(e.contains("could not start the rerun viewer"), "{e}");
     }
 
     #[test]
