@@ -110,8 +110,9 @@ def run(panda, steps, camera, ik=True):
     done = 0
     while done < steps:
         reset(panda)
-        pos = list(p.getLinkState(panda, EE_LINK)[4])
-        orn = p.getLinkState(panda, EE_LINK)[5]
+        # Forward kinematics of the pose just set (the cached link frame is the last step's).
+        state = p.getLinkState(panda, EE_LINK, computeForwardKinematics=True)
+        pos, orn = list(state[4]), state[5]
         for k in range(EPISODE_STEPS):
             # Toward the desk and back, as a drawer demo's approach and pull.
             s = 1.0 if k < EPISODE_STEPS // 2 else -1.0
@@ -135,7 +136,8 @@ def ratios(path):
     """One JSON line of kisgmm's env steps per second over this loop's, from the JSON lines
     of `kisgmm bench sim` and of this script run in turns (each pair one measurement; the
     medians of the pairs' ratios, so that a machine's drift between pairs cancels)."""
-    lines = [json.loads(line) for line in open(path) if line.strip().startswith("{")]
+    with open(path) as f:
+        lines = [json.loads(line) for line in f if line.strip().startswith("{")]
     sim = [d for d in lines if d.get("bench") == "sim"]
     ref = [d for d in lines if d.get("bench") == "pybullet_loop"]
     if not sim or len(sim) != len(ref):
@@ -167,6 +169,8 @@ def main():
     ap.add_argument("--render-steps", type=int, default=128, help="env steps timed per repeat with the camera")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
+    if min(args.steps, args.render_steps, args.repeats) < 1:
+        ap.error("--steps, --render-steps and --repeats must be at least 1")
     if args.ratios:
         return ratios(args.ratios)
     global p, pybullet_data

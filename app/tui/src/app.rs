@@ -177,7 +177,8 @@ pub struct App {
     pub rerun_addr: String,
     /// How `spawn` starts its viewer (`rerun` on the PATH; a test's stand-in).
     pub viewer_launcher: ViewerLauncher,
-    /// The viewer `spawn` started when it was chosen, coming up while the screen is drawn.
+    /// The viewer `spawn` started when it was chosen, coming up while the screen is drawn
+    /// (kept when ctrl-r moves on, so that its answer is still said).
     viewer: Option<PendingViewer>,
     // Robot.
     pub robot_configs: Vec<ConfigFile>,
@@ -335,13 +336,14 @@ impl App {
     }
 
     /// The address of the viewer `spawn` records to. The one started when `spawn` was chosen
-    /// is waited for (it has usually come up by the time a job starts); one the operator has
-    /// closed since, or one that did not start, is started again here.
+    /// is waited for (it has usually come up by the time a job starts), and a start that
+    /// failed is the job's error, not tried again; a viewer the operator has closed since is
+    /// started again here.
     fn spawned_viewer(&mut self) -> kisgmm_session::Result<String> {
         if let Some(mut pending) = self.viewer.take() {
-            // Its answer either way: a viewer that listens is used by the start below at
-            // once, and a start that failed is tried again there, its error then the job's.
-            let _ = pending.wait();
+            if let Err(e) = pending.wait() {
+                return Err(kisgmm_session::Error::Recording(e));
+            }
         }
         self.viewer_launcher.start(&self.ws.log_file("rerun-viewer.log"))
     }
@@ -452,14 +454,17 @@ impl App {
             }
             KeyCode::Char('r') if ctrl => {
                 self.rerun = self.rerun.next();
-                // The viewer `spawn` started stays open; the jobs no longer record to it.
-                self.viewer = None;
                 let m = match self.rerun {
                     RerunChoice::Off => "rerun recording: off".to_string(),
                     RerunChoice::File => format!("rerun recording: files in {}/recordings", self.ws.root().display()),
                     RerunChoice::Spawn => {
                         let log = self.ws.log_file("rerun-viewer.log");
-                        self.viewer = Some(self.viewer_launcher.start_in_background(&log));
+                        // A start still under way from an earlier choice of `spawn` (ctrl-r
+                        // cycled past it quickly) is kept: a second one would race it for the
+                        // port. An answered one is replaced, so a closed viewer comes back.
+                        if self.viewer.as_ref().is_none_or(PendingViewer::answered) {
+                            self.viewer = Some(self.viewer_launcher.start_in_background(&log));
+                        }
                         format!(
                             "rerun recording: a viewer started on this machine, starting now (rerun on the PATH; its output in {})",
                             log.display()

@@ -436,6 +436,7 @@ fn choosing_spawn_starts_the_viewer_while_the_screen_goes_on() {
         "#!/usr/bin/env python3\n\
          import socket, sys, time\n\
          port = int([a for a in sys.argv if a.startswith('--port=')][0].split('=')[1])\n\
+         print('stand-in starting', file=sys.stderr, flush=True)\n\
          time.sleep(1.0)\n\
          s = socket.socket(); s.bind(('127.0.0.1', port)); s.listen()\n\
          time.sleep(5)\n",
@@ -451,7 +452,7 @@ fn choosing_spawn_starts_the_viewer_while_the_screen_goes_on() {
     app.viewer_launcher = kisgmm_session::ViewerLauncher {
         program: script.into(),
         port,
-        bind: Duration::from_secs(20),
+        bind_timeout: Duration::from_secs(20),
     };
     let ctrl_r = KeyEvent::new(KeyCode::Char('r'), KeyModifiers::CONTROL);
     app.key(ctrl_r);
@@ -465,6 +466,12 @@ fn choosing_spawn_starts_the_viewer_while_the_screen_goes_on() {
     assert!(screen_text(&app, 80, 24).contains("rerun spawn"));
     let last = |app: &App| app.notices.back().map(|(_, m)| m.clone()).unwrap_or_default();
     assert!(last(&app).contains("starting now"), "{}", last(&app));
+    // Round the choices once more while it comes up: the start under way is kept, not raced
+    // by a second viewer for the port.
+    for _ in 0..4 {
+        app.key(ctrl_r);
+    }
+    assert!(screen_text(&app, 80, 24).contains("rerun spawn"));
     let addr = format!("rerun+http://127.0.0.1:{port}/proxy");
     let mut frames = 0;
     while !last(&app).contains("listening") {
@@ -480,7 +487,10 @@ fn choosing_spawn_starts_the_viewer_while_the_screen_goes_on() {
         "the screen was drawn {frames} times while the viewer came up"
     );
     assert!(screen_text(&app, 80, 24).contains("listening"));
-    // Said once, not at every tick.
+    // Said once, not at every tick; one viewer was started.
     app.tick();
     assert_eq!(app.notices.iter().filter(|(_, m)| m.contains("listening")).count(), 1);
+    assert!(app.notices.iter().all(|(error, _)| !error), "{:?}", app.notices);
+    let log = std::fs::read_to_string(ws.path().join("logs/rerun-viewer.log")).unwrap();
+    assert_eq!(log.matches("stand-in starting").count(), 1, "{log}");
 }

@@ -278,7 +278,8 @@ pub fn spawn_viewer(log: &std::path::Path) -> Result<String> {
 pub struct ViewerLauncher {
     pub program: std::ffi::OsString,
     pub port: u16,
-    pub bind: Duration,
+    /// How long the viewer may take to listen before its start is an error.
+    pub bind_timeout: Duration,
 }
 
 impl Default for ViewerLauncher {
@@ -286,7 +287,7 @@ impl Default for ViewerLauncher {
         ViewerLauncher {
             program: "rerun".into(),
             port: DEFAULT_VIEWER_PORT,
-            bind: Duration::from_secs(20),
+            bind_timeout: Duration::from_secs(20),
         }
     }
 }
@@ -300,7 +301,7 @@ impl ViewerLauncher {
     /// [`spawn_viewer`] with this program and port: waits until the viewer listens (at once
     /// where one listens already) and gives its address.
     pub fn start(&self, log: &std::path::Path) -> Result<String> {
-        if let Some(mut child) = spawn_viewer_with(&self.program, self.port, log, self.bind)? {
+        if let Some(mut child) = spawn_viewer_with(&self.program, self.port, log, self.bind_timeout)? {
             // Reaped when the operator closes it, so that no zombie stays until the
             // front-end quits; how the viewer ended is its own business (its log says).
             std::thread::spawn(move || {
@@ -346,6 +347,11 @@ impl PendingViewer {
             }
             _ => None,
         }
+    }
+
+    /// Whether the start has answered (said or not).
+    pub fn answered(&self) -> bool {
+        self.answer.is_some()
     }
 
     /// Waits for the start's answer (at once when it is known).
@@ -653,7 +659,7 @@ mod tests {
         let launcher = ViewerLauncher {
             program: fake_viewer(dir.path()).into(),
             port: free_port(),
-            bind: Duration::from_secs(20),
+            bind_timeout: Duration::from_secs(20),
         };
         let mut pending = launcher.start_in_background(&log);
         let t = std::time::Instant::now();
