@@ -261,6 +261,7 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
             job.pause();
         }
     }
+    let paused_at = std::time::Instant::now();
     assert_eq!(job.view().status, JobStatus::Paused);
     assert!(job.is_paused() && !job.is_over());
     // The episode under way when the pause came may still end; none after it: the job falls
@@ -280,10 +281,14 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
     );
     assert!(last <= 3, "a paused job trained on to episode {last}");
     assert_eq!(job.view().status, JobStatus::Paused);
-    // Held two seconds more: the pause is three seconds or more in all, none of it the run's.
-    std::thread::sleep(Duration::from_secs(2));
+    // Held six seconds more: the pause is seven seconds or more in all, none of it the run's
+    // (long beside the run's own 2 s, so that a loaded machine's slowing of the run is not
+    // taken for the pause: with a 3 s pause and a 1.5 s margin, a paused run once took 3.38 s
+    // against 1.85 s uninterrupted, its pause left out but the run slowed by the tests beside it).
+    std::thread::sleep(Duration::from_secs(6));
     job.poll();
     assert_eq!(job.view().status_label(), "paused", "the job waits");
+    let pause_secs = paused_at.elapsed().as_secs_f64();
     job.resume();
     assert_eq!(job.view().status, JobStatus::Running);
     let events = drain(&mut job, |_, _| {});
@@ -297,7 +302,8 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
     );
     job.wait().unwrap();
     assert_eq!(curve(&paused), curve(&whole));
-    // Its wall time leaves the pause out: about the uninterrupted run's, not 3 s more.
+    // Its wall time leaves the pause out: about the uninterrupted run's, not the pause more
+    // (counted in, the pause alone would put it past this bound).
     let wall = |out: &Path| {
         kisgmm_core::RunDir::new(out)
             .read_curve()
@@ -307,8 +313,8 @@ fn a_training_job_cancelled_through_the_session_resumes_to_the_same_curve() {
             .wall_secs
     };
     assert!(
-        wall(&paused) < wall(&whole) + 1.5,
-        "the paused run took {:.2} s of wall time, the uninterrupted one {:.2} s",
+        wall(&paused) < wall(&whole) + pause_secs / 2.0,
+        "the paused run took {:.2} s of wall time, the uninterrupted one {:.2} s, the pause {pause_secs:.2} s",
         wall(&paused),
         wall(&whole)
     );
