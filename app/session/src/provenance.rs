@@ -28,9 +28,19 @@ pub fn git_commit() -> String {
     }
 }
 
-/// A line about this machine for manifests.
+/// A line about this machine for manifests (with the CPU's model: instances of one machine
+/// type differ in it, and with it in speed and in KEY's number format).
 pub fn machine() -> String {
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, name)| format!(" ({})", name.trim()))
+        })
+        .unwrap_or_default();
     let mem = std::fs::read_to_string("/proc/meminfo")
         .ok()
         .and_then(|t| {
@@ -40,7 +50,7 @@ pub fn machine() -> String {
         })
         .map_or(String::new(), |kb| format!(", {:.0} GiB", kb / 1024.0 / 1024.0));
     format!(
-        "{} {}, {cores} cores{mem}; {}",
+        "{} {}{cpu}, {cores} cores{mem}; {}",
         std::env::consts::OS,
         std::env::consts::ARCH,
         kisgmm_core::torch_summary()

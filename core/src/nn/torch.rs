@@ -21,11 +21,18 @@ pub(crate) fn with_torch_seed<T>(seed: u64, init: impl FnOnce() -> T) -> T {
     init()
 }
 
-/// One line about the libtorch in use, for `kisgmm info` and run manifests.
+/// One line about the libtorch in use, for `kisgmm info` and run manifests. It names what
+/// KEY's `precision = "auto"` (the shipped configs' setting) computes in on this machine: a
+/// full Table 1 on an AVX512-BF16 instance (bf16) and the published f32 run differ in their
+/// KEY cells, so a manifest has to say which it was.
 pub fn torch_summary() -> String {
     let device = compute_device();
+    let auto = match super::KeypointPrecision::Auto.resolve(device) {
+        super::KeypointPrecision::Bf16 => "bf16",
+        _ => "f32",
+    };
     format!(
-        "libtorch from PyTorch 2.11 (tch 0.24 builds against no other), {} CUDA devices, networks on {:?}, {} CPU threads",
+        "libtorch from PyTorch 2.11 (tch 0.24 builds against no other), {} CUDA devices, networks on {:?}, {} CPU threads, KEY's auto precision {auto}",
         tch::Cuda::device_count(),
         device,
         tch::get_num_threads()
