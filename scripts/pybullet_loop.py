@@ -143,20 +143,18 @@ def ratios(path):
     if not sim or len(sim) != len(ref):
         raise SystemExit(f"{path}: expected as many `kisgmm bench sim` lines as loop lines")
     pairs = list(zip(sim, ref))
+
+    def ratio(ours, theirs):
+        return statistics.median(s[f"env_steps_per_s_{ours}"] / r[f"pybullet_env_steps_per_s_{theirs}"] for s, r in pairs)
+
     print(
         json.dumps(
             {
                 "bench": "sim_vs_pybullet",
                 "pairs": len(pairs),
-                "ratio_render": statistics.median(
-                    s["env_steps_per_s_render"] / r["pybullet_env_steps_per_s_render"] for s, r in pairs
-                ),
-                "ratio_norender": statistics.median(
-                    s["env_steps_per_s_norender"] / r["pybullet_env_steps_per_s_norender"] for s, r in pairs
-                ),
-                "ratio_norender_against_physics_only": statistics.median(
-                    s["env_steps_per_s_norender"] / r["pybullet_env_steps_per_s_physics_only"] for s, r in pairs
-                ),
+                "ratio_render": ratio("render", "render"),
+                "ratio_norender": ratio("norender", "norender"),
+                "ratio_norender_against_physics_only": ratio("norender", "physics_only"),
             }
         )
     )

@@ -339,14 +339,18 @@ impl PendingViewer {
     /// The start's answer the first time it is known, for a front-end to say (None before
     /// and after): the viewer's address, or why it did not start.
     pub fn poll(&mut self) -> Option<std::result::Result<String, String>> {
-        self.take_answer(false);
-        match (&self.answer, self.said) {
-            (Some(a), false) => {
-                self.said = true;
-                Some(a.clone())
-            }
-            _ => None,
+        if self.answer.is_none() {
+            self.answer = Some(match self.rx.try_recv() {
+                Ok(r) => answer_of(Some(r)),
+                Err(std::sync::mpsc::TryRecvError::Empty) => return None,
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => answer_of(None),
+            });
         }
+        if self.said {
+            return None;
+        }
+        self.said = true;
+        self.answer.clone()
     }
 
     /// Whether the start has answered (said or not).
@@ -356,31 +360,18 @@ impl PendingViewer {
 
     /// Waits for the start's answer (at once when it is known).
     pub fn wait(&mut self) -> std::result::Result<String, String> {
-        self.take_answer(true);
         self.said = true;
-        self.answer
-            .clone()
-            .unwrap_or_else(|| Err("the rerun viewer's start ended without an answer".into()))
+        let rx = &self.rx;
+        self.answer.get_or_insert_with(|| answer_of(rx.recv().ok())).clone()
     }
+}
 
-    fn take_answer(&mut self, block: bool) {
-        if self.answer.is_some() {
-            return;
-        }
-        let got = if block {
-            self.rx.recv().ok()
-        } else {
-            match self.rx.try_recv() {
-                Ok(r) => Some(r),
-                Err(std::sync::mpsc::TryRecvError::Empty) => return,
-                Err(std::sync::mpsc::TryRecvError::Disconnected) => None,
-            }
-        };
-        self.answer = Some(match got {
-            Some(r) => r.map_err(|e| e.to_string()),
-            // Its thread ended without sending: a panic inside the start.
-            None => Err("the rerun viewer's start ended without an answer".into()),
-        });
+/// What a background start sent, as a front-end says it; nothing sent means its thread ended
+/// without sending (a panic inside the start).
+fn answer_of(sent: Option<Result<String>>) -> std::result::Result<String, String> {
+    match sent {
+        Some(r) => r.map_err(|e| e.to_string()),
+        None => Err("the rerun viewer's start ended without an answer".into()),
     }
 }
 
