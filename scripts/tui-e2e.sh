@@ -85,14 +85,15 @@ capture train
 keys p
 keys F1
 wait_for "paused"
+# Resumed and stopped from the Train screen in one go: the tiny job's 20 episodes take 2 s on
+# a fast instance, and going to the dashboard for "resumed" between the keys let it finish
+# before the stop came. Both lines are then in the dashboard's log.
 keys F4
 keys u
-keys F1
-wait_for "resumed"
-keys F4
 keys x
 keys F1
 wait_for "cancelled" 60
+screen | grep -qF "resumed" || fail "the screen never showed: resumed"
 
 keys F5
 wait_for "results"
