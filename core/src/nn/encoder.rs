@@ -135,7 +135,7 @@ impl ImageEncoder {
                 ));
             }
         }
-        frames_batch(frames, self.device)
+        Ok(frames_batch(frames, self.device)?.images)
     }
 
     /// The features of one frame, each in [-1, 1].

@@ -227,36 +227,233 @@ pub fn back_project(u: &Tensor, v: &Tensor, z: &Tensor, k: &CameraIntrinsics) ->
     Tensor::stack(&[x, y, z.shallow_clone()], -1)
 }
 
-/// A frame as a [4, S, S] tensor: RGB in [0, 1] and depth in metres.
-pub(crate) fn frame_tensor(frame: &CameraFrame) -> Result<Tensor> {
-    let (w, h) = (frame.intrinsics.width as i64, frame.intrinsics.height as i64);
-    if frame.rgb.len() as i64 != w * h * 3 || frame.depth_m.len() as i64 != w * h {
+/// A frame as planes R, G, B, depth (`[4 * H * W]`, each row-major): RGB in [0, 1] and depth
+/// in metres. Built and augmented in plain memory, then handed to libtorch once per batch
+/// (`ImageBatch`): as tensor ops (a dozen per image) the batch's making took about a third of
+/// a KEY training step (`kisgmm bench key`, 34.6 against 22.8 ms without augmentation). `u8 /
+/// 255.0` is libtorch's division to the bit (every one of the 256 values checked).
+fn frame_planes(frame: &CameraFrame) -> Result<Vec<f32>> {
+    let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
+    if frame.rgb.len() != w * h * 3 || frame.depth_m.len() != w * h {
         return Err(Error::arg(
             "camera frame",
             "rgb or depth does not match the intrinsics' size",
         ));
     }
-    let rgb = Tensor::from_slice(&frame.rgb)
-        .view([h, w, 3])
-        .permute([2, 0, 1])
-        .to_kind(Kind::Float)
-        / 255.0;
-    let depth = Tensor::from_slice(&frame.depth_m).view([1, h, w]);
-    Ok(Tensor::cat(&[rgb, depth], 0))
+    let n = w * h;
+    let mut planes = vec![0f32; 4 * n];
+    for (i, px) in frame.rgb.chunks_exact(3).enumerate() {
+        for (c, &b) in px.iter().enumerate() {
+            planes[c * n + i] = b as f32 / 255.0;
+        }
+    }
+    planes[3 * n..].copy_from_slice(&frame.depth_m);
+    Ok(planes)
 }
 
-/// Frames as one [B, 4, S, S] batch on `device`, stored channels-last (see `channels_last`).
-pub(crate) fn frames_batch(frames: &[&CameraFrame], device: Device) -> Result<Tensor> {
-    let ts: Vec<Tensor> = frames.iter().map(|f| frame_tensor(f)).collect::<Result<_>>()?;
-    Ok(channels_last(&Tensor::stack(&ts, 0).to_device(device)))
+/// Images as network input: [B, 4, H, W] on the device, stored channels-last (strides B: HWC,
+/// C: 1, H: WC, W: C; libtorch's CPU convolutions run on that layout without reordering:
+/// measured on one thread, a KEY training step on 32 frames took 75 ms from the default
+/// layout), and the depth averaged over each heatmap cell [B, H/4, W/4], which KEY reads its z
+/// from (libtorch's average pooling over the channels-last depth took 3% of a Table 1 run's
+/// CPU time in `perf`).
+pub(crate) struct ImageBatch {
+    pub images: Tensor,
+    pub cell_depth_m: Tensor,
 }
 
-/// The same [B, C, H, W] values stored channels-last (strides B: HWC, C: 1, H: WC, W: C).
-/// libtorch's CPU convolutions run on that layout without reordering: measured on one
-/// thread (`kisgmm bench key`), a KEY training step on 32 frames took 75 ms from the
-/// default layout.
-pub(crate) fn channels_last(x: &Tensor) -> Tensor {
-    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+/// Collects images of one size into an [`ImageBatch`].
+struct ImageBatchBuilder {
+    w: usize,
+    h: usize,
+    count: usize,
+    channels_last: Vec<f32>,
+    cell_depth_m: Vec<f32>,
+}
+
+impl ImageBatchBuilder {
+    fn new(k: &CameraIntrinsics, capacity: usize) -> Result<Self> {
+        let (w, h) = (k.width as usize, k.height as usize);
+        if w < STRIDE as usize || h < STRIDE as usize {
+            return Err(Error::arg(
+                "camera frame",
+                format!("is {w}x{h}, smaller than a heatmap cell ({STRIDE}x{STRIDE} pixels)"),
+            ));
+        }
+        Ok(ImageBatchBuilder {
+            w,
+            h,
+            count: 0,
+            channels_last: Vec::with_capacity(capacity * 4 * w * h),
+            cell_depth_m: Vec::with_capacity(capacity * (w / STRIDE as usize) * (h / STRIDE as usize)),
+        })
+    }
+
+    /// Adds one image as `frame_planes` gives it (after any augmentation) for `frame`.
+    fn push(&mut self, frame: &CameraFrame, planes: &[f32]) -> Result<()> {
+        let (w, h) = (self.w, self.h);
+        if frame.intrinsics.width as usize != w || frame.intrinsics.height as usize != h || planes.len() != 4 * w * h {
+            return Err(Error::arg(
+                "camera frame",
+                format!(
+                    "is {}x{}, the batch's first {w}x{h}",
+                    frame.intrinsics.width, frame.intrinsics.height
+                ),
+            ));
+        }
+        let n = w * h;
+        for i in 0..n {
+            self.channels_last
+                .extend_from_slice(&[planes[i], planes[n + i], planes[2 * n + i], planes[3 * n + i]]);
+        }
+        // avg_pool2d's order: the cell's sum from zero row by row, then one division.
+        let depth = &planes[3 * n..];
+        let cell = STRIDE as usize;
+        for cv in 0..h / cell {
+            for cu in 0..w / cell {
+                let mut sum = 0f32;
+                for dv in 0..cell {
+                    for du in 0..cell {
+                        sum += depth[(cv * cell + dv) * w + cu * cell + du];
+                    }
+                }
+                self.cell_depth_m.push(sum / (cell * cell) as f32);
+            }
+        }
+        self.count += 1;
+        Ok(())
+    }
+
+    fn finish(self, device: Device) -> ImageBatch {
+        let (b, w, h) = (self.count as i64, self.w as i64, self.h as i64);
+        let cell = STRIDE as usize;
+        let (ch, cw) = ((self.h / cell) as i64, (self.w / cell) as i64);
+        ImageBatch {
+            images: Tensor::from_slice(&self.channels_last)
+                .view([b, h, w, 4])
+                .permute([0, 3, 1, 2])
+                .to_device(device),
+            cell_depth_m: Tensor::from_slice(&self.cell_depth_m)
+                .view([b, ch, cw])
+                .to_device(device),
+        }
+    }
+}
+
+/// Frames, as they are, as one batch on `device`.
+pub(crate) fn frames_batch(frames: &[&CameraFrame], device: Device) -> Result<ImageBatch> {
+    let Some(first) = frames.first() else {
+        return Err(Error::arg("camera frames", "none were given"));
+    };
+    let mut batch = ImageBatchBuilder::new(&first.intrinsics, frames.len())?;
+    for f in frames {
+        batch.push(f, &frame_planes(f)?)?;
+    }
+    Ok(batch.finish(device))
+}
+
+/// libtorch's `clamp(x, 0, 1)` for the finite values the augmentation makes (a zero of
+/// either sign becomes +0, as its vectorised maximum gives).
+fn clamp_unit(x: f32) -> f32 {
+    if x > 0.0 { x.min(1.0) } else { 0.0 }
+}
+
+/// A colour mixing: out[r] = clamp(sum over c of m[r][c] * rgb[c] + offset[r], 0, 1).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct ColourMix {
+    /// Row-major [3, 3].
+    m: [f32; 9],
+    offset: [f32; 3],
+}
+
+impl ColourMix {
+    /// RGB planes `rgb` ([3 * n]) mixed into `out`. The sum in the order libtorch's einsum
+    /// (a [3, 3] by [3, n] product) computes it, without fused multiply-adds: the same to the
+    /// bit in a million products checked.
+    fn apply(&self, rgb: &[f32], out: &mut [f32], n: usize) {
+        let (r0, rest) = rgb.split_at(n);
+        let (r1, r2) = rest.split_at(n);
+        for (r, plane) in out.chunks_exact_mut(n).take(3).enumerate() {
+            let [m0, m1, m2] = [self.m[3 * r], self.m[3 * r + 1], self.m[3 * r + 2]];
+            let offset = self.offset[r];
+            for (i, o) in plane.iter_mut().enumerate() {
+                let sum = m0 * r0[i] + m1 * r1[i] + m2 * r2[i];
+                *o = clamp_unit(sum + offset);
+            }
+        }
+    }
+}
+
+/// The colour augmentation of one image, drawn (see [`KeypointDetector::draw_jitter`]).
+#[derive(Clone, Debug, PartialEq)]
+struct ColourJitter {
+    /// Output channel c is input channel `order[c]` times `gains[c]`, clamped to [0, 1].
+    gains: [f32; 3],
+    order: [usize; 3],
+    mix: Option<ColourMix>,
+    /// RGB dropout: noise [3 * H * W] replacing the RGB.
+    noise: Option<Vec<f32>>,
+}
+
+impl ColourJitter {
+    fn apply(&self, planes: &mut [f32], n: usize) {
+        if let Some(noise) = &self.noise {
+            planes[..3 * n].copy_from_slice(noise);
+            return;
+        }
+        let rgb: Vec<f32> = planes[..3 * n].to_vec();
+        for (c, plane) in planes.chunks_exact_mut(n).take(3).enumerate() {
+            let from = &rgb[self.order[c] * n..(self.order[c] + 1) * n];
+            let g = self.gains[c];
+            for (o, &x) in plane.iter_mut().zip(from) {
+                *o = clamp_unit(x * g);
+            }
+        }
+        if let Some(mix) = &self.mix {
+            let scaled = planes[..3 * n].to_vec();
+            mix.apply(&scaled, &mut planes[..3 * n], n);
+        }
+    }
+}
+
+/// The occlusion of one image, drawn (see [`KeypointDetector::draw_occlusion`]): rows (or
+/// columns) `start..start + len` of every channel become `noise`, in channel, row, column
+/// order.
+#[derive(Clone, Debug, PartialEq)]
+struct Occlusion {
+    rows: bool,
+    start: usize,
+    len: usize,
+    noise: Vec<f32>,
+}
+
+impl Occlusion {
+    fn apply(&self, planes: &mut [f32], w: usize, h: usize) {
+        let mut noise = self.noise.iter();
+        for plane in planes.chunks_exact_mut(w * h) {
+            let (vs, us) = if self.rows {
+                (self.start..self.start + self.len, 0..w)
+            } else {
+                (0..h, self.start..self.start + self.len)
+            };
+            for v in vs {
+                for u in us.clone() {
+                    if let Some(&x) = noise.next() {
+                        plane[v * w + u] = x;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One training image's augmentation, drawn from the detector's generator in the order its
+/// tensor version drew it (colour, background, occlusion), so that a seed trains as it did.
+#[derive(Clone, Debug, PartialEq)]
+struct Augmentation {
+    jitter: Option<ColourJitter>,
+    background: Option<ColourMix>,
+    occlusion: Option<Occlusion>,
 }
 
 fn row_major_to_matrix(m: &[f64; 16]) -> Matrix4<f64> {
@@ -376,8 +573,8 @@ impl KeypointDetector {
     /// [B, 4, S, S]. Presence sees the trunk's features pooled by mean and by max, and how far
     /// the soft-argmax lies from the image centre (a point the heatmap puts at the border is
     /// often just outside it).
-    fn predict_camera(&self, x: &Tensor, k: &CameraIntrinsics) -> (Tensor, Tensor, Tensor, Tensor) {
-        let f = self.features(x);
+    fn predict_camera(&self, x: &ImageBatch, k: &CameraIntrinsics) -> (Tensor, Tensor, Tensor, Tensor) {
+        let f = self.features(&x.images);
         let logits = self.heatmap.forward(&f).squeeze_dim(1);
         let (probs, u, v) = soft_argmax(&logits);
         let s = self.cfg.image_size as f64;
@@ -391,11 +588,7 @@ impl KeypointDetector {
             -1,
         );
         let presence = self.presence.forward(&pooled).squeeze_dim(-1);
-        let depth = x
-            .narrow(1, 3, 1)
-            .avg_pool2d([STRIDE, STRIDE], [STRIDE, STRIDE], [0, 0], false, true, None::<i64>)
-            .squeeze_dim(1);
-        let z = depth_under(&probs, &depth);
+        let z = depth_under(&probs, &x.cell_depth_m);
         (back_project(&u, &v, &z, k), presence, u, v)
     }
 
@@ -404,7 +597,7 @@ impl KeypointDetector {
     pub fn heatmap(&self, frame: &CameraFrame) -> Result<Heatmap> {
         let x = frames_batch(&[frame], self.device)?;
         let probs = tch::no_grad(|| {
-            let logits = self.heatmap.forward(&self.features(&x)).squeeze_dim(1);
+            let logits = self.heatmap.forward(&self.features(&x.images)).squeeze_dim(1);
             soft_argmax(&logits).0
         });
         let size = probs.size();
@@ -463,12 +656,13 @@ impl KeypointDetector {
         (visible, p)
     }
 
-    /// Occlusion augmentation: beyond a border 10-20 px from the keypoint on one side, the
+    /// Occlusion augmentation, drawn for a `w` x `h` image whose keypoint is at `uv` (None:
+    /// not in view, no occlusion): beyond a border 10-20 px from the keypoint on one side, the
     /// image becomes uniform noise (the keypoint stays visible).
-    fn occlude(&mut self, x: &mut Tensor, uv: Option<[f64; 2]>) {
-        let Some(uv) = uv else { return };
+    fn draw_occlusion(&mut self, w: usize, h: usize, uv: Option<[f64; 2]>) -> Option<Occlusion> {
+        let uv = uv?;
         if self.rng.r#gen::<f64>() >= self.cfg.occlusion_prob {
-            return;
+            return None;
         }
         let s = self.cfg.image_size as i64;
         let border = self
@@ -476,49 +670,46 @@ impl KeypointDetector {
             .gen_range(self.cfg.occlusion_border_px[0]..=self.cfg.occlusion_border_px[1]) as i64;
         let side = self.rng.gen_range(0..4);
         let (u, v) = (uv[0].round() as i64, uv[1].round() as i64);
-        let (axis, start, len) = match side {
-            0 => (2, (v + border + 1).clamp(0, s), s - (v + border + 1).clamp(0, s)),
-            1 => (2, 0, (v - border).clamp(0, s)),
-            2 => (3, (u + border + 1).clamp(0, s), s - (u + border + 1).clamp(0, s)),
-            _ => (3, 0, (u - border).clamp(0, s)),
+        let (rows, start, len) = match side {
+            0 => (true, (v + border + 1).clamp(0, s), s - (v + border + 1).clamp(0, s)),
+            1 => (true, 0, (v - border).clamp(0, s)),
+            2 => (false, (u + border + 1).clamp(0, s), s - (u + border + 1).clamp(0, s)),
+            _ => (false, 0, (u - border).clamp(0, s)),
         };
-        if len <= 0 {
-            return;
+        // Within the image when it is not `image_size` square (the detector is trained on
+        // its camera's frames, which are).
+        let (along, across) = if rows { (h, w) } else { (w, h) };
+        let start = (start.max(0) as usize).min(along);
+        let len = (len.max(0) as usize).min(along - start);
+        if len == 0 {
+            return None;
         }
-        let mut region = x.narrow(axis, start, len);
-        let noise: Vec<f32> = (0..region.numel()).map(|_| self.rng.r#gen::<f32>()).collect();
-        let noise = Tensor::from_slice(&noise)
-            .view(region.size().as_slice())
-            .to_device(region.device());
-        tch::no_grad(|| region.copy_(&noise));
+        let noise = (0..4 * len * across).map(|_| self.rng.r#gen::<f32>()).collect();
+        Some(Occlusion {
+            rows,
+            start,
+            len,
+            noise,
+        })
     }
 
-    /// A random colour mixing (matrix [3, 3], offset [1, 3, 1, 1]): rows of non-negative or
-    /// negative blends (an inverted channel), each normalised to a gain of about one, and an
-    /// offset keeping the result in range.
-    fn random_colour_mix(&mut self, device: Device) -> (Tensor, Tensor) {
-        let mut m = [0f32; 9];
-        let mut offset = [0f32; 3];
+    /// A random colour mixing: rows of non-negative or negative blends (an inverted channel),
+    /// each normalised to a gain of about one, and an offset keeping the result in range.
+    fn draw_colour_mix(&mut self) -> ColourMix {
+        let mut mix = ColourMix {
+            m: [0.0; 9],
+            offset: [0.0; 3],
+        };
         for r in 0..3 {
             let w: Vec<f32> = (0..3).map(|_| self.rng.gen_range(0.0f32..1.0)).collect();
             let sum: f32 = w.iter().sum::<f32>().max(1e-3);
             let invert = self.rng.r#gen::<f64>() < 0.25;
             for c in 0..3 {
-                m[r * 3 + c] = if invert { -w[c] / sum } else { w[c] / sum };
+                mix.m[r * 3 + c] = if invert { -w[c] / sum } else { w[c] / sum };
             }
-            offset[r] = if invert { 1.0 } else { self.rng.gen_range(-0.2f32..0.2) };
+            mix.offset[r] = if invert { 1.0 } else { self.rng.gen_range(-0.2f32..0.2) };
         }
-        (
-            Tensor::from_slice(&m).view([3, 3]).to_device(device),
-            Tensor::from_slice(&offset).view([1, 3, 1, 1]).to_device(device),
-        )
-    }
-
-    /// RGB [1, 3, S, S] through a colour mixing of [`Self::random_colour_mix`]: per pixel
-    /// m * rgb + offset, kept in [0, 1].
-    fn mix_colours(mix: &(Tensor, Tensor), rgb: &Tensor) -> Tensor {
-        let (m, offset) = mix;
-        (Tensor::einsum("rc,bcij->brij", &[m, rgb], None::<i64>) + offset).clamp(0.0, 1.0)
+        mix
     }
 
     /// The object's pixels in a frame [S * S], 1 where the pixel's point (back-projected from
@@ -549,65 +740,76 @@ impl KeypointDetector {
         mask
     }
 
-    /// Background recolouring of one image [1, 4, S, S]: outside the object's pixels the RGB
-    /// goes through a random colour mixing (see `background_mix_prob`).
-    fn recolour_background(&mut self, x: &mut Tensor, frame: &CameraFrame, target_in_world: &[f64; 3]) {
+    /// Background recolouring, drawn: outside the object's pixels the RGB goes through a
+    /// random colour mixing (see `background_mix_prob`).
+    fn draw_background(&mut self) -> Option<ColourMix> {
         // No draw from the generator when it is off: configs without it train as before.
         if self.cfg.background_mix_prob <= 0.0 || self.rng.r#gen::<f64>() >= self.cfg.background_mix_prob {
-            return;
+            return None;
         }
-        let mix = self.random_colour_mix(x.device());
-        let (w, h) = (frame.intrinsics.width as i64, frame.intrinsics.height as i64);
-        let mask = Tensor::from_slice(&self.object_mask(frame, target_in_world))
-            .view([1, 1, h, w])
-            .to_device(x.device());
-        let mut rgb = x.narrow(1, 0, 3);
-        tch::no_grad(|| {
-            let out = &rgb * &mask + Self::mix_colours(&mix, &rgb) * (1.0 - &mask);
-            rgb.copy_(&out);
-        });
+        Some(self.draw_colour_mix())
     }
 
-    /// Colour augmentation of one image [1, 4, S, S] (RGB only; depth is left alone).
-    fn jitter_colour(&mut self, x: &mut Tensor) {
+    /// Colour augmentation (RGB only; depth is left alone), drawn for an image of `n` pixels.
+    fn draw_jitter(&mut self, n: usize) -> Option<ColourJitter> {
         let j = self.cfg.color_jitter as f32;
         if j <= 0.0 {
-            return;
+            return None;
         }
         let brightness = 1.0 + self.rng.gen_range(-j..=j);
-        let gains: Vec<f32> = (0..3)
-            .map(|_| brightness * (1.0 + self.rng.gen_range(-j / 2.0..=j / 2.0)))
-            .collect();
-        let gains = Tensor::from_slice(&gains).view([1, 3, 1, 1]).to_device(x.device());
-        let mut rgb = x.narrow(1, 0, 3);
-        // Only a shuffled image pays for the channel gather.
-        let shuffled = (self.cfg.channel_shuffle_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.channel_shuffle_prob)
-            .then(|| {
-                let mut order = [0i64, 1, 2];
-                order.shuffle(&mut self.rng);
-                Tensor::from_slice(&order).to_device(x.device())
-            });
+        let mut gains = [0f32; 3];
+        for g in &mut gains {
+            *g = brightness * (1.0 + self.rng.gen_range(-j / 2.0..=j / 2.0));
+        }
+        let mut order = [0usize, 1, 2];
+        if self.cfg.channel_shuffle_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.channel_shuffle_prob {
+            order.shuffle(&mut self.rng);
+        }
         let mix = (self.cfg.color_mix_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.color_mix_prob)
-            .then(|| self.random_colour_mix(x.device()));
+            .then(|| self.draw_colour_mix());
         let dropout = self.cfg.rgb_dropout_prob > 0.0 && self.rng.r#gen::<f64>() < self.cfg.rgb_dropout_prob;
-        let noise = dropout.then(|| {
-            let n: Vec<f32> = (0..rgb.numel()).map(|_| self.rng.r#gen::<f32>()).collect();
-            Tensor::from_slice(&n).view(rgb.size().as_slice()).to_device(x.device())
-        });
-        tch::no_grad(|| {
-            let mut scaled = match &shuffled {
-                Some(order) => rgb.index_select(1, order) * gains,
-                None => &rgb * gains,
+        let noise = dropout.then(|| (0..3 * n).map(|_| self.rng.r#gen::<f32>()).collect());
+        Some(ColourJitter {
+            gains,
+            order,
+            mix,
+            noise,
+        })
+    }
+
+    /// The whole augmentation of one training image of `frame`'s size.
+    fn draw_augmentation(&mut self, frame: &CameraFrame, uv: Option<[f64; 2]>) -> Augmentation {
+        let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
+        Augmentation {
+            jitter: self.draw_jitter(w * h),
+            background: self.draw_background(),
+            occlusion: self.draw_occlusion(w, h, uv),
+        }
+    }
+
+    /// Applies `aug` to `frame`'s planes (see `frame_planes`); `target_in_world` is the
+    /// keypoint, whose object keeps its colour under the background recolouring.
+    fn augment(&self, aug: &Augmentation, planes: &mut [f32], frame: &CameraFrame, target_in_world: &[f64; 3]) {
+        let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
+        let n = w * h;
+        if let Some(j) = &aug.jitter {
+            j.apply(planes, n);
+        }
+        if let Some(mix) = &aug.background {
+            let mask = self.object_mask(frame, target_in_world);
+            let mut mixed = vec![0f32; 3 * n];
+            mix.apply(&planes[..3 * n], &mut mixed, n);
+            for (plane, mixed) in planes.chunks_exact_mut(n).zip(mixed.chunks_exact(n)) {
+                for ((o, &m), &object) in plane.iter_mut().zip(mixed).zip(&mask) {
+                    if object == 0.0 {
+                        *o = m;
+                    }
+                }
             }
-            .clamp(0.0, 1.0);
-            if let Some(mix) = &mix {
-                scaled = Self::mix_colours(mix, &scaled);
-            }
-            if let Some(n) = &noise {
-                scaled = n.shallow_clone();
-            }
-            rgb.copy_(&scaled);
-        });
+        }
+        if let Some(o) = &aug.occlusion {
+            o.apply(planes, w, h);
+        }
     }
 
     /// One gradient step: mean Euclidean distance (m, camera frame) over the frames where the
@@ -617,24 +819,21 @@ impl KeypointDetector {
             return Err(Error::arg("keypoint batch", "is empty"));
         };
         let k = first.frame.intrinsics;
-        let mut xs = Vec::with_capacity(samples.len());
+        let mut batch = ImageBatchBuilder::new(&k, samples.len())?;
         let (mut targets, mut visible) = (Vec::new(), Vec::new());
         for s in samples {
             let (vis, p) = Self::in_view(s.frame, &s.target_in_world, 5.0);
-            let mut x = frame_tensor(s.frame)?;
+            let mut planes = frame_planes(s.frame)?;
             if augment {
                 let uv = k.project([p.x, p.y, p.z]).map(|(uv, _)| uv).filter(|_| vis);
-                x = x.unsqueeze(0);
-                self.jitter_colour(&mut x);
-                self.recolour_background(&mut x, s.frame, &s.target_in_world);
-                self.occlude(&mut x, uv);
-                x = x.squeeze_dim(0);
+                let aug = self.draw_augmentation(s.frame, uv);
+                self.augment(&aug, &mut planes, s.frame, &s.target_in_world);
             }
-            xs.push(x);
+            batch.push(s.frame, &planes)?;
             targets.extend_from_slice(&[p.x as f32, p.y as f32, p.z as f32]);
             visible.push(if vis { 1.0f32 } else { 0.0 });
         }
-        let x = channels_last(&Tensor::stack(&xs, 0).to_device(self.device));
+        let x = batch.finish(self.device);
         let n = samples.len() as i64;
         let target = Tensor::from_slice(&targets).view([n, 3]).to_device(self.device);
         let vis = Tensor::from_slice(&visible).to_device(self.device);
@@ -979,13 +1178,10 @@ mod tests {
         .unwrap();
         let mut seen = std::collections::HashSet::new();
         for _ in 0..40 {
-            // Channel c holds 0.1 * (c + 1); depth 0.7.
-            let x = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.7])
-                .view([1, 4, 1, 1])
-                .repeat([1, 1, 2, 2]);
-            let mut x = x.copy();
-            key.jitter_colour(&mut x);
-            let v: Vec<f32> = (0..4).map(|c| x.double_value(&[0, c, 1, 1]) as f32).collect();
+            // Channel c holds 0.1 * (c + 1); depth 0.7 (2 x 2 pixels).
+            let mut x: Vec<f32> = [0.1f32, 0.2, 0.3, 0.7].iter().flat_map(|&v| [v; 4]).collect();
+            key.draw_jitter(4).unwrap().apply(&mut x, 4);
+            let v: Vec<f32> = (0..4).map(|c| x[c * 4 + 3]).collect();
             assert!((v[3] - 0.7).abs() < 1e-6, "depth changed: {v:?}");
             let mut rgb: Vec<i32> = v[..3].iter().map(|a| (a * 10.0).round() as i32).collect();
             seen.insert(rgb.clone());
@@ -993,6 +1189,212 @@ mod tests {
             assert_eq!(rgb, vec![1, 2, 3], "not a permutation: {v:?}");
         }
         assert!(seen.len() >= 4, "only {} orders in 40 draws", seen.len());
+    }
+
+    /// What the batch and the augmentation were as libtorch ops (the frame to a tensor, the
+    /// stack made channels-last, the depth pooled; gains, clamps, einsum mixing, masked blend
+    /// and noise copied into a narrowed region), kept as the reference the plain-memory
+    /// version must give to the bit: KEY trains on those values, and Table 1's cells are
+    /// compared with runs of the tensor version.
+    mod tensor_reference {
+        use super::*;
+
+        pub fn frame_tensor(frame: &CameraFrame) -> Tensor {
+            let (w, h) = (frame.intrinsics.width as i64, frame.intrinsics.height as i64);
+            let rgb = Tensor::from_slice(&frame.rgb)
+                .view([h, w, 3])
+                .permute([2, 0, 1])
+                .to_kind(Kind::Float)
+                / 255.0;
+            let depth = Tensor::from_slice(&frame.depth_m).view([1, h, w]);
+            Tensor::cat(&[rgb, depth], 0)
+        }
+
+        pub fn batch(frames: &[&CameraFrame]) -> (Tensor, Tensor) {
+            let ts: Vec<Tensor> = frames.iter().map(|f| frame_tensor(f)).collect();
+            let x = Tensor::stack(&ts, 0)
+                .permute([0, 2, 3, 1])
+                .contiguous()
+                .permute([0, 3, 1, 2]);
+            let depth = x
+                .narrow(1, 3, 1)
+                .avg_pool2d([STRIDE, STRIDE], [STRIDE, STRIDE], [0, 0], false, true, None::<i64>)
+                .squeeze_dim(1);
+            (x, depth)
+        }
+
+        fn mix(m: &ColourMix, rgb: &Tensor) -> Tensor {
+            let mt = Tensor::from_slice(&m.m).view([3, 3]);
+            let offset = Tensor::from_slice(&m.offset).view([1, 3, 1, 1]);
+            (Tensor::einsum("rc,bcij->brij", &[&mt, rgb], None::<i64>) + offset).clamp(0.0, 1.0)
+        }
+
+        /// `aug` applied to `x` [1, 4, H, W].
+        pub fn augment(
+            key: &KeypointDetector,
+            aug: &Augmentation,
+            x: &mut Tensor,
+            frame: &CameraFrame,
+            target: &[f64; 3],
+        ) {
+            let (w, h) = (frame.intrinsics.width as i64, frame.intrinsics.height as i64);
+            tch::no_grad(|| {
+                if let Some(j) = &aug.jitter {
+                    let gains = Tensor::from_slice(&j.gains).view([1, 3, 1, 1]);
+                    let order = Tensor::from_slice(&j.order.map(|c| c as i64));
+                    let mut rgb = x.narrow(1, 0, 3);
+                    let mut scaled = if j.order == [0, 1, 2] {
+                        &rgb * gains
+                    } else {
+                        rgb.index_select(1, &order) * gains
+                    }
+                    .clamp(0.0, 1.0);
+                    if let Some(m) = &j.mix {
+                        scaled = mix(m, &scaled);
+                    }
+                    if let Some(noise) = &j.noise {
+                        scaled = Tensor::from_slice(noise).view([1, 3, h, w]);
+                    }
+                    rgb.copy_(&scaled);
+                }
+                if let Some(m) = &aug.background {
+                    let mask = Tensor::from_slice(&key.object_mask(frame, target)).view([1, 1, h, w]);
+                    let mut rgb = x.narrow(1, 0, 3);
+                    let out = &rgb * &mask + mix(m, &rgb) * (1.0 - &mask);
+                    rgb.copy_(&out);
+                }
+                if let Some(o) = &aug.occlusion {
+                    let mut region = x.narrow(if o.rows { 2 } else { 3 }, o.start as i64, o.len as i64);
+                    let noise = Tensor::from_slice(&o.noise).view(region.size().as_slice());
+                    region.copy_(&noise);
+                }
+            });
+        }
+    }
+
+    fn values(t: &Tensor) -> Vec<u32> {
+        Vec::<f32>::try_from(t.contiguous().flatten(0, -1))
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect()
+    }
+
+    #[test]
+    fn augmented_batches_in_plain_memory_are_the_tensor_ops_values_to_the_bit() {
+        // Every augmentation the configs use, each in about half the images (dropout in a fifth).
+        let mut key = KeypointDetector::new(
+            KeypointConfig {
+                channels: vec![4, 4],
+                color_jitter: 0.6,
+                channel_shuffle_prob: 0.5,
+                color_mix_prob: 0.5,
+                rgb_dropout_prob: 0.2,
+                background_mix_prob: 0.5,
+                occlusion_prob: 0.5,
+                ..KeypointConfig::default()
+            },
+            Device::Cpu,
+        )
+        .unwrap();
+        let k = CameraIntrinsics::from_fov(84, 84, 75.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut seen = [0usize; 6];
+        for _ in 0..8 {
+            // Looking down from 0.5 m on a desk with a 5 x 5 pixel block 1.5 cm high, random
+            // colours, and pixels where nothing was hit.
+            let mut frames = Vec::new();
+            let mut targets = Vec::new();
+            for _ in 0..8 {
+                let (bu, bv) = (rng.gen_range(10..70usize), rng.gen_range(10..70usize));
+                let rgb: Vec<u8> = (0..84 * 84 * 3).map(|_| rng.r#gen()).collect();
+                let depth_m: Vec<f32> = (0..84 * 84)
+                    .map(|i| {
+                        let (u, v) = (i % 84, i / 84);
+                        if (bu..bu + 5).contains(&u) && (bv..bv + 5).contains(&v) {
+                            0.485
+                        } else if rng.gen_bool(0.05) {
+                            0.0
+                        } else {
+                            0.5 + rng.gen_range(-0.01f32..0.01)
+                        }
+                    })
+                    .collect();
+                let c = k.back_project([bu as f64 + 2.0, bv as f64 + 2.0], 0.485);
+                targets.push([c[0], -c[1], 0.5 - c[2]]);
+                frames.push(CameraFrame {
+                    intrinsics: k,
+                    world_from_camera: [
+                        1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.5, 0.0, 0.0, 0.0, 1.0,
+                    ],
+                    rgb,
+                    depth_m,
+                });
+            }
+            let refs: Vec<&CameraFrame> = frames.iter().collect();
+            let mut plain = ImageBatchBuilder::new(&k, frames.len()).unwrap();
+            let mut reference = Vec::new();
+            for (frame, target) in frames.iter().zip(&targets) {
+                let uv = [rng.gen_range(0.0..84.0), rng.gen_range(0.0..84.0)];
+                let aug = key.draw_augmentation(frame, Some(uv));
+                let j = aug.jitter.as_ref().unwrap();
+                for (i, hit) in [
+                    j.order != [0, 1, 2],
+                    j.mix.is_some(),
+                    j.noise.is_some(),
+                    aug.background.is_some(),
+                    aug.occlusion.is_some(),
+                    true,
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    seen[i] += hit as usize;
+                }
+                let mut planes = frame_planes(frame).unwrap();
+                key.augment(&aug, &mut planes, frame, target);
+                plain.push(frame, &planes).unwrap();
+                let mut x = tensor_reference::frame_tensor(frame).unsqueeze(0);
+                tensor_reference::augment(&key, &aug, &mut x, frame, target);
+                assert_eq!(
+                    planes.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    values(&x),
+                    "{aug:?}"
+                );
+                reference.push(x.squeeze_dim(0));
+            }
+            let plain = plain.finish(Device::Cpu);
+            let x = Tensor::stack(&reference, 0)
+                .permute([0, 2, 3, 1])
+                .contiguous()
+                .permute([0, 3, 1, 2]);
+            assert_eq!(plain.images.stride(), x.stride(), "channels-last as before");
+            assert_eq!(values(&plain.images), values(&x));
+            let depth = x
+                .narrow(1, 3, 1)
+                .avg_pool2d([STRIDE, STRIDE], [STRIDE, STRIDE], [0, 0], false, true, None::<i64>)
+                .squeeze_dim(1);
+            assert_eq!(values(&plain.cell_depth_m), values(&depth));
+            // Unaugmented, as `predict` sees them.
+            let (want_x, want_depth) = tensor_reference::batch(&refs);
+            let got = frames_batch(&refs, Device::Cpu).unwrap();
+            assert_eq!(got.images.stride(), want_x.stride());
+            assert_eq!(values(&got.images), values(&want_x));
+            assert_eq!(values(&got.cell_depth_m), values(&want_depth));
+        }
+        // Each kind of augmentation was exercised.
+        assert!(seen[..5].iter().all(|&n| n >= 5), "{seen:?} of {}", seen[5]);
+    }
+
+    #[test]
+    fn a_batch_refuses_frames_of_another_size() {
+        let (mut frames, _) = synthetic(2, 1);
+        frames[1].intrinsics = CameraIntrinsics::from_fov(42, 42, 75.0);
+        frames[1].rgb.truncate(42 * 42 * 3);
+        frames[1].depth_m.truncate(42 * 42);
+        let refs: Vec<&CameraFrame> = frames.iter().collect();
+        let err = frames_batch(&refs, Device::Cpu).err().expect("an error");
+        assert!(err.to_string().contains("42x42, the batch's first 84x84"), "{err}");
     }
 
     /// The button's KEY keyed on its blue and lost it on blue desks: the surroundings change
@@ -1038,20 +1440,29 @@ mod tests {
                 assert_eq!(mask[v * 84 + u] > 0.5, block(u, v), "pixel ({u}, {v})");
             }
         }
-        let original = frame_tensor(&frame).unwrap().unsqueeze(0);
+        let original = frame_planes(&frame).unwrap();
+        let n = 84 * 84;
         let mut desk_colours = std::collections::HashSet::new();
         for _ in 0..10 {
-            let mut x = original.copy();
-            key.recolour_background(&mut x, &frame, &top_in_world);
-            let change = (&x - &original).abs();
-            assert!(
-                change.narrow(1, 3, 1).max().double_value(&[]) < 1e-6,
-                "the depth changed"
-            );
-            let object = change.narrow(2, 40, 5).narrow(3, 40, 5).max().double_value(&[]);
-            assert!(object < 1e-6, "the object's colour changed by {object}");
+            let mut x = original.clone();
+            let aug = Augmentation {
+                jitter: None,
+                background: key.draw_background(),
+                occlusion: None,
+            };
+            assert!(aug.background.is_some());
+            key.augment(&aug, &mut x, &frame, &top_in_world);
+            assert_eq!(x[3 * n..], original[3 * n..], "the depth changed");
+            for c in 0..3 {
+                for v in 40..45 {
+                    for u in 40..45 {
+                        let i = c * n + v * 84 + u;
+                        assert_eq!(x[i], original[i], "the object's colour changed at ({u}, {v})");
+                    }
+                }
+            }
             let desk: Vec<i64> = (0..3)
-                .map(|c| (x.double_value(&[0, c, 10, 10]) * 20.0).round() as i64)
+                .map(|c| (x[c * n + 10 * 84 + 10] * 20.0).round() as i64)
                 .collect();
             desk_colours.insert(desk);
         }
@@ -1075,7 +1486,7 @@ mod tests {
                 }
             }
             v[3 * 64..].fill(0.7);
-            Tensor::from_slice(&v).view([1, 4, 8, 8])
+            v
         };
         let detector = |mix: f64, dropout: f64| {
             KeypointDetector::new(
@@ -1096,28 +1507,21 @@ mod tests {
             let original = image();
             for (key, name) in [(&mut mixing, "mix"), (&mut dropping, "dropout")] {
                 let mut x = image();
-                key.jitter_colour(&mut x);
-                let depth_change = (x.narrow(1, 3, 1) - original.narrow(1, 3, 1))
-                    .abs()
-                    .max()
-                    .double_value(&[]);
-                assert!(depth_change < 1e-6, "{name} changed the depth");
-                let rgb_change = (x.narrow(1, 0, 3) - original.narrow(1, 0, 3))
-                    .abs()
-                    .max()
-                    .double_value(&[]);
+                key.draw_jitter(64).unwrap().apply(&mut x, 64);
+                assert_eq!(x[3 * 64..], original[3 * 64..], "{name} changed the depth");
+                let rgb_change = x[..3 * 64]
+                    .iter()
+                    .zip(&original)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0f32, f32::max);
                 assert!(rgb_change > 1e-3, "{name} left the colours as they were");
-                let lo = x.narrow(1, 0, 3).min().double_value(&[]);
-                let hi = x.narrow(1, 0, 3).max().double_value(&[]);
                 assert!(
-                    (0.0..=1.0).contains(&lo) && (0.0..=1.0).contains(&hi),
-                    "{name}: {lo}..{hi}"
+                    x[..3 * 64].iter().all(|v| (0.0..=1.0).contains(v)),
+                    "{name}: colours out of [0, 1]"
                 );
                 if name == "mix" {
-                    // The bright half's colour after mixing, in tenths.
-                    let c: Vec<i64> = (0..3)
-                        .map(|c| (x.double_value(&[0, c, 0, 7]) * 10.0).round() as i64)
-                        .collect();
+                    // The bright half's colour after mixing (row 0, column 7), in tenths.
+                    let c: Vec<i64> = (0..3).map(|c| (x[c * 64 + 7] * 10.0).round() as i64).collect();
                     hues.insert(c);
                 }
             }
@@ -1137,22 +1541,22 @@ mod tests {
         )
         .unwrap();
         for _ in 0..20 {
-            let mut x = Tensor::zeros([1, 4, 84, 84], (Kind::Float, Device::Cpu));
-            key.occlude(&mut x, Some([40.0, 44.0]));
-            // Nothing within 10 px of the keypoint changes; something beyond does.
-            let near = x
-                .narrow(2, 44 - 10, 21)
-                .narrow(3, 40 - 10, 21)
-                .abs()
-                .sum(Kind::Float)
-                .double_value(&[]);
-            assert_eq!(near, 0.0);
-            assert!(x.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+            let mut x = vec![0f32; 4 * 84 * 84];
+            key.draw_occlusion(84, 84, Some([40.0, 44.0]))
+                .unwrap()
+                .apply(&mut x, 84, 84);
+            // Nothing within 10 px of the keypoint changes, in any channel; something beyond does.
+            for c in 0..4 {
+                for v in 44 - 10..=44 + 10 {
+                    for u in 40 - 10..=40 + 10 {
+                        assert_eq!(x[c * 84 * 84 + v * 84 + u], 0.0, "channel {c} ({u}, {v})");
+                    }
+                }
+            }
+            assert!(x.iter().any(|&v| v != 0.0));
         }
         // Without a visible keypoint nothing is occluded.
-        let mut x = Tensor::zeros([1, 4, 84, 84], (Kind::Float, Device::Cpu));
-        key.occlude(&mut x, None);
-        assert_eq!(x.abs().sum(Kind::Float).double_value(&[]), 0.0);
+        assert_eq!(key.draw_occlusion(84, 84, None), None);
     }
 
     #[test]
