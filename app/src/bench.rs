@@ -541,6 +541,8 @@ fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize
     let cfg = KeypointConfig {
         color_jitter: 0.6,
         channel_shuffle_prob: 0.5,
+        color_mix_prob: 0.5,
+        rgb_dropout_prob: 0.2,
         precision,
         ..KeypointConfig::default()
     };

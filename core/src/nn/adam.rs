@@ -60,9 +60,21 @@ impl Adam {
                 if !g.defined() {
                     continue;
                 }
-                m.f_copy_(&(&*m * b1 + &g * (1.0 - b1)))?;
-                v.f_copy_(&(&*v * b2 + g.square() * (1.0 - b2)))?;
-                let step = (&*m / c1) / ((&*v / c2).sqrt() + self.eps) * self.lr;
+                // In place, op for op what `m * b1 + g * (1 - b1)` and the rest computed out of
+                // place (the same kernels, so the same values to the bit), without their
+                // temporaries and the copies back into m and v.
+                m.f_mul_scalar_(b1).map(drop)?;
+                m.f_add_(&g.f_mul_scalar(1.0 - b1)?).map(drop)?;
+                let mut g2 = g.f_square()?;
+                g2.f_mul_scalar_(1.0 - b2).map(drop)?;
+                v.f_mul_scalar_(b2).map(drop)?;
+                v.f_add_(&g2).map(drop)?;
+                let mut denom = v.f_div_scalar(c2)?;
+                denom.f_sqrt_().map(drop)?;
+                denom.f_add_scalar_(self.eps).map(drop)?;
+                let mut step = m.f_div_scalar(c1)?;
+                step.f_div_(&denom).map(drop)?;
+                step.f_mul_scalar_(self.lr).map(drop)?;
                 t.f_sub_(&step).map(drop)?;
             }
             Ok(())
@@ -155,6 +167,44 @@ pub fn load_net_state(prefix: &str, vs: &nn::VarStore, opt: &mut Adam, t: &BTree
 mod tests {
     use super::*;
     use tch::Device;
+
+    /// The step was written out of place (`m.copy_(m * b1 + g * (1 - b1))` and so on); the
+    /// in-place version must give its values to the bit, or trained jobs would change.
+    #[test]
+    fn an_adam_step_in_place_is_the_out_of_place_formula_to_the_bit() {
+        let make = || {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let init: Vec<f32> = (0..4096).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+            let x = vs.root().var_copy("x", &Tensor::from_slice(&init));
+            (vs, x)
+        };
+        let target: Vec<f32> = (0..4096).map(|i| ((i * 53 % 89) as f32 / 30.0) - 1.5).collect();
+        let target = Tensor::from_slice(&target);
+        let loss = |x: &Tensor, step: usize| ((x - &target).square() * (1.0 + step as f64 / 7.0)).sum(Kind::Float);
+        let (vs, x) = make();
+        let mut opt = Adam::new(&vs, 3e-3);
+        let (_vs_ref, x_ref) = make();
+        let (mut m, mut v) = (x_ref.zeros_like(), x_ref.zeros_like());
+        let (b1, b2, eps, lr) = (0.9f64, 0.999f64, 1e-8, 3e-3);
+        for step in 1..=50 {
+            opt.backward_step(&loss(&x, step)).unwrap();
+            let mut g = x_ref.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+            loss(&x_ref, step).backward();
+            tch::no_grad(|| {
+                let g = x_ref.grad();
+                let (c1, c2) = (1.0 - b1.powi(step as i32), 1.0 - b2.powi(step as i32));
+                m.copy_(&(&m * b1 + &g * (1.0 - b1)));
+                v.copy_(&(&v * b2 + g.square() * (1.0 - b2)));
+                let update = (&m / c1) / ((&v / c2).sqrt() + eps) * lr;
+                let _ = x_ref.shallow_clone().g_sub_(&update);
+            });
+        }
+        assert!(x.equal(&x_ref), "the weights differ");
+        assert!(opt.m[0].equal(&m) && opt.v[0].equal(&v), "the moments differ");
+    }
 
     #[test]
     fn adam_minimises_a_quadratic_and_its_state_round_trips() {
