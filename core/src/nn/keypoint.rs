@@ -368,8 +368,10 @@ struct ColourMix {
 
 impl ColourMix {
     /// RGB planes `rgb` ([3 * n]) mixed into `out`. The sum in the order libtorch's einsum
-    /// (a [3, 3] by [3, n] product) computes it, without fused multiply-adds: the same to the
-    /// bit in a million products checked.
+    /// (a [3, 3] by [3, n] product) computes it on this machine's AMD EPYC, without fused
+    /// multiply-adds: the same to the bit in a million products checked. (The einsum's BLAS
+    /// kernel is chosen per CPU, and one that fuses rounds a mixed pixel about an ulp apart;
+    /// this sum is the same on every CPU.)
     fn apply(&self, rgb: &[f32], out: &mut [f32], n: usize) {
         let (r0, rest) = rgb.split_at(n);
         let (r1, r2) = rest.split_at(n);
@@ -1194,7 +1196,8 @@ mod tests {
     /// What the batch and the augmentation were as libtorch ops (the frame to a tensor, the
     /// stack made channels-last, the depth pooled; gains, clamps, einsum mixing, masked blend
     /// and noise copied into a narrowed region), kept as the reference the plain-memory
-    /// version must give to the bit: KEY trains on those values, and Table 1's cells are
+    /// version must give to the bit (the colour mixing where the CPU's BLAS sums it unfused,
+    /// see `einsum_sums_unfused`): KEY trains on those values, and Table 1's cells are
     /// compared with runs of the tensor version.
     mod tensor_reference {
         use super::*;
@@ -1272,12 +1275,54 @@ mod tests {
         }
     }
 
-    fn values(t: &Tensor) -> Vec<u32> {
-        Vec::<f32>::try_from(t.contiguous().flatten(0, -1))
-            .unwrap()
-            .iter()
-            .map(|v| v.to_bits())
-            .collect()
+    fn values(t: &Tensor) -> Vec<f32> {
+        Vec::<f32>::try_from(t.contiguous().flatten(0, -1)).unwrap()
+    }
+
+    /// Whether libtorch's einsum sums the colour mixing's three products without fused
+    /// multiply-adds on this CPU, as `ColourMix::apply` does. Its product goes to the BLAS,
+    /// whose kernel is chosen per CPU: on this machine's AMD EPYC it does (1,058,400 products
+    /// checked); a BLAS that fuses rounds a mixed pixel differently by about an ulp.
+    fn einsum_sums_unfused() -> bool {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mix = ColourMix {
+            m: std::array::from_fn(|_| rng.gen_range(-1.0f32..1.0)),
+            offset: [0.0; 3],
+        };
+        let n = 84 * 84;
+        let rgb: Vec<f32> = (0..3 * n).map(|_| rng.r#gen()).collect();
+        let t = Tensor::einsum(
+            "rc,bcij->brij",
+            &[
+                &Tensor::from_slice(&mix.m).view([3, 3]),
+                &Tensor::from_slice(&rgb).view([1, 3, 84, 84]),
+            ],
+            None::<i64>,
+        );
+        let want = values(&t);
+        let (r0, r1, r2) = (&rgb[..n], &rgb[n..2 * n], &rgb[2 * n..]);
+        (0..3).all(|r| {
+            (0..n).all(|i| {
+                let [m0, m1, m2] = [mix.m[3 * r], mix.m[3 * r + 1], mix.m[3 * r + 2]];
+                (m0 * r0[i] + m1 * r1[i] + m2 * r2[i]).to_bits() == want[r * n + i].to_bits()
+            })
+        })
+    }
+
+    /// `got` is `want` to the bit, or, where `exact` is false, within 1e-6 (values in [0, 1]).
+    fn assert_same(got: &[f32], want: &[f32], exact: bool, what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}: lengths");
+        for (i, (a, b)) in got.iter().zip(want).enumerate() {
+            if exact {
+                assert_eq!(
+                    a.to_bits(),
+                    b.to_bits(),
+                    "{what}: value {i} is {a}, the tensor ops' {b}"
+                );
+            } else {
+                assert!((a - b).abs() <= 1e-6, "{what}: value {i} is {a}, the tensor ops' {b}");
+            }
+        }
     }
 
     #[test]
@@ -1300,6 +1345,12 @@ mod tests {
         let k = CameraIntrinsics::from_fov(84, 84, 75.0);
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let mut seen = [0usize; 6];
+        // Everything but the colour mixing is exact IEEE arithmetic in a fixed order, the same
+        // on every CPU; the mixing is libtorch's to the bit where its BLAS does not fuse.
+        let exact = einsum_sums_unfused();
+        if !exact {
+            eprintln!("this CPU's BLAS fuses the colour mixing's sum: mixed pixels compared within 1e-6");
+        }
         for _ in 0..8 {
             // Looking down from 0.5 m on a desk with a 5 x 5 pixel block 1.5 cm high, random
             // colours, and pixels where nothing was hit.
@@ -1356,11 +1407,8 @@ mod tests {
                 plain.push(frame, &planes).unwrap();
                 let mut x = tensor_reference::frame_tensor(frame).unsqueeze(0);
                 tensor_reference::augment(&key, &aug, &mut x, frame, target);
-                assert_eq!(
-                    planes.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                    values(&x),
-                    "{aug:?}"
-                );
+                let mixed = aug.background.is_some() || aug.jitter.as_ref().is_some_and(|j| j.mix.is_some());
+                assert_same(&planes, &values(&x), exact || !mixed, &format!("{aug:?}"));
                 reference.push(x.squeeze_dim(0));
             }
             let plain = plain.finish(Device::Cpu);
@@ -1369,18 +1417,23 @@ mod tests {
                 .contiguous()
                 .permute([0, 3, 1, 2]);
             assert_eq!(plain.images.stride(), x.stride(), "channels-last as before");
-            assert_eq!(values(&plain.images), values(&x));
+            assert_same(&values(&plain.images), &values(&x), exact, "the batch");
             let depth = x
                 .narrow(1, 3, 1)
                 .avg_pool2d([STRIDE, STRIDE], [STRIDE, STRIDE], [0, 0], false, true, None::<i64>)
                 .squeeze_dim(1);
-            assert_eq!(values(&plain.cell_depth_m), values(&depth));
+            assert_same(&values(&plain.cell_depth_m), &values(&depth), true, "the cells' depth");
             // Unaugmented, as `predict` sees them.
             let (want_x, want_depth) = tensor_reference::batch(&refs);
             let got = frames_batch(&refs, Device::Cpu).unwrap();
             assert_eq!(got.images.stride(), want_x.stride());
-            assert_eq!(values(&got.images), values(&want_x));
-            assert_eq!(values(&got.cell_depth_m), values(&want_depth));
+            assert_same(&values(&got.images), &values(&want_x), true, "the frames");
+            assert_same(
+                &values(&got.cell_depth_m),
+                &values(&want_depth),
+                true,
+                "their cells' depth",
+            );
         }
         // Each kind of augmentation was exercised.
         assert!(seen[..5].iter().all(|&n| n >= 5), "{seen:?} of {}", seen[5]);
