@@ -229,8 +229,9 @@ pub fn back_project(u: &Tensor, v: &Tensor, z: &Tensor, k: &CameraIntrinsics) ->
 
 /// A frame as planes R, G, B, depth (`[4 * H * W]`, each row-major): RGB in [0, 1] and depth
 /// in metres. Built and augmented in plain memory, then handed to libtorch once per batch
-/// (`ImageBatch`): as tensor ops (a dozen per image) the batch's making took about a third of
-/// a KEY training step (`kisgmm bench key`, 34.6 against 22.8 ms without augmentation). `u8 /
+/// (`ImageBatch`): made by tensor ops (a dozen per image), KEY's batches were much of the
+/// small element-wise work that took about a quarter of a full Table 1 run's worker time in
+/// `perf`; made here, that run took 26.4 instead of 33.4 minutes with the same cells. `u8 /
 /// 255.0` is libtorch's division to the bit (every one of the 256 values checked).
 fn frame_planes(frame: &CameraFrame) -> Result<Vec<f32>> {
     let (w, h) = (frame.intrinsics.width as usize, frame.intrinsics.height as usize);
