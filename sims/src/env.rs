@@ -773,6 +773,89 @@ mod tests {
         depth
     }
 
+    /// The renderer's fast paths (the AVX2 build, shading collider by collider, a baked face
+    /// eight pixels at a time, the display pass) against the baseline build and the per-pixel
+    /// shading: the same bytes and depths, in scenes A-D and in scene A with every texture on
+    /// every surface, from the wrist (without and with shadow rays) and the static camera, the
+    /// LED off and on.
+    #[test]
+    fn every_way_of_drawing_a_frame_gives_the_same_bits() {
+        let mut cases: Vec<(Layout, SkillKind)> = [
+            ("A", SkillKind::Drawer),
+            ("B", SkillKind::Button),
+            ("C", SkillKind::Door),
+            ("D", SkillKind::Drawer),
+        ]
+        .map(|(s, k)| (Layout::load_scene(s).unwrap(), k))
+        .into();
+        for texture in crate::layout::TEXTURES {
+            let mut l = Layout::load_scene("A").unwrap();
+            for s in [
+                &mut l.desk.surface,
+                &mut l.drawer.surface,
+                &mut l.drawer.handle_surface,
+                &mut l.button.surface,
+                &mut l.door.cabinet_surface,
+                &mut l.door.surface,
+                &mut l.door.handle_surface,
+                &mut l.lighting.floor,
+            ] {
+                s.texture = texture.to_string();
+            }
+            cases.push((l, SkillKind::Button));
+        }
+        let mut compared = 0;
+        for (case, (layout, skill)) in cases.into_iter().enumerate() {
+            let mut e = SimEnv::new(SimConfig::new(layout, skill)).unwrap();
+            let opts = ResetOptions {
+                displacement: Some(kisgmm_core::Displacement::EASY),
+                ..ResetOptions::default()
+            };
+            e.reset(3, &opts).unwrap();
+            for step in 0..24 {
+                let t = step as f64 * 0.3;
+                e.step(&Action::velocity([0.06 * t.sin(), 0.08 * t.cos(), -0.05]))
+                    .unwrap();
+                if step % 8 != 7 {
+                    continue;
+                }
+                e.led_on = step % 16 == 15;
+                let tcp = e.tcp_in_world().unwrap();
+                let wrist = e.wrist_camera_at(&tcp);
+                for (cam, shadows, hide_arm) in [
+                    (&wrist, false, true),
+                    (&wrist, true, true),
+                    (&e.static_camera(), true, false),
+                ] {
+                    let state = crate::render::RenderState {
+                        led_on: e.led_on,
+                        shadows,
+                        hide_arm,
+                    };
+                    let frames = crate::render::frames_by_every_path(e.scene().unwrap(), cam, &state);
+                    let (_, first_lin, first) = &frames[0];
+                    for (path, lin, frame) in &frames[1..] {
+                        let what = format!("case {case}, step {step}, shadows {shadows}, hide_arm {hide_arm}: {path}");
+                        let lin_off = first_lin.iter().zip(lin).position(|(a, b)| a.to_bits() != b.to_bits());
+                        assert_eq!(lin_off, None, "{what}: first differing linear value");
+                        assert_eq!(first_lin.len(), lin.len());
+                        let rgb_off = first.rgb.iter().zip(&frame.rgb).position(|(a, b)| a != b);
+                        assert_eq!(rgb_off, None, "{what}: first differing byte");
+                        let depth_off =
+                            (first.depth_m.iter().zip(&frame.depth_m)).position(|(a, b)| a.to_bits() != b.to_bits());
+                        assert_eq!(depth_off, None, "{what}: first differing depth");
+                        assert_eq!(
+                            (first.rgb.len(), first.depth_m.len()),
+                            (frame.rgb.len(), frame.depth_m.len())
+                        );
+                    }
+                    compared += 1;
+                }
+            }
+        }
+        assert_eq!(compared, 10 * 3 * 3);
+    }
+
     #[test]
     fn rendered_depth_matches_rays_cast_through_the_query_pipeline() {
         for (scene, skill) in [

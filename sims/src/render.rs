@@ -8,8 +8,11 @@
 //! front skip the colliders behind (ties keep the world's collider order, so the frame does not
 //! depend on the draw order); boxes eight pixels at a time, cylinders and balls in closed form,
 //! other shapes through parry. Noise textures are baked once per box face on a 2 mm grid.
-//! Shadow rays (static camera) go through rapier's query pipeline. A test in `env` checks the
-//! depth against one query-pipeline ray per pixel.
+//! Shading goes collider by collider (a baked face eight pixels at a time), then one pass turns
+//! linear colour into display bytes; on a CPU with AVX2 the whole renderer runs compiled for it.
+//! Shadow rays (static camera) go through rapier's query pipeline. Tests in `env` check the
+//! depth against one query-pipeline ray per pixel, and every fast path's frame against the
+//! baseline build's and the per-pixel shading's, to the bit.
 use kisgmm_core::nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use kisgmm_core::{CameraFrame, CameraIntrinsics};
 use rapier3d::prelude::*;
@@ -238,11 +241,48 @@ impl BakedFace {
     }
 
     /// Bilinear lookup at a point on (or next to) the face.
+    #[inline(always)]
     fn sample(&self, p: Vector) -> f32 {
-        let gx = ((p[self.axes[0]] - self.min[0]) / BAKE_SPACING_M).clamp(0.0, (self.dims[0] - 2) as f32);
-        let gy = ((p[self.axes[1]] - self.min[1]) / BAKE_SPACING_M).clamp(0.0, (self.dims[1] - 2) as f32);
-        // Through u32: a float-to-u64 conversion costs several times a float-to-u32 one on x86.
-        let (i, j) = (gx as u32 as usize, gy as u32 as usize);
+        self.sample_in_face(p[self.axes[0]], p[self.axes[1]])
+    }
+
+    /// Bilinear lookup at a point given by its coordinates along the face's two axes.
+    #[inline(always)]
+    fn sample_in_face(&self, a: f32, b: f32) -> f32 {
+        let ([gx], [gy]) = (self.grid_coords(0, &[a]), self.grid_coords(1, &[b]));
+        self.lerp(gx, gy)
+    }
+
+    /// [`BakedFace::sample_in_face`] for several points, the grid coordinates first in one
+    /// loop per axis so that the compiler can work on the lanes together; the same operations in
+    /// the same order for each point.
+    #[inline(always)]
+    fn sample_lanes(&self, a: &[f32; LANES], b: &[f32; LANES]) -> [f32; LANES] {
+        let (gx, gy) = (self.grid_coords(0, a), self.grid_coords(1, b));
+        let mut out = [0.0; LANES];
+        for ((out, &gx), &gy) in out.iter_mut().zip(&gx).zip(&gy) {
+            *out = self.lerp(gx, gy);
+        }
+        out
+    }
+
+    /// Coordinates on the grid along one of the face's axes, clamped to its cells.
+    #[inline(always)]
+    fn grid_coords<const N: usize>(&self, axis: usize, p: &[f32; N]) -> [f32; N] {
+        let (min, top) = (self.min[axis], (self.dims[axis] - 2) as f32);
+        let mut g = [0.0; N];
+        for (g, &p) in g.iter_mut().zip(p) {
+            *g = ((p - min) / BAKE_SPACING_M).clamp(0.0, top);
+        }
+        g
+    }
+
+    /// The bilinear blend at grid coordinates (both at least 0, or NaN).
+    #[inline(always)]
+    fn lerp(&self, gx: f32, gy: f32) -> f32 {
+        // Through i32: the same cell as `as usize` for these coordinates (NaN goes to 0 either
+        // way), and a float-to-u64 conversion costs several times a float-to-i32 one on x86.
+        let (i, j) = (gx as i32 as usize, gy as i32 as usize);
         let (tx, ty) = (gx - i as f32, gy - j as f32);
         let at = |i: usize, j: usize| self.values[j * self.dims[0] + i];
         let top = at(i, j) + (at(i + 1, j) - at(i, j)) * tx;
@@ -443,6 +483,7 @@ impl Raster<'_> {
     /// lane does the same float operations in the same order as [`span`] does for its pixel, so
     /// the frame is the same to the bit (`kisgmm bench sim` prints its hash). Measured with
     /// that bench's fixed wrist frame: 334 us a frame before, 302 us with it (medians).
+    #[inline(always)]
     fn fill_cuboid(&mut self, p: &Primitive, index: usize, half: Vector) {
         let [u0, u1, v0, v1] = p.rect;
         let (o, dir_x) = (p.origin, p.dir_x);
@@ -467,7 +508,8 @@ impl Raster<'_> {
                 let mut d = [[0.0f32; LANES]; 3];
                 let mut t_in = [f32::NEG_INFINITY; LANES];
                 let mut t_out = [f32::INFINITY; LANES];
-                let mut axis = [0usize; LANES];
+                // u32 like the f32 lanes it is blended with (a usize lane would span two).
+                let mut axis = [0u32; LANES];
                 for a in 0..3 {
                     for k in 0..LANES {
                         let da = row[a] + dx[a] * xk[k];
@@ -478,7 +520,7 @@ impl Raster<'_> {
                         let (lo, hi) = if t1 < t2 { (t1, t2) } else { (t2, t1) };
                         if lo > t_in[k] {
                             t_in[k] = lo;
-                            axis[k] = a;
+                            axis[k] = a as u32;
                         }
                         t_out[k] = t_out[k].min(hi);
                     }
@@ -497,8 +539,8 @@ impl Raster<'_> {
                         self.normal[idx] = if t_in < self.near {
                             -dir.normalize()
                         } else {
-                            let mut n = Vector::ZERO;
-                            n[axis[k]] = -dir[axis[k]].signum();
+                            let (mut n, a) = (Vector::ZERO, axis[k] as usize);
+                            n[a] = -dir[a].signum();
                             n
                         };
                     }
@@ -708,23 +750,70 @@ pub(crate) fn part_point(
 /// (boxes in closed form, other shapes through parry); shadow rays go through rapier's query
 /// pipeline.
 pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> CameraFrame {
-    let gamma = gamma_table();
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { render_avx2(scene, cam, state) };
+        }
+    }
+    render_impl(scene, cam, state)
+}
+
+/// [`render_impl`] compiled for AVX2: the same operations in the same order on wider vectors,
+/// so the same frame to the bit. No fused multiply-adds: Rust never contracts a multiply and
+/// an add, and a function's target features leave crates' `cfg(target_feature = "fma")` paths
+/// (glam's quaternion products) off, unlike `-C target-cpu=native`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn render_avx2(scene: &Scene, cam: &CameraModel, state: &RenderState) -> CameraFrame {
+    render_impl(scene, cam, state)
+}
+
+#[inline(always)]
+fn render_impl(scene: &Scene, cam: &CameraModel, state: &RenderState) -> CameraFrame {
+    let filter = camera_filter(state.hide_arm);
+    let vis = visibility(scene, cam, &filter);
+    let (lin, depth_m) = shade(scene, state, &filter, &vis);
+    CameraFrame {
+        intrinsics: cam.intrinsics,
+        world_from_camera: cam.world_from_camera_row_major(),
+        rgb: to_display(&lin),
+        depth_m,
+    }
+}
+
+/// What each pixel sees: the colliders in view, the rays' image coordinates, and per pixel the
+/// nearest hit's depth, collider and normal.
+struct Visibility<'a> {
+    prims: Vec<Primitive<'a>>,
+    width: usize,
+    /// Normalised image x per column, padded by LANES entries (the last column repeated).
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    depth: Vec<f32>,
+    /// Index into `prims`, or NO_OWNER.
+    owner: Vec<u32>,
+    normal: Vec<Vector>,
+}
+
+/// A pixel no collider covers.
+const NO_OWNER: u32 = u32::MAX;
+
+#[inline(always)]
+fn visibility<'a>(scene: &'a Scene, cam: &CameraModel, filter: &QueryFilter) -> Visibility<'a> {
     let k = cam.intrinsics;
     let (w, h) = (k.width as usize, k.height as usize);
     let (near, far) = (cam.near_m as f32, cam.far_m as f32);
-    let filter = camera_filter(state.hide_arm);
     let world_from_camera = pose_to_rapier(&cam.world_from_camera);
-    let prims = gather(scene, cam, &filter, &world_from_camera);
+    let prims = gather(scene, cam, filter, &world_from_camera);
     // Padded past the image for [`Raster::fill_cuboid`]'s last chunk of a row.
     let xs: Vec<f32> = (0..w + LANES)
         .map(|u| ((u.min(w.saturating_sub(1)) as f64 - k.cx) / k.fx) as f32)
         .collect();
     let ys: Vec<f32> = (0..h).map(|v| ((v as f64 - k.cy) / k.fy) as f32).collect();
-
-    // Visibility: depth and collider per pixel.
-    const NONE: u32 = u32::MAX;
     let mut depth = vec![far; w * h];
-    let mut owner = vec![NONE; w * h];
+    let mut owner = vec![NO_OWNER; w * h];
     let mut normal = vec![Vector::Z; w * h];
     for (i, p) in prims.iter().enumerate() {
         let mut raster = Raster {
@@ -747,11 +836,22 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
             Solid::Other => raster.fill_with_parry(p, i),
         }
     }
+    Visibility {
+        prims,
+        width: w,
+        xs,
+        ys,
+        depth,
+        owner,
+        normal,
+    }
+}
 
-    // Shading.
-    let qp = state.shadows.then(|| scene.world.query_pipeline_with_filter(filter));
-    let light = &scene.layout.lighting;
-    let lights: Vec<(Vector, f32)> = light
+/// The scene's lights in the world: unit directions the light travels along, and intensities.
+fn world_lights(scene: &Scene) -> Vec<(Vector, f32)> {
+    scene
+        .layout
+        .lighting
         .lights
         .iter()
         .map(|l| {
@@ -760,14 +860,243 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
                 l.intensity as f32,
             )
         })
-        .collect();
-    let ambient = light.ambient as f32;
-    let bg = light.background.map(|c| c as f32);
-    let led = if state.led_on {
+        .collect()
+}
+
+/// The LED's colour in this state.
+fn led_color(scene: &Scene, state: &RenderState) -> [f64; 3] {
+    if state.led_on {
         scene.layout.button.led_on_color
     } else {
         scene.layout.button.led_off_color
-    };
+    }
+}
+
+/// Linear colour (three values per pixel) and depth in metres (0 where nothing is hit).
+///
+/// Collider by collider over its rectangle, so that what is the same for all its pixels (its
+/// look, its lights, without shadow rays a box face's shade) is worked out once, and a baked
+/// box's face is sampled eight pixels at a time. Each pixel gets the values the per-pixel
+/// formula gives (the test keeps that formula and compares the frames to the bit). Measured
+/// with `kisgmm bench sim`'s fixed wrist frame, together with the AVX2 build and the display
+/// pass below: 161.6-161.9 us a frame before, 117.5-123.7 after (medians of three runs each).
+#[inline(always)]
+fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibility) -> (Vec<f32>, Vec<f32>) {
+    let Visibility {
+        prims,
+        width: w,
+        xs,
+        ys,
+        depth,
+        owner,
+        normal,
+    } = vis;
+    let w = *w;
+    let qp = state.shadows.then(|| scene.world.query_pipeline_with_filter(*filter));
+    let light = &scene.layout.lighting;
+    let lights = world_lights(scene);
+    let ambient = light.ambient as f32;
+    let bg = light.background.map(|c| c as f32);
+    let led = led_color(scene, state);
+    let mut lin = vec![0.0f32; depth.len() * 3];
+    for px in lin.chunks_exact_mut(3) {
+        px.copy_from_slice(&bg);
+    }
+    let mut depth_m = vec![0.0f32; depth.len()];
+    for (i, p) in prims.iter().enumerate() {
+        let (color, pattern) = match scene.materials.get(p.collider.user_data as usize) {
+            Some(Material::Surface(s)) => (s.color.map(|c| c as f32), Some(Pattern::of(&s.texture))),
+            Some(Material::Led) if state.led_on => (led.map(|c| c as f32), None),
+            Some(Material::Led) => (led.map(|c| c as f32), Some(Pattern::Plain)),
+            None => ([1.0, 0.0, 1.0], None),
+        };
+        let [u0, u1, v0, v1] = p.rect;
+        let owned = |v: usize, u: usize| owner[v * w + u] as usize == i;
+        let Some(pattern) = pattern else {
+            // Emissive: its colour, unshaded.
+            for v in v0..v1 {
+                for u in (u0..u1).filter(|&u| owned(v, u)) {
+                    let idx = v * w + u;
+                    depth_m[idx] = depth[idx];
+                    lin[idx * 3..idx * 3 + 3].copy_from_slice(&color);
+                }
+            }
+            continue;
+        };
+        let rot = p.collider.position().rotation;
+        let lights_local: Vec<Vector> = lights.iter().map(|(l, _)| rot.inverse() * *l).collect();
+        // Ambient plus each light that reaches the point with normal `n` (`local` in the
+        // collider's frame, where a shadow ray starts).
+        let shade_at = |n: Vector, local: Vector| {
+            let mut shade = ambient;
+            for (l, (l_world, intensity)) in lights_local.iter().zip(&lights) {
+                let lambert = -n.dot(*l);
+                if lambert <= 0.0 {
+                    continue;
+                }
+                let lit = qp.as_ref().is_none_or(|qp| {
+                    let pose = p.collider.position();
+                    let shadow_ray = Ray::new(pose.transform_point(local + n * 1e-3), -*l_world);
+                    qp.cast_ray(&shadow_ray, 3.0, true).is_none()
+                });
+                if lit {
+                    shade += intensity * lambert;
+                }
+            }
+            shade
+        };
+        // Without shadow rays a face's shade does not depend on the point, and a plain face's
+        // colour does not either. A normal equal in value to the face's gives the same shade (a
+        // zero of the other sign only changes the sign of a zero lambert, skipped either way).
+        let face_shade: Option<[f32; 6]> = qp
+            .is_none()
+            .then(|| std::array::from_fn(|f| shade_at(face_normal(f), Vector::ZERO)));
+        let plain_colors: Option<[[f32; 3]; 6]> = (pattern == Pattern::Plain)
+            .then_some(face_shade)
+            .flatten()
+            .map(|shade| shade.map(|s| color.map(|c| c * 1.0 * s)));
+        // One pixel, in full.
+        let one = |u: usize, v: usize, lin: &mut [f32], depth_m: &mut [f32]| {
+            let idx = v * w + u;
+            let t = depth[idx];
+            depth_m[idx] = t;
+            let n = normal[idx];
+            let face = face_of(n);
+            let on_face = n == face_normal(face);
+            if let (Some(c), true) = (plain_colors, on_face) {
+                lin[idx * 3..idx * 3 + 3].copy_from_slice(&c[face]);
+                return;
+            }
+            let local = p.origin + p.dir(xs[u], ys[v]) * t;
+            let brightness = match p.baked.as_ref().and_then(|b| b.faces[face].as_ref()) {
+                Some(baked) => baked.sample(local),
+                None => pattern.brightness(local),
+            };
+            let shade = match face_shade {
+                Some(shade) if on_face => shade[face],
+                _ => shade_at(n, local),
+            };
+            let c = color.map(|c| c * brightness * shade);
+            lin[idx * 3..idx * 3 + 3].copy_from_slice(&c);
+        };
+        let (Some(baked), Some(shade)) = (p.baked.as_deref(), face_shade) else {
+            for v in v0..v1 {
+                for u in (u0..u1).filter(|&u| owned(v, u)) {
+                    one(u, v, &mut lin, &mut depth_m);
+                }
+            }
+            continue;
+        };
+        // A baked box without shadow rays: LANES pixels of a row at a time where they are all
+        // this box's and on one face, each lane doing what `one` does for its pixel.
+        for v in v0..v1 {
+            let row = v * w;
+            let mut u = u0;
+            while u < u1 {
+                let chunk_face = (u + LANES <= u1 && owned(v, u))
+                    .then(|| {
+                        let face = face_of(normal[row + u]);
+                        let n = face_normal(face);
+                        (0..LANES)
+                            .all(|k| owner[row + u + k] as usize == i && normal[row + u + k] == n)
+                            .then_some(face)
+                    })
+                    .flatten();
+                let Some((face, baked_face)) = chunk_face.and_then(|f| Some((f, baked.faces[f].as_ref()?))) else {
+                    if owned(v, u) {
+                        one(u, v, &mut lin, &mut depth_m);
+                    }
+                    u += 1;
+                    continue;
+                };
+                // `local` as `one` forms it, on the face's two axes only (all `sample` reads).
+                let [a0, a1] = baked_face.axes;
+                let y = ys[v];
+                let (mut pa, mut pb) = ([0.0f32; LANES], [0.0f32; LANES]);
+                for k in 0..LANES {
+                    let (t, x) = (depth[row + u + k], xs[u + k]);
+                    let local = |c: usize| p.origin[c] + (p.dir0[c] + p.dir_x[c] * x + p.dir_y[c] * y) * t;
+                    (pa[k], pb[k]) = (local(a0), local(a1));
+                }
+                let brightness = baked_face.sample_lanes(&pa, &pb);
+                let first = row + u;
+                depth_m[first..first + LANES].copy_from_slice(&depth[first..first + LANES]);
+                for (px, b) in lin[first * 3..(first + LANES) * 3].chunks_exact_mut(3).zip(brightness) {
+                    for (out, c) in px.iter_mut().zip(color) {
+                        *out = c * b * shade[face];
+                    }
+                }
+                u += LANES;
+            }
+        }
+    }
+    (lin, depth_m)
+}
+
+/// The face a normal points out of: `axis * 2 + (positive as usize)`, as the baked faces are
+/// indexed.
+#[inline(always)]
+fn face_of(n: Vector) -> usize {
+    n.abs().max_position() * 2 + (n.max_element() > 0.0) as usize
+}
+
+/// The normal a box's face (or a cylinder's cap) gives, by face index.
+#[inline(always)]
+fn face_normal(face: usize) -> Vector {
+    let mut n = Vector::ZERO;
+    n[face / 2] = if face % 2 == 1 { 1.0 } else { -1.0 };
+    n
+}
+
+/// Linear intensity in [0, 1] to display bytes through the gamma table. The index is the one
+/// `(c.clamp(0.0, 1.0) * 4095.0 + 0.5) as u32` gives for every input (`max` and `min` give
+/// `clamp`'s value and take NaN to 0, where `clamp` keeps NaN and `as` takes it to 0), in a
+/// loop the compiler vectorises: 8.1 against 19.7 us for a wrist frame's 84 x 84 x 3 values
+/// in the baseline build (mean over scripted episodes in A-D).
+#[inline(always)]
+fn to_display(lin: &[f32]) -> Vec<u8> {
+    let gamma = gamma_table();
+    let mut steps = vec![0u16; lin.len()];
+    for (s, &c) in steps.iter_mut().zip(lin) {
+        let x = c.max(0.0).min(1.0) * (GAMMA_STEPS - 1) as f32 + 0.5;
+        // SAFETY: x is finite and in [0.5, 4095.5] (`c.max(0.0)` is never NaN), so it truncates
+        // to an i32 in [0, 4095].
+        *s = unsafe { x.to_int_unchecked::<i32>() } as u16;
+    }
+    let mut rgb = vec![0u8; lin.len()];
+    for (out, &i) in rgb.iter_mut().zip(&steps) {
+        *out = gamma[(i as usize).min(GAMMA_STEPS - 1)];
+    }
+    rgb
+}
+
+/// The shading as it was written first, one pixel at a time with every term worked out at the
+/// pixel: the reference [`shade`] is checked against, to the bit.
+#[cfg(test)]
+fn shade_per_pixel(
+    scene: &Scene,
+    state: &RenderState,
+    filter: &QueryFilter,
+    vis: &Visibility,
+) -> (Vec<f32>, Vec<u8>, Vec<f32>) {
+    let gamma = gamma_table();
+    let Visibility {
+        prims,
+        width: w,
+        xs,
+        ys,
+        depth,
+        owner,
+        normal,
+    } = vis;
+    let w = *w;
+    let h = depth.len() / w;
+    let qp = state.shadows.then(|| scene.world.query_pipeline_with_filter(*filter));
+    let light = &scene.layout.lighting;
+    let lights = world_lights(scene);
+    let ambient = light.ambient as f32;
+    let bg = light.background.map(|c| c as f32);
+    let led = led_color(scene, state);
     // Per collider: how it looks, and the lights in its own frame.
     enum Look {
         Surface { color: [f32; 3], pattern: Pattern },
@@ -793,6 +1122,7 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
         })
         .collect();
     let mut rgb = vec![0u8; w * h * 3];
+    let mut lin = vec![0.0f32; w * h * 3];
     let mut depth_m = vec![0.0f32; w * h];
     for v in 0..h {
         for u in 0..w {
@@ -833,6 +1163,7 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
                 }
                 _ => bg,
             };
+            lin[idx * 3..idx * 3 + 3].copy_from_slice(&color);
             let px = &mut rgb[idx * 3..idx * 3 + 3];
             for (out, c) in px.iter_mut().zip(color) {
                 // `as` saturates (and takes NaN to 0), so the index is in range without a check;
@@ -842,12 +1173,48 @@ pub(crate) fn render(scene: &Scene, cam: &CameraModel, state: &RenderState) -> C
             }
         }
     }
-    CameraFrame {
-        intrinsics: k,
+    (lin, rgb, depth_m)
+}
+
+/// The frame by every way the renderer draws it, each with its linear colours: as `render`
+/// does (the AVX2 build where the CPU has it), the baseline build, and the baseline visibility
+/// with the per-pixel shading.
+#[cfg(test)]
+pub(crate) fn frames_by_every_path(
+    scene: &Scene,
+    cam: &CameraModel,
+    state: &RenderState,
+) -> Vec<(&'static str, Vec<f32>, CameraFrame)> {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn shade_avx2(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibility) -> Vec<f32> {
+        shade(scene, state, filter, vis).0
+    }
+    let filter = camera_filter(state.hide_arm);
+    let vis = visibility(scene, cam, &filter);
+    let frame = |rgb, depth_m| CameraFrame {
+        intrinsics: cam.intrinsics,
         world_from_camera: cam.world_from_camera_row_major(),
         rgb,
         depth_m,
+    };
+    let mut render_lin = shade(scene, state, &filter, &vis).0;
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        render_lin = unsafe { shade_avx2(scene, state, &filter, &vis) };
     }
+    let (baseline_lin, baseline_depth) = shade(scene, state, &filter, &vis);
+    let (lin, rgb, depth_m) = shade_per_pixel(scene, state, &filter, &vis);
+    vec![
+        ("render", render_lin, render(scene, cam, state)),
+        (
+            "baseline build",
+            baseline_lin.clone(),
+            frame(to_display(&baseline_lin), baseline_depth),
+        ),
+        ("per-pixel shading", lin, frame(rgb, depth_m)),
+    ]
 }
 
 /// A depth image as a grey PNG-ready RGB buffer (near white, far dark, nothing black).
@@ -868,6 +1235,40 @@ pub fn depth_to_rgb(depth_m: &[f32], far_m: f32) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn display_bytes_are_the_clamped_formulas_for_every_kind_of_value() {
+        let reference = |c: f32| {
+            let i = (c.clamp(0.0, 1.0) * (GAMMA_STEPS - 1) as f32 + 0.5) as u32 as usize;
+            gamma_table()[i.min(GAMMA_STEPS - 1)]
+        };
+        let mut values = vec![
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            1.0,
+            f32::MIN_POSITIVE,
+            f32::MAX,
+            f32::MIN,
+            1.0 + f32::EPSILON,
+            -f32::EPSILON,
+        ];
+        // Every table step's rounding boundary and its neighbouring floats, and a sweep over
+        // the bit patterns (NaNs with payloads, subnormals, both signs).
+        for i in 0..=GAMMA_STEPS as i64 {
+            let edge = (i as f32 - 0.5) / (GAMMA_STEPS - 1) as f32;
+            values.extend((-3..=3).map(|k| f32::from_bits((edge.to_bits() as i64 + k) as u32)));
+        }
+        values.extend((0..=u32::MAX).step_by(4093).map(f32::from_bits));
+        let got = to_display(&values);
+        assert_eq!(got.len(), values.len());
+        for (v, g) in values.iter().zip(got) {
+            assert_eq!(g, reference(*v), "{v:e} ({:08x})", v.to_bits());
+        }
+    }
 
     /// Whether a local point is inside the solid (closed).
     fn inside(solid: Solid, p: Vector) -> bool {
