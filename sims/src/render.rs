@@ -1139,7 +1139,7 @@ fn shade_per_pixel(
                             let n = normal[idx];
                             let face = n.abs().max_position() * 2 + (n.max_element() > 0.0) as usize;
                             let brightness = match p.baked.as_ref().and_then(|b| b.faces[face].as_ref()) {
-                                Some(baked) => baked.sample(local),
+                                Some(baked) => sample_per_pixel(baked, local),
                                 None => pattern.brightness(local),
                             };
                             let mut shade = ambient;
@@ -1174,6 +1174,20 @@ fn shade_per_pixel(
         }
     }
     (lin, rgb, depth_m)
+}
+
+/// [`BakedFace::sample`] as it was written first, so that the reference shares none of the
+/// texture lookup it checks.
+#[cfg(test)]
+fn sample_per_pixel(face: &BakedFace, p: Vector) -> f32 {
+    let gx = ((p[face.axes[0]] - face.min[0]) / BAKE_SPACING_M).clamp(0.0, (face.dims[0] - 2) as f32);
+    let gy = ((p[face.axes[1]] - face.min[1]) / BAKE_SPACING_M).clamp(0.0, (face.dims[1] - 2) as f32);
+    let (i, j) = (gx as u32 as usize, gy as u32 as usize);
+    let (tx, ty) = (gx - i as f32, gy - j as f32);
+    let at = |i: usize, j: usize| face.values[j * face.dims[0] + i];
+    let top = at(i, j) + (at(i + 1, j) - at(i, j)) * tx;
+    let bottom = at(i, j + 1) + (at(i + 1, j + 1) - at(i, j + 1)) * tx;
+    top + (bottom - top) * ty
 }
 
 /// The frame by every way the renderer draws it, each with its linear colours: as `render`
