@@ -1212,21 +1212,20 @@ pub(crate) fn frames_by_every_path(
         rgb,
         depth_m,
     };
-    let mut render_lin = shade(scene, state, &filter, &vis).0;
+    let (baseline_lin, baseline_depth) = shade(scene, state, &filter, &vis);
+    // Where the CPU has no AVX2, `render` runs the baseline build.
+    #[allow(unused_mut)]
+    let mut render_lin = baseline_lin.clone();
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.
         render_lin = unsafe { shade_avx2(scene, state, &filter, &vis) };
     }
-    let (baseline_lin, baseline_depth) = shade(scene, state, &filter, &vis);
+    let baseline_frame = frame(to_display(&baseline_lin), baseline_depth);
     let (lin, rgb, depth_m) = shade_per_pixel(scene, state, &filter, &vis);
     vec![
         ("render", render_lin, render(scene, cam, state)),
-        (
-            "baseline build",
-            baseline_lin.clone(),
-            frame(to_display(&baseline_lin), baseline_depth),
-        ),
+        ("baseline build", baseline_lin, baseline_frame),
         ("per-pixel shading", lin, frame(rgb, depth_m)),
     ]
 }
