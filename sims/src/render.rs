@@ -159,12 +159,16 @@ impl Pattern {
                 let t = (p.x + p.y + p.z) * 12.0 + noise3(p * 8.0) * 6.0 + noise3(p * 30.0) * 1.5;
                 0.85 + 0.15 * (t.sin() * 0.5 + 0.5).sqrt()
             }
-            Pattern::Checker => {
-                let c = ((p.x / 0.25).floor() as i64 + (p.y / 0.25).floor() as i64).rem_euclid(2);
-                if c == 0 { 1.0 } else { 0.8 }
-            }
+            Pattern::Checker => Pattern::checker(p.x, p.y),
             Pattern::Plain => 1.0,
         }
+    }
+
+    /// The checker's brightness at (x, y) in the collider's frame: 25 cm squares.
+    #[inline(always)]
+    fn checker(x: f32, y: f32) -> f32 {
+        let c = ((x / 0.25).floor() as i64 + (y / 0.25).floor() as i64).rem_euclid(2);
+        if c == 0 { 1.0 } else { 0.8 }
     }
 
     /// Whether the pattern costs enough per point to be worth baking.
@@ -872,14 +876,33 @@ fn led_color(scene: &Scene, state: &RenderState) -> [f64; 3] {
     }
 }
 
+/// How one collider looks in a frame: what [`shade`] works out once per collider.
+struct Look {
+    color: [f32; 3],
+    /// None for an emissive collider (its colour, unshaded).
+    pattern: Option<Pattern>,
+    /// The scene's lights in the collider's frame.
+    lights_local: Vec<Vector>,
+    /// Without shadow rays, the shade of each box face (it does not depend on the point).
+    face_shade: Option<[f32; 6]>,
+    /// Without shadow rays and with a plain pattern, each box face's colour.
+    plain_colors: Option<[[f32; 3]; 6]>,
+}
+
 /// Linear colour (three values per pixel) and depth in metres (0 where nothing is hit).
 ///
-/// Collider by collider over its rectangle, so that what is the same for all its pixels (its
-/// look, its lights, without shadow rays a box face's shade) is worked out once, and a baked
-/// box's face is sampled eight pixels at a time. Each pixel gets the values the per-pixel
+/// What is the same for all of a collider's pixels (its look, its lights, without shadow rays a
+/// box face's shade) is worked out once per collider; then one pass over the image shades each
+/// pixel with its owner's look, a run of up to eight pixels of a row at a time where they lie
+/// on one face of one box (baked, checker or plain). Each pixel gets the values the per-pixel
 /// formula gives (the test keeps that formula and compares the frames to the bit). Measured
 /// with `kisgmm bench sim`'s fixed wrist frame, together with the AVX2 build and the display
 /// pass below: 161.6-161.9 us a frame before, 117.5-123.7 after (medians of three runs each).
+/// It then went collider by collider over each one's rectangle, visiting about 19,800 pixels
+/// a wrist frame for its 7,056, and shaded box edges, the checker floor and plain faces a pixel
+/// at a time. With the one pass and runs on every kind of box face (three interleaved runs
+/// each): the fixed frame 118.7-127.9 -> 109.1-115.5 us, a render during the episodes
+/// 142.5-145.7 -> 116.4-130.5 us.
 #[inline(always)]
 fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibility) -> (Vec<f32>, Vec<f32>) {
     let Visibility {
@@ -898,136 +921,162 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
     let ambient = light.ambient as f32;
     let bg = light.background.map(|c| c as f32);
     let led = led_color(scene, state);
+    // Ambient plus each light that reaches the point with normal `n` (`local` in the collider's
+    // frame, where a shadow ray starts).
+    let shade_at = |p: &Primitive, lights_local: &[Vector], n: Vector, local: Vector| {
+        let mut shade = ambient;
+        for (l, (l_world, intensity)) in lights_local.iter().zip(&lights) {
+            let lambert = -n.dot(*l);
+            if lambert <= 0.0 {
+                continue;
+            }
+            let lit = qp.as_ref().is_none_or(|qp| {
+                let pose = p.collider.position();
+                let shadow_ray = Ray::new(pose.transform_point(local + n * 1e-3), -*l_world);
+                qp.cast_ray(&shadow_ray, 3.0, true).is_none()
+            });
+            if lit {
+                shade += intensity * lambert;
+            }
+        }
+        shade
+    };
+    let looks: Vec<Look> = prims
+        .iter()
+        .map(|p| {
+            let (color, pattern) = match scene.materials.get(p.collider.user_data as usize) {
+                Some(Material::Surface(s)) => (s.color.map(|c| c as f32), Some(Pattern::of(&s.texture))),
+                Some(Material::Led) if state.led_on => (led.map(|c| c as f32), None),
+                Some(Material::Led) => (led.map(|c| c as f32), Some(Pattern::Plain)),
+                None => ([1.0, 0.0, 1.0], None),
+            };
+            let rot = p.collider.position().rotation;
+            let lights_local: Vec<Vector> = lights.iter().map(|(l, _)| rot.inverse() * *l).collect();
+            // A normal equal in value to the face's gives the same shade (a zero of the other
+            // sign only changes the sign of a zero lambert, skipped either way).
+            let face_shade: Option<[f32; 6]> = (qp.is_none() && pattern.is_some())
+                .then(|| std::array::from_fn(|f| shade_at(p, &lights_local, face_normal(f), Vector::ZERO)));
+            let plain_colors = (pattern == Some(Pattern::Plain))
+                .then_some(face_shade)
+                .flatten()
+                .map(|shade| shade.map(|s| color.map(|c| c * 1.0 * s)));
+            Look {
+                color,
+                pattern,
+                lights_local,
+                face_shade,
+                plain_colors,
+            }
+        })
+        .collect();
     let mut lin = vec![0.0f32; depth.len() * 3];
     for px in lin.chunks_exact_mut(3) {
         px.copy_from_slice(&bg);
     }
     let mut depth_m = vec![0.0f32; depth.len()];
-    for (i, p) in prims.iter().enumerate() {
-        let (color, pattern) = match scene.materials.get(p.collider.user_data as usize) {
-            Some(Material::Surface(s)) => (s.color.map(|c| c as f32), Some(Pattern::of(&s.texture))),
-            Some(Material::Led) if state.led_on => (led.map(|c| c as f32), None),
-            Some(Material::Led) => (led.map(|c| c as f32), Some(Pattern::Plain)),
-            None => ([1.0, 0.0, 1.0], None),
+    // One pixel, in full.
+    let one = |p: &Primitive, look: &Look, u: usize, v: usize, lin: &mut [f32], depth_m: &mut [f32]| {
+        let idx = v * w + u;
+        let t = depth[idx];
+        depth_m[idx] = t;
+        let Some(pattern) = look.pattern else {
+            lin[idx * 3..idx * 3 + 3].copy_from_slice(&look.color);
+            return;
         };
-        let [u0, u1, v0, v1] = p.rect;
-        let owned = |v: usize, u: usize| owner[v * w + u] as usize == i;
-        let Some(pattern) = pattern else {
-            // Emissive: its colour, unshaded.
-            for v in v0..v1 {
-                for u in (u0..u1).filter(|&u| owned(v, u)) {
-                    let idx = v * w + u;
-                    depth_m[idx] = depth[idx];
-                    lin[idx * 3..idx * 3 + 3].copy_from_slice(&color);
-                }
+        let n = normal[idx];
+        let face = face_of(n);
+        let on_face = n == face_normal(face);
+        if let (Some(c), true) = (look.plain_colors, on_face) {
+            lin[idx * 3..idx * 3 + 3].copy_from_slice(&c[face]);
+            return;
+        }
+        let local = p.origin + p.dir(xs[u], ys[v]) * t;
+        let brightness = match p.baked.as_ref().and_then(|b| b.faces[face].as_ref()) {
+            Some(baked) => baked.sample(local),
+            None => pattern.brightness(local),
+        };
+        let shade = match look.face_shade {
+            Some(shade) if on_face => shade[face],
+            _ => shade_at(p, &look.lights_local, n, local),
+        };
+        let c = look.color.map(|c| c * brightness * shade);
+        lin[idx * 3..idx * 3 + 3].copy_from_slice(&c);
+    };
+    // A run of `len` (at most LANES) pixels of a row from `u` on one face of the collider,
+    // without shadow rays: shaded LANES lanes at a time, each lane doing what `one` does for its
+    // pixel (lanes past the run take its first depth and are not written). False where the
+    // face's texture is worked out point by point (noise on a face too large to bake).
+    let run = |p: &Primitive,
+               look: &Look,
+               face: usize,
+               (u, v, len): (usize, usize, usize),
+               lin: &mut [f32],
+               depth_m: &mut [f32]| {
+        let (Some(pattern), Some(face_shade)) = (look.pattern, look.face_shade) else {
+            return false;
+        };
+        let baked = p.baked.as_ref().and_then(|b| b.faces[face].as_ref());
+        if look.plain_colors.is_none() && baked.is_none() && pattern != Pattern::Checker {
+            return false;
+        }
+        let first = v * w + u;
+        depth_m[first..first + len].copy_from_slice(&depth[first..first + len]);
+        let out = &mut lin[first * 3..(first + len) * 3];
+        if let Some(c) = look.plain_colors {
+            for px in out.chunks_exact_mut(3) {
+                px.copy_from_slice(&c[face]);
             }
-            continue;
+            return true;
+        }
+        let mut t = [depth[first]; LANES];
+        t[..len].copy_from_slice(&depth[first..first + len]);
+        // `xs` is padded by LANES entries past the image.
+        let mut x = [0.0f32; LANES];
+        x.copy_from_slice(&xs[u..u + LANES]);
+        let y = ys[v];
+        // `local` as `one` forms it, on the axes the texture reads.
+        let local = |c: usize| -> [f32; LANES] {
+            std::array::from_fn(|k| p.origin[c] + (p.dir0[c] + p.dir_x[c] * x[k] + p.dir_y[c] * y) * t[k])
         };
-        let rot = p.collider.position().rotation;
-        let lights_local: Vec<Vector> = lights.iter().map(|(l, _)| rot.inverse() * *l).collect();
-        // Ambient plus each light that reaches the point with normal `n` (`local` in the
-        // collider's frame, where a shadow ray starts).
-        let shade_at = |n: Vector, local: Vector| {
-            let mut shade = ambient;
-            for (l, (l_world, intensity)) in lights_local.iter().zip(&lights) {
-                let lambert = -n.dot(*l);
-                if lambert <= 0.0 {
-                    continue;
-                }
-                let lit = qp.as_ref().is_none_or(|qp| {
-                    let pose = p.collider.position();
-                    let shadow_ray = Ray::new(pose.transform_point(local + n * 1e-3), -*l_world);
-                    qp.cast_ray(&shadow_ray, 3.0, true).is_none()
-                });
-                if lit {
-                    shade += intensity * lambert;
-                }
+        let brightness = match baked {
+            Some(baked) => baked.sample_lanes(&local(baked.axes[0]), &local(baked.axes[1])),
+            None => {
+                let (px, py) = (local(0), local(1));
+                std::array::from_fn(|k| Pattern::checker(px[k], py[k]))
             }
-            shade
         };
-        // Without shadow rays a face's shade does not depend on the point, and a plain face's
-        // colour does not either. A normal equal in value to the face's gives the same shade (a
-        // zero of the other sign only changes the sign of a zero lambert, skipped either way).
-        let face_shade: Option<[f32; 6]> = qp
-            .is_none()
-            .then(|| std::array::from_fn(|f| shade_at(face_normal(f), Vector::ZERO)));
-        let plain_colors: Option<[[f32; 3]; 6]> = (pattern == Pattern::Plain)
-            .then_some(face_shade)
-            .flatten()
-            .map(|shade| shade.map(|s| color.map(|c| c * 1.0 * s)));
-        // One pixel, in full.
-        let one = |u: usize, v: usize, lin: &mut [f32], depth_m: &mut [f32]| {
-            let idx = v * w + u;
-            let t = depth[idx];
-            depth_m[idx] = t;
-            let n = normal[idx];
+        let shade = face_shade[face];
+        for (px, b) in out.chunks_exact_mut(3).zip(brightness) {
+            for (out, c) in px.iter_mut().zip(look.color) {
+                *out = c * b * shade;
+            }
+        }
+        true
+    };
+    for v in 0..ys.len() {
+        let row = v * w;
+        let mut u = 0;
+        while u < w {
+            let first = row + u;
+            let o = owner[first];
+            let (Some(p), Some(look)) = (prims.get(o as usize), looks.get(o as usize)) else {
+                u += 1;
+                continue;
+            };
+            let n = normal[first];
             let face = face_of(n);
-            let on_face = n == face_normal(face);
-            if let (Some(c), true) = (plain_colors, on_face) {
-                lin[idx * 3..idx * 3 + 3].copy_from_slice(&c[face]);
-                return;
-            }
-            let local = p.origin + p.dir(xs[u], ys[v]) * t;
-            let brightness = match p.baked.as_ref().and_then(|b| b.faces[face].as_ref()) {
-                Some(baked) => baked.sample(local),
-                None => pattern.brightness(local),
-            };
-            let shade = match face_shade {
-                Some(shade) if on_face => shade[face],
-                _ => shade_at(n, local),
-            };
-            let c = color.map(|c| c * brightness * shade);
-            lin[idx * 3..idx * 3 + 3].copy_from_slice(&c);
-        };
-        let (Some(baked), Some(shade)) = (p.baked.as_deref(), face_shade) else {
-            for v in v0..v1 {
-                for u in (u0..u1).filter(|&u| owned(v, u)) {
-                    one(u, v, &mut lin, &mut depth_m);
-                }
-            }
-            continue;
-        };
-        // A baked box without shadow rays: LANES pixels of a row at a time where they are all
-        // this box's and on one face, each lane doing what `one` does for its pixel.
-        for v in v0..v1 {
-            let row = v * w;
-            let mut u = u0;
-            while u < u1 {
-                let chunk_face = (u + LANES <= u1 && owned(v, u))
-                    .then(|| {
-                        let face = face_of(normal[row + u]);
-                        let n = face_normal(face);
-                        (0..LANES)
-                            .all(|k| owner[row + u + k] as usize == i && normal[row + u + k] == n)
-                            .then_some(face)
-                    })
-                    .flatten();
-                let Some((face, baked_face)) = chunk_face.and_then(|f| Some((f, baked.faces[f].as_ref()?))) else {
-                    if owned(v, u) {
-                        one(u, v, &mut lin, &mut depth_m);
-                    }
-                    u += 1;
+            if n == face_normal(face) {
+                let len = 1
+                    + (1..LANES.min(w - u))
+                        .take_while(|&k| owner[first + k] == o && normal[first + k] == n)
+                        .count();
+                if len > 1 && run(p, look, face, (u, v, len), &mut lin, &mut depth_m) {
+                    u += len;
                     continue;
-                };
-                // `local` as `one` forms it, on the face's two axes only (all `sample` reads).
-                let [a0, a1] = baked_face.axes;
-                let y = ys[v];
-                let (mut pa, mut pb) = ([0.0f32; LANES], [0.0f32; LANES]);
-                for k in 0..LANES {
-                    let (t, x) = (depth[row + u + k], xs[u + k]);
-                    let local = |c: usize| p.origin[c] + (p.dir0[c] + p.dir_x[c] * x + p.dir_y[c] * y) * t;
-                    (pa[k], pb[k]) = (local(a0), local(a1));
                 }
-                let brightness = baked_face.sample_lanes(&pa, &pb);
-                let first = row + u;
-                depth_m[first..first + LANES].copy_from_slice(&depth[first..first + LANES]);
-                for (px, b) in lin[first * 3..(first + LANES) * 3].chunks_exact_mut(3).zip(brightness) {
-                    for (out, c) in px.iter_mut().zip(color) {
-                        *out = c * b * shade[face];
-                    }
-                }
-                u += LANES;
             }
+            one(p, look, u, v, &mut lin, &mut depth_m);
+            u += 1;
         }
     }
     (lin, depth_m)
