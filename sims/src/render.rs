@@ -894,7 +894,8 @@ struct Look {
 /// What is the same for all of a collider's pixels (its look, its lights, without shadow rays a
 /// box face's shade) is worked out once per collider; then one pass over the image shades each
 /// pixel with its owner's look, a run of up to eight pixels of a row at a time where they lie
-/// on one face of one box (baked, checker or plain). Each pixel gets the values the per-pixel
+/// on one face of one box (baked, checker or plain) or on a plain collider off its faces (the
+/// hand where the camera's near plane lies inside it). Each pixel gets the values the per-pixel
 /// formula gives (the test keeps that formula and compares the frames to the bit). Measured
 /// with `kisgmm bench sim`'s fixed wrist frame, together with the AVX2 build and the display
 /// pass below: 161.6-161.9 us a frame before, 117.5-123.7 after (medians of three runs each).
@@ -1053,6 +1054,30 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
         }
         true
     };
+    // A run of `len` (at most LANES) pixels of a plain collider off its box faces (where the
+    // camera's near plane lies inside it, the normal is the ray's), without shadow rays: what
+    // `one` does for each, lane by lane (lanes past the run take its first normal and are not
+    // written).
+    let plain_points = |look: &Look, first: usize, len: usize, lin: &mut [f32], depth_m: &mut [f32]| {
+        let mut n = [normal[first]; LANES];
+        n[..len].copy_from_slice(&normal[first..first + len]);
+        let mut shade = [ambient; LANES];
+        for (l, (_, intensity)) in look.lights_local.iter().zip(&lights) {
+            for (shade, n) in shade.iter_mut().zip(&n) {
+                let lambert = -n.dot(*l);
+                // `shade_at` skips `lambert <= 0.0`, so a NaN is added.
+                if !(lambert <= 0.0) {
+                    *shade += intensity * lambert;
+                }
+            }
+        }
+        depth_m[first..first + len].copy_from_slice(&depth[first..first + len]);
+        for (px, shade) in lin[first * 3..(first + len) * 3].chunks_exact_mut(3).zip(shade) {
+            for (out, c) in px.iter_mut().zip(look.color) {
+                *out = c * 1.0 * shade;
+            }
+        }
+    };
     for v in 0..ys.len() {
         let row = v * w;
         let mut u = 0;
@@ -1071,6 +1096,17 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
                         .take_while(|&k| owner[first + k] == o && normal[first + k] == n)
                         .count();
                 if len > 1 && run(p, look, face, (u, v, len), &mut lin, &mut depth_m) {
+                    u += len;
+                    continue;
+                }
+            } else if look.pattern == Some(Pattern::Plain) && look.face_shade.is_some() {
+                let off_face = |m: Vector| m != face_normal(face_of(m));
+                let len = 1
+                    + (1..LANES.min(w - u))
+                        .take_while(|&k| owner[first + k] == o && off_face(normal[first + k]))
+                        .count();
+                if len > 1 {
+                    plain_points(look, first, len, &mut lin, &mut depth_m);
                     u += len;
                     continue;
                 }
