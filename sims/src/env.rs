@@ -773,11 +773,11 @@ mod tests {
         depth
     }
 
-    /// The renderer's fast paths (the AVX2 build, shading collider by collider, a baked face
-    /// eight pixels at a time, the display pass) against the baseline build and the per-pixel
-    /// shading: the same linear values, bytes and depths, in scenes A-D and in scene A with
-    /// every texture on every surface, from the wrist (without and with shadow rays) and the
-    /// static camera, the LED off and on.
+    /// The renderer's fast paths (the AVX2 build, runs of pixels shaded together on a box face
+    /// or off a plain collider's faces, the display pass) against the baseline build and the
+    /// per-pixel shading: the same linear values, bytes and depths, in scenes A-D and in scene A
+    /// with every texture on every surface, from the wrist (without and with shadow rays) and
+    /// the static camera, the LED off and on.
     #[test]
     fn every_way_of_drawing_a_frame_gives_the_same_bits() {
         let mut cases: Vec<(Layout, SkillKind)> = [

@@ -8,8 +8,9 @@
 //! front skip the colliders behind (ties keep the world's collider order, so the frame does not
 //! depend on the draw order); boxes eight pixels at a time, cylinders and balls in closed form,
 //! other shapes through parry. Noise textures are baked once per box face on a 2 mm grid.
-//! Shading goes collider by collider (a baked face eight pixels at a time), then one pass turns
-//! linear colour into display bytes; on a CPU with AVX2 the whole renderer runs compiled for it.
+//! Shading works out each collider's look once, then goes in one pass over the image, runs of up
+//! to eight pixels on one face of one collider at a time; another pass turns linear colour into
+//! display bytes. On a CPU with AVX2 the whole renderer runs compiled for it.
 //! Shadow rays (static camera) go through rapier's query pipeline. Tests in `env` check the
 //! depth against one query-pipeline ray per pixel, and every fast path's frame against the
 //! baseline build's and the per-pixel shading's, to the bit.
