@@ -3,14 +3,16 @@
 //! appearance, and depth in metres along the optical axis.
 //!
 //! Primary rays do not walk rapier's BVH: each frame lists the colliders in view with the
-//! pixel rectangle each can cover (its box corners projected, clipped at the near plane), and a
-//! depth buffer is filled collider by collider, nearest first so that pixels already covered in
-//! front skip the colliders behind (ties keep the world's collider order, so the frame does not
-//! depend on the draw order); boxes eight pixels at a time, cylinders and balls in closed form,
-//! other shapes through parry. Noise textures are baked once per box face on a 2 mm grid.
-//! Shading works out each collider's look once, then goes in one pass over the image, runs of up
-//! to eight pixels on one face of one collider at a time; another pass turns linear colour into
-//! display bytes. On a CPU with AVX2 the whole renderer runs compiled for it.
+//! pixel rectangle each can cover and the least depth it can be seen at (its box's faces
+//! clipped to the view), and a depth buffer is filled collider by collider, nearest first so
+//! that pixels already covered in front skip the colliders behind (ties keep the world's
+//! collider order, so the frame does not depend on the draw order); boxes eight pixels at a
+//! time, cylinders and balls in closed form, other shapes through parry. Noise textures are
+//! baked once per box face on a 2 mm grid. Shading works out each collider's look once, then
+//! goes in one pass over the image, runs of up to eight pixels on one face of one collider at a
+//! time; another pass turns linear colour into display bytes. On a CPU with AVX2 the renderer
+//! runs compiled for it (but for three of the shading's closures, which LLVM keeps out of line;
+//! inlining them measured no faster).
 //! Shadow rays (static camera) go through rapier's query pipeline. Tests in `env` check the
 //! depth against one query-pipeline ray per pixel, and every fast path's frame against the
 //! baseline build's and the per-pixel shading's, to the bit.
@@ -429,8 +431,9 @@ struct Primitive<'a> {
     baked: Option<std::sync::Arc<BakedBox>>,
     /// Pixel rectangle [u0, u1) x [v0, v1) that can contain the collider.
     rect: [usize; 4],
-    /// No point of the collider is nearer than this along the optical axis (its box corners'
-    /// least depth, less a margin for rounding): a pixel already at most this deep keeps its hit.
+    /// No point of the collider that a ray of the image meets is nearer than this along the
+    /// optical axis (the least depth of its box's part in the view, less a margin for
+    /// rounding): a pixel already at most this deep keeps its hit.
     depth_bound_m: f32,
     /// The collider's place in the world's collider order: of two hits at exactly the same depth
     /// the earlier collider's is kept, whatever order the colliders are drawn in.
@@ -594,17 +597,116 @@ fn gather<'a>(
     filter: &QueryFilter,
     world_from_camera: &Pose,
 ) -> Vec<Primitive<'a>> {
-    let k = cam.intrinsics;
-    let (w, h) = (k.width as usize, k.height as usize);
-    let (near, far) = (cam.near_m as f32, cam.far_m as f32);
+    let view = View::of(&cam.intrinsics, cam.near_m, cam.far_m);
     let mut prims = Vec::new();
     for (handle, collider) in scene.world.colliders.iter() {
         if !collider.is_enabled() || !filter.test(&scene.world.bodies, handle, collider) {
             continue;
         }
         let local_from_camera = collider.position().inverse() * *world_from_camera;
-        let camera_from_local = local_from_camera.inverse();
         let aabb = collider.shape().compute_local_aabb();
+        let Some((rect, depth_bound_m)) = view.image_part(&local_from_camera, &aabb) else {
+            continue;
+        };
+        let solid = Solid::of(collider.shape());
+        let baked = match (solid, scene.materials.get(collider.user_data as usize)) {
+            (Solid::Cuboid { half }, Some(Material::Surface(s))) if Pattern::of(&s.texture).is_noise() => {
+                Some(baked_box(&s.texture, half))
+            }
+            _ => None,
+        };
+        let rot = local_from_camera.rotation;
+        prims.push(Primitive {
+            collider,
+            origin: local_from_camera.translation,
+            dir0: rot * Vector::Z,
+            dir_x: rot * Vector::X,
+            dir_y: rot * Vector::Y,
+            solid,
+            baked,
+            rect,
+            depth_bound_m,
+            rank: prims.len() as u32,
+        });
+    }
+    // Nearest first, so that farther colliders (the floor under the desk, the desk under the
+    // drawer) skip the pixels already covered in front of them.
+    prims.sort_by(|a, b| a.depth_bound_m.total_cmp(&b.depth_bound_m));
+    prims
+}
+
+/// The part of the camera's view the image's rays cover, in the camera frame: the half-spaces
+/// `a x + b y + c z + d >= 0` through the outermost pixel centres' rays and the near plane, each
+/// widened by [`VIEW_MARGIN_M`] (at unit depth), so that every ray of the image lies inside
+/// with room for rounding.
+///
+/// Before colliders were clipped to it, the floor's depth bound was the near plane's (its
+/// corners, 3 m off to the sides, lie behind the camera), so it came first and was tested over
+/// the whole image in every wrist frame even where the desk hid it. Over the scripted episodes
+/// in A-D: 2,112 eight-pixel box tests a frame -> 1,212, a render's mean 120.6-124.0 ->
+/// 105.2-107.6 us (three interleaved runs each), the frames the same to the bit.
+struct View {
+    intrinsics: CameraIntrinsics,
+    near_m: f32,
+    far_m: f32,
+    planes: [[f64; 4]; 5],
+    /// The four corners of the view's near face.
+    near_corners: [Vector; 4],
+}
+
+/// A box's part inside the [`View`].
+struct ViewPart {
+    depth_min_m: f32,
+    /// The least and greatest x / z and y / z (normalised image coordinates) of its points.
+    x_range: [f32; 2],
+    y_range: [f32; 2],
+}
+
+/// How far the [`View`] reaches past the image's outermost rays (in normalised image
+/// coordinates, about a tenth of a wrist pixel) and past the near plane (in metres): room for
+/// the corners' and the rays' rounding in f32 (about 1e-6 m at the floor's 4 m).
+const VIEW_MARGIN_M: f32 = 1e-3;
+
+impl View {
+    fn of(k: &CameraIntrinsics, near_m: f64, far_m: f64) -> View {
+        let margin = VIEW_MARGIN_M as f64;
+        let ends = |c: f64, f: f64, n: u32| {
+            let (a, b) = ((0.0 - c) / f, (n.saturating_sub(1) as f64 - c) / f);
+            (a.min(b) - margin, a.max(b) + margin)
+        };
+        let (x_lo, x_hi) = ends(k.cx, k.fx, k.width);
+        let (y_lo, y_hi) = ends(k.cy, k.fy, k.height);
+        // The near plane comes closer by at most half its distance, so depths stay positive.
+        let near = near_m - margin.min(near_m / 2.0);
+        let corner = |x: f64, y: f64| Vector::new((x * near) as f32, (y * near) as f32, near as f32);
+        View {
+            intrinsics: *k,
+            near_m: near_m as f32,
+            far_m: far_m as f32,
+            planes: [
+                [1.0, 0.0, -x_lo, 0.0],
+                [-1.0, 0.0, x_hi, 0.0],
+                [0.0, 1.0, -y_lo, 0.0],
+                [0.0, -1.0, y_hi, 0.0],
+                [0.0, 0.0, 1.0, -near],
+            ],
+            near_corners: [
+                corner(x_lo, y_lo),
+                corner(x_hi, y_lo),
+                corner(x_lo, y_hi),
+                corner(x_hi, y_hi),
+            ],
+        }
+    }
+
+    /// The pixel rectangle [u0, u1) x [v0, v1) that can hold a collider (its box in its own
+    /// frame) and a depth no point of it in view is nearer than, less a margin for rounding;
+    /// None where no ray of the image can meet it.
+    fn image_part(&self, local_from_camera: &Pose, aabb: &Aabb) -> Option<([usize; 4], f32)> {
+        let (k, near, far) = (&self.intrinsics, self.near_m, self.far_m);
+        let (w, h) = (k.width as usize, k.height as usize);
+        let camera_from_local = local_from_camera.inverse();
+        // Indexed by bits: 1 on x's upper side, 2 on y's, 4 on z's.
         let corners: [Vector; 8] = std::array::from_fn(|c| {
             camera_from_local.transform_point(Vector::new(
                 if c & 1 == 0 { aabb.mins.x } else { aabb.maxs.x },
@@ -612,11 +714,16 @@ fn gather<'a>(
                 if c & 4 == 0 { aabb.mins.z } else { aabb.maxs.z },
             ))
         });
+        // Whether a point of the camera frame lies in the box (widened by the view's margin).
+        let in_box = |c: Vector| {
+            let p = local_from_camera.transform_point(c);
+            (p - aabb.mins).min_element() > -VIEW_MARGIN_M && (aabb.maxs - p).min_element() > -VIEW_MARGIN_M
+        };
         let (z_lo, z_hi) = corners.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
             (lo.min(p.z), hi.max(p.z))
         });
         if z_hi < near || z_lo > far {
-            continue;
+            return None;
         }
         // The box's part at depth >= near projects inside the projections of its corners in
         // front of the near plane and of its edges' crossings of that plane.
@@ -645,35 +752,100 @@ fn gather<'a>(
         }
         let lo = |x: f32, n: usize| (x.floor().max(0.0) as usize).min(n);
         let hi = |x: f32, n: usize| ((x.ceil() + 1.0).max(0.0) as usize).min(n);
-        let rect = [lo(u_lo, w), hi(u_hi, w), lo(v_lo, h), hi(v_hi, h)];
-        if rect[0] >= rect[1] || rect[2] >= rect[3] {
-            continue;
+        let mut rect = [lo(u_lo, w), hi(u_hi, w), lo(v_lo, h), hi(v_hi, h)];
+        let mut depth_bound_m = z_lo.max(near) - DEPTH_BOUND_MARGIN_M;
+        // Where no corner of the near plane's part of the view lies in the box, the box's part
+        // in the view is bounded by its faces clipped to the view: its least depth there is the
+        // floor's true one (its corners far off to the sides lie behind the camera, so the
+        // corners' least depth is the near plane's) and its extent can be narrower.
+        let near_corner_inside = self.near_corners.iter().any(|c| in_box(*c));
+        if !near_corner_inside {
+            // No ray of the image meets the box where this is None.
+            let part = self.clip_box(&corners)?;
+            let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+            let clipped = [
+                lo(fx * part.x_range[0] + cx, w),
+                hi(fx * part.x_range[1] + cx, w),
+                lo(fy * part.y_range[0] + cy, h),
+                hi(fy * part.y_range[1] + cy, h),
+            ];
+            rect = [
+                rect[0].max(clipped[0]),
+                rect[1].min(clipped[1]),
+                rect[2].max(clipped[2]),
+                rect[3].min(clipped[3]),
+            ];
+            depth_bound_m = depth_bound_m.max(part.depth_min_m.max(near) - DEPTH_BOUND_MARGIN_M);
         }
-        let solid = Solid::of(collider.shape());
-        let baked = match (solid, scene.materials.get(collider.user_data as usize)) {
-            (Solid::Cuboid { half }, Some(Material::Surface(s))) if Pattern::of(&s.texture).is_noise() => {
-                Some(baked_box(&s.texture, half))
-            }
-            _ => None,
-        };
-        let rot = local_from_camera.rotation;
-        prims.push(Primitive {
-            collider,
-            origin: local_from_camera.translation,
-            dir0: rot * Vector::Z,
-            dir_x: rot * Vector::X,
-            dir_y: rot * Vector::Y,
-            solid,
-            baked,
-            rect,
-            depth_bound_m: z_lo.max(near) - DEPTH_BOUND_MARGIN_M,
-            rank: prims.len() as u32,
-        });
+        (rect[0] < rect[1] && rect[2] < rect[3]).then_some((rect, depth_bound_m))
     }
-    // Nearest first, so that farther colliders (the floor under the desk, the desk under the
-    // drawer) skip the pixels already covered in front of them.
-    prims.sort_by(|a, b| a.depth_bound_m.total_cmp(&b.depth_bound_m));
-    prims
+
+    /// Clips each face of a box (its corners in the camera frame, the corner's index having bit
+    /// `1 << axis` set on that axis's upper side) to the view. Every corner of the box's part in
+    /// the view is a corner of a clipped face unless it is a corner of the view's near face,
+    /// which the caller rules out; so the clipped faces' corners give that part's least depth
+    /// and image extent. None where no face reaches into the view, and then no ray of the image
+    /// meets the box (such a ray's points in the box would join its inside to the view's).
+    fn clip_box(&self, corners: &[Vector; 8]) -> Option<ViewPart> {
+        let corners = corners.map(|c| [c.x as f64, c.y as f64, c.z as f64]);
+        let (mut z_min, mut x_range, mut y_range) = (
+            f64::INFINITY,
+            [f64::INFINITY, f64::NEG_INFINITY],
+            [f64::INFINITY, f64::NEG_INFINITY],
+        );
+        for axis in 0..3 {
+            let (b1, b2) = (1 << ((axis + 1) % 3), 1 << ((axis + 2) % 3));
+            for side in [0, 1 << axis] {
+                let mut poly = [[0.0f64; 3]; 9];
+                let quad = [side, side | b1, side | b1 | b2, side | b2];
+                for (p, c) in poly.iter_mut().zip(quad) {
+                    *p = corners[c];
+                }
+                let mut len = 4;
+                for plane in &self.planes {
+                    len = clip_polygon(&mut poly, len, plane);
+                    if len == 0 {
+                        break;
+                    }
+                }
+                for p in &poly[..len] {
+                    z_min = z_min.min(p[2]);
+                    let (x, y) = (p[0] / p[2], p[1] / p[2]);
+                    x_range = [x_range[0].min(x), x_range[1].max(x)];
+                    y_range = [y_range[0].min(y), y_range[1].max(y)];
+                }
+            }
+        }
+        z_min.is_finite().then(|| ViewPart {
+            depth_min_m: z_min as f32,
+            x_range: x_range.map(|x| x as f32),
+            y_range: y_range.map(|y| y as f32),
+        })
+    }
+}
+
+/// Sutherland-Hodgman: the first `len` points of `poly` (a convex polygon) clipped to the
+/// half-space `plane` in place; returns the new length. A convex quad clipped by five planes
+/// has at most nine corners, which `poly` holds.
+fn clip_polygon(poly: &mut [[f64; 3]; 9], len: usize, plane: &[f64; 4]) -> usize {
+    let side = |p: &[f64; 3]| plane[0] * p[0] + plane[1] * p[1] + plane[2] * p[2] + plane[3];
+    let mut out = [[0.0f64; 3]; 9];
+    let mut n = 0;
+    for i in 0..len {
+        let (p, q) = (poly[i], poly[(i + 1) % len]);
+        let (sp, sq) = (side(&p), side(&q));
+        if sp >= 0.0 && n < out.len() {
+            out[n] = p;
+            n += 1;
+        }
+        if (sp >= 0.0) != (sq >= 0.0) && n < out.len() {
+            let s = sp / (sp - sq);
+            out[n] = std::array::from_fn(|c| p[c] + (q[c] - p[c]) * s);
+            n += 1;
+        }
+    }
+    *poly = out;
+    n
 }
 
 /// Pixels of a row that [`Raster::fill_cuboid`] tests together.
@@ -1497,6 +1669,94 @@ mod tests {
 
     /// Two hits at exactly the same depth keep the earlier collider's, whichever is drawn
     /// first (the renderer draws nearest first, not in the world's order).
+    /// Every pixel whose ray meets a box (the slab test the raster runs) lies in the box's
+    /// rectangle at no less than its depth bound, for boxes all around the camera: some
+    /// holding it, some crossing the near plane, some far and wide like the floor (whose
+    /// corners lie behind the camera while it is seen well in front).
+    #[test]
+    fn image_parts_hold_every_pixel_their_rays_meet() {
+        let k = CameraIntrinsics::from_fov(84, 84, 60.0);
+        let (near, far) = (0.01f32, 3.0f32);
+        let view = View::of(&k, near as f64, far as f64);
+        let xs: Vec<f32> = (0..k.width).map(|u| ((u as f64 - k.cx) / k.fx) as f32).collect();
+        let ys: Vec<f32> = (0..k.height).map(|v| ((v as f64 - k.cy) / k.fy) as f32).collect();
+        let mut rnd = stream(3);
+        let (mut hits, mut tightened, mut unseen) = (0usize, 0usize, 0usize);
+        for i in 0..1500 {
+            let half = match i % 5 {
+                // Floor-like: wide and thin.
+                0 => Vector::new(
+                    3.0 * rnd().abs() + 0.5,
+                    3.0 * rnd().abs() + 0.5,
+                    0.01 + 0.02 * rnd().abs(),
+                ),
+                // Small parts near the lens.
+                1 => Vector::new(0.005, 0.005, 0.005) + Vector::new(rnd(), rnd(), rnd()).abs() * 0.05,
+                _ => Vector::new(rnd(), rnd(), rnd()).abs() * 0.5 + Vector::splat(0.002),
+            };
+            let reach = if i % 5 == 1 { 0.1 } else { 1.2 };
+            let camera_from_local = Pose::from_parts(
+                Vector::new(rnd() * reach, rnd() * reach, rnd() * reach + reach * 0.6),
+                Rot3::from_scaled_axis(Vector::new(rnd(), rnd(), rnd()) * 3.0),
+            );
+            let local_from_camera = camera_from_local.inverse();
+            let aabb = Aabb::new(-half, half);
+            let part = view.image_part(&local_from_camera, &aabb);
+            let rot = local_from_camera.rotation;
+            let (origin, dir0, dir_x, dir_y) = (
+                local_from_camera.translation,
+                rot * Vector::Z,
+                rot * Vector::X,
+                rot * Vector::Y,
+            );
+            let behind = (0..8).any(|c| {
+                let p = Vector::new(
+                    if c & 1 == 0 { -half.x } else { half.x },
+                    if c & 2 == 0 { -half.y } else { half.y },
+                    if c & 4 == 0 { -half.z } else { half.z },
+                );
+                camera_from_local.transform_point(p).z < near
+            });
+            let mut met = false;
+            for (v, &y) in ys.iter().enumerate() {
+                for (u, &x) in xs.iter().enumerate() {
+                    let dir = dir0 + dir_x * x + dir_y * y;
+                    let Some((t_in, t_out, _)) = span(Solid::Cuboid { half }, origin, dir) else {
+                        continue;
+                    };
+                    let t = t_in.max(near);
+                    if t_out < near || t >= far {
+                        continue;
+                    }
+                    met = true;
+                    hits += 1;
+                    let Some(([u0, u1, v0, v1], bound)) = part else {
+                        panic!("box {i}: pixel ({u}, {v}) meets it at {t} m but it counts as unseen");
+                    };
+                    assert!(
+                        (u0..u1).contains(&u) && (v0..v1).contains(&v),
+                        "box {i}: pixel ({u}, {v}) outside [{u0}, {u1}) x [{v0}, {v1})"
+                    );
+                    assert!(
+                        t > bound,
+                        "box {i}: pixel ({u}, {v}) at {t} m, nearer than the bound {bound} m"
+                    );
+                }
+            }
+            if !met {
+                unseen += 1;
+            }
+            if let (true, Some((_, bound))) = (behind, part) {
+                if met && bound > near + 0.05 {
+                    tightened += 1;
+                }
+            }
+        }
+        assert!(hits > 1_000_000, "{hits} hits");
+        assert!(tightened > 50, "{tightened} boxes behind the camera with a far bound");
+        assert!(unseen > 50, "{unseen} boxes out of view");
+    }
+
     #[test]
     fn equal_depths_keep_the_earlier_collider_in_any_draw_order() {
         let collider = ColliderBuilder::cuboid(0.2, 0.2, 0.2).build();
