@@ -266,11 +266,30 @@ impl BakedFace {
     #[inline(always)]
     fn sample_lanes(&self, a: &[f32; LANES], b: &[f32; LANES]) -> [f32; LANES] {
         let (gx, gy) = (self.grid_coords(0, a), self.grid_coords(1, b));
-        let mut out = [0.0; LANES];
-        for ((out, &gx), &gy) in out.iter_mut().zip(&gx).zip(&gy) {
-            *out = self.lerp(gx, gy);
-        }
-        out
+        // `lerp` lane by lane, each step in its own loop over the lanes so that it vectorises.
+        // `g as i32` for these coordinates, in a form that vectorises (`as` saturates lane by
+        // lane): NaN goes to cell 0 as `as` takes it.
+        // SAFETY: the coordinate is NaN (replaced by 0) or in [0, dims - 2] (`grid_coords`
+        // clamps), so it truncates to an i32.
+        let cell = |g: &[f32; LANES]| g.map(|g| unsafe { if g.is_nan() { 0.0 } else { g }.to_int_unchecked::<i32>() });
+        let (i, j) = (cell(&gx), cell(&gy));
+        let tx: [f32; LANES] = lanes(|k| gx[k] - i[k] as f32);
+        let ty: [f32; LANES] = lanes(|k| gy[k] - j[k] as f32);
+        let row = self.dims[0];
+        // A face has at most BAKE_MAX_CELLS (2^21) cells, so the index fits an i32.
+        let at: [i32; LANES] = lanes(|k| j[k] * row as i32 + i[k]);
+        let value = |offset: usize| -> [f32; LANES] {
+            // SAFETY: `grid_coords` clamps to [0, dims - 2] (NaN, the only other value, gives
+            // cell 0), so `at + row + 1` is at most `dims[0] * dims[1] - 1`, and `bake` stores
+            // `dims[0] * dims[1]` values.
+            lanes(|k| unsafe { *self.values.get_unchecked(at[k] as usize + offset) })
+        };
+        let (v00, v10, v01, v11) = (value(0), value(1), value(row), value(row + 1));
+        lanes(|k| {
+            let top = v00[k] + (v10[k] - v00[k]) * tx[k];
+            let bottom = v01[k] + (v11[k] - v01[k]) * tx[k];
+            top + (bottom - top) * ty[k]
+        })
     }
 
     /// Coordinates on the grid along one of the face's axes, clamped to its cells.
@@ -848,6 +867,18 @@ fn clip_polygon(poly: &mut [[f64; 3]; 9], len: usize, plane: &[f64; 4]) -> usize
     n
 }
 
+/// `std::array::from_fn` for the renderer's lanes, inlined: LLVM kept `from_fn`'s calls in the
+/// texture and lane loops out of line, compiled for baseline x86-64 (9% of a wrist frame's
+/// samples in a profile).
+#[inline(always)]
+fn lanes<T: Copy + Default, const N: usize>(f: impl Fn(usize) -> T) -> [T; N] {
+    let mut out = [T::default(); N];
+    for (k, out) in out.iter_mut().enumerate() {
+        *out = f(k);
+    }
+    out
+}
+
 /// Pixels of a row that [`Raster::fill_cuboid`] tests together.
 const LANES: usize = 8;
 
@@ -1210,13 +1241,13 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
         let y = ys[v];
         // `local` as `one` forms it, on the axes the texture reads.
         let local = |c: usize| -> [f32; LANES] {
-            std::array::from_fn(|k| p.origin[c] + (p.dir0[c] + p.dir_x[c] * x[k] + p.dir_y[c] * y) * t[k])
+            lanes(|k| p.origin[c] + (p.dir0[c] + p.dir_x[c] * x[k] + p.dir_y[c] * y) * t[k])
         };
         let brightness = match baked {
             Some(baked) => baked.sample_lanes(&local(baked.axes[0]), &local(baked.axes[1])),
             None => {
                 let (px, py) = (local(0), local(1));
-                std::array::from_fn(|k| Pattern::checker(px[k], py[k]))
+                lanes(|k| Pattern::checker(px[k], py[k]))
             }
         };
         let shade = face_shade[face];
