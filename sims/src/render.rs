@@ -617,13 +617,20 @@ fn gather<'a>(
     world_from_camera: &Pose,
 ) -> Vec<Primitive<'a>> {
     let view = View::of(&cam.intrinsics, cam.near_m, cam.far_m);
+    let camera_from_world = world_from_camera.inverse();
     let mut prims = Vec::new();
     for (handle, collider) in scene.world.colliders.iter() {
         if !collider.is_enabled() || !filter.test(&scene.world.bodies, handle, collider) {
             continue;
         }
-        let local_from_camera = collider.position().inverse() * *world_from_camera;
         let aabb = collider.shape().compute_local_aabb();
+        // Most of the world's colliders lie wholly outside the view: its planes rule them out
+        // by their bounding spheres before their corners are transformed and clipped.
+        let centre = camera_from_world.transform_point(collider.position().transform_point(aabb.center()));
+        if !view.may_hold_sphere(centre, aabb.half_extents().length()) {
+            continue;
+        }
+        let local_from_camera = collider.position().inverse() * *world_from_camera;
         let Some((rect, depth_bound_m)) = view.image_part(&local_from_camera, &aabb) else {
             continue;
         };
@@ -799,6 +806,18 @@ impl View {
         (rect[0] < rect[1] && rect[2] < rect[3]).then_some((rect, depth_bound_m))
     }
 
+    /// Whether a ball (its centre in the camera frame) may reach into the view: false only
+    /// where it lies wholly outside one of the view's planes, by more than [`VIEW_MARGIN_M`]
+    /// besides (room for the centre's rounding against the corners').
+    fn may_hold_sphere(&self, centre: Vector, radius: f32) -> bool {
+        let c = [centre.x as f64, centre.y as f64, centre.z as f64];
+        let room = radius as f64 * (1.0 + 1e-3) + VIEW_MARGIN_M as f64;
+        self.planes.iter().all(|[a, b, cz, d]| {
+            let norm = (a * a + b * b + cz * cz).sqrt();
+            (a * c[0] + b * c[1] + cz * c[2] + d) / norm >= -room
+        })
+    }
+
     /// Clips each face of a box (its corners in the camera frame, the corner's index having bit
     /// `1 << axis` set on that axis's upper side) to the view. Every corner of the box's part in
     /// the view is a corner of a clipped face unless it is a corner of the view's near face,
@@ -851,7 +870,8 @@ fn clip_polygon(poly: &mut [[f64; 3]; 9], len: usize, plane: &[f64; 4]) -> usize
     let mut out = [[0.0f64; 3]; 9];
     let mut n = 0;
     for i in 0..len {
-        let (p, q) = (poly[i], poly[(i + 1) % len]);
+        // Not `(i + 1) % len`: an integer division per edge was a quarter of `gather`'s time.
+        let (p, q) = (poly[i], poly[if i + 1 == len { 0 } else { i + 1 }]);
         let (sp, sq) = (side(&p), side(&q));
         if sp >= 0.0 && n < out.len() {
             out[n] = p;
