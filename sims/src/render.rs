@@ -10,9 +10,8 @@
 //! time, cylinders and balls in closed form, other shapes through parry. Noise textures are
 //! baked once per box face on a 2 mm grid. Shading works out each collider's look once, then
 //! goes in one pass over the image, runs of up to eight pixels on one face of one collider at a
-//! time; another pass turns linear colour into display bytes. On a CPU with AVX2 the renderer
-//! runs compiled for it (but for three of the shading's closures, which LLVM keeps out of line;
-//! inlining them measured no faster).
+//! time; another pass turns linear colour into display bytes. On a CPU with AVX2 the whole
+//! renderer but `gather` (once a frame) runs compiled for it.
 //! Shadow rays (static camera) go through rapier's query pipeline. Tests in `env` check the
 //! depth against one query-pipeline ray per pixel, and every fast path's frame against the
 //! baseline build's and the per-pixel shading's, to the bit.
@@ -1113,6 +1112,162 @@ struct Look {
     plain_colors: Option<[[f32; 3]; 6]>,
 }
 
+/// What shading a frame reads besides each collider's look: the visibility, the lights and
+/// the shadow rays' pipeline. Its methods are the per-pixel and per-run steps of [`shade`],
+/// inlined into it so that they are compiled with the renderer's target features. As closures
+/// LLVM kept three of them out of line, compiled for baseline x86-64, where the checker's
+/// `floor` is a call into libm: inlined, a wrist render over the scripted episodes in A-D took
+/// 110.4-113.2 against 111.4-117.0 us and the fixed frame 96.2-102.3 against 100.6-104.6 us
+/// (interleaved runs, three and five of each).
+struct Shader<'v, 's> {
+    width: usize,
+    xs: &'v [f32],
+    ys: &'v [f32],
+    depth: &'v [f32],
+    normal: &'v [Vector],
+    qp: Option<QueryPipeline<'s>>,
+    /// The scene's lights in the world: unit directions the light travels along, and intensities.
+    lights: Vec<(Vector, f32)>,
+    ambient: f32,
+}
+
+impl Shader<'_, '_> {
+    /// Ambient plus each light that reaches the point with normal `n` (`local` in the
+    /// collider's frame, where a shadow ray starts).
+    #[inline(always)]
+    fn shade_at(&self, p: &Primitive, lights_local: &[Vector], n: Vector, local: Vector) -> f32 {
+        let mut shade = self.ambient;
+        for (l, (l_world, intensity)) in lights_local.iter().zip(&self.lights) {
+            let lambert = -n.dot(*l);
+            if lambert <= 0.0 {
+                continue;
+            }
+            let lit = self.qp.as_ref().is_none_or(|qp| {
+                let pose = p.collider.position();
+                let shadow_ray = Ray::new(pose.transform_point(local + n * 1e-3), -*l_world);
+                qp.cast_ray(&shadow_ray, 3.0, true).is_none()
+            });
+            if lit {
+                shade += intensity * lambert;
+            }
+        }
+        shade
+    }
+
+    /// One pixel, in full.
+    #[inline(always)]
+    fn one(&self, p: &Primitive, look: &Look, (u, v): (usize, usize), lin: &mut [f32], depth_m: &mut [f32]) {
+        let idx = v * self.width + u;
+        let t = self.depth[idx];
+        depth_m[idx] = t;
+        let Some(pattern) = look.pattern else {
+            lin[idx * 3..idx * 3 + 3].copy_from_slice(&look.color);
+            return;
+        };
+        let n = self.normal[idx];
+        let face = face_of(n);
+        let on_face = n == face_normal(face);
+        if let (Some(c), true) = (look.plain_colors, on_face) {
+            lin[idx * 3..idx * 3 + 3].copy_from_slice(&c[face]);
+            return;
+        }
+        let local = p.origin + p.dir(self.xs[u], self.ys[v]) * t;
+        let brightness = match p.baked.as_ref().and_then(|b| b.faces[face].as_ref()) {
+            Some(baked) => baked.sample(local),
+            None => pattern.brightness(local),
+        };
+        let shade = match look.face_shade {
+            Some(shade) if on_face => shade[face],
+            _ => self.shade_at(p, &look.lights_local, n, local),
+        };
+        let c = look.color.map(|c| c * brightness * shade);
+        lin[idx * 3..idx * 3 + 3].copy_from_slice(&c);
+    }
+
+    /// A run of `len` (at most LANES) pixels of a row from `u` on one face of the collider,
+    /// without shadow rays: shaded LANES lanes at a time, each lane doing what `one` does for
+    /// its pixel (lanes past the run take its first depth and are not written). False where the
+    /// face's texture is worked out point by point (noise on a face too large to bake).
+    #[inline(always)]
+    fn run(
+        &self,
+        p: &Primitive,
+        look: &Look,
+        face: usize,
+        (u, v, len): (usize, usize, usize),
+        lin: &mut [f32],
+        depth_m: &mut [f32],
+    ) -> bool {
+        let (Some(pattern), Some(face_shade)) = (look.pattern, look.face_shade) else {
+            return false;
+        };
+        let baked = p.baked.as_ref().and_then(|b| b.faces[face].as_ref());
+        if look.plain_colors.is_none() && baked.is_none() && pattern != Pattern::Checker {
+            return false;
+        }
+        let depth = self.depth;
+        let first = v * self.width + u;
+        depth_m[first..first + len].copy_from_slice(&depth[first..first + len]);
+        let out = &mut lin[first * 3..(first + len) * 3];
+        if let Some(c) = look.plain_colors {
+            for px in out.chunks_exact_mut(3) {
+                px.copy_from_slice(&c[face]);
+            }
+            return true;
+        }
+        let mut t = [depth[first]; LANES];
+        t[..len].copy_from_slice(&depth[first..first + len]);
+        // `xs` is padded by LANES entries past the image.
+        let mut x = [0.0f32; LANES];
+        x.copy_from_slice(&self.xs[u..u + LANES]);
+        let y = self.ys[v];
+        // `local` as `one` forms it, on the axes the texture reads.
+        let local = |c: usize| -> [f32; LANES] {
+            lanes(|k| p.origin[c] + (p.dir0[c] + p.dir_x[c] * x[k] + p.dir_y[c] * y) * t[k])
+        };
+        let brightness = match baked {
+            Some(baked) => baked.sample_lanes(&local(baked.axes[0]), &local(baked.axes[1])),
+            None => {
+                let (px, py) = (local(0), local(1));
+                lanes(|k| Pattern::checker(px[k], py[k]))
+            }
+        };
+        let shade = face_shade[face];
+        for (px, b) in out.chunks_exact_mut(3).zip(brightness) {
+            for (out, c) in px.iter_mut().zip(look.color) {
+                *out = c * b * shade;
+            }
+        }
+        true
+    }
+
+    /// A run of `len` (at most LANES) pixels of a plain collider off its box faces (where the
+    /// camera's near plane lies inside it, the normal is the ray's), without shadow rays: what
+    /// `one` does for each, lane by lane (lanes past the run take its first normal and are not
+    /// written).
+    #[inline(always)]
+    fn plain_points(&self, look: &Look, first: usize, len: usize, lin: &mut [f32], depth_m: &mut [f32]) {
+        let mut n = [self.normal[first]; LANES];
+        n[..len].copy_from_slice(&self.normal[first..first + len]);
+        let mut shade = [self.ambient; LANES];
+        for (l, (_, intensity)) in look.lights_local.iter().zip(&self.lights) {
+            for (shade, n) in shade.iter_mut().zip(&n) {
+                let lambert = -n.dot(*l);
+                // `shade_at` skips `lambert <= 0.0`, so a NaN is added.
+                if !(lambert <= 0.0) {
+                    *shade += intensity * lambert;
+                }
+            }
+        }
+        depth_m[first..first + len].copy_from_slice(&self.depth[first..first + len]);
+        for (px, shade) in lin[first * 3..(first + len) * 3].chunks_exact_mut(3).zip(shade) {
+            for (out, c) in px.iter_mut().zip(look.color) {
+                *out = c * 1.0 * shade;
+            }
+        }
+    }
+}
+
 /// Linear colour (three values per pixel) and depth in metres (0 where nothing is hit).
 ///
 /// What is the same for all of a collider's pixels (its look, its lights, without shadow rays a
@@ -1140,32 +1295,19 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
         normal,
     } = vis;
     let w = *w;
-    let qp = state.shadows.then(|| scene.world.query_pipeline_with_filter(*filter));
     let light = &scene.layout.lighting;
-    let lights = world_lights(scene);
-    let ambient = light.ambient as f32;
+    let shader = Shader {
+        width: w,
+        xs,
+        ys,
+        depth,
+        normal,
+        qp: state.shadows.then(|| scene.world.query_pipeline_with_filter(*filter)),
+        lights: world_lights(scene),
+        ambient: light.ambient as f32,
+    };
     let bg = light.background.map(|c| c as f32);
     let led = led_color(scene, state);
-    // Ambient plus each light that reaches the point with normal `n` (`local` in the collider's
-    // frame, where a shadow ray starts).
-    let shade_at = |p: &Primitive, lights_local: &[Vector], n: Vector, local: Vector| {
-        let mut shade = ambient;
-        for (l, (l_world, intensity)) in lights_local.iter().zip(&lights) {
-            let lambert = -n.dot(*l);
-            if lambert <= 0.0 {
-                continue;
-            }
-            let lit = qp.as_ref().is_none_or(|qp| {
-                let pose = p.collider.position();
-                let shadow_ray = Ray::new(pose.transform_point(local + n * 1e-3), -*l_world);
-                qp.cast_ray(&shadow_ray, 3.0, true).is_none()
-            });
-            if lit {
-                shade += intensity * lambert;
-            }
-        }
-        shade
-    };
     let looks: Vec<Look> = prims
         .iter()
         .map(|p| {
@@ -1176,11 +1318,11 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
                 None => ([1.0, 0.0, 1.0], None),
             };
             let rot = p.collider.position().rotation;
-            let lights_local: Vec<Vector> = lights.iter().map(|(l, _)| rot.inverse() * *l).collect();
+            let lights_local: Vec<Vector> = shader.lights.iter().map(|(l, _)| rot.inverse() * *l).collect();
             // A normal equal in value to the face's gives the same shade (a zero of the other
             // sign only changes the sign of a zero lambert, skipped either way).
-            let face_shade: Option<[f32; 6]> = (qp.is_none() && pattern.is_some())
-                .then(|| std::array::from_fn(|f| shade_at(p, &lights_local, face_normal(f), Vector::ZERO)));
+            let face_shade: Option<[f32; 6]> = (shader.qp.is_none() && pattern.is_some())
+                .then(|| std::array::from_fn(|f| shader.shade_at(p, &lights_local, face_normal(f), Vector::ZERO)));
             let plain_colors = (pattern == Some(Pattern::Plain))
                 .then_some(face_shade)
                 .flatten()
@@ -1199,109 +1341,6 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
         px.copy_from_slice(&bg);
     }
     let mut depth_m = vec![0.0f32; depth.len()];
-    // One pixel, in full.
-    let one = |p: &Primitive, look: &Look, u: usize, v: usize, lin: &mut [f32], depth_m: &mut [f32]| {
-        let idx = v * w + u;
-        let t = depth[idx];
-        depth_m[idx] = t;
-        let Some(pattern) = look.pattern else {
-            lin[idx * 3..idx * 3 + 3].copy_from_slice(&look.color);
-            return;
-        };
-        let n = normal[idx];
-        let face = face_of(n);
-        let on_face = n == face_normal(face);
-        if let (Some(c), true) = (look.plain_colors, on_face) {
-            lin[idx * 3..idx * 3 + 3].copy_from_slice(&c[face]);
-            return;
-        }
-        let local = p.origin + p.dir(xs[u], ys[v]) * t;
-        let brightness = match p.baked.as_ref().and_then(|b| b.faces[face].as_ref()) {
-            Some(baked) => baked.sample(local),
-            None => pattern.brightness(local),
-        };
-        let shade = match look.face_shade {
-            Some(shade) if on_face => shade[face],
-            _ => shade_at(p, &look.lights_local, n, local),
-        };
-        let c = look.color.map(|c| c * brightness * shade);
-        lin[idx * 3..idx * 3 + 3].copy_from_slice(&c);
-    };
-    // A run of `len` (at most LANES) pixels of a row from `u` on one face of the collider,
-    // without shadow rays: shaded LANES lanes at a time, each lane doing what `one` does for its
-    // pixel (lanes past the run take its first depth and are not written). False where the
-    // face's texture is worked out point by point (noise on a face too large to bake).
-    let run = |p: &Primitive,
-               look: &Look,
-               face: usize,
-               (u, v, len): (usize, usize, usize),
-               lin: &mut [f32],
-               depth_m: &mut [f32]| {
-        let (Some(pattern), Some(face_shade)) = (look.pattern, look.face_shade) else {
-            return false;
-        };
-        let baked = p.baked.as_ref().and_then(|b| b.faces[face].as_ref());
-        if look.plain_colors.is_none() && baked.is_none() && pattern != Pattern::Checker {
-            return false;
-        }
-        let first = v * w + u;
-        depth_m[first..first + len].copy_from_slice(&depth[first..first + len]);
-        let out = &mut lin[first * 3..(first + len) * 3];
-        if let Some(c) = look.plain_colors {
-            for px in out.chunks_exact_mut(3) {
-                px.copy_from_slice(&c[face]);
-            }
-            return true;
-        }
-        let mut t = [depth[first]; LANES];
-        t[..len].copy_from_slice(&depth[first..first + len]);
-        // `xs` is padded by LANES entries past the image.
-        let mut x = [0.0f32; LANES];
-        x.copy_from_slice(&xs[u..u + LANES]);
-        let y = ys[v];
-        // `local` as `one` forms it, on the axes the texture reads.
-        let local = |c: usize| -> [f32; LANES] {
-            lanes(|k| p.origin[c] + (p.dir0[c] + p.dir_x[c] * x[k] + p.dir_y[c] * y) * t[k])
-        };
-        let brightness = match baked {
-            Some(baked) => baked.sample_lanes(&local(baked.axes[0]), &local(baked.axes[1])),
-            None => {
-                let (px, py) = (local(0), local(1));
-                lanes(|k| Pattern::checker(px[k], py[k]))
-            }
-        };
-        let shade = face_shade[face];
-        for (px, b) in out.chunks_exact_mut(3).zip(brightness) {
-            for (out, c) in px.iter_mut().zip(look.color) {
-                *out = c * b * shade;
-            }
-        }
-        true
-    };
-    // A run of `len` (at most LANES) pixels of a plain collider off its box faces (where the
-    // camera's near plane lies inside it, the normal is the ray's), without shadow rays: what
-    // `one` does for each, lane by lane (lanes past the run take its first normal and are not
-    // written).
-    let plain_points = |look: &Look, first: usize, len: usize, lin: &mut [f32], depth_m: &mut [f32]| {
-        let mut n = [normal[first]; LANES];
-        n[..len].copy_from_slice(&normal[first..first + len]);
-        let mut shade = [ambient; LANES];
-        for (l, (_, intensity)) in look.lights_local.iter().zip(&lights) {
-            for (shade, n) in shade.iter_mut().zip(&n) {
-                let lambert = -n.dot(*l);
-                // `shade_at` skips `lambert <= 0.0`, so a NaN is added.
-                if !(lambert <= 0.0) {
-                    *shade += intensity * lambert;
-                }
-            }
-        }
-        depth_m[first..first + len].copy_from_slice(&depth[first..first + len]);
-        for (px, shade) in lin[first * 3..(first + len) * 3].chunks_exact_mut(3).zip(shade) {
-            for (out, c) in px.iter_mut().zip(look.color) {
-                *out = c * 1.0 * shade;
-            }
-        }
-    };
     for v in 0..ys.len() {
         let row = v * w;
         let mut u = 0;
@@ -1319,7 +1358,7 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
                     + (1..LANES.min(w - u))
                         .take_while(|&k| owner[first + k] == o && normal[first + k] == n)
                         .count();
-                if len > 1 && run(p, look, face, (u, v, len), &mut lin, &mut depth_m) {
+                if len > 1 && shader.run(p, look, face, (u, v, len), &mut lin, &mut depth_m) {
                     u += len;
                     continue;
                 }
@@ -1330,12 +1369,12 @@ fn shade(scene: &Scene, state: &RenderState, filter: &QueryFilter, vis: &Visibil
                         .take_while(|&k| owner[first + k] == o && off_face(normal[first + k]))
                         .count();
                 if len > 1 {
-                    plain_points(look, first, len, &mut lin, &mut depth_m);
+                    shader.plain_points(look, first, len, &mut lin, &mut depth_m);
                     u += len;
                     continue;
                 }
             }
-            one(p, look, u, v, &mut lin, &mut depth_m);
+            shader.one(p, look, (u, v), &mut lin, &mut depth_m);
             u += 1;
         }
     }
