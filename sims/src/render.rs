@@ -780,9 +780,9 @@ impl View {
         let mut rect = [lo(u_lo, w), hi(u_hi, w), lo(v_lo, h), hi(v_hi, h)];
         let mut depth_bound_m = z_lo.max(near) - DEPTH_BOUND_MARGIN_M;
         // Where no corner of the near plane's part of the view lies in the box, the box's part
-        // in the view is bounded by its faces clipped to the view: its least depth there is the
-        // floor's true one (its corners far off to the sides lie behind the camera, so the
-        // corners' least depth is the near plane's) and its extent can be narrower.
+        // in the view is bounded by its faces clipped to the view, which give that part's own
+        // least depth (the floor's corners, far off to the sides, lie behind the camera, so the
+        // corners' least depth is the near plane's) and an extent that can be narrower.
         let near_corner_inside = self.near_corners.iter().any(|c| in_box(*c));
         if !near_corner_inside {
             // No ray of the image meets the box where this is None.
