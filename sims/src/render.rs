@@ -284,11 +284,7 @@ impl BakedFace {
             lanes(|k| unsafe { *self.values.get_unchecked(at[k] as usize + offset) })
         };
         let (v00, v10, v01, v11) = (value(0), value(1), value(row), value(row + 1));
-        lanes(|k| {
-            let top = v00[k] + (v10[k] - v00[k]) * tx[k];
-            let bottom = v01[k] + (v11[k] - v01[k]) * tx[k];
-            top + (bottom - top) * ty[k]
-        })
+        lanes(|k| blend([v00[k], v10[k], v01[k], v11[k]], tx[k], ty[k]))
     }
 
     /// Coordinates on the grid along one of the face's axes, clamped to its cells.
@@ -310,10 +306,18 @@ impl BakedFace {
         let (i, j) = (gx as i32 as usize, gy as i32 as usize);
         let (tx, ty) = (gx - i as f32, gy - j as f32);
         let at = |i: usize, j: usize| self.values[j * self.dims[0] + i];
-        let top = at(i, j) + (at(i + 1, j) - at(i, j)) * tx;
-        let bottom = at(i, j + 1) + (at(i + 1, j + 1) - at(i, j + 1)) * tx;
-        top + (bottom - top) * ty
+        blend([at(i, j), at(i + 1, j), at(i, j + 1), at(i + 1, j + 1)], tx, ty)
     }
+}
+
+/// The bilinear blend of a cell's values `[v00, v10, v01, v11]` (x first) at fractions `tx`,
+/// `ty` across it: what [`BakedFace::lerp`] and [`BakedFace::sample_lanes`] both compute, in the
+/// same order.
+#[inline(always)]
+fn blend([v00, v10, v01, v11]: [f32; 4], tx: f32, ty: f32) -> f32 {
+    let top = v00 + (v10 - v00) * tx;
+    let bottom = v01 + (v11 - v01) * tx;
+    top + (bottom - top) * ty
 }
 
 /// The baked faces of a box with this texture and these half extents, baked on first use.
