@@ -20,6 +20,10 @@ use crate::layout::{Layout, Surface};
 
 pub(crate) const PHYSICS_HZ: f64 = 240.0;
 const SOLVER_ITERATIONS: usize = 2;
+/// How much nearer to a limit than its speed and its target speed carry it in one physics
+/// step an arm joint may be before its limit is built into that step (see [`Scene::drive`]):
+/// 0.05 rad is what 12 rad/s covers in 1/240 s, some five times the Panda's fastest joint.
+const LIMIT_GUARD_RAD: f32 = 0.05;
 
 const G_ROBOT: Group = Group::GROUP_1;
 const G_STATIC: Group = Group::GROUP_2;
@@ -367,15 +371,35 @@ impl Scene {
         (q, qd, width)
     }
 
-    /// Sets the arm's motor velocity targets and the fingers' position targets.
+    /// Sets the arm's motor velocity targets and the fingers' position targets, for the next
+    /// physics step.
+    ///
+    /// An arm joint's limit is left out of that step where the joint is too far from it to
+    /// reach it. Rapier builds a limit's constraint in every substep however far the joint is:
+    /// within its range the constraint's impulse is bounded to zero, so it only costs a solve
+    /// with the mass matrix. Left out, it changes nothing else either: the motor clamps its
+    /// target velocity to what would carry the joint to a limit within a substep, which a joint
+    /// this far inside never asks for. `kisgmm bench sim`, four interleaved runs each: a
+    /// substep 47.3-47.8 -> 44.8-46.7 us (medians 47.4 and 45.0), 2,553-2,580 -> 2,610-2,718 env
+    /// steps/s without rendering; every frame of the scripted episodes in A-D and the quick
+    /// Table 1's cells the same to the bit.
     pub fn drive(&mut self, model: &PandaModel, qd: &JointVector, finger_target_m: f64) {
+        let dt_secs = self.world.integration_parameters.dt;
         for (i, h) in self.robot.arm.iter().enumerate() {
             if let Some((mb, link)) = self.world.multibody_joints.get_mut(*h) {
+                let speed_rad_s = mb.link(link).map_or(f32::INFINITY, |l| mb.joint_velocity(l)[0].abs());
                 if let Some(l) = mb.link_mut(link) {
-                    l.joint.data.set_motor_velocity(JointAxis::AngX, qd[i] as f32, 20000.0);
+                    let target_rad_s = qd[i] as f32;
+                    l.joint.data.set_motor_velocity(JointAxis::AngX, target_rad_s, 20000.0);
                     l.joint
                         .data
                         .set_motor_max_force(JointAxis::AngX, model.max_torque_nm[i] as f32);
+                    let q = l.joint.coords()[JointAxis::AngX as usize];
+                    let limits = &l.joint.data.limits[JointAxis::AngX as usize];
+                    let room_rad = (q - limits.min).min(limits.max - q);
+                    // NaN anywhere keeps the limit.
+                    let out_of_reach = room_rad > LIMIT_GUARD_RAD + (speed_rad_s + target_rad_s.abs()) * dt_secs;
+                    l.joint.data.limit_axes.set(JointAxesMask::ANG_X, !out_of_reach);
                 }
             }
         }
@@ -618,4 +642,80 @@ fn insert_panda(
         fingers,
         world_from_base: base,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kisgmm_robots::READY_POSE_RAD;
+
+    /// Every arm joint's limit built back into the scene's next step, as rapier would have it.
+    fn build_every_limit(scene: &mut Scene) {
+        for h in &scene.robot.arm {
+            let link = scene
+                .world
+                .multibody_joints
+                .get_mut(*h)
+                .and_then(|(mb, link)| mb.link_mut(link));
+            link.unwrap().joint.data.limit_axes.insert(JointAxesMask::ANG_X);
+        }
+    }
+
+    /// Leaving the limits out that a joint cannot reach in a step changes nothing: a world driven
+    /// so, and one that builds every limit in every step, driven alike (the first joint at its
+    /// top speed into its upper limit and held there, the others swept both ways at theirs),
+    /// agree to the bit in every joint and object, while limits were left out in most steps.
+    #[test]
+    fn arm_limits_left_out_out_of_reach_change_no_bit() {
+        let layout = Layout::load_scene("A").unwrap();
+        let model = PandaModel::new().unwrap();
+        let q0 = JointVector::from_column_slice(&READY_POSE_RAD);
+        let build = || Scene::build(&layout, &Placement::default(), &q0, model.finger_max_m * 2.0).unwrap();
+        let (mut gated, mut reference) = (build(), build());
+        let (mut left_out, mut built) = (0, 0);
+        for step in 0..600 {
+            let t = step as f64 / PHYSICS_HZ;
+            let qd = JointVector::from_fn(|i, _| {
+                let top = model.max_velocity_rad_s[i];
+                if i == 0 {
+                    top
+                } else {
+                    top * (t * (1.0 + i as f64)).sin()
+                }
+            });
+            gated.drive(&model, &qd, model.finger_max_m);
+            reference.drive(&model, &qd, model.finger_max_m);
+            build_every_limit(&mut reference);
+            for h in &gated.robot.arm {
+                let (mb, link) = gated.world.multibody_joints.get(*h).unwrap();
+                match mb
+                    .link(link)
+                    .unwrap()
+                    .joint
+                    .data
+                    .limit_axes
+                    .contains(JointAxesMask::ANG_X)
+                {
+                    true => built += 1,
+                    false => left_out += 1,
+                }
+            }
+            gated.world.step();
+            reference.world.step();
+            let bits = |s: &Scene| {
+                let (q, qd, width) = s.joint_state();
+                let mut b: Vec<u64> = q.iter().chain(qd.iter()).map(|v| v.to_bits()).collect();
+                b.extend([width, s.drawer_opening_m(), s.button_depth_m(), s.door_angle_rad()].map(f64::to_bits));
+                b
+            };
+            assert_eq!(bits(&gated), bits(&reference), "step {step}");
+        }
+        let q1 = gated.joint_state().0[0];
+        assert!(
+            (q1 - model.upper_rad[0]).abs() < 0.01,
+            "joint 1 at {q1} rad, its limit {}",
+            model.upper_rad[0]
+        );
+        assert!(left_out > 5 * built, "{left_out} limits left out, {built} built");
+    }
 }
