@@ -555,6 +555,29 @@ impl Raster<'_> {
                         t_out[k] = t_out[k].min(hi);
                     }
                 }
+                // The common case, a whole chunk on the box's faces in front of the near plane
+                // and nearer than what its pixels hold: what the loop below does for each lane,
+                // for all of them at once. The fixed wrist frame, ten interleaved runs of each
+                // build in a noisy spell of the VM: 122.8 -> 105.8 us least, 130.6 -> 110.4 us
+                // median; the frames the same to the bit.
+                if n == LANES {
+                    let mut all = true;
+                    for k in 0..LANES {
+                        let held = self.depth[first + k];
+                        all &= (t_in[k] <= t_out[k]) & (t_in[k] >= self.near) & (t_in[k] < held);
+                    }
+                    if all {
+                        self.depth[first..first + LANES].copy_from_slice(&t_in);
+                        self.owner[first..first + LANES].fill(index as u32);
+                        for k in 0..LANES {
+                            let a = axis[k] as usize;
+                            let along = |c: usize| if a == c { -d[c][k].signum() } else { 0.0 };
+                            self.normal[first + k] = Vector::new(along(0), along(1), along(2));
+                        }
+                        u += n;
+                        continue;
+                    }
+                }
                 for k in 0..n {
                     let (t_in, t_out) = (t_in[k], t_out[k]);
                     if t_in > t_out {
@@ -1715,12 +1738,12 @@ mod tests {
     }
 
     /// The eight-lane box fill draws the same depths, owners and normals, to the bit, as the
-    /// per-pixel fill through `span`, including rays that start inside a box and pixels that
-    /// are already nearer.
+    /// per-pixel fill through `span`, including rays that start inside a box, pixels that are
+    /// already nearer and pixels still empty.
     #[test]
     fn box_fill_in_lanes_matches_the_per_pixel_fill() {
         let mut rnd = stream(7);
-        let colliders: Vec<Collider> = (0..8)
+        let colliders: Vec<Collider> = (0..11)
             .map(|i| {
                 let half = Vector::new(
                     0.05 + 0.3 * rnd().abs(),
@@ -1735,22 +1758,23 @@ mod tests {
         let prims: Vec<Primitive> = colliders
             .iter()
             .enumerate()
-            .map(|(i, c)| primitive(c, &mut rnd, i as u32))
+            .map(|(i, c)| {
+                let mut p = primitive(c, &mut rnd, i as u32);
+                // Three boxes stand wholly in front of the camera, looked at from 0.6-0.8 m, so
+                // that whole chunks of eight lie on them in front of what they hold (the
+                // raster's path for a whole chunk at once).
+                if i >= 8 {
+                    p.origin = p.dir0 * -(0.6 + 0.2 * rnd().abs());
+                }
+                p
+            })
             .collect();
         let mut lanes = Buffers::new(&mut stream(11));
         let mut pixels = Buffers::new(&mut stream(11));
-        for (i, p) in prims.iter().enumerate() {
-            let Solid::Cuboid { half } = p.solid else {
-                unreachable!()
-            };
-            lanes.raster(&prims).fill_cuboid(p, i, half);
-            pixels
-                .raster(&prims)
-                .fill(p, i, |o, d| span(Solid::Cuboid { half }, o, d));
+        // The top rows start empty, as a frame does.
+        for b in [&mut lanes, &mut pixels] {
+            b.depth[..W * H / 2].fill(f32::INFINITY);
         }
-        let drawn = lanes.owner.iter().filter(|&&o| o != u32::MAX).count();
-        assert!(drawn > W * H / 4, "only {drawn} pixels drawn");
-        assert_eq!(lanes.owner, pixels.owner);
         let bits = |b: &Buffers| -> Vec<[u32; 4]> {
             b.depth
                 .iter()
@@ -1758,7 +1782,22 @@ mod tests {
                 .map(|(d, n)| [d.to_bits(), n.x.to_bits(), n.y.to_bits(), n.z.to_bits()])
                 .collect()
         };
-        assert_eq!(bits(&lanes), bits(&pixels));
+        // The boxes in front first; compared after each box, since the ones holding the camera
+        // cover what they are drawn over.
+        for i in (8..11).chain(0..8) {
+            let p = &prims[i];
+            let Solid::Cuboid { half } = p.solid else {
+                unreachable!()
+            };
+            lanes.raster(&prims).fill_cuboid(p, i, half);
+            pixels
+                .raster(&prims)
+                .fill(p, i, |o, d| span(Solid::Cuboid { half }, o, d));
+            assert_eq!(lanes.owner, pixels.owner, "after box {i}");
+            assert_eq!(bits(&lanes), bits(&pixels), "after box {i}");
+        }
+        let drawn = lanes.owner.iter().filter(|&&o| o != u32::MAX).count();
+        assert!(drawn > W * H / 4, "only {drawn} pixels drawn");
     }
 
     /// Two hits at exactly the same depth keep the earlier collider's, whichever is drawn
