@@ -20,9 +20,10 @@ use crate::layout::{Layout, Surface};
 
 pub(crate) const PHYSICS_HZ: f64 = 240.0;
 const SOLVER_ITERATIONS: usize = 2;
-/// How much nearer to a limit than its speed and its target speed carry it in one physics
-/// step an arm joint may be before its limit is built into that step (see [`Scene::drive`]):
-/// 0.05 rad is what 12 rad/s covers in 1/240 s, some five times the Panda's fastest joint.
+/// The room to a limit, beyond what its speed and its target speed carry it in one physics
+/// step, that an arm joint must have for that limit to be left out of the step (see
+/// [`Scene::drive`]): 0.05 rad is what 12 rad/s covers in 1/240 s, some five times the speed
+/// of the Panda's fastest joint.
 const LIMIT_GUARD_RAD: f32 = 0.05;
 
 const G_ROBOT: Group = Group::GROUP_1;
