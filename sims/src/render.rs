@@ -277,13 +277,25 @@ impl BakedFace {
         let row = self.dims[0];
         // A face has at most BAKE_MAX_CELLS (2^21) cells, so the index fits an i32.
         let at: [i32; LANES] = lanes(|k| j[k] * row as i32 + i[k]);
-        let value = |offset: usize| -> [f32; LANES] {
+        // A cell's two values along x in one read: the fixed wrist frame 65.0 -> 63.1 us least,
+        // 66.0 -> 65.1 median (eight interleaved runs each), the same frame.
+        let pair = |offset: usize| -> [[f32; 2]; LANES] {
             // SAFETY: `grid_coords` clamps to [0, dims - 2] (NaN, the only other value, gives
-            // cell 0), so `at + row + 1` is at most `dims[0] * dims[1] - 1`, and `bake` stores
-            // `dims[0] * dims[1]` values.
-            lanes(|k| unsafe { *self.values.get_unchecked(at[k] as usize + offset) })
+            // cell 0), so the pair at `at + row` ends at most at `dims[0] * dims[1] - 1`, and
+            // `bake` stores `dims[0] * dims[1]` values.
+            lanes(|k| unsafe {
+                self.values
+                    .as_ptr()
+                    .add(at[k] as usize + offset)
+                    .cast::<[f32; 2]>()
+                    .read_unaligned()
+            })
         };
-        let (v00, v10, v01, v11) = (value(0), value(1), value(row), value(row + 1));
+        let (top, bottom) = (pair(0), pair(row));
+        let v00: [f32; LANES] = lanes(|k| top[k][0]);
+        let v10: [f32; LANES] = lanes(|k| top[k][1]);
+        let v01: [f32; LANES] = lanes(|k| bottom[k][0]);
+        let v11: [f32; LANES] = lanes(|k| bottom[k][1]);
         lanes(|k| blend([v00[k], v10[k], v01[k], v11[k]], tx[k], ty[k]))
     }
 
