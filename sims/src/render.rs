@@ -581,6 +581,9 @@ impl Raster<'_> {
                     if all {
                         self.depth[first..first + LANES].copy_from_slice(&t_in);
                         self.owner[first..first + LANES].fill(index as u32);
+                        // `span`'s face normal and the lane loop's below, written a third way:
+                        // one shared helper measured 1-5% slower on the fixed frame (eight
+                        // interleaved runs each), in both forms and with the loop keeping its own.
                         for k in 0..LANES {
                             let a = axis[k] as usize;
                             let along = |c: usize| if a == c { -d[c][k].signum() } else { 0.0 };
