@@ -19,7 +19,9 @@ use kisgmm_core::SkillKind;
 use crate::layout::{Layout, Surface};
 
 pub(crate) const PHYSICS_HZ: f64 = 240.0;
-const SOLVER_ITERATIONS: usize = 2;
+/// Rapier's solver substeps in a physics step, and the velocity iterations in each.
+const SOLVER_SUBSTEPS: usize = 1;
+const SOLVER_VELOCITY_ITERATIONS: usize = 2;
 /// The room to a limit, beyond what its speed and its target speed carry it in one physics
 /// step, that an arm joint must have for that limit to be left out of the step (see
 /// [`Scene::drive`]): 0.05 rad is what 12 rad/s covers in 1/240 s, some five times the speed
@@ -136,10 +138,19 @@ impl Scene {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.8);
         world.integration_parameters.dt = (1.0 / PHYSICS_HZ) as f32;
-        // At 240 Hz two solver iterations per step hold contacts and joints as rapier's default
-        // four do (measured: the same GMM success rates), at half the multibody solver's cost;
-        // one iteration lets the gripper slip off the door handle in scene D.
-        world.integration_parameters.num_solver_iterations = SOLVER_ITERATIONS;
+        // One solver substep of two velocity iterations, not two substeps of one. Rapier
+        // rebuilds the arm's 9x9 mass matrix and its LU factors at every substep (29% of the
+        // physics' time in a profile of scripted episodes), while at 240 Hz the arm's pose
+        // hardly moves within a step. `kisgmm bench sim`, three interleaved runs each: a 240 Hz
+        // step (its "physics substep") 47.1-51.7 -> 32.2-32.5 us, 2,356-2,586 -> 3,702-3,733
+        // env steps/s without rendering. A full Table 1 (216 cells of 100 trials): the mean of
+        // its 72 rows 73.0 -> 73.5%, the door's rows up by as much as 3.3 points, 13 rows down
+        // by at most 1.3 (4 trials in 300). A single iteration lets the gripper slip off the
+        // door handle: the door skill trained in A, over a grid of door places in scene D
+        // (`kisgmm layouts map`, 20 trials a place), 76% on average and 0% at worst with one,
+        // 100% everywhere with two.
+        world.integration_parameters.num_solver_iterations = SOLVER_SUBSTEPS;
+        world.integration_parameters.num_internal_pgs_iterations = SOLVER_VELOCITY_ITERATIONS;
         // Every contact pair is recomputed every step. With rapier's contact recycling (on by
         // default) a pair whose relative pose drifted less than 5 cm keeps its old points and
         // normal: a hand that touched the drawer front's top edge coming in from above went on
