@@ -292,11 +292,7 @@ impl BakedFace {
             })
         };
         let (top, bottom) = (pair(0), pair(row));
-        let v00: [f32; LANES] = lanes(|k| top[k][0]);
-        let v10: [f32; LANES] = lanes(|k| top[k][1]);
-        let v01: [f32; LANES] = lanes(|k| bottom[k][0]);
-        let v11: [f32; LANES] = lanes(|k| bottom[k][1]);
-        lanes(|k| blend([v00[k], v10[k], v01[k], v11[k]], tx[k], ty[k]))
+        lanes(|k| blend([top[k][0], top[k][1], bottom[k][0], bottom[k][1]], tx[k], ty[k]))
     }
 
     /// Coordinates on the grid along one of the face's axes, clamped to its cells.
