@@ -35,6 +35,16 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// SAC update time (critics, actor, temperature and target critics on a batch from the
+    /// replay buffer) with the drawer's KIS-GMM settings (configs/drawer.toml: two 256-wide
+    /// layers, batch 64; observation 15, action 36), on one CPU thread and on CUDA where there
+    /// is a GPU.
+    Sac {
+        #[arg(long, default_value_t = 500)]
+        updates: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// The desktop workbench's scene view, headless: a frame's time (egui's whole frame with
     /// the orbit view ray-cast at up to 640x480 as the hand moves) on the main thread while a
     /// training job runs on another core.
@@ -93,6 +103,7 @@ pub fn run(cmd: Command) -> Result<()> {
         } => bench_gmr(data, save_data, fits.max(1), json),
         Command::Sim { steps, scene, json } => bench_sim(&scene, steps.max(64), json),
         Command::Key { repeats, json } => bench_key(repeats.max(1), json),
+        Command::Sac { updates, json } => bench_sac(updates.max(10), json),
         Command::Gui { frames, alone, json } => bench_gui(frames.max(10), alone, json),
         Command::Tui { secs, json } => bench_tui(secs.max(1.0), json),
         Command::Soak {
@@ -611,6 +622,81 @@ fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize
         println!(
             "KEY ({name}) training step, {BATCH} frames: median {train_aug:.2} ms augmented, {train_plain:.2} ms without augmentation"
         );
+    }
+    Ok(())
+}
+
+/// The observation and action of the drawer's KIS-GMM agent, as its checkpoints hold them
+/// (the actor's first layer takes 15 inputs, its output is 2 x 36).
+const SAC_BENCH_OBS_DIM: usize = 15;
+const SAC_BENCH_ACTION_DIM: usize = 36;
+
+fn bench_sac(updates: usize, json: bool) -> Result<()> {
+    use kisgmm_core::{JobConfig, ReplayBuffer, Sac, tch};
+    tch::set_num_threads(1);
+    let config = crate::gui::project_dir().join("configs/drawer.toml");
+    let job = JobConfig::load(&config)?;
+    let mut cfg = job.train.sacgmm.sac.clone();
+    cfg.obs_dim = SAC_BENCH_OBS_DIM;
+    cfg.action_dim = SAC_BENCH_ACTION_DIM;
+    let mut devices = vec![tch::Device::Cpu];
+    if tch::Cuda::is_available() {
+        devices.push(tch::Device::Cuda(0));
+    }
+    // Transitions of the shape the agent stores, sparse rewards as its episodes give.
+    let (o, a) = (cfg.obs_dim, cfg.action_dim);
+    let mut buffer = ReplayBuffer::new(o, a, 4096);
+    for i in 0..4096usize {
+        let obs: Vec<f32> = (0..o).map(|j| ((i * 7 + j * 3) % 17) as f32 / 17.0 - 0.5).collect();
+        let action: Vec<f32> = (0..a).map(|j| ((i * 5 + j) % 13) as f32 / 13.0 - 0.5).collect();
+        let next: Vec<f32> = obs.iter().map(|x| x * 0.9).collect();
+        buffer.push(&obs, &action, (i % 9 == 0) as u8 as f32, &next, i % 4 == 3)?;
+    }
+    for device in devices {
+        let mut sac = Sac::new(cfg.clone(), device)?;
+        for _ in 0..20 {
+            sac.update(&buffer)?;
+        }
+        // Medians of five rounds (each a mean over its updates): single updates of a few
+        // milliseconds are timed too coarsely on a shared machine.
+        let per_round = updates.div_ceil(5);
+        let mut ms = Vec::with_capacity(5);
+        for _ in 0..5 {
+            let t = Instant::now();
+            for _ in 0..per_round {
+                // The losses are read back to the host, as the agent does, so a GPU's
+                // queue is drained inside the timing.
+                std::hint::black_box(sac.update(&buffer)?);
+            }
+            ms.push(t.elapsed().as_secs_f64() * 1e3 / per_round as f64);
+        }
+        let update_ms = median(ms.clone());
+        let where_ = match device {
+            tch::Device::Cpu => "cpu".to_string(),
+            d => format!("{d:?}").to_lowercase(),
+        };
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "bench": "sac",
+                    "device": where_,
+                    "update_ms": update_ms,
+                    "rounds_ms": ms,
+                    "updates_per_round": per_round,
+                    "threads": 1,
+                    "hidden": cfg.hidden,
+                    "batch_size": cfg.batch_size,
+                    "obs_dim": o,
+                    "action_dim": a,
+                })
+            );
+        } else {
+            println!(
+                "SAC update ({where_}), batch {}, hidden {:?}, observation {o}, action {a}: median {update_ms:.3} ms of 5 rounds of {per_round}",
+                cfg.batch_size, cfg.hidden
+            );
+        }
     }
     Ok(())
 }

@@ -17,6 +17,9 @@ pub struct Adam {
     vars: Vec<(String, Tensor)>,
     m: Vec<Tensor>,
     v: Vec<Tensor>,
+    /// Per variable, where the CPU step keeps `v / c2` while libtorch takes its square root
+    /// (made at the first step).
+    scratch: Vec<Option<Tensor>>,
     steps: i64,
 }
 
@@ -28,6 +31,7 @@ impl Adam {
         let zeros = |t: &Tensor| t.zeros_like().detach();
         let m = vars.iter().map(|(_, t)| zeros(t)).collect();
         let v = vars.iter().map(|(_, t)| zeros(t)).collect();
+        let scratch = vars.iter().map(|_| None).collect();
         Adam {
             lr,
             beta1: 0.9,
@@ -36,6 +40,7 @@ impl Adam {
             vars,
             m,
             v,
+            scratch,
             steps: 0,
         }
     }
@@ -54,10 +59,15 @@ impl Adam {
         let (b1, b2) = (self.beta1, self.beta2);
         let c1 = 1.0 - b1.powi(self.steps as i32);
         let c2 = 1.0 - b2.powi(self.steps as i32);
+        let (lr, eps) = (self.lr, self.eps);
         tch::no_grad(|| -> Result<()> {
-            for ((_, t), (m, v)) in self.vars.iter_mut().zip(self.m.iter_mut().zip(self.v.iter_mut())) {
+            let moments = self.m.iter_mut().zip(self.v.iter_mut());
+            for (((_, t), (m, v)), scratch) in self.vars.iter_mut().zip(moments).zip(self.scratch.iter_mut()) {
                 let g = t.grad();
                 if !g.defined() {
+                    continue;
+                }
+                if fused_step(AdamScalars::new(b1, b2, c1, c2, eps, lr), t, &g, m, v, scratch)? {
                     continue;
                 }
                 // In place, op for op what `m * b1 + g * (1 - b1)` and the rest computed out of
@@ -112,6 +122,124 @@ impl Adam {
         self.steps = steps;
         Ok(())
     }
+}
+
+/// A CPU float32 tensor's elements as a mutable slice (None for any other tensor: on a GPU,
+/// in another kind or not contiguous, where the tensor ops run instead).
+///
+/// # Safety
+/// Nothing else may read or write the tensor's storage while the slice lives, and the tensor
+/// must not be resized meanwhile.
+pub(crate) unsafe fn cpu_f32<'a>(t: &'a Tensor) -> Option<&'a mut [f32]> {
+    if !is_cpu_f32(t) {
+        return None;
+    }
+    let n = t.numel();
+    let ptr = t.data_ptr() as *mut f32;
+    if n == 0 || ptr.is_null() {
+        return None;
+    }
+    // SAFETY: a contiguous CPU float tensor of n elements stores them at `ptr`, and the
+    // caller keeps every other access away while the slice lives.
+    Some(unsafe { std::slice::from_raw_parts_mut(ptr, n) })
+}
+
+/// `cpu_f32` of three tensors checked beforehand.
+///
+/// # Safety
+/// As for `cpu_f32`, and the three must be distinct tensors.
+unsafe fn three_slices<'a>(ts: [&'a Tensor; 3]) -> Result<[&'a mut [f32]; 3]> {
+    // SAFETY: the caller's promise.
+    match ts.map(|x| unsafe { cpu_f32(x) }) {
+        [Some(a), Some(b), Some(c)] => Ok([a, b, c]),
+        _ => Err(Error::arg("Adam step", "a tensor left the CPU during the step")),
+    }
+}
+
+/// Whether `t` is a defined, contiguous float32 tensor on the CPU.
+fn is_cpu_f32(t: &Tensor) -> bool {
+    t.defined() && t.device() == tch::Device::Cpu && t.kind() == Kind::Float && t.is_contiguous()
+}
+
+/// Whether no two of the pointers are the same (slices of distinct tensors).
+fn distinct(ptrs: &[*const f32]) -> bool {
+    ptrs.iter()
+        .enumerate()
+        .all(|(i, p)| ptrs[i + 1..].iter().all(|q| q != p))
+}
+
+/// Adam's constants as float32, as libtorch converts a double scalar for a float tensor.
+#[derive(Clone, Copy)]
+struct AdamScalars {
+    b1: f32,
+    one_minus_b1: f32,
+    b2: f32,
+    one_minus_b2: f32,
+    c1: f32,
+    c2: f32,
+    eps: f32,
+    lr: f32,
+}
+
+impl AdamScalars {
+    fn new(b1: f64, b2: f64, c1: f64, c2: f64, eps: f64, lr: f64) -> Self {
+        AdamScalars {
+            b1: b1 as f32,
+            one_minus_b1: (1.0 - b1) as f32,
+            b2: b2 as f32,
+            one_minus_b2: (1.0 - b2) as f32,
+            c1: c1 as f32,
+            c2: c2 as f32,
+            eps: eps as f32,
+            lr: lr as f32,
+        }
+    }
+}
+
+/// One Adam step over plain memory for a CPU float32 variable, element by element what the
+/// tensor ops of `backward_step` compute, in two passes and one libtorch op instead of
+/// fourteen ops over the tensors. Each multiply, add and divide is float32 rounded once, as
+/// libtorch's kernels round them (Rust fuses no multiply-add). The square root stays
+/// libtorch's: where it is built with MKL it takes VML's, which rounds about one float in six
+/// otherwise than a correctly rounded square root (a million values checked). Returns
+/// false, having done nothing, for any other tensor (on a GPU, say), where the tensor ops run.
+fn fused_step(
+    k: AdamScalars,
+    t: &Tensor,
+    g: &Tensor,
+    m: &Tensor,
+    v: &Tensor,
+    scratch: &mut Option<Tensor>,
+) -> Result<bool> {
+    let denom = match scratch {
+        Some(d) => d,
+        None => scratch.insert(v.f_empty_like()?),
+    };
+    let n = t.numel();
+    let all = [t, g, m, v, &*denom];
+    if !all.iter().all(|x| is_cpu_f32(x) && x.numel() == n) || !distinct(&all.map(|x| x.data_ptr() as *const f32)) {
+        return Ok(false);
+    }
+    // SAFETY: the five tensors are distinct (the variable, its gradient, the two moments and
+    // the scratch this optimiser allocated), each a contiguous CPU float tensor of n
+    // elements, and nothing else touches them during the step; each pass's slices end
+    // before the next libtorch op on them. The gradient is only read.
+    let Some(g) = (unsafe { cpu_f32(g) }) else {
+        return Ok(false);
+    };
+    let [m_s, v_s, d_s] = unsafe { three_slices([m, v, &*denom]) }?;
+    for (((&g, m), v), d) in g.iter().zip(m_s.iter_mut()).zip(v_s.iter_mut()).zip(d_s.iter_mut()) {
+        *m = *m * k.b1 + g * k.one_minus_b1;
+        *v = *v * k.b2 + (g * g) * k.one_minus_b2;
+        *d = *v / k.c2;
+    }
+    denom.f_sqrt_().map(drop)?;
+    // SAFETY: as above.
+    let [t_s, m_s, d_s] = unsafe { three_slices([t, m, &*denom]) }?;
+    for ((t, &m), &d) in t_s.iter_mut().zip(m_s.iter()).zip(d_s.iter()) {
+        *t -= ((m / k.c1) / (d + k.eps)) * k.lr;
+    }
+    Ok(true)
 }
 
 /// The tensor `key`, which must have the shape of `like`, in `like`'s kind and device.
@@ -169,7 +297,9 @@ mod tests {
     use tch::Device;
 
     /// The step was written out of place (`m.copy_(m * b1 + g * (1 - b1))` and so on); the
-    /// in-place version must give its values to the bit, or trained jobs would change.
+    /// CPU step over plain memory (`fused_step`) must give its values to the bit, or trained
+    /// jobs would change. (It fails with Rust's correctly rounded square root in place of
+    /// libtorch's.)
     #[test]
     fn an_adam_step_in_place_is_the_out_of_place_formula_to_the_bit() {
         let make = || {

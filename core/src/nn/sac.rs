@@ -11,7 +11,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::data::checkpoint::{RngState, tensor};
 use crate::error::{Error, Result};
-use crate::nn::adam::{Adam, load_var_tensors, var_tensors};
+use crate::nn::adam::{Adam, cpu_f32, load_var_tensors, var_tensors};
 
 const LOG_STD_MIN: f64 = -20.0;
 const LOG_STD_MAX: f64 = 2.0;
@@ -325,6 +325,16 @@ impl ReplayBuffer {
     }
 }
 
+/// `dst = dst * (1 - tau) + src * tau` over plain memory, element by element what the
+/// tensor ops compute (two float32 products and their sum, each rounded once), in one pass
+/// instead of three ops and a copy per variable.
+fn polyak_f32(tau: f64, dst: &mut [f32], src: &[f32]) {
+    let (keep, take) = ((1.0 - tau) as f32, tau as f32);
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = *d * keep + s * take;
+    }
+}
+
 /// Losses and temperature of one update.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SacLosses {
@@ -543,11 +553,19 @@ impl Sac {
             let alpha_loss = -(&self.log_alpha * (logp.detach() + self.target_entropy)).mean(Kind::Float);
             opt.backward_step(&alpha_loss)?;
         }
+        let tau = self.cfg.tau;
         tch::no_grad(|| {
             let src = self.critic_vs.variables();
             for (name, mut t) in self.target_vs.variables() {
-                if let Some(s) = src.get(&name) {
-                    t.copy_(&(&t * (1.0 - self.cfg.tau) + s * self.cfg.tau));
+                let Some(s) = src.get(&name) else { continue };
+                let apart = t.data_ptr() != s.data_ptr() && t.numel() == s.numel();
+                // SAFETY: a target critic's variable and the critic's are distinct tensors
+                // (checked just above) of two variable stores, neither used elsewhere during
+                // the update.
+                if apart && let (Some(dst), Some(src)) = unsafe { (cpu_f32(&t), cpu_f32(s)) } {
+                    polyak_f32(tau, dst, src);
+                } else {
+                    t.copy_(&(&t * (1.0 - tau) + s * tau));
                 }
             }
         });
@@ -603,6 +621,31 @@ impl Sac {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The target critics' update over plain memory must be the tensor expression it
+    /// replaced to the bit, or trained jobs would change.
+    #[test]
+    fn the_polyak_update_in_plain_memory_is_the_tensor_expression_to_the_bit() {
+        let n = 100_000;
+        let dst: Vec<f32> = (0..n)
+            .map(|i| ((i as f64 * 0.754_877_666).fract() as f32 - 0.5) * 0.2)
+            .collect();
+        let src: Vec<f32> = (0..n)
+            .map(|i| ((i as f64 * 0.569_840_291).fract() as f32 - 0.5) * 0.2)
+            .collect();
+        for tau in [0.005, 0.01, 0.3] {
+            let (t, s) = (Tensor::from_slice(&dst), Tensor::from_slice(&src));
+            let want: Vec<f32> = Vec::try_from(&t * (1.0 - tau) + &s * tau).unwrap();
+            let mut got = dst.clone();
+            polyak_f32(tau, &mut got, &src);
+            let differ = got
+                .iter()
+                .zip(&want)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+            assert_eq!(differ, 0, "tau {tau}: {differ} of {n} values differ");
+        }
+    }
 
     /// A one-step bandit with a known optimum: reward -(a - 0.4)^2, the observation carries
     /// no information. SAC must put its deterministic action near 0.4.
