@@ -211,6 +211,10 @@ fn fused_step(
     v: &Tensor,
     scratch: &mut Option<Tensor>,
 ) -> Result<bool> {
+    // No scratch for a variable the tensor ops will step (on a GPU it would only take memory).
+    if !is_cpu_f32(t) {
+        return Ok(false);
+    }
     let denom = match scratch {
         Some(d) => d,
         None => scratch.insert(v.f_empty_like()?),
