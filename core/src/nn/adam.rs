@@ -59,7 +59,7 @@ impl Adam {
         let (b1, b2) = (self.beta1, self.beta2);
         let c1 = 1.0 - b1.powi(self.steps as i32);
         let c2 = 1.0 - b2.powi(self.steps as i32);
-        let (lr, eps) = (self.lr, self.eps);
+        let k = AdamScalars::new(b1, b2, c1, c2, self.eps, self.lr);
         tch::no_grad(|| -> Result<()> {
             let moments = self.m.iter_mut().zip(self.v.iter_mut());
             for (((_, t), (m, v)), scratch) in self.vars.iter_mut().zip(moments).zip(self.scratch.iter_mut()) {
@@ -67,7 +67,7 @@ impl Adam {
                 if !g.defined() {
                     continue;
                 }
-                if fused_step(AdamScalars::new(b1, b2, c1, c2, eps, lr), t, &g, m, v, scratch)? {
+                if fused_step(k, t, &g, m, v, scratch)? {
                     continue;
                 }
                 // In place, op for op what `m * b1 + g * (1 - b1)` and the rest computed out of
@@ -211,17 +211,18 @@ fn fused_step(
     v: &Tensor,
     scratch: &mut Option<Tensor>,
 ) -> Result<bool> {
-    // No scratch for a variable the tensor ops will step (on a GPU it would only take memory).
-    if !is_cpu_f32(t) {
+    // Checked before the scratch is made: a variable the tensor ops step (on a GPU, say)
+    // gets none, where it would only take memory.
+    let n = t.numel();
+    if ![t, g, m, v].iter().all(|x| is_cpu_f32(x) && x.numel() == n) {
         return Ok(false);
     }
     let denom = match scratch {
         Some(d) => d,
         None => scratch.insert(v.f_empty_like()?),
     };
-    let n = t.numel();
     let all = [t, g, m, v, &*denom];
-    if !all.iter().all(|x| is_cpu_f32(x) && x.numel() == n) || !distinct(&all.map(|x| x.data_ptr() as *const f32)) {
+    if !is_cpu_f32(denom) || !distinct(&all.map(|x| x.data_ptr() as *const f32)) {
         return Ok(false);
     }
     // SAFETY: the five tensors are distinct (the variable, its gradient, the two moments and
