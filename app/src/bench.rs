@@ -446,8 +446,29 @@ fn render_fixed_frame(scene: &str, repeats: usize) -> Result<(f64, f64, u64, f64
     ))
 }
 
+/// Resets where the start pose is hard to solve (the drawer in scene C: most starts fail
+/// from several IK seeds, 500 iterations each, before one reaches, and some from none): the
+/// mean of 30 starts solved, and of the same 30 again, remembered as an evaluation's repeated
+/// starts are (ms). A mean, not a median: about half the starts solve from the first seed.
+fn hard_resets() -> Result<(f64, f64)> {
+    use kisgmm_core::{Env, ResetOptions};
+    let mut env = kisgmm_sims::SimWorkbench::default().sim_env("C", kisgmm_core::SkillKind::Drawer)?;
+    let mut passes = [Vec::new(), Vec::new()];
+    for times in &mut passes {
+        // Seeds no other part of the bench resets to, so the first pass solves every start.
+        for seed in 7_000_000..7_000_030 {
+            let t = Instant::now();
+            env.reset(seed, &ResetOptions::default())?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let mean = |t: &[f64]| t.iter().sum::<f64>() / t.len() as f64;
+    Ok((mean(&passes[0]), mean(&passes[1])))
+}
+
 fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
     let (fixed_median_us, fixed_min_us, frame_hash, reset_ms) = render_fixed_frame(scene, 500)?;
+    let (hard_reset_ms, remembered_reset_ms) = hard_resets()?;
     let (without, t_plain) = run_steps(scene, steps, false, None)?;
     // With the render, bare and recorded to an .rrd file (its writer threads included: they
     // share the cores with the simulation), in alternating rounds of the same episodes so that
@@ -514,6 +535,8 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
                 "render_fixed_frame_us_min": fixed_min_us,
                 "render_fixed_frame_hash": format!("{frame_hash:016x}"),
                 "reset_ms_median": reset_ms,
+                "reset_hard_start_ms_mean": hard_reset_ms,
+                "reset_hard_start_remembered_ms_mean": remembered_reset_ms,
             })
         );
     } else {
@@ -530,6 +553,9 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
             "one wrist frame rendered 500 times: median {fixed_median_us:.0} us, least {fixed_min_us:.0} us (frame hash {frame_hash:016x})"
         );
         println!("one episode reset: median {reset_ms:.2} ms of 30");
+        println!(
+            "one reset to a hard start (the drawer in C, 30 starts): mean {hard_reset_ms:.2} ms solved, {remembered_reset_ms:.2} ms remembered"
+        );
     }
     Ok(())
 }

@@ -1,5 +1,7 @@
 //! The Panda's kinematic model, read from the project's URDF: forward kinematics of the
 //! grasp point (TCP), its geometric Jacobian, and damped least-squares inverse kinematics.
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Matrix6, SMatrix, SVector, Translation3, UnitQuaternion, Vector3, Vector6};
@@ -32,7 +34,7 @@ pub type JointVector = SVector<f64, ARM_DOF>;
 pub type Jacobian = SMatrix<f64, 6, ARM_DOF>;
 
 /// Kinematics and limits of the arm.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct PandaModel {
     /// Origin of joint i in its parent link's frame.
     joint_origins: [Isometry3<f64>; ARM_DOF],
@@ -153,22 +155,46 @@ impl PandaModel {
         tolerance_rad: f64,
     ) -> Result<JointVector> {
         let mut q = self.clamp(seed);
-        let mut err_m = f64::INFINITY;
-        for _ in 0..500 {
+        // Each iterate is a function of the last alone, so one that repeats an earlier one to
+        // the bit has entered a cycle it never leaves, all of whose iterates were checked and
+        // missed: the solve fails then, with the error the last iteration would have had.
+        // Measured on the drawer's starts in scene C (100 resets, 18 ms each, about 55 failed
+        // solves a reset from the seeds tried before one reaches), half the failed solves
+        // repeated, first after 50-150 of the 500 iterations. Solves that converge mostly
+        // do so in a few iterations, so iterates are only remembered from the 16th.
+        const ITERATIONS: usize = 500;
+        const REMEMBER_FROM: usize = 16;
+        let mut seen: HashMap<[u64; ARM_DOF], usize, BuildHasherDefault<WordHasher>> = HashMap::default();
+        let mut err_m = [f64::INFINITY; ITERATIONS];
+        for i in 0..ITERATIONS {
             let (tcp, j) = self.jacobian(&q);
             let e = pose_error(&tcp, target);
-            err_m = e.fixed_rows::<3>(0).norm();
-            if err_m < tolerance_m && e.fixed_rows::<3>(3).norm() < tolerance_rad {
+            err_m[i] = e.fixed_rows::<3>(0).norm();
+            if err_m[i] < tolerance_m && e.fixed_rows::<3>(3).norm() < tolerance_rad {
                 return Ok(q);
             }
             let dq = dls_solve(&j, &e, 0.05);
             let step = dq.amax().max(1e-12);
             let scale = (0.2 / step).min(1.0);
             q = self.clamp(&(q + dq * scale));
+            if i + 1 >= REMEMBER_FROM && i + 1 < ITERATIONS {
+                let bits: [u64; ARM_DOF] = std::array::from_fn(|k| q[k].to_bits());
+                if let Some(&first) = seen.get(&bits) {
+                    // Iterate i + 1 is iterate `first` again: from `first` on they repeat
+                    // with this period, and the last iteration's is one already checked.
+                    let period = i + 1 - first;
+                    let last = first + (ITERATIONS - 1 - first) % period;
+                    return Err(Error::Unreachable {
+                        tolerance_m,
+                        error_m: err_m[last],
+                    });
+                }
+                seen.insert(bits, i + 1);
+            }
         }
         Err(Error::Unreachable {
             tolerance_m,
-            error_m: err_m,
+            error_m: err_m[ITERATIONS - 1],
         })
     }
 }
@@ -178,6 +204,34 @@ pub fn pose_error(from: &Isometry3<f64>, to: &Isometry3<f64>) -> Vector6<f64> {
     let dp = to.translation.vector - from.translation.vector;
     let dr = (to.rotation * from.rotation.inverse()).scaled_axis();
     Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)
+}
+
+/// A hasher for keys of whole machine words (the bits of joint positions): each word mixed
+/// in by a multiply and a rotation, a few cycles where SipHash takes tens of nanoseconds a key.
+#[derive(Default)]
+struct WordHasher(u64);
+
+impl Hasher for WordHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        // An array of words comes as its bytes at once.
+        let mut words = bytes.chunks_exact(8);
+        for w in &mut words {
+            let mut word = [0u8; 8];
+            word.copy_from_slice(w);
+            self.write_u64(u64::from_le_bytes(word));
+        }
+        for b in words.remainder() {
+            self.write_u64(u64::from(*b));
+        }
+    }
+
+    fn write_u64(&mut self, word: u64) {
+        self.0 = (self.0.rotate_left(5) ^ word).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
 }
 
 /// Damped least squares: J^T (J J^T + lambda^2 I)^-1 e.
@@ -249,6 +303,79 @@ mod tests {
             m.inverse_kinematics(&far, &seed, 1e-4, 1e-3),
             Err(Error::Unreachable { .. })
         ));
+    }
+
+    /// The damped least-squares solve as it was before failed solves stopped at a repeated
+    /// iterate: all 500 iterations, and whether an iterate from the 16th on repeated one.
+    fn full_solve(
+        m: &PandaModel,
+        target: &Isometry3<f64>,
+        seed: &JointVector,
+        tolerance_m: f64,
+        tolerance_rad: f64,
+    ) -> (std::result::Result<JointVector, f64>, bool) {
+        let mut q = m.clamp(seed);
+        let mut err_m = f64::INFINITY;
+        let mut seen = std::collections::HashSet::new();
+        let mut repeated = false;
+        for i in 0..500 {
+            let (tcp, j) = m.jacobian(&q);
+            let e = pose_error(&tcp, target);
+            err_m = e.fixed_rows::<3>(0).norm();
+            if err_m < tolerance_m && e.fixed_rows::<3>(3).norm() < tolerance_rad {
+                return (Ok(q), repeated);
+            }
+            let dq = dls_solve(&j, &e, 0.05);
+            let scale = (0.2 / dq.amax().max(1e-12)).min(1.0);
+            q = m.clamp(&(q + dq * scale));
+            if i + 1 >= 16 {
+                repeated |= !seen.insert(q.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+            }
+        }
+        (Err(err_m), repeated)
+    }
+
+    #[test]
+    fn a_failed_solve_stopped_at_a_repeated_iterate_gives_the_full_solves_result_to_the_bit() {
+        use rand::{Rng, SeedableRng};
+        let m = PandaModel::new().unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let ready = JointVector::from(READY_POSE_RAD);
+        let down = m.base_from_tcp(&ready).rotation;
+        let (mut solved, mut failed, mut cycled) = (0, 0, 0);
+        for _ in 0..400 {
+            // Targets over and past the arm's reach, the hand pointing down or turned about
+            // its axis, solved from seeds across the joint ranges: starts like the scenes'
+            // (some reached, many not from every seed).
+            let p = Vector3::new(
+                rng.gen_range(-0.2..1.0),
+                rng.gen_range(-0.8..0.8),
+                rng.gen_range(-0.1..1.1),
+            );
+            let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.gen_range(-3.2..3.2));
+            let target = Isometry3::from_parts(Translation3::from(p), turn * down);
+            let seed = JointVector::from_fn(|i, _| rng.gen_range(m.lower_rad[i]..m.upper_rad[i]));
+            let (want, repeated) = full_solve(&m, &target, &seed, 1e-3, 0.01);
+            let got = m.inverse_kinematics(&target, &seed, 1e-3, 0.01);
+            match (want, got) {
+                (Ok(w), Ok(g)) => {
+                    assert_eq!(w.map(f64::to_bits), g.map(f64::to_bits));
+                    solved += 1;
+                }
+                (Err(w), Err(Error::Unreachable { error_m, .. })) => {
+                    assert_eq!(w.to_bits(), error_m.to_bits(), "error {w} against {error_m}");
+                    failed += 1;
+                    cycled += usize::from(repeated);
+                }
+                (w, g) => panic!("the full solve gave {w:?}, the one that stops early {g:?}"),
+            }
+        }
+        // The cases cover all three outcomes (seed 7: 71 solved; 285 failed without a repeat,
+        // 44 with one).
+        assert!(
+            solved >= 20 && failed - cycled >= 20 && cycled >= 20,
+            "{solved} solved, {failed} failed, {cycled} of them repeating"
+        );
     }
 
     #[test]

@@ -1,5 +1,8 @@
 //! The simulated environment: a scene from a layout, the Panda under the shared Cartesian
 //! controller, 30 Hz control over 240 Hz physics, sparse success.
+use std::cell::RefCell;
+use std::collections::HashMap;
+
 use kisgmm_core::nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use kisgmm_core::{Action, CameraFrame, CameraIntrinsics, Env, GripperCommand, Observation, ResetOptions, StepResult};
 use kisgmm_robots::{ARM_DOF, CartesianVelocityController, ControllerConfig, JointVector, PandaModel, READY_POSE_RAD};
@@ -51,10 +54,55 @@ fn start_ik_seeds() -> impl Iterator<Item = (f64, f64, f64)> {
 
 /// A start pose: joint positions, the TCP orientation they reach (in the base frame) and
 /// whether that is the skill's start orientation turned half a turn about the tool axis.
+#[derive(Clone, Copy)]
 struct StartPose {
     q: JointVector,
     rot_in_base: UnitQuaternion<f64>,
     half_turn: bool,
+}
+
+/// Start poses solved before on this thread, by their target's bits: a start pose is a
+/// function of the target and the arm's model alone, so one remembered is the one a new
+/// solve would give, to the bit. Only starts whose solve took more than one IK solve are
+/// kept. Measured before failed IK solves stopped at a repeated iterate (100 evaluation
+/// starts, release, the VM in a slow spell): a reset of the drawer took 12.6-13.1 ms in scene
+/// C, where most starts fail from several IK seeds (500 iterations each) before one reaches,
+/// the button's 6.1-6.2 ms in B, and 0.18-0.27 ms where the first seed reaches.
+#[derive(Default)]
+struct StartPoseMemo {
+    /// The model the poses were solved for (a memo of another model's is cleared).
+    model: Option<PandaModel>,
+    poses: HashMap<[u64; 7], std::result::Result<StartPose, (f64, f64)>>,
+}
+
+/// Starts a memo holds before it starts over: about 150 bytes each, 2.5 MB in all, against
+/// the 1,000-odd hard starts a Table 1 worker meets in one scene.
+const MEMO_STARTS: usize = 16_384;
+
+thread_local! {
+    static START_POSES: RefCell<StartPoseMemo> = RefCell::new(StartPoseMemo::default());
+}
+
+impl StartPoseMemo {
+    fn key(target: &Isometry3<f64>) -> [u64; 7] {
+        let (p, r) = (&target.translation.vector, target.rotation.coords);
+        [p.x, p.y, p.z, r.x, r.y, r.z, r.w].map(f64::to_bits)
+    }
+
+    /// The start remembered for `key`, or the unreachable IK's tolerance and error (m).
+    fn get(&self, model: &PandaModel, key: &[u64; 7]) -> Option<std::result::Result<StartPose, (f64, f64)>> {
+        (self.model.as_ref() == Some(model))
+            .then(|| self.poses.get(key).copied())
+            .flatten()
+    }
+
+    fn insert(&mut self, model: &PandaModel, key: [u64; 7], start: std::result::Result<StartPose, (f64, f64)>) {
+        if self.model.as_ref() != Some(model) || self.poses.len() >= MEMO_STARTS {
+            self.model = Some(model.clone());
+            self.poses.clear();
+        }
+        self.poses.insert(key, start);
+    }
 }
 
 fn diverged() -> Error {
@@ -395,7 +443,34 @@ impl SimEnv {
     /// the target, then from [`start_ik_seeds`] (other shoulder, elbow and base angles), and
     /// only then for the target turned half a turn (the hand is symmetric, but its wrist
     /// camera then looks away from the object).
+    ///
+    /// A start whose solve took more than one IK solve is remembered on this thread (see
+    /// [`StartPoseMemo`]): an evaluation resets to the same starts at every point of a
+    /// learning curve, and every model's cell in a scene to the same 100.
     fn start_joints(&self, target: &Isometry3<f64>) -> Result<StartPose> {
+        let key = StartPoseMemo::key(target);
+        if let Some(known) = START_POSES.with(|m| m.borrow().get(&self.model, &key)) {
+            return known.map_err(|(tolerance_m, error_m)| {
+                Error::from(kisgmm_robots::Error::Unreachable { tolerance_m, error_m })
+            });
+        }
+        let (solved, failed_solves) = self.solve_start_joints(target);
+        let entry = match &solved {
+            Ok(start) => Some(Ok(*start)),
+            Err(Error::Robot(kisgmm_robots::Error::Unreachable { tolerance_m, error_m })) => {
+                Some(Err((*tolerance_m, *error_m)))
+            }
+            Err(_) => None,
+        };
+        if let Some(entry) = entry.filter(|_| failed_solves > 0) {
+            START_POSES.with(|m| m.borrow_mut().insert(&self.model, key, entry));
+        }
+        solved
+    }
+
+    /// [`SimEnv::start_joints`] solved, and how many IK solves failed on the way.
+    fn solve_start_joints(&self, target: &Isometry3<f64>) -> (Result<StartPose>, usize) {
+        let mut failed_solves = 0;
         let mut last = None;
         for half_turn in [false, true] {
             let mut t = *target;
@@ -412,17 +487,22 @@ impl SimEnv {
                 s[3] += j4;
                 match self.model.inverse_kinematics(&t, &s, 1e-3, 0.01) {
                     Ok(q) => {
-                        return Ok(StartPose {
+                        let start = StartPose {
                             q,
                             rot_in_base: t.rotation,
                             half_turn,
-                        });
+                        };
+                        return (Ok(start), failed_solves);
                     }
-                    Err(e) => last = Some(e),
+                    Err(e) => {
+                        failed_solves += 1;
+                        last = Some(e);
+                    }
                 }
             }
         }
-        Err(last.map_or_else(|| Error::Scene("no start pose".into()), Error::from))
+        let err = last.map_or_else(|| Error::Scene("no start pose".into()), Error::from);
+        (Err(err), failed_solves)
     }
 
     /// Whether the TCP, held at `rot_in_base`, can follow the scripted expert's waypoints for
@@ -739,6 +819,49 @@ mod tests {
         let model = e.tcp_in_world().unwrap().translation.vector;
         let bodies = e.scene.as_ref().unwrap().tcp_from_bodies().unwrap();
         assert!((model - bodies).norm() < 1e-5, "model {model} vs bodies {bodies}");
+    }
+
+    /// The start-pose memo against solving every start afresh: the drawer's starts in scene C
+    /// are the hard ones (most fail from several IK seeds before one reaches).
+    #[test]
+    fn a_remembered_start_is_the_start_solved_afresh() {
+        let layout = Layout::load_scene("C").unwrap();
+        let mut e = SimEnv::new(SimConfig::new(layout, SkillKind::Drawer)).unwrap();
+        let options = ResetOptions::default();
+        let forget = || START_POSES.with(|m| *m.borrow_mut() = StartPoseMemo::default());
+        let state = |e: &SimEnv| {
+            let (q, qd, _) = e.scene.as_ref().unwrap().joint_state();
+            (
+                q.map(f64::to_bits),
+                qd.map(f64::to_bits),
+                e.start_turned,
+                e.ref_point.map(f64::to_bits),
+            )
+        };
+        forget();
+        let mut solved = Vec::new();
+        for seed in 0..12 {
+            e.reset(seed, &options).unwrap();
+            solved.push(state(&e));
+        }
+        let remembered = START_POSES.with(|m| m.borrow().poses.len());
+        assert!(remembered >= 3, "only {remembered} of 12 starts were hard to solve");
+        for (seed, want) in solved.iter().enumerate() {
+            e.reset(seed as u64, &options).unwrap();
+            assert_eq!(&state(&e), want, "seed {seed}");
+        }
+        // A memo of another model is not used: the arm's joint 1 limit moved makes another.
+        let mut other = e.model.clone();
+        other.upper_rad[0] -= 0.1;
+        let key = StartPoseMemo::key(&Isometry3::identity());
+        START_POSES.with(|m| {
+            let mut m = m.borrow_mut();
+            m.insert(&e.model, key, Err((1e-3, 0.5)));
+            assert!(m.get(&e.model, &key).is_some() && m.get(&other, &key).is_none());
+            m.insert(&other, key, Err((1e-3, 0.4)));
+            assert_eq!(m.poses.len(), 1, "the first model's starts were dropped");
+        });
+        forget();
     }
 
     /// Depth per pixel by one ray each through rapier's query pipeline (the renderer's
