@@ -87,19 +87,14 @@ pub fn write_checkpoint<S: Serialize>(
     state: &S,
 ) -> Result<PathBuf> {
     fs::create_dir_all(root).map_err(|e| Error::io(root, e))?;
-    let dst = root.join(name);
     let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
     if tmp.exists() {
         fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     }
     fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let tensor_path = tmp.join(TENSORS);
-    let cpu: Vec<(String, Tensor)> = tensors
-        .iter()
-        .map(|(k, t)| (k.clone(), t.to_device(tch::Device::Cpu).contiguous()))
-        .collect();
-    Tensor::write_safetensors(&cpu, &tensor_path)?;
-    let bytes = fs::read(&tensor_path).map_err(|e| Error::io(&tensor_path, e))?;
+    let bytes = safetensors_bytes(tensors)?;
+    fs::write(&tensor_path, &bytes).map_err(|e| Error::io(&tensor_path, e))?;
     let file = StateFile {
         format: FORMAT.into(),
         version: VERSION,
@@ -112,6 +107,111 @@ pub fn write_checkpoint<S: Serialize>(
     fs::File::open(&tensor_path)
         .and_then(|f| f.sync_all())
         .map_err(|e| Error::io(&tensor_path, e))?;
+    replace_folder(root, name, &tmp)
+}
+
+/// The safetensors file of `tensors`, as `Tensor::write_safetensors` writes it (the same
+/// bytes), made in memory from the tensors' own bytes, so the file's hash needs no second
+/// read of it. Measured on a drawer refinement's checkpoint (60 MB), tch's writer took
+/// 0.20 s and reading the file back for its hash 0.12 s: it copies each tensor into a new
+/// zeroed buffer before writing it.
+fn safetensors_bytes(tensors: &[(String, Tensor)]) -> Result<Vec<u8>> {
+    let cpu: Vec<(&str, Tensor)> = tensors
+        .iter()
+        .map(|(k, t)| (k.as_str(), t.to_device(tch::Device::Cpu).contiguous()))
+        .collect();
+    let views = cpu
+        .iter()
+        .map(|(k, t)| Ok((*k, TensorBytes::of(t)?)))
+        .collect::<Result<Vec<_>>>()?;
+    safetensors::tensor::serialize(views, &None)
+        .map_err(|e| Error::arg("checkpoint tensors", format!("cannot be written as safetensors ({e})")))
+}
+
+/// A CPU tensor's memory, borrowed as safetensors takes a tensor's data.
+struct TensorBytes<'a> {
+    bytes: &'a [u8],
+    shape: Vec<usize>,
+    dtype: safetensors::Dtype,
+}
+
+impl<'a> TensorBytes<'a> {
+    /// `t` must be on the CPU and contiguous.
+    fn of(t: &'a Tensor) -> Result<Self> {
+        let dtype = safetensors::Dtype::try_from(t.kind())?;
+        if t.device() != tch::Device::Cpu || !t.is_contiguous() || t.is_sparse() {
+            return Err(Error::arg(
+                "checkpoint tensors",
+                "a tensor to write is not a dense CPU tensor in one block",
+            ));
+        }
+        let len = t.numel() * t.kind().elt_size_in_bytes();
+        let bytes = if len == 0 {
+            &[][..]
+        } else {
+            // SAFETY: a dense contiguous CPU tensor holds its `numel` elements of
+            // `elt_size_in_bytes` each in one block at `data_ptr`; the slice borrows `t`,
+            // which keeps that storage alive, and nothing writes to it while the checkpoint
+            // is made (the job's own thread makes it, between episodes).
+            unsafe { std::slice::from_raw_parts(t.data_ptr() as *const u8, len) }
+        };
+        Ok(TensorBytes {
+            bytes,
+            shape: t.size().iter().map(|&d| d as usize).collect(),
+            dtype,
+        })
+    }
+}
+
+impl safetensors::View for TensorBytes<'_> {
+    fn dtype(&self) -> safetensors::Dtype {
+        self.dtype
+    }
+
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+        std::borrow::Cow::Borrowed(self.bytes)
+    }
+
+    fn data_len(&self) -> usize {
+        self.bytes.len()
+    }
+}
+
+/// Makes checkpoint `to` under `root` the same as checkpoint `from` there, complete or not at
+/// all, replacing an existing `to` only once the copy is complete. The files are hard links
+/// where the file system has them: a checkpoint's files are never rewritten in place (a new
+/// checkpoint of a name is a new folder renamed over the old), so the copy stays as it was;
+/// copied, the kept bests took about 3 GB of table 1's work folder. A job's best checkpoint is its latest one kept under its own name: measured on a drawer
+/// refinement (60 MB of tensors, most of them KEY's frame set), writing it again took 0.25 s
+/// a time, as long as the latest's own write.
+pub fn copy_checkpoint(root: &Path, from: &str, to: &str) -> Result<PathBuf> {
+    let src = root.join(from);
+    let tmp = root.join(format!(".{to}.tmp-{}", std::process::id()));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    }
+    fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    for entry in fs::read_dir(&src).map_err(|e| Error::io(&src, e))? {
+        let entry = entry.map_err(|e| Error::io(&src, e))?;
+        let copy = tmp.join(entry.file_name());
+        if fs::hard_link(entry.path(), &copy).is_err() {
+            fs::copy(entry.path(), &copy).map_err(|e| Error::io(&copy, e))?;
+            fs::File::open(&copy)
+                .and_then(|f| f.sync_all())
+                .map_err(|e| Error::io(&copy, e))?;
+        }
+    }
+    replace_folder(root, to, &tmp)
+}
+
+/// Renames the complete folder `tmp` to `name` under `root`, an existing one moved aside
+/// first and removed after.
+fn replace_folder(root: &Path, name: &str, tmp: &Path) -> Result<PathBuf> {
+    let dst = root.join(name);
     let old = root.join(format!(".{name}.old-{}", std::process::id()));
     if old.exists() {
         fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
@@ -120,7 +220,7 @@ pub fn write_checkpoint<S: Serialize>(
     if had_old {
         fs::rename(&dst, &old).map_err(|e| Error::io(&dst, e))?;
     }
-    fs::rename(&tmp, &dst).map_err(|e| Error::io(&dst, e))?;
+    fs::rename(tmp, &dst).map_err(|e| Error::io(&dst, e))?;
     if had_old {
         // The new checkpoint is in place; a leftover `.old` folder is only disk space, and
         // the next write of this name clears it.
@@ -242,6 +342,7 @@ pub fn read_pointer(root: &Path, which: &str) -> Result<Option<CheckpointPointer
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+    use tch::Kind;
 
     #[derive(Debug, PartialEq, Serialize, Deserialize)]
     struct S {
@@ -258,6 +359,38 @@ mod tests {
         let xa: Vec<u64> = (0..10).map(|_| a.r#gen()).collect();
         let xb: Vec<u64> = (0..10).map(|_| b.r#gen()).collect();
         assert_eq!(xa, xb);
+    }
+
+    #[test]
+    fn checkpoint_tensors_are_the_bytes_tch_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let strided = Tensor::arange(12, (Kind::Float, tch::Device::Cpu)).view([3, 4]).tr();
+        let tensors: Vec<(String, Tensor)> = vec![
+            (
+                "b.frames".into(),
+                Tensor::arange(3000, (Kind::Int64, tch::Device::Cpu))
+                    .remainder(251)
+                    .to_kind(Kind::Uint8)
+                    .view([3, 10, 100]),
+            ),
+            ("a.w".into(), Tensor::from_slice(&[1.5f32, -2.0, 3.25])),
+            ("a.steps".into(), Tensor::from_slice(&[7i64, 9])),
+            (
+                "c.bf16".into(),
+                Tensor::from_slice(&[0.1f32, 0.2]).to_kind(Kind::BFloat16),
+            ),
+            ("c.mask".into(), Tensor::from_slice(&[true, false, true])),
+            (
+                "d.empty".into(),
+                Tensor::zeros([0, 5], (Kind::Double, tch::Device::Cpu)),
+            ),
+            ("e.strided".into(), strided.shallow_clone()),
+        ];
+        let path = dir.path().join("tch.safetensors");
+        let contiguous: Vec<(String, Tensor)> = tensors.iter().map(|(k, t)| (k.clone(), t.contiguous())).collect();
+        Tensor::write_safetensors(&contiguous, &path).unwrap();
+        assert_eq!(safetensors_bytes(&tensors).unwrap(), fs::read(&path).unwrap());
+        assert!(!strided.is_contiguous(), "the strided case is a strided tensor");
     }
 
     #[test]

@@ -13,7 +13,9 @@
 //! ```
 use std::path::{Path, PathBuf};
 
-use crate::data::{CheckpointPointer, read_checkpoint_state, read_pointer, write_bytes_atomic, write_pointer};
+use crate::data::{
+    CheckpointPointer, copy_checkpoint, read_checkpoint_state, read_pointer, write_bytes_atomic, write_pointer,
+};
 use crate::error::{Error, Result};
 use crate::job::train::{CurvePoint, JobState};
 use crate::report::{Chart, Line, Rgb, Series, write_chart};
@@ -275,27 +277,7 @@ impl RunDir {
             // Run further before a copy was kept: there is nothing to keep for this budget.
             return Ok(());
         }
-        let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        }
-        std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        // Hard links where the file system has them: a checkpoint's files are never rewritten in
-        // place (a new `best` is renamed over the old folder), so the kept copy stays as it was.
-        // On table 1's work folder copies took about 3 GB.
-        let from = root.join(&best.checkpoint);
-        for entry in std::fs::read_dir(&from).map_err(|e| Error::io(&from, e))? {
-            let entry = entry.map_err(|e| Error::io(&from, e))?;
-            let to = tmp.join(entry.file_name());
-            if std::fs::hard_link(entry.path(), &to).is_err() {
-                std::fs::copy(entry.path(), &to).map_err(|e| Error::io(&to, e))?;
-            }
-        }
-        let dst = root.join(&name);
-        if dst.exists() {
-            std::fs::remove_dir_all(&dst).map_err(|e| Error::io(&dst, e))?;
-        }
-        std::fs::rename(&tmp, &dst).map_err(|e| Error::io(&dst, e))?;
+        copy_checkpoint(&root, &best.checkpoint, &name)?;
         self.write_pointer(
             &name,
             &CheckpointPointer {

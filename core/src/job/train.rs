@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{EvalReport, Perception, RefPointSource, SacGmmAgent, SacGmmState, TrialResult};
-use crate::data::{CheckpointPointer, RngState, read_checkpoint, write_checkpoint};
+use crate::data::{CheckpointPointer, RngState, copy_checkpoint, read_checkpoint, write_checkpoint};
 use crate::env::{CameraFrame, CancelToken, Env, GripperCommand, GroundTruthProbe, ResetOptions};
 use crate::error::{Error, Result};
 use crate::job::config::{Grounding, JobConfig, TrainConfig};
@@ -402,7 +402,7 @@ impl TrainJob {
         // The best checkpoint: copy of the one evaluated best, kept under its own name.
         if let Some(last) = self.state.curve.last() {
             if last.episode == self.state.episode && self.state.best.is_some_and(|(e, _)| e == self.state.episode) {
-                write_checkpoint(&root, RunDir::BEST, &tensors, &self.state)?;
+                copy_checkpoint(&root, &name, RunDir::BEST)?;
                 self.run.write_pointer(
                     RunDir::BEST,
                     &CheckpointPointer {
