@@ -158,9 +158,9 @@ impl PandaModel {
         // Each iterate is a function of the last alone, so one that repeats an earlier one to
         // the bit has entered a cycle it never leaves, all of whose iterates were checked and
         // missed: the solve fails then, with the error the last iteration would have had.
-        // Measured on the drawer's starts in scene C (100 resets, 18 ms each, about 55 failed
-        // solves a reset from the seeds tried before one reaches), half the failed solves
-        // repeated, first after 50-150 of the 500 iterations. Solves that converge mostly
+        // Measured on the drawer's starts in scene C (100 resets, 12.6-13.1 ms each in a slow
+        // spell of the VM, about 55 failed solves a reset from the seeds tried before one
+        // reaches), half the failed solves repeated, first after 50-150 of the 500 iterations. Solves that converge mostly
         // do so in a few iterations, so iterates are only remembered from the 16th.
         const ITERATIONS: usize = 500;
         const REMEMBER_FROM: usize = 16;

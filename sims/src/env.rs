@@ -75,8 +75,9 @@ struct StartPoseMemo {
     poses: HashMap<[u64; 7], std::result::Result<StartPose, (f64, f64)>>,
 }
 
-/// Starts a memo holds before it starts over: about 150 bytes each, 2.5 MB in all, against
-/// the 1,000-odd hard starts a Table 1 worker meets in one scene.
+/// Starts a memo holds before it starts over: under 200 bytes each, so 3 MB at most, against
+/// the few hundred hard starts of a refinement in scene C (about 60% of its 400 training
+/// starts, each new, and its evaluations' 50) and the 100 of a table's cells there.
 const MEMO_STARTS: usize = 16_384;
 
 thread_local! {

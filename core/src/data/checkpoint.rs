@@ -112,9 +112,10 @@ pub fn write_checkpoint<S: Serialize>(
 
 /// The safetensors file of `tensors`, as `Tensor::write_safetensors` writes it (the same
 /// bytes), made in memory from the tensors' own bytes, so the file's hash needs no second
-/// read of it. Measured on a drawer refinement's checkpoint (60 MB), tch's writer took
-/// 0.20 s and reading the file back for its hash 0.12 s: it copies each tensor into a new
-/// zeroed buffer before writing it.
+/// read of it. Measured on a drawer refinement's checkpoint (60 MB, `strace`), tch's writer,
+/// which copies each tensor into a new zeroed buffer before writing it, took 0.20 s and
+/// reading the file back for its hash 0.12 s; now the whole checkpoint takes 0.31 s against
+/// 0.35, most of it the write call (0.18 s) and the FNV hash (75 ms).
 fn safetensors_bytes(tensors: &[(String, Tensor)]) -> Result<Vec<u8>> {
     let cpu: Vec<(&str, Tensor)> = tensors
         .iter()
@@ -185,9 +186,10 @@ impl safetensors::View for TensorBytes<'_> {
 /// all, replacing an existing `to` only once the copy is complete. The files are hard links
 /// where the file system has them: a checkpoint's files are never rewritten in place (a new
 /// checkpoint of a name is a new folder renamed over the old), so the copy stays as it was;
-/// copied, the kept bests took about 3 GB of table 1's work folder. A job's best checkpoint is its latest one kept under its own name: measured on a drawer
-/// refinement (60 MB of tensors, most of them KEY's frame set), writing it again took 0.25 s
-/// a time, as long as the latest's own write.
+/// copied, the kept bests took about 3 GB of table 1's work folder. A job's `best` is its
+/// latest checkpoint kept under its own name: measured on a drawer refinement (60 MB of
+/// tensors, most of them KEY's frame set), writing it a second time took 0.27 s, linking
+/// it 3 ms.
 pub fn copy_checkpoint(root: &Path, from: &str, to: &str) -> Result<PathBuf> {
     let src = root.join(from);
     let tmp = root.join(format!(".{to}.tmp-{}", std::process::id()));
