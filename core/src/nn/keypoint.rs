@@ -241,14 +241,15 @@ fn frame_planes(frame: &CameraFrame) -> Result<Vec<f32>> {
             "rgb or depth does not match the intrinsics' size",
         ));
     }
-    let n = w * h;
-    let mut planes = vec![0f32; 4 * n];
-    for (i, px) in frame.rgb.chunks_exact(3).enumerate() {
-        for (c, &b) in px.iter().enumerate() {
-            planes[c * n + i] = b as f32 / 255.0;
-        }
+    // Plane by plane into a buffer never zeroed, one pass per channel over the pixels, and
+    // `push` below interleaving by whole pixels: measured (release, four interleaved pairs),
+    // the planes and the batch of 32 frames took 643-825 us (the least of 300) where each
+    // value was stored by index, 462-495 us this way, the same bits.
+    let mut planes = Vec::with_capacity(4 * w * h);
+    for c in 0..3 {
+        planes.extend(frame.rgb.chunks_exact(3).map(|px| px[c] as f32 / 255.0));
     }
-    planes[3 * n..].copy_from_slice(&frame.depth_m);
+    planes.extend_from_slice(&frame.depth_m);
     Ok(planes)
 }
 
@@ -303,9 +304,14 @@ impl ImageBatchBuilder {
             ));
         }
         let n = w * h;
-        for i in 0..n {
-            self.channels_last
-                .extend_from_slice(&[planes[i], planes[n + i], planes[2 * n + i], planes[3 * n + i]]);
+        let start = self.channels_last.len();
+        self.channels_last.resize(start + 4 * n, 0.0);
+        let (r, rest) = planes.split_at(n);
+        let (g, rest) = rest.split_at(n);
+        let (b, depth) = rest.split_at(n);
+        let pixels = self.channels_last[start..].chunks_exact_mut(4);
+        for ((((px, &r), &g), &b), &d) in pixels.zip(r).zip(g).zip(b).zip(depth) {
+            px.copy_from_slice(&[r, g, b, d]);
         }
         // avg_pool2d's order: the cell's sum from zero row by row, then one division.
         let depth = &planes[3 * n..];
