@@ -415,12 +415,7 @@ fn render_fixed_frame(scene: &str, repeats: usize) -> Result<(f64, f64, u64, f64
     let skill = kisgmm_core::SkillKind::Drawer;
     let mut env = kisgmm_sims::SimWorkbench::default().sim_env(scene, skill)?;
     // An episode's reset (the world built anew, the start pose solved, one settling step).
-    let mut resets = Vec::new();
-    for seed in 1..=30 {
-        let t = Instant::now();
-        env.reset(seed, &ResetOptions::default())?;
-        resets.push(t.elapsed().as_secs_f64() * 1e3);
-    }
+    let resets = reset_times_ms(&mut env, 1..=30)?;
     let obs = env.reset(0, &ResetOptions::default())?;
     let mut expert = kisgmm_sims::ScriptedExpert::new(skill, &env.config().layout, env.ground_truth_ref_point());
     let mut p = Vector3::from(obs.ee_pos_in_world);
@@ -451,19 +446,24 @@ fn render_fixed_frame(scene: &str, repeats: usize) -> Result<(f64, f64, u64, f64
 /// mean of 30 starts solved, and of the same 30 again, remembered as an evaluation's repeated
 /// starts are (ms). A mean, not a median: about half the starts solve from the first seed.
 fn hard_resets() -> Result<(f64, f64)> {
-    use kisgmm_core::{Env, ResetOptions};
     let mut env = kisgmm_sims::SimWorkbench::default().sim_env("C", kisgmm_core::SkillKind::Drawer)?;
-    let mut passes = [Vec::new(), Vec::new()];
-    for times in &mut passes {
-        // Seeds no other part of the bench resets to, so the first pass solves every start.
-        for seed in 7_000_000..7_000_030 {
-            let t = Instant::now();
-            env.reset(seed, &ResetOptions::default())?;
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
+    // Seeds no other part of the bench resets to, so the first pass solves every start.
+    let seeds = 7_000_000..7_000_030;
+    let solved = reset_times_ms(&mut env, seeds.clone())?;
+    let remembered = reset_times_ms(&mut env, seeds)?;
+    Ok((kisgmm_core::mean_std(&solved).0, kisgmm_core::mean_std(&remembered).0))
+}
+
+/// The time of a reset to each of `seeds` with the default options, in ms.
+fn reset_times_ms(env: &mut kisgmm_sims::SimEnv, seeds: impl Iterator<Item = u64>) -> Result<Vec<f64>> {
+    use kisgmm_core::{Env, ResetOptions};
+    let mut times = Vec::new();
+    for seed in seeds {
+        let t = Instant::now();
+        env.reset(seed, &ResetOptions::default())?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let mean = |t: &[f64]| t.iter().sum::<f64>() / t.len() as f64;
-    Ok((mean(&passes[0]), mean(&passes[1])))
+    Ok(times)
 }
 
 fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {

@@ -87,11 +87,7 @@ pub fn write_checkpoint<S: Serialize>(
     state: &S,
 ) -> Result<PathBuf> {
     fs::create_dir_all(root).map_err(|e| Error::io(root, e))?;
-    let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    }
-    fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let tmp = fresh_folder(root, name)?;
     let tensor_path = tmp.join(TENSORS);
     let bytes = safetensors_bytes(tensors)?;
     fs::write(&tensor_path, &bytes).map_err(|e| Error::io(&tensor_path, e))?;
@@ -192,11 +188,7 @@ impl safetensors::View for TensorBytes<'_> {
 /// it 3 ms.
 pub fn copy_checkpoint(root: &Path, from: &str, to: &str) -> Result<PathBuf> {
     let src = root.join(from);
-    let tmp = root.join(format!(".{to}.tmp-{}", std::process::id()));
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    }
-    fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let tmp = fresh_folder(root, to)?;
     for entry in fs::read_dir(&src).map_err(|e| Error::io(&src, e))? {
         let entry = entry.map_err(|e| Error::io(&src, e))?;
         let copy = tmp.join(entry.file_name());
@@ -208,6 +200,17 @@ pub fn copy_checkpoint(root: &Path, from: &str, to: &str) -> Result<PathBuf> {
         }
     }
     replace_folder(root, to, &tmp)
+}
+
+/// An empty folder under `root` to make checkpoint `name` in before [`replace_folder`]
+/// renames it into place (a leftover of an earlier kill of this process id removed first).
+fn fresh_folder(root: &Path, name: &str) -> Result<PathBuf> {
+    let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    }
+    fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    Ok(tmp)
 }
 
 /// Renames the complete folder `tmp` to `name` under `root`, an existing one moved aside
