@@ -27,8 +27,9 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// KEY detector time on one CPU thread: inference for one 84x84 RGB-D frame, and one
-    /// training step on a batch of 32 (with and without the augmentation).
+    /// KEY detector time in f32 and bf16: inference for one 84x84 RGB-D frame, and one
+    /// training step on a batch of 32 (with and without the augmentation), on one CPU thread
+    /// and on CUDA where there is a GPU.
     Key {
         #[arg(long, default_value_t = 200)]
         repeats: usize,
@@ -560,18 +561,44 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// Where the benches time networks: one CPU thread, and the first CUDA device where there
+/// is one.
+fn bench_devices() -> Vec<kisgmm_core::tch::Device> {
+    use kisgmm_core::tch;
+    tch::set_num_threads(1);
+    let mut devices = vec![tch::Device::Cpu];
+    if tch::Cuda::is_available() {
+        devices.push(tch::Device::Cuda(0));
+    }
+    devices
+}
+
+/// A device's name in the benches' output: `cpu`, `cuda(0)`.
+fn device_name(device: kisgmm_core::tch::Device) -> String {
+    match device {
+        kisgmm_core::tch::Device::Cpu => "cpu".to_string(),
+        d => format!("{d:?}").to_lowercase(),
+    }
+}
+
 fn bench_key(repeats: usize, json: bool) -> Result<()> {
     use kisgmm_core::KeypointPrecision;
-    kisgmm_core::tch::set_num_threads(1);
-    for precision in [KeypointPrecision::F32, KeypointPrecision::Bf16] {
-        bench_key_precision(precision, repeats, json)?;
+    for device in bench_devices() {
+        for precision in [KeypointPrecision::F32, KeypointPrecision::Bf16] {
+            bench_key_precision(device, precision, repeats, json)?;
+        }
     }
     Ok(())
 }
 
-fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize, json: bool) -> Result<()> {
+fn bench_key_precision(
+    device: kisgmm_core::tch::Device,
+    precision: kisgmm_core::KeypointPrecision,
+    repeats: usize,
+    json: bool,
+) -> Result<()> {
     use kisgmm_core::{
-        CameraFrame, CameraIntrinsics, KeypointConfig, KeypointDetector, KeypointPrecision, KeypointSample, tch,
+        CameraFrame, CameraIntrinsics, KeypointConfig, KeypointDetector, KeypointPrecision, KeypointSample,
     };
     // The drawer's augmentation (configs/drawer.toml), so the training step costs what it does
     // in the jobs.
@@ -583,7 +610,7 @@ fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize
         precision,
         ..KeypointConfig::default()
     };
-    let mut key = KeypointDetector::new(cfg, tch::Device::Cpu)?;
+    let mut key = KeypointDetector::new(cfg, device)?;
     let k = CameraIntrinsics::from_fov(84, 84, 75.0);
     let frame = CameraFrame {
         intrinsics: k,
@@ -625,18 +652,22 @@ fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize
     let train_aug = step_ms(true)?;
     let train_plain = step_ms(false)?;
     let name = serde_json::to_value(precision)?;
+    let name_text = name.as_str().unwrap_or("?");
+    let where_ = device_name(device);
     if json {
         println!(
             "{}",
             serde_json::json!({
                 "bench": "key",
+                "device": where_,
                 "precision": name,
-                // What `auto` (the configs' choice) computes in on this machine.
-                "auto_resolves_to": serde_json::to_value(KeypointPrecision::Auto.resolve(tch::Device::Cpu))?,
+                // What `auto` (the configs' choice) computes in on this device.
+                "auto_resolves_to": serde_json::to_value(KeypointPrecision::Auto.resolve(device))?,
                 "key_infer_ms": infer,
                 "key_train_step_ms": train_aug,
                 "key_train_step_no_augment_ms": train_plain,
                 "train_batch": BATCH,
+                // libtorch's CPU threads (a GPU's timings include its launches and copies).
                 "threads": 1,
                 "channels": key.config().channels,
                 "repeats": repeats,
@@ -644,9 +675,9 @@ fn bench_key_precision(precision: kisgmm_core::KeypointPrecision, repeats: usize
             })
         );
     } else {
-        println!("KEY ({name}) inference, one 84x84 RGB-D frame, one thread: median {infer:.3} ms");
+        println!("KEY ({name_text}, {where_}) inference, one 84x84 RGB-D frame: median {infer:.3} ms");
         println!(
-            "KEY ({name}) training step, {BATCH} frames: median {train_aug:.2} ms augmented, {train_plain:.2} ms without augmentation"
+            "KEY ({name_text}, {where_}) training step, {BATCH} frames: median {train_aug:.2} ms augmented, {train_plain:.2} ms without augmentation"
         );
     }
     Ok(())
@@ -658,17 +689,12 @@ const SAC_BENCH_OBS_DIM: usize = 15;
 const SAC_BENCH_ACTION_DIM: usize = 36;
 
 fn bench_sac(updates: usize, json: bool) -> Result<()> {
-    use kisgmm_core::{JobConfig, ReplayBuffer, Sac, tch};
-    tch::set_num_threads(1);
+    use kisgmm_core::{JobConfig, ReplayBuffer, Sac};
     let config = crate::gui::project_dir().join("configs/drawer.toml");
     let job = JobConfig::load(&config)?;
     let mut cfg = job.train.sacgmm.sac.clone();
     cfg.obs_dim = SAC_BENCH_OBS_DIM;
     cfg.action_dim = SAC_BENCH_ACTION_DIM;
-    let mut devices = vec![tch::Device::Cpu];
-    if tch::Cuda::is_available() {
-        devices.push(tch::Device::Cuda(0));
-    }
     // Transitions of the shape the agent stores, sparse rewards as its episodes give.
     let (o, a) = (cfg.obs_dim, cfg.action_dim);
     let mut buffer = ReplayBuffer::new(o, a, 4096);
@@ -678,7 +704,7 @@ fn bench_sac(updates: usize, json: bool) -> Result<()> {
         let next: Vec<f32> = obs.iter().map(|x| x * 0.9).collect();
         buffer.push(&obs, &action, (i % 9 == 0) as u8 as f32, &next, i % 4 == 3)?;
     }
-    for device in devices {
+    for device in bench_devices() {
         let mut sac = Sac::new(cfg.clone(), device)?;
         for _ in 0..20 {
             sac.update(&buffer)?;
@@ -697,10 +723,7 @@ fn bench_sac(updates: usize, json: bool) -> Result<()> {
             ms.push(t.elapsed().as_secs_f64() * 1e3 / per_round as f64);
         }
         let update_ms = median(ms.clone());
-        let where_ = match device {
-            tch::Device::Cpu => "cpu".to_string(),
-            d => format!("{d:?}").to_lowercase(),
-        };
+        let where_ = device_name(device);
         if json {
             println!(
                 "{}",
