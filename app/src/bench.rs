@@ -561,14 +561,15 @@ fn bench_sim(scene: &str, steps: usize, json: bool) -> Result<()> {
     Ok(())
 }
 
-/// Where the benches time networks: one CPU thread, and the first CUDA device where there
-/// is one.
+/// Where the benches time networks: one CPU thread, and the GPU the jobs would use where
+/// there is one (`compute_device`, so `KISGMM_DEVICE=cpu` leaves it out).
 fn bench_devices() -> Vec<kisgmm_core::tch::Device> {
-    use kisgmm_core::tch;
+    use kisgmm_core::tch::{self, Device};
     tch::set_num_threads(1);
-    let mut devices = vec![tch::Device::Cpu];
-    if tch::Cuda::is_available() {
-        devices.push(tch::Device::Cuda(0));
+    let mut devices = vec![Device::Cpu];
+    let gpu = kisgmm_core::compute_device();
+    if gpu != Device::Cpu {
+        devices.push(gpu);
     }
     devices
 }
