@@ -120,6 +120,7 @@ fn finish(result: Result<()>) -> std::process::ExitCode {
 fn info() -> Result<()> {
     println!("kisgmm {}", env!("CARGO_PKG_VERSION"));
     println!("{}", kisgmm_core::torch_summary());
+    println!("{}", process::allocator_summary());
     Ok(())
 }
 
