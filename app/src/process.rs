@@ -40,7 +40,7 @@ pub fn allocator_summary() -> String {
     {
         if cfg!(not(all(target_os = "linux", target_env = "gnu"))) {
             "allocator: the system malloc".to_owned()
-        } else if std::env::var_os("KISGMM_MALLOC").is_some_and(|v| v == "default") {
+        } else if glibc_defaults_asked() {
             "allocator: the system malloc, its default settings (KISGMM_MALLOC=default)".to_owned()
         } else {
             "allocator: the system malloc (glibc: mmap threshold 32 MiB, trim threshold 256 MiB)".to_owned()
@@ -81,7 +81,7 @@ fn shared_libraries_use_mimalloc() -> bool {
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu", not(feature = "mimalloc")))]
     {
-        if std::env::var_os("KISGMM_MALLOC").is_some_and(|v| v == "default") {
+        if glibc_defaults_asked() {
             return;
         }
         const MMAP_THRESHOLD_BYTES: libc::c_int = 32 << 20;
@@ -96,6 +96,13 @@ pub fn keep_freed_memory() {
             eprintln!("kisgmm: warning: glibc refused the allocator settings (mallopt); running with its defaults");
         }
     }
+}
+
+/// `KISGMM_MALLOC=default`: leave glibc's allocator at its own settings (read by
+/// `keep_freed_memory`, and by `allocator_summary` to report it).
+#[cfg(not(feature = "mimalloc"))]
+fn glibc_defaults_asked() -> bool {
+    std::env::var_os("KISGMM_MALLOC").is_some_and(|v| v == "default")
 }
 
 /// A closed standard output (`kisgmm ... | head`) ends the process quietly, as it does for
