@@ -32,11 +32,11 @@ pub use agent::{
     Policy, RefPointSource, SacGmmAgent, SacGmmConfig, SacGmmState, SkillPolicy, TrialResult, check_trials, evaluate,
 };
 pub use data::{
-    ARRAYS, ArraySpec, Checkpoint, CheckpointPointer, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary,
-    DatasetWriter, Demo, DemoDataset, DemoOrigin, Dtype, MANIFEST_FILE, MIN_DEMO_STEPS, MarkedRefPoint, NpyArray,
-    NpyData, OperatorInput, RngState, TrashedDemo, WristFrames, load_toml, read_checkpoint, read_checkpoint_state,
-    read_npy, read_npy_matrix_f64, read_npz_file, read_pointer, toml_error_key, write_atomic, write_bytes_atomic,
-    write_checkpoint, write_npy, write_npy_matrix_f64, write_npz_file, write_pointer,
+    ARRAYS, ArraySpec, Checkpoint, CheckpointPointer, CheckpointTensor, DATASET_FORMAT, DATASET_VERSION, DatasetInfo,
+    DatasetSummary, DatasetWriter, Demo, DemoDataset, DemoOrigin, Dtype, MANIFEST_FILE, MIN_DEMO_STEPS, MarkedRefPoint,
+    NpyArray, NpyData, OperatorInput, RngState, TrashedDemo, WristFrames, load_toml, read_checkpoint,
+    read_checkpoint_state, read_npy, read_npy_matrix_f64, read_npz_file, read_pointer, toml_error_key, write_atomic,
+    write_bytes_atomic, write_checkpoint, write_npy, write_npy_matrix_f64, write_npz_file, write_pointer,
 };
 pub use env::{
     Action, CameraFrame, CameraIntrinsics, CancelToken, DemoRequest, Displacement, DisplacementLevel, Env,

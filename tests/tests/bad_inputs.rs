@@ -846,7 +846,10 @@ fn random_damage_to_a_checkpoint_is_an_error_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let tensors = vec![("w".to_string(), Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]))];
     let state = serde_json::json!({ "episode": 7, "curve": [0.5, 0.75] });
-    let ck = kisgmm_core::write_checkpoint(dir.path(), "ep-000007", &tensors, &state).unwrap();
+    let parts = tensors
+        .iter()
+        .map(|(k, t)| (k.clone(), kisgmm_core::CheckpointTensor::from(t)));
+    let ck = kisgmm_core::write_checkpoint(dir.path(), "ep-000007", parts, &state).unwrap();
     let files: Vec<PathBuf> = ["state.json", "tensors.safetensors"]
         .iter()
         .map(|f| ck.join(f))

@@ -6,6 +6,7 @@
 //! checks the hash, so a truncated or corrupted file gives an error naming it.
 use std::collections::BTreeMap;
 use std::fs;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use rand_chacha::ChaCha8Rng;
@@ -16,7 +17,8 @@ use crate::data::fsio::{write_atomic, write_bytes_atomic};
 use crate::error::{Error, Result};
 
 const FORMAT: &str = "kisgmm-checkpoint";
-const VERSION: u32 = 1;
+/// Version 2 checks the tensor file by CRC-32 where version 1 (still read) used FNV-1a.
+const VERSION: u32 = 2;
 const TENSORS: &str = "tensors.safetensors";
 const STATE: &str = "state.json";
 
@@ -56,9 +58,25 @@ struct StateFile<S> {
     format: String,
     version: u32,
     tensors_bytes: u64,
-    /// FNV-1a 64 of the tensor file, hex.
-    tensors_fnv1a64: String,
+    /// CRC-32 (IEEE) of the tensor file, hex: version 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    tensors_crc32: Option<String>,
+    /// FNV-1a 64 of the tensor file, hex: version 1, still read.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    tensors_fnv1a64: Option<String>,
     state: S,
+}
+
+impl<S> StateFile<S> {
+    /// The hash this file's version records for the tensor file: its field, its name and the
+    /// value recorded (None where the field is missing).
+    fn recorded_hash(&self) -> (&'static str, &'static str, Option<&str>) {
+        if self.version == 1 {
+            ("tensors_fnv1a64", "FNV-1a", self.tensors_fnv1a64.as_deref())
+        } else {
+            ("tensors_crc32", "CRC-32", self.tensors_crc32.as_deref())
+        }
+    }
 }
 
 fn fnv1a64(bytes: &[u8]) -> u64 {
@@ -78,51 +96,179 @@ fn invalid(path: &Path, field: &str, problem: impl Into<String>) -> Error {
     }
 }
 
+/// One tensor to write into a checkpoint: a tch tensor, or the bytes of one (row-major,
+/// little-endian) in consecutive parts, so that data kept outside tensors (KEY's frame set,
+/// one buffer per frame) goes to the file without first being gathered into a tensor.
+pub enum CheckpointTensor<'a> {
+    Tensor(Tensor),
+    Parts {
+        dtype: safetensors::Dtype,
+        shape: Vec<usize>,
+        parts: Vec<&'a [u8]>,
+    },
+}
+
+impl From<Tensor> for CheckpointTensor<'_> {
+    fn from(t: Tensor) -> Self {
+        CheckpointTensor::Tensor(t)
+    }
+}
+
+impl From<&Tensor> for CheckpointTensor<'_> {
+    fn from(t: &Tensor) -> Self {
+        CheckpointTensor::Tensor(t.shallow_clone())
+    }
+}
+
 /// Writes checkpoint `name` under `root`: the tensors and `state`, complete or not at all.
 /// An existing checkpoint of that name is replaced only once the new one is complete.
-pub fn write_checkpoint<S: Serialize>(
+pub fn write_checkpoint<'a, S: Serialize>(
     root: &Path,
     name: &str,
-    tensors: &[(String, Tensor)],
+    tensors: impl IntoIterator<Item = (String, CheckpointTensor<'a>)>,
     state: &S,
 ) -> Result<PathBuf> {
     fs::create_dir_all(root).map_err(|e| Error::io(root, e))?;
     let tmp = fresh_folder(root, name)?;
     let tensor_path = tmp.join(TENSORS);
-    let bytes = safetensors_bytes(tensors)?;
-    fs::write(&tensor_path, &bytes).map_err(|e| Error::io(&tensor_path, e))?;
+    let (tensors_bytes, crc) = write_tensor_file(&tensor_path, tensors)?;
     let file = StateFile {
         format: FORMAT.into(),
         version: VERSION,
-        tensors_bytes: bytes.len() as u64,
-        tensors_fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
+        tensors_bytes,
+        tensors_crc32: Some(format!("{crc:08x}")),
+        tensors_fnv1a64: None,
         state,
     };
     let json = serde_json::to_vec_pretty(&file).map_err(|e| Error::arg("checkpoint state", e.to_string()))?;
     write_bytes_atomic(&tmp.join(STATE), &json)?;
-    fs::File::open(&tensor_path)
-        .and_then(|f| f.sync_all())
-        .map_err(|e| Error::io(&tensor_path, e))?;
     replace_folder(root, name, &tmp)
 }
 
-/// The safetensors file of `tensors`, as `Tensor::write_safetensors` writes it (the same
-/// bytes), made in memory from the tensors' own bytes, so the file's hash needs no second
-/// read of it. Measured on a drawer refinement's checkpoint (60 MB, `strace`), tch's writer,
-/// which copies each tensor into a new zeroed buffer before writing it, took 0.20 s and
-/// reading the file back for its hash 0.12 s; now the whole checkpoint takes 0.31 s against
-/// 0.35, most of it the write call (0.18 s) and the FNV hash (75 ms).
-fn safetensors_bytes(tensors: &[(String, Tensor)]) -> Result<Vec<u8>> {
-    let cpu: Vec<(&str, Tensor)> = tensors
-        .iter()
-        .map(|(k, t)| (k.as_str(), t.to_device(tch::Device::Cpu).contiguous()))
-        .collect();
-    let views = cpu
-        .iter()
-        .map(|(k, t)| Ok((*k, TensorBytes::of(t)?)))
-        .collect::<Result<Vec<_>>>()?;
-    safetensors::tensor::serialize(views, &None)
-        .map_err(|e| Error::arg("checkpoint tensors", format!("cannot be written as safetensors ({e})")))
+/// A writer that keeps the CRC-32 and the count of the bytes through it.
+struct Crc32Writer<W> {
+    inner: W,
+    crc: crc32fast::Hasher,
+    len: u64,
+}
+
+impl<W: Write> Write for Crc32Writer<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.crc.update(&buf[..n]);
+        self.len += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// A tensor's entry in the file: its bytes as borrowed parts, and what the header says.
+struct Entry<'a> {
+    name: String,
+    dtype: safetensors::Dtype,
+    shape: Vec<usize>,
+    parts: Vec<&'a [u8]>,
+    len: usize,
+}
+
+/// The safetensors header `{name: {dtype, shape, data_offsets}, ...}` in the entries' order.
+struct Header<'e, 'a>(&'e [Entry<'a>]);
+
+impl Serialize for Header<'_, '_> {
+    fn serialize<Ser: serde::Serializer>(&self, serializer: Ser) -> std::result::Result<Ser::Ok, Ser::Error> {
+        use serde::ser::SerializeMap;
+        let mut map = serializer.serialize_map(Some(self.0.len()))?;
+        let mut offset = 0;
+        for e in self.0 {
+            let info = safetensors::tensor::TensorInfo {
+                dtype: e.dtype,
+                shape: e.shape.clone(),
+                data_offsets: (offset, offset + e.len),
+            };
+            map.serialize_entry(&e.name, &info)?;
+            offset += e.len;
+        }
+        map.end()
+    }
+}
+
+/// Writes `tensors` to `path` as a safetensors file, synced to disk, streamed from the
+/// tensors' own memory; returns its size and CRC-32. The bytes are those
+/// `Tensor::write_safetensors` writes (a test compares them): the entries sorted by
+/// descending dtype and then by name, the header padded with spaces to 8 bytes. Measured on a
+/// drawer refinement's checkpoint (60 MB, most of it KEY's 1,000 frames), gathering the
+/// frames into tensors, the file into one buffer and hashing that with FNV-1a took about
+/// 0.55 s of the 0.73 s a checkpoint took (`strace`); streamed, it takes 0.16 s, 0.13 s of
+/// it the write call.
+fn write_tensor_file<'a>(
+    path: &Path,
+    tensors: impl IntoIterator<Item = (String, CheckpointTensor<'a>)>,
+) -> Result<(u64, u32)> {
+    // The tch tensors as dense CPU tensors, kept alive while their memory is written.
+    let mut held: Vec<(String, Tensor)> = Vec::new();
+    let mut entries: Vec<Entry<'a>> = Vec::new();
+    for (name, t) in tensors {
+        match t {
+            CheckpointTensor::Tensor(t) => held.push((name, t.to_device(tch::Device::Cpu).contiguous())),
+            CheckpointTensor::Parts { dtype, shape, parts } => {
+                let len: usize = parts.iter().map(|p| p.len()).sum();
+                let expected = shape.iter().product::<usize>() * dtype.size();
+                if len != expected {
+                    return Err(Error::arg(
+                        "checkpoint tensors",
+                        format!("{name}: {len} bytes for shape {shape:?} of {dtype:?} ({expected} expected)"),
+                    ));
+                }
+                entries.push(Entry {
+                    name,
+                    dtype,
+                    shape,
+                    parts,
+                    len,
+                });
+            }
+        }
+    }
+    let mut views = Vec::with_capacity(held.len());
+    for (name, t) in &held {
+        let b = TensorBytes::of(t)?;
+        views.push(Entry {
+            name: name.clone(),
+            dtype: b.dtype,
+            len: b.bytes.len(),
+            shape: b.shape,
+            parts: vec![b.bytes],
+        });
+    }
+    let mut entries: Vec<Entry<'_>> = entries.into_iter().chain(views).collect();
+    entries.sort_by(|l, r| r.dtype.cmp(&l.dtype).then_with(|| l.name.cmp(&r.name)));
+    let mut header = serde_json::to_vec(&Header(&entries))
+        .map_err(|e| Error::arg("checkpoint tensors", format!("header cannot be written ({e})")))?;
+    header.resize(header.len().next_multiple_of(8), b' ');
+    let file = fs::File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut out = Crc32Writer {
+        inner: std::io::BufWriter::with_capacity(1 << 20, file),
+        crc: crc32fast::Hasher::new(),
+        len: 0,
+    };
+    let written = (|| -> std::io::Result<()> {
+        out.write_all(&(header.len() as u64).to_le_bytes())?;
+        out.write_all(&header)?;
+        for e in &entries {
+            for p in &e.parts {
+                out.write_all(p)?;
+            }
+        }
+        out.flush()
+    })();
+    written.map_err(|e| Error::io(path, e))?;
+    let (len, crc) = (out.len, out.crc.finalize());
+    let file = out.inner.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
+    file.sync_all().map_err(|e| Error::io(path, e))?;
+    Ok((len, crc))
 }
 
 /// A CPU tensor's memory, borrowed as safetensors takes a tensor's data.
@@ -157,24 +303,6 @@ impl<'a> TensorBytes<'a> {
             shape: t.size().iter().map(|&d| d as usize).collect(),
             dtype,
         })
-    }
-}
-
-impl safetensors::View for TensorBytes<'_> {
-    fn dtype(&self) -> safetensors::Dtype {
-        self.dtype
-    }
-
-    fn shape(&self) -> &[usize] {
-        &self.shape
-    }
-
-    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
-        std::borrow::Cow::Borrowed(self.bytes)
-    }
-
-    fn data_len(&self) -> usize {
-        self.bytes.len()
     }
 }
 
@@ -265,11 +393,19 @@ fn read_state_file<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<StateFile
             format!("is {:?}, expected {FORMAT:?}", file.format),
         ));
     }
-    if file.version != VERSION {
+    if file.version == 0 || file.version > VERSION {
         return Err(invalid(
             &state_path,
             "version",
-            format!("is {}, this build reads {VERSION}", file.version),
+            format!("is {}, this build reads 1 to {VERSION}", file.version),
+        ));
+    }
+    let (field, _, recorded) = file.recorded_hash();
+    if recorded.is_none() {
+        return Err(invalid(
+            &state_path,
+            field,
+            format!("is missing (a version {} checkpoint records it)", file.version),
         ));
     }
     Ok(file)
@@ -291,21 +427,33 @@ pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Check
             ),
         ));
     }
-    let hash = format!("{:016x}", fnv1a64(&bytes));
-    if hash != file.tensors_fnv1a64 {
+    let (_, algorithm, recorded) = file.recorded_hash();
+    let recorded = recorded.unwrap_or_default();
+    let hash = if file.version == 1 {
+        format!("{:016x}", fnv1a64(&bytes))
+    } else {
+        format!("{:08x}", crc32fast::hash(&bytes))
+    };
+    if hash != recorded {
         return Err(invalid(
             &tensor_path,
             "hash",
-            format!(
-                "FNV-1a {hash}, {STATE} recorded {} (one of the two corrupted)",
-                file.tensors_fnv1a64
-            ),
+            format!("{algorithm} {hash}, {STATE} recorded {recorded} (one of the two corrupted)"),
         ));
     }
-    let tensors = Tensor::read_safetensors(&tensor_path)
-        .map_err(|e| invalid(&tensor_path, "tensors", e.to_string()))?
+    // The tensors from the bytes read and checked above, as `Tensor::read_safetensors` makes
+    // them, without reading the file a second time.
+    let parsed = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| invalid(&tensor_path, "tensors", format!("not a safetensors file ({e:?})")))?;
+    let tensors = parsed
+        .tensors()
         .into_iter()
-        .collect();
+        .map(|(name, view)| {
+            Tensor::try_from(view)
+                .map(|t| (name.clone(), t))
+                .map_err(|e| invalid(&tensor_path, &name, e.to_string()))
+        })
+        .collect::<Result<BTreeMap<_, _>>>()?;
     Ok(Checkpoint {
         path: dir.to_path_buf(),
         tensors,
@@ -394,7 +542,52 @@ mod tests {
         let path = dir.path().join("tch.safetensors");
         let contiguous: Vec<(String, Tensor)> = tensors.iter().map(|(k, t)| (k.clone(), t.contiguous())).collect();
         Tensor::write_safetensors(&contiguous, &path).unwrap();
-        assert_eq!(safetensors_bytes(&tensors).unwrap(), fs::read(&path).unwrap());
+        let tch_bytes = fs::read(&path).unwrap();
+        let ours = dir.path().join("ours.safetensors");
+        let (len, crc) = write_tensor_file(&ours, tensors.iter().map(|(k, t)| (k.clone(), t.into()))).unwrap();
+        let our_bytes = fs::read(&ours).unwrap();
+        assert_eq!(our_bytes, tch_bytes);
+        assert_eq!((len, crc), (tch_bytes.len() as u64, crc32fast::hash(&tch_bytes)));
+        // The same with the frames written from parts (three frames of 1,000 bytes each, and
+        // a tensor of f32 given as its bytes), as KEY's frame set writes them.
+        let frames: Vec<u8> = Vec::try_from(tensors[0].1.flatten(0, -1)).unwrap();
+        let w = [1.5f32, -2.0, 3.25];
+        let parts = tensors.iter().map(|(k, t)| match k.as_str() {
+            "b.frames" => (
+                k.clone(),
+                CheckpointTensor::Parts {
+                    dtype: safetensors::Dtype::U8,
+                    shape: vec![3, 10, 100],
+                    parts: frames.chunks(1000).collect(),
+                },
+            ),
+            "a.w" => (
+                k.clone(),
+                CheckpointTensor::Parts {
+                    dtype: safetensors::Dtype::F32,
+                    shape: vec![3],
+                    parts: vec![bytemuck::cast_slice(&w)],
+                },
+            ),
+            _ => (k.clone(), t.into()),
+        });
+        let from_parts = dir.path().join("parts.safetensors");
+        write_tensor_file(&from_parts, parts).unwrap();
+        assert_eq!(fs::read(&from_parts).unwrap(), tch_bytes);
+        // Parts that do not fill the shape are refused, naming the tensor.
+        let short = [(
+            "f.short".to_string(),
+            CheckpointTensor::Parts {
+                dtype: safetensors::Dtype::F32,
+                shape: vec![2],
+                parts: vec![&[0u8; 7][..]],
+            },
+        )];
+        let e = write_tensor_file(&dir.path().join("short.safetensors"), short)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("f.short") && e.contains("7 bytes"), "{e}");
         assert!(!strided.is_contiguous(), "the strided case is a strided tensor");
     }
 
@@ -403,15 +596,41 @@ mod tests {
         let root = std::env::temp_dir().join(format!("kisgmm-ckpt-{}", std::process::id()));
         let _ = fs::remove_dir_all(&root);
         let t = vec![("a.w".to_string(), Tensor::from_slice(&[1.0f32, 2.0, 3.0]))];
-        let dir = write_checkpoint(&root, "ep-1", &t, &S { episode: 1 }).unwrap();
+        let parts = || t.iter().map(|(k, v)| (k.clone(), CheckpointTensor::from(v)));
+        let dir = write_checkpoint(&root, "ep-1", parts(), &S { episode: 1 }).unwrap();
         let back: Checkpoint<S> = read_checkpoint(&dir).unwrap();
         assert_eq!(back.state, S { episode: 1 });
         assert!(back.tensors["a.w"].equal(&t[0].1));
         // Rewriting replaces it whole.
-        write_checkpoint(&root, "ep-1", &t, &S { episode: 2 }).unwrap();
+        write_checkpoint(&root, "ep-1", parts(), &S { episode: 2 }).unwrap();
         assert_eq!(read_checkpoint::<S>(&dir).unwrap().state.episode, 2);
 
+        // A version 1 checkpoint (its tensor file hashed by FNV-1a) is still read, and the
+        // hash a version records is the one it needs.
         let tp = dir.join(TENSORS);
+        let state_v2 = fs::read_to_string(dir.join(STATE)).unwrap();
+        let mut v1: serde_json::Value = serde_json::from_str(&state_v2).unwrap();
+        let fnv = format!("{:016x}", fnv1a64(&fs::read(&tp).unwrap()));
+        v1["version"] = 1.into();
+        v1.as_object_mut().unwrap().remove("tensors_crc32");
+        v1["tensors_fnv1a64"] = fnv.into();
+        fs::write(dir.join(STATE), serde_json::to_vec(&v1).unwrap()).unwrap();
+        let back: Checkpoint<S> = read_checkpoint(&dir).unwrap();
+        assert!(back.tensors["a.w"].equal(&t[0].1));
+        v1["tensors_fnv1a64"] = "0123456789abcdef".into();
+        fs::write(dir.join(STATE), serde_json::to_vec(&v1).unwrap()).unwrap();
+        let e = read_checkpoint::<S>(&dir).err().unwrap().to_string();
+        assert!(e.contains("FNV-1a") && e.contains("corrupted"), "{e}");
+        v1.as_object_mut().unwrap().remove("tensors_fnv1a64");
+        fs::write(dir.join(STATE), serde_json::to_vec(&v1).unwrap()).unwrap();
+        let e = read_checkpoint::<S>(&dir).err().unwrap().to_string();
+        assert!(e.contains("tensors_fnv1a64") && e.contains("missing"), "{e}");
+        v1["version"] = 3.into();
+        fs::write(dir.join(STATE), serde_json::to_vec(&v1).unwrap()).unwrap();
+        let e = read_checkpoint::<S>(&dir).err().unwrap().to_string();
+        assert!(e.contains("version") && e.contains("reads 1 to 2"), "{e}");
+        fs::write(dir.join(STATE), &state_v2).unwrap();
+
         let mut bytes = fs::read(&tp).unwrap();
         let n = bytes.len();
         bytes[n - 3] ^= 0x40;

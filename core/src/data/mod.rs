@@ -8,8 +8,8 @@ pub(crate) mod npy;
 pub(crate) mod toml_file;
 
 pub use checkpoint::{
-    Checkpoint, CheckpointPointer, RngState, copy_checkpoint, read_checkpoint, read_checkpoint_state, read_pointer,
-    write_checkpoint, write_pointer,
+    Checkpoint, CheckpointPointer, CheckpointTensor, RngState, copy_checkpoint, read_checkpoint, read_checkpoint_state,
+    read_pointer, write_checkpoint, write_pointer,
 };
 pub use dataset::{
     ARRAYS, ArraySpec, DATASET_FORMAT, DATASET_VERSION, DatasetInfo, DatasetSummary, DatasetWriter, Demo, DemoDataset,

@@ -5,6 +5,7 @@ use nalgebra::Vector3;
 use tch::Tensor;
 
 use crate::agent::{KeyAccuracy, Perception};
+use crate::data::CheckpointTensor;
 use crate::data::checkpoint::tensor;
 use crate::env::{CameraFrame, CameraIntrinsics, Env, GroundTruthProbe, Observation};
 use crate::error::{Error, Result};
@@ -31,14 +32,29 @@ impl FrameSet {
         self.next = (self.next + 1) % self.capacity;
     }
 
-    pub(crate) fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
-        let n = self.frames.len() as i64;
-        let rgb: Vec<u8> = self.frames.iter().flat_map(|(f, _)| f.rgb.iter().copied()).collect();
-        let depth: Vec<f32> = self
+    /// The frames as checkpoint tensors under `prefix`: the images and depths (most of a
+    /// checkpoint's bytes) written from each frame's own buffer, the poses, labels and
+    /// intrinsics as small tensors.
+    pub(crate) fn checkpoint_tensors(&self, prefix: &str) -> Result<Vec<(String, CheckpointTensor<'_>)>> {
+        let n = self.frames.len();
+        let (rw, dw) = self
+            .frames
+            .first()
+            .map_or((0, 0), |(f, _)| (f.rgb.len(), f.depth_m.len()));
+        if let Some((f, _)) = self
             .frames
             .iter()
-            .flat_map(|(f, _)| f.depth_m.iter().copied())
-            .collect();
+            .find(|(f, _)| f.rgb.len() != rw || f.depth_m.len() != dw)
+        {
+            return Err(Error::arg(
+                "KEY frames",
+                format!(
+                    "differ in size ({} and {rw} rgb bytes, {} and {dw} depths): a frame set holds one camera's frames",
+                    f.rgb.len(),
+                    f.depth_m.len()
+                ),
+            ));
+        }
         let pose: Vec<f64> = self.frames.iter().flat_map(|(f, _)| f.world_from_camera).collect();
         let target: Vec<f64> = self.frames.iter().flat_map(|(_, t)| *t).collect();
         let intr: Vec<f64> = self
@@ -49,14 +65,36 @@ impl FrameSet {
                 [k.width as f64, k.height as f64, k.fx, k.fy, k.cx, k.cy]
             })
             .collect();
-        vec![
-            (format!("{prefix}.rgb"), Tensor::from_slice(&rgb).view([n, -1])),
-            (format!("{prefix}.depth"), Tensor::from_slice(&depth).view([n, -1])),
-            (format!("{prefix}.pose"), Tensor::from_slice(&pose).view([n, 16])),
-            (format!("{prefix}.target"), Tensor::from_slice(&target).view([n, 3])),
-            (format!("{prefix}.intrinsics"), Tensor::from_slice(&intr).view([n, 6])),
-            (format!("{prefix}.next"), Tensor::from_slice(&[self.next as i64])),
-        ]
+        let small = |v: &[f64], cols: i64| CheckpointTensor::Tensor(Tensor::from_slice(v).view([n as i64, cols]));
+        Ok(vec![
+            (
+                format!("{prefix}.rgb"),
+                CheckpointTensor::Parts {
+                    dtype: safetensors::Dtype::U8,
+                    shape: vec![n, rw],
+                    parts: self.frames.iter().map(|(f, _)| f.rgb.as_slice()).collect(),
+                },
+            ),
+            (
+                format!("{prefix}.depth"),
+                CheckpointTensor::Parts {
+                    dtype: safetensors::Dtype::F32,
+                    shape: vec![n, dw],
+                    parts: self
+                        .frames
+                        .iter()
+                        .map(|(f, _)| bytemuck::cast_slice(f.depth_m.as_slice()))
+                        .collect(),
+                },
+            ),
+            (format!("{prefix}.pose"), small(&pose, 16)),
+            (format!("{prefix}.target"), small(&target, 3)),
+            (format!("{prefix}.intrinsics"), small(&intr, 6)),
+            (
+                format!("{prefix}.next"),
+                CheckpointTensor::Tensor(Tensor::from_slice(&[self.next as i64])),
+            ),
+        ])
     }
 
     pub(crate) fn load(&mut self, prefix: &str, t: &std::collections::BTreeMap<String, Tensor>) -> Result<()> {

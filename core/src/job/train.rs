@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{EvalReport, Perception, RefPointSource, SacGmmAgent, SacGmmState, TrialResult};
-use crate::data::{CheckpointPointer, RngState, copy_checkpoint, read_checkpoint, write_checkpoint};
+use crate::data::{CheckpointPointer, CheckpointTensor, RngState, copy_checkpoint, read_checkpoint, write_checkpoint};
 use crate::env::{CameraFrame, CancelToken, Env, GripperCommand, GroundTruthProbe, ResetOptions};
 use crate::error::{Error, Result};
 use crate::job::config::{Grounding, JobConfig, TrainConfig};
@@ -386,12 +386,19 @@ impl TrainJob {
         if let Some(e) = &self.perception.encoder {
             tensors.extend(e.state_tensors("encoder"));
         }
-        if let Some(k) = &self.perception.key {
-            tensors.extend(k.state_tensors("key"));
-            tensors.extend(self.perception.frames.state_tensors("key_frames"));
-        }
+        let frames = match &self.perception.key {
+            Some(k) => {
+                tensors.extend(k.state_tensors("key"));
+                self.perception.frames.checkpoint_tensors("key_frames")?
+            }
+            None => Vec::new(),
+        };
         let name = format!("ep-{:06}", self.state.episode);
-        write_checkpoint(&root, &name, &tensors, &self.state)?;
+        let all = tensors
+            .into_iter()
+            .map(|(k, t)| (k, CheckpointTensor::from(t)))
+            .chain(frames);
+        write_checkpoint(&root, &name, all, &self.state)?;
         let pointer = CheckpointPointer {
             checkpoint: name.clone(),
             episode: self.state.episode,
