@@ -67,16 +67,39 @@ struct StateFile<S> {
     state: S,
 }
 
+/// The hash a checkpoint version records for its tensor file.
+struct TensorHash<'a> {
+    /// Its field in `state.json`.
+    field: &'static str,
+    algorithm: &'static str,
+    /// The value recorded (None where the field is missing).
+    recorded: Option<&'a str>,
+    /// The hash of the bytes, as the field records it.
+    of: fn(&[u8]) -> String,
+}
+
 impl<S> StateFile<S> {
-    /// The hash this file's version records for the tensor file: its field, its name and the
-    /// value recorded (None where the field is missing).
-    fn recorded_hash(&self) -> (&'static str, &'static str, Option<&str>) {
+    fn tensor_hash(&self) -> TensorHash<'_> {
         if self.version == 1 {
-            ("tensors_fnv1a64", "FNV-1a", self.tensors_fnv1a64.as_deref())
+            TensorHash {
+                field: "tensors_fnv1a64",
+                algorithm: "FNV-1a",
+                recorded: self.tensors_fnv1a64.as_deref(),
+                of: |b| format!("{:016x}", fnv1a64(b)),
+            }
         } else {
-            ("tensors_crc32", "CRC-32", self.tensors_crc32.as_deref())
+            TensorHash {
+                field: "tensors_crc32",
+                algorithm: "CRC-32",
+                recorded: self.tensors_crc32.as_deref(),
+                of: |b| crc32_hex(crc32fast::hash(b)),
+            }
         }
     }
+}
+
+fn crc32_hex(crc: u32) -> String {
+    format!("{crc:08x}")
 }
 
 fn fnv1a64(bytes: &[u8]) -> u64 {
@@ -136,7 +159,7 @@ pub fn write_checkpoint<'a, S: Serialize>(
         format: FORMAT.into(),
         version: VERSION,
         tensors_bytes,
-        tensors_crc32: Some(format!("{crc:08x}")),
+        tensors_crc32: Some(crc32_hex(crc)),
         tensors_fnv1a64: None,
         state,
     };
@@ -172,6 +195,36 @@ struct Entry<'a> {
     shape: Vec<usize>,
     parts: Vec<&'a [u8]>,
     len: usize,
+}
+
+impl<'a> Entry<'a> {
+    /// The entry of `t`, its memory borrowed; `t` must be a dense CPU tensor in one block.
+    fn of_tensor(name: String, t: &'a Tensor) -> Result<Self> {
+        let dtype = safetensors::Dtype::try_from(t.kind())?;
+        if t.device() != tch::Device::Cpu || !t.is_contiguous() || t.is_sparse() {
+            return Err(Error::arg(
+                "checkpoint tensors",
+                "a tensor to write is not a dense CPU tensor in one block",
+            ));
+        }
+        let len = t.numel() * t.kind().elt_size_in_bytes();
+        let bytes = if len == 0 {
+            &[][..]
+        } else {
+            // SAFETY: a dense contiguous CPU tensor holds its `numel` elements of
+            // `elt_size_in_bytes` each in one block at `data_ptr`; the slice borrows `t`,
+            // which keeps that storage alive, and nothing writes to it while the checkpoint
+            // is made (the job's own thread makes it, between episodes).
+            unsafe { std::slice::from_raw_parts(t.data_ptr() as *const u8, len) }
+        };
+        Ok(Entry {
+            name,
+            dtype,
+            shape: t.size().iter().map(|&d| d as usize).collect(),
+            parts: vec![bytes],
+            len,
+        })
+    }
 }
 
 /// The safetensors header `{name: {dtype, shape, data_offsets}, ...}` in the entries' order.
@@ -232,17 +285,10 @@ fn write_tensor_file<'a>(
             }
         }
     }
-    let mut views = Vec::with_capacity(held.len());
-    for (name, t) in &held {
-        let b = TensorBytes::of(t)?;
-        views.push(Entry {
-            name: name.clone(),
-            dtype: b.dtype,
-            len: b.bytes.len(),
-            shape: b.shape,
-            parts: vec![b.bytes],
-        });
-    }
+    let views = held
+        .iter()
+        .map(|(name, t)| Entry::of_tensor(name.clone(), t))
+        .collect::<Result<Vec<_>>>()?;
     let mut entries: Vec<Entry<'_>> = entries.into_iter().chain(views).collect();
     entries.sort_by(|l, r| r.dtype.cmp(&l.dtype).then_with(|| l.name.cmp(&r.name)));
     let mut header = serde_json::to_vec(&Header(&entries))
@@ -269,41 +315,6 @@ fn write_tensor_file<'a>(
     let file = out.inner.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
     file.sync_all().map_err(|e| Error::io(path, e))?;
     Ok((len, crc))
-}
-
-/// A CPU tensor's memory, borrowed as safetensors takes a tensor's data.
-struct TensorBytes<'a> {
-    bytes: &'a [u8],
-    shape: Vec<usize>,
-    dtype: safetensors::Dtype,
-}
-
-impl<'a> TensorBytes<'a> {
-    /// `t` must be on the CPU and contiguous.
-    fn of(t: &'a Tensor) -> Result<Self> {
-        let dtype = safetensors::Dtype::try_from(t.kind())?;
-        if t.device() != tch::Device::Cpu || !t.is_contiguous() || t.is_sparse() {
-            return Err(Error::arg(
-                "checkpoint tensors",
-                "a tensor to write is not a dense CPU tensor in one block",
-            ));
-        }
-        let len = t.numel() * t.kind().elt_size_in_bytes();
-        let bytes = if len == 0 {
-            &[][..]
-        } else {
-            // SAFETY: a dense contiguous CPU tensor holds its `numel` elements of
-            // `elt_size_in_bytes` each in one block at `data_ptr`; the slice borrows `t`,
-            // which keeps that storage alive, and nothing writes to it while the checkpoint
-            // is made (the job's own thread makes it, between episodes).
-            unsafe { std::slice::from_raw_parts(t.data_ptr() as *const u8, len) }
-        };
-        Ok(TensorBytes {
-            bytes,
-            shape: t.size().iter().map(|&d| d as usize).collect(),
-            dtype,
-        })
-    }
 }
 
 /// Makes checkpoint `to` under `root` the same as checkpoint `from` there, complete or not at
@@ -400,11 +411,11 @@ fn read_state_file<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<StateFile
             format!("is {}, this build reads 1 to {VERSION}", file.version),
         ));
     }
-    let (field, _, recorded) = file.recorded_hash();
-    if recorded.is_none() {
+    let hash = file.tensor_hash();
+    if hash.recorded.is_none() {
         return Err(invalid(
             &state_path,
-            field,
+            hash.field,
             format!("is missing (a version {} checkpoint records it)", file.version),
         ));
     }
@@ -427,18 +438,16 @@ pub fn read_checkpoint<S: for<'de> Deserialize<'de>>(dir: &Path) -> Result<Check
             ),
         ));
     }
-    let (_, algorithm, recorded) = file.recorded_hash();
-    let recorded = recorded.unwrap_or_default();
-    let hash = if file.version == 1 {
-        format!("{:016x}", fnv1a64(&bytes))
-    } else {
-        format!("{:08x}", crc32fast::hash(&bytes))
-    };
+    let expected = file.tensor_hash();
+    let (hash, recorded) = ((expected.of)(&bytes), expected.recorded.unwrap_or_default());
     if hash != recorded {
         return Err(invalid(
             &tensor_path,
             "hash",
-            format!("{algorithm} {hash}, {STATE} recorded {recorded} (one of the two corrupted)"),
+            format!(
+                "{} {hash}, {STATE} recorded {recorded} (one of the two corrupted)",
+                expected.algorithm
+            ),
         ));
     }
     // The tensors from the bytes read and checked above, as `Tensor::read_safetensors` makes
