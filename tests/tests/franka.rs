@@ -870,6 +870,32 @@ fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_po
         .expect_err("no operator keys");
     assert!(refused.to_string().contains("robot.success"), "{refused}");
     assert!(!dir.path().join("runs/judged").exists());
+    // So is one whose decisions would end each episode before the robot's 150 steps (the
+    // scenes' 4 x 16), naming the key, the robot's file and the setting that fits.
+    let mut short = cfg.clone();
+    short.train.sacgmm.steps_per_decision = 16;
+    let refused = Session::simulated()
+        .start_detached(JobSpec::Train(TrainSpec {
+            config: Some(short),
+            out: dir.path().join("runs/short"),
+            stop_after: None,
+            rerun: None,
+            operator: None,
+        }))
+        .unwrap()
+        .wait()
+        .expect_err("episodes cut short");
+    let msg = refused.to_string();
+    for part in [
+        "train.sacgmm.steps_per_decision",
+        "after 64 steps",
+        "max_steps = 150",
+        "robot.toml",
+        "steps_per_decision = 38",
+    ] {
+        assert!(msg.contains(part), "{part} not in: {msg}");
+    }
+    assert!(!dir.path().join("runs/short").exists());
 
     let train = |spec: TrainSpec| {
         let mut job = Session::simulated().start_detached(JobSpec::Train(spec)).unwrap();

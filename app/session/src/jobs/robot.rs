@@ -688,12 +688,43 @@ fn robot_skill(cfg: &JobConfig, robot: &RobotJobConfig, run: &RunDir, ctx: &JobC
 }
 
 /// Refuses a robot run that cannot start: its episodes judged by the operator and no operator
-/// keys with it, or no dataset (or no reference point) where the config says.
-pub(crate) fn check_robot_run(robot: &RobotJobConfig, operator: Option<&Operator>) -> Result<()> {
+/// keys with it, no dataset (or no reference point) where the config says, or episodes the
+/// agent would cut short of the robot's.
+pub(crate) fn check_robot_run(cfg: &JobConfig, robot: &RobotJobConfig, operator: Option<&Operator>) -> Result<()> {
     if robot.success == RobotSuccess::Operator && operator.is_none() {
         return Err(no_judge());
     }
+    check_episode_length(cfg, robot)?;
     robot_ref_point(robot).map(|_| ())
+}
+
+/// A training episode ends after the agent's `decisions` of `steps_per_decision` control
+/// steps, or at the robot's `max_steps`, whichever comes first. The robot config's length is
+/// the one its operator chose, so an agent whose decisions end sooner is refused rather than
+/// cutting every episode short. The scenes' 4 x 16 steps are 2.1 s at 30 Hz: too short for an
+/// operator to judge, and close to what the unrefined reach on the simulated robot takes
+/// under the safety layer's speed limit (36-62 steps, measured).
+fn check_episode_length(cfg: &JobConfig, robot: &RobotJobConfig) -> Result<()> {
+    let robot_cfg = RobotConfig::load(&robot.config)?;
+    let agent = &cfg.train.sacgmm;
+    let steps = agent.decisions * agent.steps_per_decision;
+    let max_steps = robot_cfg.robot.max_steps;
+    if steps >= max_steps {
+        return Ok(());
+    }
+    let hz = robot_cfg.robot.control_hz;
+    Err(Error::invalid(
+        "train.sacgmm.steps_per_decision",
+        format!(
+            "{} decisions of {} control steps end each episode after {steps} steps ({:.1} s at {hz} Hz), before the robot's max_steps = {max_steps} ({:.1} s) in {}: set steps_per_decision = {}, or the robot's max_steps = {steps}",
+            agent.decisions,
+            agent.steps_per_decision,
+            steps as f64 / hz,
+            max_steps as f64 / hz,
+            robot.config.display(),
+            max_steps.div_ceil(agent.decisions),
+        ),
+    ))
 }
 
 /// The reference point a robot run is grounded at: the config's, else the one its dataset

@@ -90,7 +90,7 @@ pub(crate) fn run(spec: &TrainSpec, ctx: &JobCtx) -> Result<JobOutcome> {
     };
     // What a run on the robot cannot do is refused before its folder is made.
     if let Some(robot) = &cfg.robot {
-        crate::jobs::robot::check_robot_run(robot, spec.operator.as_ref())?;
+        crate::jobs::robot::check_robot_run(&cfg, robot, spec.operator.as_ref())?;
         if let Some(r) = &spec.rerun {
             r.validate()?;
             // Said before the robot is connected and the skill fitted.
