@@ -40,6 +40,15 @@ pub trait CellObserver: Send + Sync {
     fn cell_done(&self, cell: &Cell, id: &StageId, finished: bool) -> Result<()>;
 }
 
+/// The state a job is opened in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Opened {
+    /// Where it stopped (its latest checkpoint, else its start), to train on.
+    ToRun,
+    /// Its best checkpoint within its episode budget, which a cell evaluates.
+    Best,
+}
+
 /// The protocol runner over one results folder.
 pub struct Protocol {
     pub(crate) cfg: ExperimentConfig,
@@ -220,12 +229,14 @@ impl Protocol {
         cfg.train.checkpoint_every = t.checkpoint_every.min(t.eval_every).max(1);
     }
 
-    /// Builds (resuming) the job of `kind`, ready to run or evaluate.
+    /// Builds the job of `kind`: where it stopped, to run on, or at its best checkpoint, for
+    /// a cell to evaluate.
     fn open_job(
         &self,
         skill: SkillKind,
         seed: u64,
         kind: &JobKind,
+        at: Opened,
         cancel: &CancelToken,
         on_prepare: &mut dyn FnMut(&crate::job::PrepareEvent),
     ) -> Result<(TrainJob, JobConfig)> {
@@ -236,26 +247,29 @@ impl Protocol {
         dir.create()?;
         cfg.save(&dir.config_path())?;
         let gripper = skill.gripper();
-        let job = match kind {
-            JobKind::Refine(_) => {
+        let fitted = match kind {
+            // Learning from scratch records and fits its own demos in its scene.
+            JobKind::Scratch(_) => prepare_skill(&*self.bench, &cfg, &dir, cancel, on_prepare)?,
+            _ => self.skill(skill, seed, cancel, on_prepare)?,
+        };
+        let job = match (at, kind) {
+            // Only the checkpoint evaluated is read: opened to run first, a cell read the
+            // latest checkpoint too (a KEY job's holds its 1,000 frames, 60 MB), then this.
+            (Opened::Best, _) => {
+                let mut job = TrainJob::new(cfg.train.clone(), fitted, gripper, dir.path())?;
+                job.load_checkpoint(&dir.checkpoint(&CheckpointRef::BestWithin(cfg.train.episodes))?)?;
+                job
+            }
+            (Opened::ToRun, JobKind::Refine(_)) => {
                 let source_budget = self
                     .source_job_config(skill, seed, Method::KisGmm, &self.cfg.source_scene)?
                     .train
                     .episodes;
                 let source_dir = self.job_dir(skill, seed, &JobKind::Source(Method::KisGmm));
                 let source = source_dir.checkpoint(&CheckpointRef::BestWithin(source_budget))?;
-                let fitted = self.skill(skill, seed, cancel, on_prepare)?;
                 TrainJob::target(cfg.train.clone(), fitted, gripper, &source, dir.path())?
             }
-            // Learning from scratch records and fits its own demos in its scene.
-            JobKind::Scratch(_) => {
-                let fitted = prepare_skill(&*self.bench, &cfg, &dir, cancel, on_prepare)?;
-                TrainJob::resume(cfg.train.clone(), fitted, gripper, dir.path())?
-            }
-            _ => {
-                let fitted = self.skill(skill, seed, cancel, on_prepare)?;
-                TrainJob::resume(cfg.train.clone(), fitted, gripper, dir.path())?
-            }
+            (Opened::ToRun, _) => TrainJob::resume(cfg.train.clone(), fitted, gripper, dir.path())?,
         };
         // Each job folder holds its skill, so a front-end opens it as any run folder.
         if !dir.skill_path().exists() {
@@ -290,7 +304,7 @@ impl Protocol {
             self.skill(skill, seed, cancel, &mut on_prepare)?;
             return Ok(());
         }
-        let (mut job, cfg) = self.open_job(skill, seed, kind, cancel, &mut on_prepare)?;
+        let (mut job, cfg) = self.open_job(skill, seed, kind, Opened::ToRun, cancel, &mut on_prepare)?;
         let mut env = self.bench.env(&cfg.scene, skill)?;
         let mut forward = |e: &crate::job::TrainEvent| {
             send(ProtocolEvent::Train {
@@ -348,9 +362,7 @@ impl Protocol {
                 evaluate_in_scene(env, what, trials, self.cfg.eval_seed, &options, cancel, on_trial)
             }
             Some(kind) => {
-                let (mut job, cfg) = self.open_job(c.skill, c.seed, &kind, cancel, &mut no_prepare)?;
-                let dir = self.job_dir(c.skill, c.seed, &kind);
-                job.load_checkpoint(&dir.checkpoint(&CheckpointRef::BestWithin(cfg.train.episodes))?)?;
+                let (mut job, _) = self.open_job(c.skill, c.seed, &kind, Opened::Best, cancel, &mut no_prepare)?;
                 if c.model == Model::KisGmmPose {
                     job.set_anchoring(crate::agent::Anchoring::Pose, c.skill);
                 }
