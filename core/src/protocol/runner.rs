@@ -253,8 +253,8 @@ impl Protocol {
             _ => self.skill(skill, seed, cancel, on_prepare)?,
         };
         let job = match (at, kind) {
-            // Only the checkpoint evaluated is read: opened to run first, a cell read the
-            // latest checkpoint too (a KEY job's holds its 1,000 frames, 60 MB), then this.
+            // Only the checkpoint evaluated is read, not the latest as well: a KEY job's
+            // checkpoint holds its 1,000 frames, 58 MB.
             (Opened::Best, _) => {
                 let mut job = TrainJob::new(cfg.train.clone(), fitted, gripper, dir.path())?;
                 job.load_checkpoint(&dir.checkpoint(&CheckpointRef::BestWithin(cfg.train.episodes))?)?;
