@@ -853,39 +853,34 @@ fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_po
     cfg.train.sacgmm.warmup_decisions = 4;
     cfg.train.sacgmm.sac.batch_size = 8;
     let out = dir.path().join("runs/robot-drawer");
-    // An operator-judged run from a front-end without operator keys is refused before
-    // anything connects or is written.
+    // A run the session refuses before anything connects or is written: its error, once
+    // the test has seen that no run folder was made.
+    let refused_run = |cfg: kisgmm_core::JobConfig, folder: &str, why: &str| -> String {
+        let out = dir.path().join("runs").join(folder);
+        let e = Session::simulated()
+            .start_detached(JobSpec::Train(TrainSpec {
+                config: Some(cfg),
+                out: out.clone(),
+                stop_after: None,
+                rerun: None,
+                operator: None,
+            }))
+            .unwrap()
+            .wait()
+            .expect_err(why);
+        assert!(!out.exists(), "{} was made", out.display());
+        e.to_string()
+    };
+    // An operator-judged run from a front-end without operator keys.
     let mut judged = cfg.clone();
     judged.robot.as_mut().unwrap().success = RobotSuccess::Operator;
-    let refused = Session::simulated()
-        .start_detached(JobSpec::Train(TrainSpec {
-            config: Some(judged),
-            out: dir.path().join("runs/judged"),
-            stop_after: None,
-            rerun: None,
-            operator: None,
-        }))
-        .unwrap()
-        .wait()
-        .expect_err("no operator keys");
-    assert!(refused.to_string().contains("robot.success"), "{refused}");
-    assert!(!dir.path().join("runs/judged").exists());
-    // So is one whose decisions would end each episode before the robot's 150 steps (the
-    // scenes' 4 x 16), naming the key, the robot's file and the setting that fits.
+    let refused = refused_run(judged, "judged", "no operator keys");
+    assert!(refused.contains("robot.success"), "{refused}");
+    // One whose decisions would end each episode before the robot's 150 steps (the scenes'
+    // 4 x 16), naming the key, the robot's file and the setting that fits.
     let mut short = cfg.clone();
     short.train.sacgmm.steps_per_decision = 16;
-    let refused = Session::simulated()
-        .start_detached(JobSpec::Train(TrainSpec {
-            config: Some(short),
-            out: dir.path().join("runs/short"),
-            stop_after: None,
-            rerun: None,
-            operator: None,
-        }))
-        .unwrap()
-        .wait()
-        .expect_err("episodes cut short");
-    let msg = refused.to_string();
+    let msg = refused_run(short, "short", "episodes cut short");
     for part in [
         "train.sacgmm.steps_per_decision",
         "after 64 steps",
@@ -895,7 +890,6 @@ fn sac_gmm_trains_on_the_robot_from_its_recorded_demos_grounded_at_the_marked_po
     ] {
         assert!(msg.contains(part), "{part} not in: {msg}");
     }
-    assert!(!dir.path().join("runs/short").exists());
 
     let train = |spec: TrainSpec| {
         let mut job = Session::simulated().start_detached(JobSpec::Train(spec)).unwrap();
