@@ -538,15 +538,24 @@ impl Sac {
                 .mean(Kind::Float);
         self.critic_opt.backward_step(&critic_loss)?;
 
-        let (a, logp) = self.sample_action(&b.obs, &eps_now);
-        let q = Self::q(&self.q1, &b.obs, &a).min_other(&Self::q(&self.q2, &b.obs, &a));
-        let mut actor_loss = (&alpha * &logp - q).mean(Kind::Float);
-        if self.cfg.action_penalty > 0.0 {
-            actor_loss = actor_loss
-                + a.square().sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float) * self.cfg.action_penalty;
-        }
-        self.actor_opt.backward_step(&actor_loss)?;
-        // The actor step also left gradients on the critics; the next critic step zeroes them.
+        // The actor's loss goes through the critics, but only for their input's gradient:
+        // frozen, they get no weight gradients, which nothing read (the next critic step
+        // zeroes them) and which took about a ninth of an update's multiply-adds (10 of 91
+        // million, counted for the drawer's agent: batch 64, two 256-wide layers).
+        self.critic_vs.freeze();
+        let actor_step = (|| -> Result<(Tensor, Tensor)> {
+            let (a, logp) = self.sample_action(&b.obs, &eps_now);
+            let q = Self::q(&self.q1, &b.obs, &a).min_other(&Self::q(&self.q2, &b.obs, &a));
+            let mut actor_loss = (&alpha * &logp - q).mean(Kind::Float);
+            if self.cfg.action_penalty > 0.0 {
+                actor_loss = actor_loss
+                    + a.square().sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float) * self.cfg.action_penalty;
+            }
+            self.actor_opt.backward_step(&actor_loss)?;
+            Ok((actor_loss, logp))
+        })();
+        self.critic_vs.unfreeze();
+        let (actor_loss, logp) = actor_step?;
 
         let entropy = -logp.mean(Kind::Float).double_value(&[]);
         if let Some(opt) = &mut self.alpha_opt {
@@ -721,6 +730,43 @@ mod tests {
         let b = buf.sample(8, &mut ChaCha8Rng::seed_from_u64(0), Device::Cpu);
         assert_eq!(b.obs.size(), vec![8, 2]);
         assert_eq!(b.actions.size(), vec![8, 1]);
+    }
+
+    /// The actor step freezes the critics while its loss goes through them; they must come out
+    /// of it trainable, or the critics would stop learning after the first update.
+    #[test]
+    fn the_critics_keep_learning_after_the_actor_steps_through_them() {
+        let cfg = SacConfig {
+            hidden: vec![8],
+            batch_size: 16,
+            ..SacConfig::default()
+        };
+        let mut sac = Sac::new(cfg, Device::Cpu).unwrap();
+        let mut buf = ReplayBuffer::new(1, 1, 64);
+        for i in 0..64 {
+            buf.push(&[i as f32 / 64.0], &[0.1], (i % 3) as f32, &[0.0], i % 5 == 0)
+                .unwrap();
+        }
+        let critics = |sac: &Sac| -> Vec<(String, Vec<f32>)> {
+            let mut v: Vec<_> = sac
+                .critic_vs
+                .variables()
+                .into_iter()
+                .map(|(name, t)| (name, Vec::<f32>::try_from(t.flatten(0, -1)).unwrap()))
+                .collect();
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            v
+        };
+        for _ in 0..3 {
+            let before = critics(&sac);
+            sac.update(&buf).unwrap();
+            for (name, t) in sac.critic_vs.variables() {
+                assert!(t.requires_grad(), "critic variable {name} left frozen");
+            }
+            for ((name, b), (_, a)) in before.iter().zip(critics(&sac)) {
+                assert_ne!(b, &a, "critic variable {name} did not move in an update");
+            }
+        }
     }
 
     #[test]
