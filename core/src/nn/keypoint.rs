@@ -559,10 +559,15 @@ impl KeypointDetector {
     /// The trunk's features [B, C, S/4, S/4] (f32) of images [B, 4, S, S].
     fn features(&self, x: &Tensor) -> Tensor {
         match self.trunk_precision {
-            KeypointPrecision::F32 | KeypointPrecision::Auto => self
-                .trunk
-                .iter()
-                .fold(x.shallow_clone(), |h, (conv, _)| h.apply(conv).relu()),
+            // Each ReLU in place: a convolution's backward needs its input and weights, not
+            // its output, so no second activation is allocated (the same values).
+            KeypointPrecision::F32 | KeypointPrecision::Auto => {
+                self.trunk.iter().fold(x.shallow_clone(), |h, (conv, _)| {
+                    let mut y = h.apply(conv);
+                    let _ = y.relu_();
+                    y
+                })
+            }
             KeypointPrecision::Bf16 => {
                 let bf = Kind::BFloat16;
                 self.trunk
@@ -570,8 +575,9 @@ impl KeypointDetector {
                     .fold(x.to_kind(bf), |h, (conv, stride)| {
                         let bias = conv.bs.as_ref().map(|b| b.to_kind(bf));
                         let pad = [TRUNK_PADDING, TRUNK_PADDING];
-                        h.conv2d(&conv.ws.to_kind(bf), bias, [*stride, *stride], pad, [1, 1], 1)
-                            .relu()
+                        let mut y = h.conv2d(&conv.ws.to_kind(bf), bias, [*stride, *stride], pad, [1, 1], 1);
+                        let _ = y.relu_();
+                        y
                     })
                     .to_kind(Kind::Float)
             }
@@ -1093,6 +1099,67 @@ mod tests {
         );
         let parsed: KeypointPrecision = serde_json::from_str("\"auto\"").unwrap();
         assert_eq!(parsed, KeypointPrecision::Auto);
+    }
+
+    /// The trunk takes each ReLU in place; its features and the weights' gradients must be
+    /// what the out-of-place ReLU gives, to the bit, in both precisions.
+    #[test]
+    fn the_trunk_with_its_relus_in_place_gives_the_out_of_place_values_and_gradients() {
+        let (frames, _) = synthetic(8, 3);
+        let refs: Vec<&CameraFrame> = frames.iter().collect();
+        let x = frames_batch(&refs, Device::Cpu).unwrap().images;
+        for precision in [KeypointPrecision::F32, KeypointPrecision::Bf16] {
+            let cfg = KeypointConfig {
+                channels: vec![8, 8, 8],
+                precision,
+                ..KeypointConfig::default()
+            };
+            let key = KeypointDetector::new(cfg, Device::Cpu).unwrap();
+            let kind = match precision {
+                KeypointPrecision::Bf16 => Kind::BFloat16,
+                _ => Kind::Float,
+            };
+            let reference = key
+                .trunk
+                .iter()
+                .fold(x.to_kind(kind), |h, (conv, stride)| {
+                    let bias = conv.bs.as_ref().map(|b| b.to_kind(kind));
+                    let pad = [TRUNK_PADDING, TRUNK_PADDING];
+                    h.conv2d(&conv.ws.to_kind(kind), bias, [*stride, *stride], pad, [1, 1], 1)
+                        .relu()
+                })
+                .to_kind(Kind::Float);
+            let grads = |f: &Tensor| -> Vec<Vec<f32>> {
+                // A loss that weighs every feature differently, so each gradient is its own.
+                let w = Tensor::arange(f.numel() as i64, (Kind::Float, Device::Cpu)).view(f.size().as_slice()) / 1000.0;
+                let vars: Vec<Tensor> = key
+                    .trunk
+                    .iter()
+                    .flat_map(|(c, _)| [c.ws.shallow_clone(), c.bs.as_ref().unwrap().shallow_clone()])
+                    .collect();
+                Tensor::run_backward(&[(f * w).sin().sum(Kind::Float)], &vars, false, false)
+                    .iter()
+                    .map(|g| Vec::<f32>::try_from(g.flatten(0, -1)).unwrap())
+                    .collect()
+            };
+            let in_place = key.features(&x);
+            let bits = |t: &Tensor| -> Vec<u32> {
+                Vec::<f32>::try_from(t.flatten(0, -1))
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect()
+            };
+            assert_eq!(bits(&in_place), bits(&reference), "{precision:?} features");
+            let (a, b) = (grads(&in_place), grads(&reference));
+            for (i, (a, b)) in a.iter().zip(&b).enumerate() {
+                let (a, b): (Vec<u32>, Vec<u32>) = (
+                    a.iter().map(|v| v.to_bits()).collect(),
+                    b.iter().map(|v| v.to_bits()).collect(),
+                );
+                assert_eq!(a, b, "{precision:?} gradient {i}");
+            }
+        }
     }
 
     #[test]
