@@ -1129,7 +1129,14 @@ mod tests {
                         .relu()
                 })
                 .to_kind(Kind::Float);
-            let grads = |f: &Tensor| -> Vec<Vec<f32>> {
+            let bits = |t: &Tensor| -> Vec<u32> {
+                Vec::<f32>::try_from(t.flatten(0, -1))
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect()
+            };
+            let grads = |f: &Tensor| -> Vec<Vec<u32>> {
                 // A loss that weighs every feature differently, so each gradient is its own.
                 let w = Tensor::arange(f.numel() as i64, (Kind::Float, Device::Cpu)).view(f.size().as_slice()) / 1000.0;
                 let vars: Vec<Tensor> = key
@@ -1139,24 +1146,12 @@ mod tests {
                     .collect();
                 Tensor::run_backward(&[(f * w).sin().sum(Kind::Float)], &vars, false, false)
                     .iter()
-                    .map(|g| Vec::<f32>::try_from(g.flatten(0, -1)).unwrap())
+                    .map(bits)
                     .collect()
             };
             let in_place = key.features(&x);
-            let bits = |t: &Tensor| -> Vec<u32> {
-                Vec::<f32>::try_from(t.flatten(0, -1))
-                    .unwrap()
-                    .iter()
-                    .map(|v| v.to_bits())
-                    .collect()
-            };
             assert_eq!(bits(&in_place), bits(&reference), "{precision:?} features");
-            let (a, b) = (grads(&in_place), grads(&reference));
-            for (i, (a, b)) in a.iter().zip(&b).enumerate() {
-                let (a, b): (Vec<u32>, Vec<u32>) = (
-                    a.iter().map(|v| v.to_bits()).collect(),
-                    b.iter().map(|v| v.to_bits()).collect(),
-                );
+            for (i, (a, b)) in grads(&in_place).iter().zip(&grads(&reference)).enumerate() {
                 assert_eq!(a, b, "{precision:?} gradient {i}");
             }
         }
